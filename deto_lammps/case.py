@@ -1,0 +1,236 @@
+"""The case file: TOML in, a validated and fully resolved ``Case`` out.
+
+Units are the paper's (Table 1): mm, mg, us, kN, so energy is kN mm = J and stress GPa.
+Every default below is Table 1's value or the paper's setting. Validation happens before
+anything runs; a bad value raises ``CaseError`` naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+NAMED_SELECTORS = (
+    "bottom-left",
+    "bottom-middle",
+    "bottom-right",
+    "top-left",
+    "top-middle",
+    "top-right",
+    "left-mid",
+    "right-mid",
+    "center",
+)
+
+
+class CaseError(ValueError):
+    """A case file or override that cannot be run; the message says which key and why."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, validate_assignment=True)
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
+Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
+
+
+class Geometry(_Section):
+    nelx: Annotated[int, Field(ge=2, description="disks in the long (even) rows")] = 135
+    nely: Annotated[int, Field(ge=1, description="number of rows")] = 45
+    D: Annotated[PositiveFloat, Field(description="disk diameter = bond rest length, mm")] = 1.0
+
+
+class Material(_Section):
+    k0: Annotated[PositiveFloat, Field(description="base bond stiffness, kN/mm")] = 100.0
+    p: Annotated[float, Field(ge=1, le=10, description="penalisation exponent of Eq. 12")] = 2.0
+    m: Annotated[PositiveFloat, Field(description="particle mass, mg")] = 1.0
+    tz: Annotated[PositiveFloat, Field(description="out-of-plane thickness, mm")] = 1.0
+
+
+class Selector(_Section):
+    """Particles picked by name, by the particle nearest a point, or by a box (mm)."""
+
+    select: Literal[NAMED_SELECTORS] | None = None  # type: ignore[valid-type]
+    at: Point | None = None
+    box: Annotated[Box | None, Field(description="[xmin, xmax, ymin, ymax] in mm")] = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        given = [k for k in ("select", "at", "box") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                f"give exactly one of 'select', 'at' or 'box' (got {given or 'none'}); "
+                f"select is one of {', '.join(NAMED_SELECTORS)}"
+            )
+        if self.box is not None and not (self.box[0] <= self.box[1] and self.box[2] <= self.box[3]):
+            raise ValueError(f"box must be [xmin, xmax, ymin, ymax] with min <= max, got {self.box}")
+        return self
+
+
+class Support(Selector):
+    fix: Annotated[
+        Literal["x", "y", "xy"],
+        Field(description="fixed displacement components: 'y' roller on a horizontal surface, 'xy' hinge"),
+    ]
+
+
+class Load(Selector):
+    force: Annotated[Point, Field(description="total force [Fx, Fy] in kN, split evenly over the selected particles")]
+
+    @model_validator(mode="after")
+    def _nonzero(self):
+        if self.force[0] == 0 and self.force[1] == 0:
+            raise ValueError("force is [0, 0]: a load must have a non-zero component")
+        return self
+
+
+class Optimizer(_Section):
+    f: Annotated[float, Field(gt=0, lt=1, description="target volume fraction, sum chi = f N")] = 0.6
+    rmin: Annotated[
+        Union[Literal["off"], PositiveFloat],
+        Field(description="filter radius of Eq. 20 in mm, or 'off'"),
+    ] = 1.5
+    chi_min: Annotated[float, Field(gt=0, lt=1, description="lower bound of chi")] = 1e-3
+    move: Annotated[float, Field(gt=0, le=1, description="OC move limit on chi per iteration")] = 0.2
+    damping: Annotated[float, Field(gt=0, le=1, description="OC exponent alpha of Eq. 5")] = 0.5
+    tol: Annotated[float, Field(gt=0, lt=1, description="stop when max |chi_new - chi_old| <= tol")] = 4e-3
+    max_iterations: Annotated[int, Field(ge=1, description="design iterations cap")] = 1000
+
+    @model_validator(mode="after")
+    def _bounds(self):
+        if self.chi_min >= self.f:
+            raise ValueError(f"chi_min ({self.chi_min}) must be below f ({self.f})")
+        return self
+
+
+class Solver(_Section):
+    engine: Annotated[
+        Literal["lammps", "newton", "linear"],
+        Field(description="'lammps' (energy minimisation), 'newton' (exact, geometrically nonlinear), 'linear' (exact, small displacements)"),
+    ] = "lammps"
+    min_style: Annotated[Literal["fire", "cg"], Field(description="LAMMPS minimiser")] = "fire"
+    ftol: Annotated[
+        float,
+        Field(gt=0, lt=1, description="force tolerance relative to the largest applied load: |f| <= ftol * max|F|"),
+    ] = 1e-5
+    max_iterations: Annotated[int, Field(ge=1, description="minimiser iterations cap per equilibrium")] = 200000
+    dt: Annotated[
+        Union[Literal["auto"], PositiveFloat],
+        Field(description="FIRE time step in us, or 'auto' to follow the stiffest bond every iteration"),
+    ] = "auto"
+    dmax: Annotated[PositiveFloat, Field(description="largest move of a particle per minimiser step, mm")] = 0.01
+    warm_start: Annotated[bool, Field(description="start each equilibrium from the previous one")] = True
+
+
+class Output(_Section):
+    dump_every: Annotated[int, Field(ge=0, description="write a dump every N design iterations (0: final only)")] = 50
+    progress: Annotated[bool, Field(description="print one line per design iteration")] = True
+
+
+class Case(_Section):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")] = "case"
+    description: str = ""
+    geometry: Geometry = Geometry()
+    material: Material = Material()
+    supports: Annotated[list[Support], Field(min_length=1)]
+    loads: Annotated[list[Load], Field(min_length=1)]
+    optimizer: Optimizer = Optimizer()
+    solver: Solver = Solver()
+    output: Output = Output()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every parameter, defaults included, ready for JSON or TOML (no None values)."""
+        return self.model_dump(mode="json", exclude_none=True)
+
+    @property
+    def filter_radius(self) -> float | None:
+        """Filter radius in mm, None when filtering is off."""
+        return None if self.optimizer.rmin == "off" else float(self.optimizer.rmin)
+
+
+def _format_errors(err: ValidationError, source: str) -> str:
+    lines = [f"invalid case {source}:"]
+    for e in err.errors():
+        loc = ".".join(f"[{p}]" if isinstance(p, int) else str(p) for p in e["loc"])
+        loc = loc.replace(".[", "[")
+        # pydantic reports union branches as extra path parts; keep the user's key
+        for tag in (".literal['off']", ".literal['auto']", ".float", ".function-after[_exactly_one()]"):
+            loc = loc.replace(tag, "")
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif e["type"] == "missing":
+            msg = "required key is missing"
+        given = "" if e["type"] == "missing" else f" (got {e['input']!r})"
+        if e["type"] == "extra_forbidden" or len(repr(e.get("input"))) > 80:
+            given = ""
+        lines.append(f"  {loc or '<top level>'}: {msg}{given}")
+    return "\n".join(dict.fromkeys(lines))
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``'optimizer.f=0.5'`` -> (['optimizer', 'f'], 0.5). Values are TOML; bare words are strings."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise CaseError(f"--set {text!r}: expected KEY=VALUE, e.g. optimizer.f=0.5")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key.split("."), parsed
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Set dotted keys in the raw case dict; list items by index: ``loads.0.force=[0,-2]``."""
+    for text in overrides:
+        path, value = parse_override(text)
+        node: Any = data
+        for depth, part in enumerate(path[:-1]):
+            where = ".".join(path[: depth + 1])
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise CaseError(f"--set {text!r}: {where} is not an index of a list of {len(node)}")
+                node = node[int(part)]
+            elif isinstance(node, dict):
+                node = node.setdefault(part, {})
+                if not isinstance(node, (dict, list)):
+                    raise CaseError(f"--set {text!r}: {where} is a value, not a section")
+            else:
+                raise CaseError(f"--set {text!r}: {where} is a value, not a section")
+        last = path[-1]
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise CaseError(f"--set {text!r}: {last} is not an index of a list of {len(node)}")
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return data
+
+
+def case_from_dict(data: dict[str, Any], source: str = "<dict>") -> Case:
+    try:
+        return Case.model_validate(data)
+    except ValidationError as err:
+        raise CaseError(_format_errors(err, source)) from None
+
+
+def load_case(path: str | Path, overrides: list[str] | None = None) -> Case:
+    """Read a TOML case file, apply ``KEY=VALUE`` overrides, validate. Raises ``CaseError``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CaseError(f"cannot read case file {path}: {err}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise CaseError(f"case file {path} is not valid TOML: {err}") from None
+    data.setdefault("name", path.stem)
+    apply_overrides(data, overrides or [])
+    return case_from_dict(data, str(path))

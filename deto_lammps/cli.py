@@ -1,0 +1,92 @@
+"""Command line: ``deto run CASE``, ``deto check CASE``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .case import CaseError, load_case
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="deto",
+        description="Discrete Element Topology Optimisation driven by LAMMPS. Units: mm, mg, us, kN (energy J).",
+        epilog="Exit status: 0 converged, 1 ran but did not converge or failed, 2 bad input.",
+    )
+    p.add_argument("--version", action="version", version=f"deto_lammps {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def case_args(sp):
+        sp.add_argument("case", type=Path, help="case file (TOML), e.g. cases/quick.toml")
+        sp.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a case value, e.g. --set optimizer.f=0.5 --set geometry.nelx=45 "
+            "--set optimizer.rmin=off --set loads.0.force=[0,-2] (repeatable; values are TOML)",
+        )
+
+    run = sub.add_parser("run", help="run the optimisation of a case", description="Run DETO on a case file.")
+    case_args(run)
+    run.add_argument("--out", type=Path, help="output folder (default: ./<case name>)")
+    run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
+    run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+
+    check = sub.add_parser("check", help="validate a case and print it resolved, with every default")
+    case_args(check)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        case = load_case(args.case, args.overrides)
+        from .model import build_model
+
+        model = build_model(case)
+    except CaseError as err:
+        print(f"deto: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    if args.command == "check":
+        print(json.dumps(case.to_dict(), indent=2))
+        print(f"# {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds", file=sys.stderr)
+        return EXIT_OK
+
+    from .optimize import optimize, print_progress
+    from .output import OutputExistsError
+
+    out = args.out or Path(case.name)
+    quiet = args.quiet or not case.output.progress
+    if not quiet:
+        print(
+            f"deto: {case.name}: {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds, "
+            f"engine {case.solver.engine}, output {out}",
+            flush=True,
+        )
+    try:
+        result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress)
+    except OutputExistsError as err:
+        print(f"deto: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    status = "converged" if result.converged else "did NOT converge"
+    print(
+        f"deto: {case.name} {status} after {result.iterations} iterations, c = {result.c:.6e} J, "
+        f"V = {result.chi.mean():.4f}, {result.wall_seconds:.1f} s; results in {out}",
+        file=sys.stderr if not result.converged else sys.stdout,
+    )
+    if result.error:
+        print(f"deto: error: {result.error}", file=sys.stderr)
+    return EXIT_OK if result.converged else EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""Sensitivity filter of Eq. 20, built once as a sparse matrix."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .lattice import Lattice
+
+
+def filter_weights(lattice: Lattice, rmin: float | None) -> sp.csr_matrix:
+    """H_ik = W_k = max(0, 1 - r_ik / rmin), the particle itself included (W_ii = 1).
+
+    ``rmin`` in mm; None (filter off) or rmin <= D leave only the diagonal: no filtering.
+    """
+    n = lattice.n_particles
+    if rmin is None:
+        return sp.identity(n, format="csr")
+    pairs = lattice.pairs_within(rmin)
+    distance = np.hypot(*(lattice.positions[pairs[:, 1]] - lattice.positions[pairs[:, 0]]).T)
+    w = 1.0 - distance / rmin
+    keep = w > 0
+    i, k, w = pairs[keep, 0], pairs[keep, 1], w[keep]
+    rows = np.concatenate([i, k, np.arange(n)])
+    cols = np.concatenate([k, i, np.arange(n)])
+    vals = np.concatenate([w, w, np.ones(n)])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+
+
+class SensitivityFilter:
+    """Eq. 20: filtered dc_i = sum_k W_ik chi_k dc_k / (chi_i sum_k W_ik)."""
+
+    def __init__(self, lattice: Lattice, rmin: float | None):
+        self.weights = filter_weights(lattice, rmin)
+        self.row_sum = np.asarray(self.weights.sum(axis=1)).ravel()
+
+    def __call__(self, chi: np.ndarray, dc: np.ndarray) -> np.ndarray:
+        return (self.weights @ (chi * dc)) / (chi * self.row_sum)

@@ -1,0 +1,144 @@
+"""LAMMPS formats in one place: the data file, the input built from ``templates/``, text dumps.
+
+All writers produce files that OVITO, MDAnalysis and ase read directly. Lengths in mm.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+from string import Template
+
+import numpy as np
+
+from .model import Model
+
+# ``templates/`` ships inside the wheel as deto_lammps/templates; in a source checkout it is
+# the top-level folder.
+_PACKAGED = Path(__file__).parent / "templates"
+TEMPLATES = _PACKAGED if _PACKAGED.is_dir() else Path(__file__).parent.parent / "templates"
+
+
+class _LammpsTemplate(Template):
+    delimiter = "@"  # LAMMPS itself uses $ for variables
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_data(path: str | Path, model: Model, title: str = "deto_lammps model") -> Path:
+    """``atom_style bond`` data file, one bond type per bond, no fix sections.
+
+    Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
+    1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D.
+    """
+    path = Path(path)
+    lat = model.lattice
+    x = lat.positions
+    pad = lat.diameter
+    n, m = lat.n_particles, lat.n_bonds
+    out = io.StringIO()
+    out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{m} bond types\n\n")
+    out.write(f"{x[:, 0].min() - pad:.16g} {x[:, 0].max() + pad:.16g} xlo xhi\n")
+    out.write(f"{x[:, 1].min() - pad:.16g} {x[:, 1].max() + pad:.16g} ylo yhi\n")
+    out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
+    for t in (1, 2, 3):
+        out.write(f"{t} {model.mass:.16g}\n")
+    out.write("\nAtoms # bond\n\n")
+    ids = np.arange(1, n + 1)
+    np.savetxt(
+        out,
+        np.column_stack([ids, np.ones(n), model.atom_types, x, np.zeros(n)]),
+        fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
+    )
+    out.write("\nBonds\n\n")
+    bond_ids = np.arange(1, m + 1)
+    np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
+    _atomic_write(path, out.getvalue())
+    return path
+
+
+def _group_commands(name: str, ids: np.ndarray) -> list[str]:
+    # group ... id accepts ranges; one line per 500 ids keeps lines short for big supports
+    lines = []
+    for start in range(0, len(ids), 500):
+        chunk = " ".join(str(i) for i in ids[start : start + 500])
+        lines.append(f"group           {name} id {chunk}")
+    return lines
+
+
+def boundary_conditions(model: Model) -> str:
+    """Supports as ``fix setforce`` (components held at zero force from the lattice positions),
+    loads as ``fix addforce`` per particle with its energy term, so CG line searches see it."""
+    lines: list[str] = []
+    ids = np.arange(1, model.lattice.n_particles + 1)
+    for comps, fx, fy in (((True, True), "0.0", "0.0"), ((True, False), "0.0", "NULL"), ((False, True), "NULL", "0.0")):
+        sel = (model.fixed[:, 0] == comps[0]) & (model.fixed[:, 1] == comps[1])
+        if sel.any():
+            name = "fixed_" + "".join(c for c, on in zip("xy", comps) if on)
+            lines += _group_commands(name, ids[sel])
+            lines.append(f"fix             {name} {name} setforce {fx} {fy} 0.0")
+    loaded = np.flatnonzero((model.force != 0).any(axis=1))
+    for i in loaded:
+        name = f"load_{i + 1}"
+        lines.append(f"group           {name} id {i + 1}")
+        lines.append(f"fix             {name} {name} addforce {model.force[i, 0]:.16g} {model.force[i, 1]:.16g} 0.0")
+        lines.append(f"fix_modify      {name} energy yes")
+    return "\n".join(lines)
+
+
+def render_input(model: Model, data_file: str | Path, min_style: str, dmax: float, min_modify: str = "") -> str:
+    """The model's LAMMPS input from ``templates/model.in``."""
+    template = _LammpsTemplate((TEMPLATES / "model.in").read_text())
+    d = model.lattice.diameter
+    return template.substitute(
+        comm_cutoff=f"{2.5 * d:.16g}",
+        data_file=str(data_file),
+        r0=f"{d:.16g}",
+        skin=f"{0.3 * d:.16g}",
+        boundary_conditions=boundary_conditions(model),
+        min_style=min_style,
+        dmax=f"{dmax:.16g}",
+        min_modify=min_modify,
+    )
+
+
+def bond_coeff_commands(stiffness: np.ndarray, r0: float) -> str:
+    """One ``bond_coeff`` per bond type with K = k/2 (LAMMPS' harmonic has no 1/2)."""
+    out = io.StringIO()
+    types = np.arange(1, len(stiffness) + 1)
+    np.savetxt(out, np.column_stack([types, 0.5 * stiffness]), fmt=f"bond_coeff %d %.17g {r0:.17g}")
+    return out.getvalue()
+
+
+def write_dump(
+    path: str | Path,
+    step: int,
+    positions: np.ndarray,
+    atom_types: np.ndarray,
+    columns: dict[str, np.ndarray],
+    box: np.ndarray | None = None,
+) -> Path:
+    """A LAMMPS text dump (``dump custom`` layout) with ``id type x y z`` and extra per-atom
+    columns, written atomically. ``step`` is the design iteration, so OVITO animates a
+    sequence of dumps over iterations. Positions ``(N, 2)`` in mm."""
+    path = Path(path)
+    n = len(positions)
+    if box is None:
+        lo, hi = positions.min(axis=0), positions.max(axis=0)
+        pad = 0.5 * max(float((hi - lo).max()), 1.0) * 1e-3 + 1.0
+        box = np.array([[lo[0] - pad, hi[0] + pad], [lo[1] - pad, hi[1] + pad], [-0.5, 0.5]])
+    out = io.StringIO()
+    out.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ss ss pp\n")
+    for lo, hi in box:
+        out.write(f"{lo:.16g} {hi:.16g}\n")
+    names = " ".join(columns)
+    out.write(f"ITEM: ATOMS id type x y z {names}\n")
+    table = np.column_stack([np.arange(1, n + 1), atom_types, positions, np.zeros(n), *columns.values()])
+    np.savetxt(out, table, fmt=["%d", "%d"] + ["%.10g"] * (3 + len(columns)))
+    _atomic_write(path, out.getvalue())
+    return path

@@ -1,0 +1,58 @@
+"""Start LAMMPS from Python without the user knowing about MPI.
+
+The PyPI ``lammps`` wheel links against MPICH's ``libmpi.so.12``, which lives in the
+environment's ``lib`` folder and is not on the loader path: ``lammps()`` fails with
+``OSError: libmpi.so.12`` unless the library is preloaded with global symbols.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+from pathlib import Path
+
+_preloaded = False
+
+
+def _candidate_libmpi() -> list[Path]:
+    names = ("libmpi.so.12", "libmpi.so")
+    roots = [Path(sys.prefix) / "lib", Path(sys.base_prefix) / "lib"]
+    try:
+        import mpich  # type: ignore[import-not-found]  # the wheel's MPI, if it is a package
+
+        roots.insert(0, Path(mpich.__file__).parent / "lib")
+    except ImportError:
+        pass
+    return [root / name for root in roots for name in names]
+
+
+def preload_mpi() -> None:
+    """Load the wheel's libmpi with RTLD_GLOBAL once; harmless where LAMMPS has no MPI."""
+    global _preloaded
+    if _preloaded:
+        return
+    for path in _candidate_libmpi():
+        if path.exists():
+            ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+            break
+    _preloaded = True
+
+
+def new_lammps(log: str | os.PathLike | None = None, screen: bool = False):
+    """A fresh LAMMPS instance; ``log`` a file path or None for no log file."""
+    preload_mpi()
+    from lammps import lammps
+
+    args = ["-nocite", "-log", str(log) if log else "none"]
+    if not screen:
+        args += ["-screen", "none"]
+    return lammps(cmdargs=args)
+
+
+def world_rank() -> int:
+    """MPI rank of this process (0 when not under mpiexec), without importing mpi4py."""
+    for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "MPI_LOCALRANKID"):
+        if var in os.environ:
+            return int(os.environ[var])
+    return 0

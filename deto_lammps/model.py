@@ -1,0 +1,151 @@
+"""The discrete model of a case: lattice, supports and loads resolved to particles.
+
+Positions in mm, forces in kN, stiffness in kN/mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .case import Case, CaseError, Selector
+from .objective import bond_stiffness
+from .lattice import ROW_PITCH, Lattice, hexagonal_lattice
+
+# Atom types in the LAMMPS data file and dumps, so OVITO can colour the boundary conditions.
+FREE, SUPPORTED, LOADED = 1, 2, 3
+
+
+@dataclass(frozen=True)
+class Model:
+    lattice: Lattice
+    fixed: np.ndarray
+    """``(N, 2)`` bool: displacement component held at zero."""
+    force: np.ndarray
+    """``(N, 2)`` external dead load per particle, kN."""
+    k0: float
+    p: float
+    mass: float
+
+    @property
+    def atom_types(self) -> np.ndarray:
+        types = np.full(self.lattice.n_particles, FREE, dtype=np.int64)
+        types[self.fixed.any(axis=1)] = SUPPORTED
+        types[(self.force != 0).any(axis=1)] = LOADED
+        return types
+
+    @property
+    def load_scale(self) -> float:
+        """Largest force on one particle, kN: the scale of force tolerances."""
+        return float(np.abs(self.force).max())
+
+    def bond_stiffness(self, chi: np.ndarray) -> np.ndarray:
+        """Eq. 12 on this model's bonds, kN/mm."""
+        return bond_stiffness(chi, self.lattice.bonds, self.k0, self.p)
+
+
+def _named_points(lattice: Lattice) -> dict[str, tuple[float, float]]:
+    w = lattice.width
+    y0 = 0.5 * ROW_PITCH * lattice.diameter
+    y1 = (lattice.nely - 0.5) * ROW_PITCH * lattice.diameter
+    ym = 0.5 * (y0 + y1)
+    return {
+        "bottom-left": (0.0, y0),
+        "bottom-middle": (w / 2, y0),
+        "bottom-right": (w, y0),
+        "top-left": (0.0, y1),
+        "top-middle": (w / 2, y1),
+        "top-right": (w, y1),
+        "left-mid": (0.0, ym),
+        "right-mid": (w, ym),
+        "center": (w / 2, ym),
+    }
+
+
+def select_particles(lattice: Lattice, selector: Selector, key: str) -> np.ndarray:
+    """Indices of the particles a selector picks. A point picks the nearest particle, or all
+    particles tied for nearest (e.g. the two middle disks of an even row), so that symmetric
+    cases stay symmetric."""
+    x = lattice.positions
+    if selector.box is not None:
+        xmin, xmax, ymin, ymax = selector.box
+        tol = 1e-9 * lattice.diameter
+        inside = (
+            (x[:, 0] >= xmin - tol) & (x[:, 0] <= xmax + tol) & (x[:, 1] >= ymin - tol) & (x[:, 1] <= ymax + tol)
+        )
+        picked = np.flatnonzero(inside)
+        if len(picked) == 0:
+            raise CaseError(
+                f"{key}.box = {selector.box} selects no particle; the lattice spans "
+                f"x in [{x[:, 0].min():g}, {x[:, 0].max():g}], y in [{x[:, 1].min():g}, {x[:, 1].max():g}] mm"
+            )
+        return picked
+    if selector.select is not None:
+        point = np.array(_named_points(lattice)[selector.select])
+    else:
+        point = np.array(selector.at, dtype=float)
+    # Named points on a corner or an edge: choose among the particles of that row or column.
+    distance = np.hypot(*(x - point).T)
+    if selector.select is not None and selector.select.startswith(("bottom", "top")):
+        row_y = point[1]
+        distance = np.where(np.isclose(x[:, 1], row_y), distance, np.inf)
+    elif selector.select in ("left-mid", "right-mid", "center"):
+        ym = point[1]
+        nearest_row = x[np.argmin(np.abs(x[:, 1] - ym)), 1]
+        distance = np.where(np.isclose(x[:, 1], nearest_row), np.abs(x[:, 0] - point[0]), np.inf)
+    best = distance.min()
+    return np.flatnonzero(distance <= best + 1e-9 * lattice.diameter)
+
+
+def rigid_modes_free(lattice: Lattice, fixed: np.ndarray) -> list[str]:
+    """Rigid-body modes (x, y translation, rotation) that the fixed components leave free."""
+    x = lattice.positions - lattice.positions.mean(axis=0)
+    i, c = np.nonzero(fixed)
+    modes = {
+        "x translation": np.where(c == 0, 1.0, 0.0),
+        "y translation": np.where(c == 1, 1.0, 0.0),
+        "rotation": np.where(c == 0, -x[i, 1], x[i, 0]),
+    }
+    free = []
+    held = np.zeros((len(i), 0))
+    for name, column in modes.items():
+        trial = np.column_stack([held, column])
+        if len(i) and np.linalg.matrix_rank(trial, tol=1e-9 * lattice.width) > held.shape[1]:
+            held = trial
+        else:
+            free.append(name)
+    return free
+
+
+def _check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -> None:
+    free = rigid_modes_free(lattice, fixed)
+    # A free x translation under loads with no x component does no work; LAMMPS copes and
+    # the exact engines pin it (two rollers, Fig. 13a).
+    if free == ["x translation"] and not force[:, 0].any():
+        return
+    if free:
+        raise CaseError(
+            f"supports: the structure is free to move as a rigid body ({', '.join(free)}); "
+            "add supports (fix = 'x', 'y' or 'xy') that hold it"
+        )
+
+
+def build_model(case: Case, lattice: Lattice | None = None) -> Model:
+    """Resolve the case's supports and loads on its lattice. Raises ``CaseError``."""
+    g = case.geometry
+    lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
+    n = lattice.n_particles
+    fixed = np.zeros((n, 2), dtype=bool)
+    for i, support in enumerate(case.supports):
+        picked = select_particles(lattice, support, f"supports[{i}]")
+        if "x" in support.fix:
+            fixed[picked, 0] = True
+        if "y" in support.fix:
+            fixed[picked, 1] = True
+    force = np.zeros((n, 2))
+    for i, load in enumerate(case.loads):
+        picked = select_particles(lattice, load, f"loads[{i}]")
+        force[picked] += np.asarray(load.force) / len(picked)
+    _check_rigid_modes(lattice, fixed, force)
+    return Model(lattice, fixed, force, case.material.k0, case.material.p, case.material.m)

@@ -1,0 +1,38 @@
+"""Penalised stiffness (Eq. 12), complementary energy (Eq. 9) and its sensitivity (Eq. 13).
+
+Inputs per bond are elongations r_ij - r0 (mm); energies are kN mm = J.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def bond_stiffness(chi: np.ndarray, bonds: np.ndarray, k0: float, p: float) -> np.ndarray:
+    """Eq. 12: k_ij = chi_i^p chi_j^p k0, kN/mm, one value per bond."""
+    chi_p = chi**p
+    return k0 * chi_p[bonds[:, 0]] * chi_p[bonds[:, 1]]
+
+
+def bond_energy(stiffness: np.ndarray, elongation: np.ndarray) -> np.ndarray:
+    """Eq. 7: U_ij = 1/2 k_ij (r_ij - r0)^2 per bond, J."""
+    return 0.5 * stiffness * elongation**2
+
+
+def external_work(force: np.ndarray, displacement: np.ndarray) -> float:
+    """sum_i F_i . u_i for dead loads, J; both arrays (N, 2)."""
+    return float(np.einsum("ij,ij->", force, displacement))
+
+
+def complementary_energy(force: np.ndarray, displacement: np.ndarray, energy: np.ndarray) -> float:
+    """Eq. 9: c = U* = sum_i F_i . u_i - U_tot, J."""
+    return external_work(force, displacement) - float(energy.sum())
+
+
+def sensitivity(chi: np.ndarray, bonds: np.ndarray, energy: np.ndarray, p: float) -> np.ndarray:
+    """Eq. 13: dc/dchi_i = -1/2 sum_j p chi_i^(p-1) chi_j^p k0 (r_ij - r0)^2 = -(p / chi_i) sum_j U_ij.
+
+    Exact for dead loads at exact equilibrium (envelope theorem), geometric nonlinearity included.
+    """
+    per_particle = np.bincount(bonds[:, 0], energy, len(chi)) + np.bincount(bonds[:, 1], energy, len(chi))
+    return -p * per_particle / chi

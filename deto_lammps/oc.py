@@ -1,0 +1,52 @@
+"""Optimality-criteria update of Eq. 5 with the volume constraint of Eq. 10."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq
+
+
+def oc_update(
+    chi: np.ndarray,
+    dc: np.ndarray,
+    volume_fraction: float,
+    chi_min: float,
+    move: float,
+    damping: float = 0.5,
+) -> np.ndarray:
+    """chi_new = chi (-dc / lambda)^damping, within chi +- move and [chi_min, 1], with lambda
+    chosen so that sum chi_new = f N.
+
+    sum chi_new is continuous and non-increasing in lambda, so a bracketing root finder on
+    log(lambda) converges; the bracket is exact: at lambda_lo every particle sits at its upper
+    bound, at lambda_hi at its lower one.
+    """
+    target = volume_fraction * len(chi)
+    lower = np.maximum(chi_min, chi - move)
+    upper = np.minimum(1.0, chi + move)
+    if target <= lower.sum():
+        return lower
+    if target >= upper.sum():
+        return upper
+    drive = np.maximum(-dc, 0.0)
+    if not np.any(drive > 0):
+        raise ValueError("all sensitivities are zero: no bond carries load")
+    # B_i = (-dc_i/lambda)^damping scales chi_i; these lambdas put every particle on a bound.
+    with np.errstate(divide="ignore"):
+        ratio_up = np.where(drive > 0, drive * (chi / upper) ** (1 / damping), np.inf)
+        ratio_lo = np.where(drive > 0, drive * (chi / lower) ** (1 / damping), 0.0)
+    lo = np.log(ratio_up[drive > 0].min()) - 1.0
+    hi = np.log(ratio_lo.max()) + 1.0
+
+    def candidate(log_lambda: float) -> np.ndarray:
+        return np.clip(chi * (drive / np.exp(log_lambda)) ** damping, lower, upper)
+
+    def excess(log_lambda: float) -> float:
+        return float(candidate(log_lambda).sum() - target)
+
+    if excess(lo) <= 0:
+        # Particles with zero sensitivity sit on their lower bound and the rest cannot make up
+        # the volume within the move limit: take the largest volume reachable this step.
+        return candidate(lo)
+    log_lambda = brentq(excess, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps, maxiter=500)
+    return candidate(log_lambda)

@@ -1,0 +1,100 @@
+"""What a run leaves behind, in one folder: history.csv, summary.json, dumps, the data file,
+and the resolved case. Only MPI rank 0 writes. Files are written whole (temporary file then
+rename), so a reader never sees half a file; history.csv grows a complete row per iteration.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from .case import Case
+from .lammps_io import write_data, write_dump
+from .model import Model
+
+HISTORY_COLUMNS = (
+    "iteration",
+    "c",
+    "strain_energy",
+    "external_work",
+    "volume_fraction",
+    "max_change",
+    "minimizer_iterations",
+    "residual",
+    "minimizer_seconds",
+    "seconds",
+)
+
+
+class OutputExistsError(FileExistsError):
+    pass
+
+
+class RunOutput:
+    """The output folder of one run. ``enabled=False`` (MPI ranks > 0) makes every call a no-op."""
+
+    def __init__(self, directory: str | Path, case: Case, model: Model, overwrite: bool = False, enabled: bool = True):
+        self.dir = Path(directory)
+        self.case = case
+        self.model = model
+        self.enabled = enabled
+        self._history = None
+        if not enabled:
+            return
+        if self.dir.exists() and any(self.dir.iterdir()) and not overwrite:
+            raise OutputExistsError(f"output folder {self.dir} exists and is not empty; pass --overwrite or choose --out")
+        self.dumps = self.dir / "dumps"
+        self.dumps.mkdir(parents=True, exist_ok=True)
+        for stale in ("summary.json", "history.csv", "final.dump"):
+            (self.dir / stale).unlink(missing_ok=True)
+        for stale in self.dumps.glob("*.dump"):
+            stale.unlink()
+        _atomic_text(self.dir / "case.toml", tomli_w.dumps(case.to_dict()))
+        write_data(self.dir / "model.data", model, title=f"deto_lammps case {case.name}")
+        self._history_file = open(self.dir / "history.csv", "w", newline="")
+        self._history = csv.DictWriter(self._history_file, fieldnames=HISTORY_COLUMNS)
+        self._history.writeheader()
+        self._history_file.flush()
+
+    def history_row(self, row: dict[str, Any]) -> None:
+        if self._history is None:
+            return
+        self._history.writerow({k: _fmt(row[k]) for k in HISTORY_COLUMNS})
+        self._history_file.flush()
+
+    def dump(self, iteration: int, chi: np.ndarray, positions: np.ndarray, final: bool = False) -> None:
+        """Per-atom ``id type x y z chi ux uy`` on the deformed positions (mm)."""
+        if not self.enabled:
+            return
+        u = positions - self.model.lattice.positions
+        columns = {"chi": chi, "ux": u[:, 0], "uy": u[:, 1]}
+        name = self.dir / "final.dump" if final else self.dumps / f"iter_{iteration:06d}.dump"
+        write_dump(name, iteration, positions, self.model.atom_types, columns)
+
+    def summary(self, summary: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        _atomic_text(self.dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+    def close(self) -> None:
+        if self._history is not None:
+            self._history_file.close()
+            self._history = None
+
+
+def _fmt(value):
+    if isinstance(value, float):
+        return f"{value:.10g}"
+    return value
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

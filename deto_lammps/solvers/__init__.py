@@ -1,0 +1,66 @@
+"""One equilibrium interface, several engines.
+
+An engine is built once for a model and then asked, every design iteration, for the static
+equilibrium under the model's dead loads with the given bond stiffnesses:
+
+    engine = make_engine(case, model)
+    eq = engine.solve(bond_stiffness)      # kN/mm per bond
+    eq.positions, eq.elongation            # mm
+
+``elongation`` is r_ij - r0 in the engine's own kinematics (the linear engine uses the
+projection of the relative displacement on the undeformed bond).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+class EquilibriumError(RuntimeError):
+    """An equilibrium that could not be found; the message says why and what to change."""
+
+
+@dataclass
+class Equilibrium:
+    positions: np.ndarray
+    """``(N, 2)`` deformed positions, mm."""
+    elongation: np.ndarray
+    """``(M,)`` r_ij - r0 per bond, mm."""
+    iterations: int
+    """Minimiser or Newton iterations spent on this equilibrium."""
+    residual: float
+    """Norm of the out-of-balance force at the end, kN."""
+
+
+class Engine(Protocol):
+    name: str
+
+    def solve(self, bond_stiffness: np.ndarray) -> Equilibrium: ...
+
+    def close(self) -> None: ...
+
+
+def make_engine(case, model, log=None) -> Engine:
+    """The engine a case asks for (``solver.engine``); ``log``: LAMMPS log file path."""
+    s = case.solver
+    if s.engine == "lammps":
+        from .lammps import LammpsEngine
+
+        return LammpsEngine(
+            model,
+            log=log,
+            min_style=s.min_style,
+            ftol=s.ftol,
+            max_iterations=s.max_iterations,
+            dt=s.dt,
+            dmax=s.dmax,
+            warm_start=s.warm_start,
+        )
+    from .exact import LinearEngine, NewtonEngine
+
+    if s.engine == "linear":
+        return LinearEngine(model)
+    return NewtonEngine(model)

@@ -1,0 +1,159 @@
+"""Exact equilibria of harmonic bond networks with scipy.sparse: the oracle, and a fast path.
+
+``LinearEngine``: small displacements, K u = F with K = sum_b k_b e_b e_b^T on the undeformed
+bond directions. ``NewtonEngine``: geometrically nonlinear, Newton on the total potential
+Pi(x) = sum_b 1/2 k_b (|x_j - x_i| - r0)^2 - F . u with the tangent stiffness and a
+backtracking line search. Lengths mm, forces kN, stiffness kN/mm.
+
+A free x translation (two rollers, no x load) is pinned at the particle nearest the centroid;
+it does no work, so c and the elongations are unaffected.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..model import Model, rigid_modes_free
+from . import Equilibrium, EquilibriumError
+
+
+def _free_dofs(model: Model) -> np.ndarray:
+    fixed = model.fixed.copy()
+    if "x translation" in rigid_modes_free(model.lattice, fixed):
+        x = model.lattice.positions
+        fixed[np.argmin(np.hypot(*(x - x.mean(axis=0)).T)), 0] = True
+    return np.flatnonzero(~fixed.ravel())
+
+
+class _Assembler:
+    """Sparse pattern of the 2N x 2N bond stiffness, built once; values per call."""
+
+    def __init__(self, model: Model):
+        bonds = model.lattice.bonds
+        dof = np.stack([2 * bonds[:, 0], 2 * bonds[:, 0] + 1, 2 * bonds[:, 1], 2 * bonds[:, 1] + 1], axis=1)
+        self.rows = np.repeat(dof, 4, axis=1).ravel()
+        self.cols = np.tile(dof, (1, 4)).ravel()
+        self.n = 2 * model.lattice.n_particles
+
+    def matrix(self, blocks: np.ndarray) -> sp.csr_matrix:
+        """``blocks`` (M, 2, 2) per-bond 2x2 stiffness; assembles [[B, -B], [-B, B]]."""
+        sign = np.array([[1, -1], [-1, 1]])
+        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), 4, 4)
+        return sp.csr_matrix((full.ravel(), (self.rows, self.cols)), shape=(self.n, self.n))
+
+
+class LinearEngine:
+    name = "linear"
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.free = _free_dofs(model)
+        self.assembler = _Assembler(model)
+        vec = model.lattice.bond_vectors
+        self.direction = vec / np.hypot(*vec.T)[:, None]
+        self.f = model.force.ravel()[self.free]
+
+    def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        e = self.direction
+        blocks = bond_stiffness[:, None, None] * np.einsum("mi,mj->mij", e, e)
+        k = self.assembler.matrix(blocks)[self.free][:, self.free].tocsc()
+        u = np.zeros(2 * self.model.lattice.n_particles)
+        u[self.free] = spla.spsolve(k, self.f)
+        if not np.all(np.isfinite(u)):
+            raise EquilibriumError("linear solve gave non-finite displacements: the stiffness matrix is singular")
+        u = u.reshape(-1, 2)
+        bonds = self.model.lattice.bonds
+        elongation = np.einsum("mi,mi->m", e, u[bonds[:, 1]] - u[bonds[:, 0]])
+        residual = float(np.linalg.norm(k @ u.ravel()[self.free] - self.f))
+        return Equilibrium(self.model.lattice.positions + u, elongation, 1, residual)
+
+    def close(self) -> None:
+        pass
+
+
+class NewtonEngine:
+    """Geometrically nonlinear equilibrium; converges when |residual| <= ftol * max|F|."""
+
+    name = "newton"
+
+    def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 50, warm_start: bool = True):
+        self.model = model
+        self.free = _free_dofs(model)
+        self.assembler = _Assembler(model)
+        self.tol = ftol * model.load_scale
+        self.max_iterations = max_iterations
+        self.warm_start = warm_start
+        self.x = model.lattice.positions.copy()
+
+    def _state(self, x: np.ndarray, k: np.ndarray):
+        bonds = self.model.lattice.bonds
+        d = x[bonds[:, 1]] - x[bonds[:, 0]]
+        r = np.hypot(*d.T)
+        if np.any(r < 1e-9 * self.model.lattice.diameter):
+            raise EquilibriumError("two bonded particles coincide: the load inverts a bond")
+        elong = r - self.model.lattice.diameter
+        tension = k * elong
+        e = d / r[:, None]
+        g = np.zeros_like(x)
+        np.add.at(g, bonds[:, 1], tension[:, None] * e)
+        np.add.at(g, bonds[:, 0], -tension[:, None] * e)
+        grad = (g - self.model.force).ravel()
+        energy = 0.5 * float(np.sum(k * elong**2)) - float(np.sum(self.model.force * (x - self.model.lattice.positions)))
+        return energy, grad, r, e, elong
+
+    def _tangent(self, k, r, e, geometric: bool) -> sp.csr_matrix:
+        ee = np.einsum("mi,mj->mij", e, e)
+        blocks = k[:, None, None] * ee
+        if geometric:
+            blocks = blocks + (k * (1 - self.model.lattice.diameter / r))[:, None, None] * (np.eye(2) - ee)
+        return self.assembler.matrix(blocks)[self.free][:, self.free].tocsc()
+
+    def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        k = bond_stiffness
+        x = self.x.copy() if self.warm_start else self.model.lattice.positions.copy()
+        free = self.free
+        energy, grad, r, e, elong = self._state(x, k)
+        for it in range(1, self.max_iterations + 1):
+            residual = float(np.linalg.norm(grad[free]))
+            if residual <= self.tol:
+                break
+            step = None
+            for geometric in (True, False):
+                try:
+                    dx = spla.spsolve(self._tangent(k, r, e, geometric), -grad[free])
+                except RuntimeError:
+                    continue
+                # under compression the tangent can be indefinite: fall back to its PSD part
+                if np.all(np.isfinite(dx)) and dx @ grad[free] < 0:
+                    step = dx
+                    break
+            if step is None:
+                raise EquilibriumError("Newton found no descent direction: the structure is unstable under this load")
+            t = 1.0
+            while True:
+                trial = x.ravel().copy()
+                trial[free] += t * step
+                trial = trial.reshape(-1, 2)
+                try:
+                    state = self._state(trial, k)
+                except EquilibriumError:
+                    state = None
+                if state is not None and state[0] <= energy + 1e-4 * t * (step @ grad[free]) + 1e-14 * abs(energy):
+                    break
+                t *= 0.5
+                if t < 1e-12:
+                    raise EquilibriumError("Newton line search failed: the load may exceed what the bonds can carry")
+            x = trial
+            energy, grad, r, e, elong = state
+        else:
+            raise EquilibriumError(
+                f"Newton did not reach |f| <= {self.tol:.3g} kN in {self.max_iterations} iterations "
+                f"(|f| = {np.linalg.norm(grad[free]):.3g} kN)"
+            )
+        self.x = x
+        return Equilibrium(x, elong, it - 1, float(np.linalg.norm(grad[free])))
+
+    def close(self) -> None:
+        pass

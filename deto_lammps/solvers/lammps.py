@@ -1,0 +1,115 @@
+"""Equilibrium by LAMMPS energy minimisation through its Python module.
+
+Each call rewrites every bond coefficient in one ``commands_string`` and minimises from the
+previous equilibrium (warm start). Convergence is on the absolute force norm
+(``ftol * max|F|``), never on ``etol``: ``fix addforce`` energy is -F.x in absolute
+coordinates, which makes LAMMPS' relative energy test meaningless. FIRE's time step follows
+the stiffest current bond, since FIRE stalls silently once dt * tmax exceeds about
+0.5 sqrt(m / k_max).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..lammps_io import bond_coeff_commands, render_input, write_data
+from ..lammps_runtime import new_lammps
+from ..model import Model
+from . import Equilibrium, EquilibriumError
+
+FIRE_TMAX = 10.0  # LAMMPS default of min_modify tmax
+FIRE_SAFETY = 0.8  # fraction of the measured stability limit 0.5 sqrt(m / k_max)
+
+
+def fire_timestep(mass: float, k_max: float) -> float:
+    """FIRE's initial time step (us) so that dtmax = tmax * dt stays stable for k_max (kN/mm)."""
+    return FIRE_SAFETY * 0.5 * np.sqrt(mass / k_max) / FIRE_TMAX
+
+
+class LammpsEngine:
+    name = "lammps"
+
+    def __init__(
+        self,
+        model: Model,
+        workdir: str | Path | None = None,
+        min_style: str = "fire",
+        ftol: float = 1e-5,
+        max_iterations: int = 200000,
+        dt: float | str = "auto",
+        dmax: float = 0.01,
+        warm_start: bool = True,
+        log: str | Path | None = None,
+    ):
+        self.model = model
+        self.min_style = min_style
+        self.force_tol = ftol * model.load_scale
+        self.max_iterations = max_iterations
+        self.dt = dt
+        self.warm_start = warm_start
+        self._tmp = None
+        if workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="deto_lammps_")
+            workdir = self._tmp.name
+        self.workdir = Path(workdir)
+        self.data_file = self.workdir / "model.data"
+        write_data(self.data_file, model)
+        self.lmp = new_lammps(log=log)
+        min_modify = "alpha0 0.1" if min_style == "fire" else ""
+        self.input = render_input(model, self.data_file, min_style, dmax, min_modify)
+        self.lmp.commands_string(self.input)
+        natoms = self.lmp.get_natoms()
+        if natoms != model.lattice.n_particles:
+            raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
+        self.r0 = model.lattice.diameter
+        self.last_dt = None
+
+    def _positions(self) -> np.ndarray:
+        # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
+        x = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
+        return x[:, :2].copy()
+
+    def _reset_positions(self) -> None:
+        x = np.zeros((self.model.lattice.n_particles, 3))
+        x[:, :2] = self.model.lattice.positions
+        self.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
+
+    def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        if not np.all(np.isfinite(bond_stiffness)) or np.any(bond_stiffness < 0):
+            raise EquilibriumError("bond stiffness must be finite and non-negative")
+        lmp = self.lmp
+        lmp.commands_string(bond_coeff_commands(bond_stiffness, self.r0))
+        if not self.warm_start:
+            self._reset_positions()
+        k_max = float(bond_stiffness.max())
+        dt = fire_timestep(self.model.mass, k_max) if self.dt == "auto" else float(self.dt)
+        if dt != self.last_dt:
+            lmp.command(f"timestep {dt:.10g}")
+            self.last_dt = dt
+        step0 = int(lmp.get_thermo("step"))
+        lmp.command(f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}")
+        iterations = int(lmp.get_thermo("step")) - step0
+        residual = float(lmp.get_thermo("fnorm"))
+        positions = self._positions()
+        if not np.all(np.isfinite(positions)):
+            raise EquilibriumError("LAMMPS returned non-finite positions: the minimiser diverged; lower solver.dt")
+        if residual > self.force_tol:
+            raise EquilibriumError(
+                f"LAMMPS {self.min_style} stopped after {iterations} iterations with |f| = {residual:.3g} kN "
+                f"> ftol * max|F| = {self.force_tol:.3g} kN; raise solver.max_iterations or solver.ftol"
+                + ("" if self.dt == "auto" else ", or set solver.dt = 'auto'")
+            )
+        bonds = self.model.lattice.bonds
+        elongation = np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - self.r0
+        return Equilibrium(positions, elongation, iterations, residual)
+
+    def close(self) -> None:
+        if self.lmp is not None:
+            self.lmp.close()
+            self.lmp = None
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
