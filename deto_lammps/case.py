@@ -7,6 +7,7 @@ anything runs; a bad value raises ``CaseError`` naming the key, the value and wh
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
@@ -154,23 +155,29 @@ class Case(_Section):
 
 
 def _format_errors(err: ValidationError, source: str) -> str:
-    lines = [f"invalid case {source}:"]
+    """One line per offending key; the branches of a union (e.g. 'off' or a number) merged."""
+    by_key: dict[str, list[str]] = {}
+    given: dict[str, str] = {}
     for e in err.errors():
-        loc = ".".join(f"[{p}]" if isinstance(p, int) else str(p) for p in e["loc"])
-        loc = loc.replace(".[", "[")
-        # pydantic reports union branches as extra path parts; keep the user's key
-        for tag in (".literal['off']", ".literal['auto']", ".float", ".function-after[_exactly_one()]"):
-            loc = loc.replace(tag, "")
-        msg = e["msg"].removeprefix("Value error, ")
+        # pydantic adds the union branch tried ("literal['off']", "constrained-float") to the path
+        parts = [p for p in e["loc"] if isinstance(p, int) or re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", str(p))]
+        key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".") or "<top level>"
         if e["type"] == "extra_forbidden":
-            msg = "unknown key"
+            msg = "unknown key (check the spelling against the case-file reference in README.md)"
         elif e["type"] == "missing":
             msg = "required key is missing"
-        given = "" if e["type"] == "missing" else f" (got {e['input']!r})"
-        if e["type"] == "extra_forbidden" or len(repr(e.get("input"))) > 80:
-            given = ""
-        lines.append(f"  {loc or '<top level>'}: {msg}{given}")
-    return "\n".join(dict.fromkeys(lines))
+        else:
+            msg = e["msg"].removeprefix("Value error, ")
+            if e["type"] not in ("extra_forbidden", "missing") and len(repr(e.get("input"))) <= 80:
+                given[key] = f" (got {e['input']!r})"
+        by_key.setdefault(key, [])
+        if msg not in by_key[key]:
+            by_key[key].append(msg)
+    lines = [f"invalid case {source}:"]
+    for key, msgs in by_key.items():
+        merged = msgs[0] + "".join(" or " + m.removeprefix("Input should be ") for m in msgs[1:])
+        lines.append(f"  {key}: {merged}{given.get(key, '')}")
+    return "\n".join(lines)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:

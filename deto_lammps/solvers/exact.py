@@ -85,22 +85,31 @@ class NewtonEngine:
         self.tol = ftol * model.load_scale
         self.max_iterations = max_iterations
         self.warm_start = warm_start
-        self.x = model.lattice.positions.copy()
+        self.u = np.zeros_like(model.lattice.positions)
+        self.d0 = model.lattice.bond_vectors
+        self.rest_error = np.einsum("mi,mi->m", self.d0, self.d0) - model.lattice.diameter**2
 
-    def _state(self, x: np.ndarray, k: np.ndarray):
+    def _state(self, u: np.ndarray, k: np.ndarray):
+        """Energy, gradient and bond geometry at displacements ``u`` (N, 2).
+
+        Elongations come from displacement differences, r - r0 = (2 d0.du + |du|^2) / (r + r0),
+        so they keep full relative precision at tiny loads, where |x_j - x_i| - r0 would not.
+        """
         bonds = self.model.lattice.bonds
-        d = x[bonds[:, 1]] - x[bonds[:, 0]]
+        r0 = self.model.lattice.diameter
+        du = u[bonds[:, 1]] - u[bonds[:, 0]]
+        d = self.d0 + du
         r = np.hypot(*d.T)
-        if np.any(r < 1e-9 * self.model.lattice.diameter):
+        if np.any(r < 1e-9 * r0):
             raise EquilibriumError("two bonded particles coincide: the load inverts a bond")
-        elong = r - self.model.lattice.diameter
+        elong = (2 * np.einsum("mi,mi->m", self.d0, du) + np.einsum("mi,mi->m", du, du) + self.rest_error) / (r + r0)
         tension = k * elong
         e = d / r[:, None]
-        g = np.zeros_like(x)
+        g = np.zeros_like(u)
         np.add.at(g, bonds[:, 1], tension[:, None] * e)
         np.add.at(g, bonds[:, 0], -tension[:, None] * e)
         grad = (g - self.model.force).ravel()
-        energy = 0.5 * float(np.sum(k * elong**2)) - float(np.sum(self.model.force * (x - self.model.lattice.positions)))
+        energy = 0.5 * float(np.sum(k * elong**2)) - float(np.sum(self.model.force * u))
         return energy, grad, r, e, elong
 
     def _tangent(self, k, r, e, geometric: bool) -> sp.csr_matrix:
@@ -112,9 +121,9 @@ class NewtonEngine:
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         k = bond_stiffness
-        x = self.x.copy() if self.warm_start else self.model.lattice.positions.copy()
+        u = self.u.copy() if self.warm_start else np.zeros_like(self.u)
         free = self.free
-        energy, grad, r, e, elong = self._state(x, k)
+        energy, grad, r, e, elong = self._state(u, k)
         for it in range(1, self.max_iterations + 1):
             residual = float(np.linalg.norm(grad[free]))
             if residual <= self.tol:
@@ -133,7 +142,7 @@ class NewtonEngine:
                 raise EquilibriumError("Newton found no descent direction: the structure is unstable under this load")
             t = 1.0
             while True:
-                trial = x.ravel().copy()
+                trial = u.ravel().copy()
                 trial[free] += t * step
                 trial = trial.reshape(-1, 2)
                 try:
@@ -145,15 +154,15 @@ class NewtonEngine:
                 t *= 0.5
                 if t < 1e-12:
                     raise EquilibriumError("Newton line search failed: the load may exceed what the bonds can carry")
-            x = trial
+            u = trial
             energy, grad, r, e, elong = state
         else:
             raise EquilibriumError(
                 f"Newton did not reach |f| <= {self.tol:.3g} kN in {self.max_iterations} iterations "
                 f"(|f| = {np.linalg.norm(grad[free]):.3g} kN)"
             )
-        self.x = x
-        return Equilibrium(x, elong, it - 1, float(np.linalg.norm(grad[free])))
+        self.u = u
+        return Equilibrium(self.model.lattice.positions + u, elong, it - 1, float(np.linalg.norm(grad[free])))
 
     def close(self) -> None:
         pass

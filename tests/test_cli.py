@@ -1,0 +1,175 @@
+"""End to end through the command line: a short run, its outputs, and bad input."""
+
+import csv
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import ase.io
+import MDAnalysis as mda
+import numpy as np
+import pytest
+import tomllib
+
+from deto_lammps.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SMALL = """
+name = "small"
+[geometry]
+nelx = 16
+nely = 6
+[[supports]]
+select = "bottom-left"
+fix = "xy"
+[[supports]]
+select = "bottom-right"
+fix = "y"
+[[loads]]
+select = "top-middle"
+force = [0.0, -1.0]
+[optimizer]
+max_iterations = 25
+[output]
+dump_every = 10
+"""
+
+
+@pytest.fixture
+def small_case(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def test_short_run_writes_every_output(small_case, tmp_path, capsys):
+    out = tmp_path / "run"
+    status = main(["run", str(small_case), "--out", str(out)])
+    assert status in (0, 1)
+    progress = capsys.readouterr().out
+    assert progress.count("\nit ") >= 10
+
+    with open(out / "history.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    for key in ("iteration", "c", "strain_energy", "external_work", "volume_fraction", "max_change",
+                "minimizer_iterations", "seconds"):
+        assert key in rows[0]
+    c = np.array([float(r["c"]) for r in rows])
+    assert np.all(np.diff(c[:8]) < 0), c[:8]  # the first designs improve monotonically
+    np.testing.assert_allclose([float(r["volume_fraction"]) for r in rows], 0.6, atol=1e-9)
+    # c = W - U, and W = 2U to first order (Clapeyron) at this small load
+    w, u = (np.array([float(r[k]) for r in rows]) for k in ("external_work", "strain_energy"))
+    np.testing.assert_allclose(c, w - u, rtol=1e-8)
+
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("case", "n_particles", "n_bonds", "iterations", "converged", "c", "volume_fraction", "wall_seconds"):
+        assert key in summary
+    assert summary["n_particles"] == 16 * 3 + 15 * 3
+    assert summary["iterations"] == len(rows)
+    assert summary["resolved_case"]["optimizer"]["f"] == 0.6
+    assert summary["c"] == pytest.approx(float(rows[-1]["c"]), rel=1e-9)
+
+    resolved = tomllib.loads((out / "case.toml").read_text())
+    assert resolved["solver"]["min_style"] == "fire" and resolved["geometry"]["nelx"] == 16
+
+    final = ase.io.read(out / "final.dump", format="lammps-dump-text")
+    assert len(final) == summary["n_particles"]
+    assert sorted(p.name for p in (out / "dumps").glob("*.dump")) == [
+        "iter_000001.dump", "iter_000010.dump", "iter_000020.dump"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u = mda.Universe(str(out / "model.data"), str(out / "final.dump"), format="LAMMPSDUMP",
+                         atom_style="id resid type x y z")
+    assert len(u.bonds) == summary["n_bonds"]
+
+
+def test_set_overrides_and_refuses_to_overwrite(small_case, tmp_path):
+    out = tmp_path / "o"
+    args = ["run", str(small_case), "--out", str(out), "--quiet", "--set", "optimizer.f=0.5",
+            "--set", "optimizer.max_iterations=3", "--set", "loads.0.force=[0.0, -2.0]"]
+    main(args)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resolved_case"]["optimizer"]["f"] == 0.5
+    assert summary["resolved_case"]["loads"][0]["force"] == [0.0, -2.0]
+    assert summary["iterations"] == 3
+    assert main(args) == 2
+    assert main(args + ["--overwrite"]) in (0, 1)
+
+
+BAD = [
+    ("[material]\nk0 = 100.0\nfoo = 1\n", "material.foo", "unknown key"),
+    ("[material]\nk0 = 'stiff'\n", "material.k0", "number"),
+    ("[material]\np = 0.5\n", "material.p", "greater than or equal to 1"),
+    ("[optimizer]\nf = 1.5\n", "optimizer.f", "less than 1"),
+    ("[optimizer]\nrmin = 'of'\n", "optimizer.rmin", "'off'"),
+    ("[solver]\nmin_style = 'sd'\n", "solver.min_style", "'fire' or 'cg'"),
+    ("[geometry\nnelx = 3\n", "not valid TOML", ""),
+]
+
+
+@pytest.mark.parametrize("extra,key,allowed", BAD)
+def test_bad_case_exits_2_naming_the_key(tmp_path, capsys, extra, key, allowed):
+    path = tmp_path / "bad.toml"
+    path.write_text(SMALL.replace("[optimizer]\nmax_iterations = 25\n", "") + "\n" + extra)
+    out = tmp_path / "never"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert key in err and allowed in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("mutation,key", [
+    (("bottom-right\"\nfix = \"y\"", "bottom-right\"\nfix = \"z\""), "supports[1].fix"),
+    (("select = \"top-middle\"", "box = [100.0, 200.0, 0.0, 1.0]"), "loads[0].box"),
+    (("select = \"bottom-left\"\nfix = \"xy\"", "select = \"bottom-left\"\nfix = \"x\""), "rigid body"),
+    (("force = [0.0, -1.0]", "force = [0.0, 0.0]"), "loads[0]"),
+])
+def test_bad_supports_and_loads(tmp_path, capsys, mutation, key):
+    path = tmp_path / "bad.toml"
+    path.write_text(SMALL.replace(*mutation))
+    assert main(["run", str(path), "--out", str(tmp_path / "never")]) == 2
+    assert key in capsys.readouterr().err
+
+
+def test_bad_override_exits_2(small_case, capsys):
+    assert main(["check", str(small_case), "--set", "optimizer.chi_min=2"]) == 2
+    assert "optimizer.chi_min" in capsys.readouterr().err
+    assert main(["check", str(small_case), "--set", "nonsense"]) == 2
+
+
+def test_console_script_help():
+    result = subprocess.run([sys.executable, "-m", "deto_lammps.cli", "run", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "--set" in result.stdout
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "cases").glob("*.toml")))
+def test_shipped_cases_are_valid(name):
+    assert main(["check", str(ROOT / "cases" / name)]) == 0
+
+
+def test_readme_documents_every_case_key():
+    from deto_lammps.case import Case, Load, Support
+
+    readme = (ROOT / "README.md").read_text()
+    for section, field_info in Case.model_fields.items():
+        model = field_info.annotation
+        if section in ("supports", "loads"):
+            model = Support if section == "supports" else Load
+            names = [f"{section}[].{k}" for k in model.model_fields if k not in ("select", "at", "box")]
+            names.append(f"{section}[].select")
+        elif hasattr(model, "model_fields"):
+            names = [f"{section}.{k}" for k in model.model_fields]
+        else:
+            names = [section]
+        for name in names:
+            assert f"`{name}" in readme, f"README case-file reference misses {name}"
+
+
+def test_readme_commands_are_what_ci_runs():
+    readme = (ROOT / "README.md").read_text()
+    ci = (ROOT / ".ci" / "run").read_text()
+    test_command = readme.split("Run the tests:")[1].split("```bash\n")[1].split("\n")[0]
+    assert test_command in ci

@@ -1,0 +1,134 @@
+"""Engines against closed forms and against each other, with error bounds from the residual."""
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+
+from conftest import beam_case
+from deto_lammps.case import case_from_dict
+from deto_lammps.model import build_model
+from deto_lammps.objective import bond_energy, complementary_energy
+from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
+from deto_lammps.solvers.lammps import LammpsEngine
+
+
+def c_of(model, k, eq):
+    return complementary_energy(model.force, eq.positions - model.lattice.positions, bond_energy(k, eq.elongation))
+
+
+def chain_case(n, force):
+    """One row of n disks: left end hinged, all held in y (a collinear chain has no lateral
+    stiffness), pulled along x at the right end."""
+    return case_from_dict(
+        {
+            "geometry": {"nelx": n, "nely": 1},
+            "supports": [{"select": "bottom-left", "fix": "xy"}, {"box": [0, n, 0, 1], "fix": "y"}],
+            "loads": [{"select": "bottom-right", "force": [force, 0.0]}],
+        }
+    )
+
+
+@pytest.mark.parametrize("engine", [LinearEngine, NewtonEngine])
+@pytest.mark.parametrize("n", [2, 6])
+def test_chain_in_series(rng, engine, n):
+    model = build_model(chain_case(n, 0.7))
+    k = rng.uniform(5, 100, n - 1)
+    eq = engine(model).solve(k)
+    # springs in series: every bond carries F, elongations F / k, the end moves F sum(1/k)
+    np.testing.assert_allclose(eq.elongation, 0.7 / k, rtol=1e-12)
+    u = eq.positions - model.lattice.positions
+    np.testing.assert_allclose(u[-1], [0.7 * np.sum(1 / k), 0.0], rtol=1e-12, atol=1e-15)
+    # c = F u - 1/2 sum k e^2 = F^2/2 sum(1/k) for the chain
+    assert c_of(model, k, eq) == pytest.approx(0.5 * 0.7**2 * np.sum(1 / k), rel=1e-12)
+
+
+def _stiffness_bound(model, k, eq, geometric):
+    """Smallest eigenvalue of the reduced (tangent) stiffness at ``eq``, kN/mm."""
+    newton = NewtonEngine(model)
+    _, _, r, e, _ = newton._state(eq.positions - model.lattice.positions, k)
+    kt = newton._tangent(k, r, e, geometric).toarray()
+    return np.linalg.eigvalsh(kt)[0]
+
+
+@pytest.mark.parametrize("min_style", ["fire", "cg"])
+def test_lammps_matches_newton_at_large_load(rng, min_style):
+    """12 x 5 beam at 1 kN: geometric nonlinearity changes c by ~7 %; LAMMPS must match the
+    exact nonlinear equilibrium within the error its own force residual allows."""
+    model = build_model(beam_case(12, 5, force=-1.0))
+    chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
+    k = model.bond_stiffness(chi)
+    exact = NewtonEngine(model).solve(k)
+    linear = LinearEngine(model).solve(k)
+    assert abs(c_of(model, k, linear) / c_of(model, k, exact) - 1) > 0.03  # the load is nonlinear
+    lmp = LammpsEngine(model, min_style=min_style, ftol=1e-8)
+    try:
+        eq = lmp.solve(k)
+    finally:
+        lmp.close()
+    assert eq.residual <= 1e-8
+    lam = _stiffness_bound(model, k, exact, geometric=True)
+    du = np.linalg.norm(eq.positions - exact.positions)
+    assert du <= 1.5 * eq.residual / lam
+    c_exact = c_of(model, k, exact)
+    assert abs(c_of(model, k, eq) - c_exact) <= eq.residual * du + 1e-12 * c_exact
+
+
+def test_lammps_matches_linear_at_tiny_load(rng):
+    force = -1e-5
+    model = build_model(beam_case(12, 5, force=force))
+    chi = rng.uniform(0.2, 1.0, model.lattice.n_particles)
+    k = model.bond_stiffness(chi)
+    linear = LinearEngine(model).solve(k)
+    lmp = LammpsEngine(model, ftol=1e-7)
+    try:
+        eq = lmp.solve(k)
+    finally:
+        lmp.close()
+    u_lin = linear.positions - model.lattice.positions
+    u = eq.positions - model.lattice.positions
+    lam = _stiffness_bound(model, k, linear, geometric=False)
+    # error from the residual, plus the nonlinear correction, relative O(|F|) ~ 1e-6 here
+    assert np.linalg.norm(u - u_lin) <= 1.5 * eq.residual / lam + 1e-5 * np.linalg.norm(u_lin)
+    assert c_of(model, k, eq) == pytest.approx(c_of(model, k, linear), rel=1e-5)
+
+
+def test_bond_coefficient_is_half_the_stiffness():
+    """A single bond pulled by F stretches F / k: catches a missing 1/2 in K = k/2."""
+    model = build_model(chain_case(2, 0.5))
+    lmp = LammpsEngine(model, ftol=1e-10)
+    try:
+        eq = lmp.solve(np.array([40.0]))
+    finally:
+        lmp.close()
+    assert eq.elongation[0] == pytest.approx(0.5 / 40.0, rel=1e-8)
+
+
+def test_warm_start_reaches_the_same_equilibrium(rng):
+    model = build_model(beam_case(10, 4, force=-0.5))
+    chi1 = rng.uniform(0.3, 1.0, model.lattice.n_particles)
+    chi2 = np.clip(chi1 + rng.normal(0, 0.1, chi1.shape), 0.2, 1)
+    warm, cold = LammpsEngine(model, ftol=1e-9), LammpsEngine(model, ftol=1e-9, warm_start=False)
+    try:
+        warm.solve(model.bond_stiffness(chi1))
+        cold.solve(model.bond_stiffness(chi1))
+        a, b = warm.solve(model.bond_stiffness(chi2)), cold.solve(model.bond_stiffness(chi2))
+    finally:
+        warm.close()
+        cold.close()
+    assert a.iterations < b.iterations
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-8)
+
+
+def test_newton_solution_is_an_equilibrium(rng):
+    model = build_model(beam_case(9, 4, force=-2.0))
+    k = model.bond_stiffness(rng.uniform(0.5, 1, model.lattice.n_particles))
+    eq = NewtonEngine(model).solve(k)
+    # independent force balance: bond forces plus loads vanish at every free component
+    bonds = model.lattice.bonds
+    d = eq.positions[bonds[:, 1]] - eq.positions[bonds[:, 0]]
+    t = (k * (np.hypot(*d.T) - 1.0))[:, None] * d / np.hypot(*d.T)[:, None]
+    net = model.force.copy()
+    np.add.at(net, bonds[:, 0], t)
+    np.add.at(net, bonds[:, 1], -t)
+    assert np.abs(net[~model.fixed]).max() < 1e-9
+    assert spla.norm is not None
