@@ -1,4 +1,4 @@
-"""Command line: ``deto run CASE``, ``deto check CASE``."""
+"""Command line: ``deto run CASE``, ``deto check CASE``, ``deto plot DIR``."""
 
 from __future__ import annotations
 
@@ -40,6 +40,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
     run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
+    plot = sub.add_parser("plot", help="(re)draw the pictures of a run folder", description="Write design.png, "
+                          "convergence.png, design_01.png and stress.png (when stresses were dumped) into DIR.")
+    plot.add_argument("dir", type=Path, help="output folder of a run")
+
     check = sub.add_parser("check", help="validate a case and print it resolved, with every default")
     case_args(check)
     return p
@@ -47,6 +51,15 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "plot":
+        if not (args.dir / "final.dump").exists() or not (args.dir / "summary.json").exists():
+            print(f"deto: error: {args.dir} holds no finished run (final.dump and summary.json)", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        from .plots import plot_run
+
+        for png in plot_run(args.dir):
+            print(png)
+        return EXIT_OK
     try:
         case = load_case(args.case, args.overrides)
         from .model import build_model

@@ -17,7 +17,9 @@ from .model import Model, build_model
 from .objective import bond_energy, complementary_energy, external_work, sensitivity
 from .oc import oc_update
 from .output import RunOutput
-from .solvers import Engine, EquilibriumError, make_engine
+from .postprocess import zero_one_design
+from .solvers import Engine, Equilibrium, EquilibriumError, make_engine
+from .stress import bond_strain, stress_columns, tributary_volume
 
 
 @dataclass
@@ -35,6 +37,11 @@ class Result:
     wall_seconds: float
     history: list[dict] = field(default_factory=list)
     error: str | None = None
+    chi_01: np.ndarray | None = None
+    """The 0-1 design (output.zero_one), and its c in J."""
+    c_01: float | None = None
+    max_bond_strain: float | None = None
+    """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
 
     def summary(self) -> dict:
         last = self.history[-1] if self.history else {}
@@ -47,10 +54,13 @@ class Result:
             "n_bonds": self.model.lattice.n_bonds,
             "iterations": self.iterations,
             "c": self.c,
+            "c_01": self.c_01,
             "strain_energy": last.get("strain_energy"),
             "external_work": last.get("external_work"),
             "volume_fraction": float(self.chi.mean()),
+            "volume_fraction_01": None if self.chi_01 is None else float(np.mean(self.chi_01 == 1.0)),
             "max_change": last.get("max_change"),
+            "max_bond_strain": self.max_bond_strain,
             "minimizer_iterations": int(sum(r["minimizer_iterations"] for r in self.history)),
             "wall_seconds": self.wall_seconds,
             "engine": self.case.solver.engine,
@@ -68,6 +78,14 @@ def print_progress(row: dict) -> None:
     )
 
 
+def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium, np.ndarray, float]:
+    """Equilibrium of design ``chi``, its bond energies (J) and c (J)."""
+    k = model.bond_stiffness(chi)
+    eq = engine.solve(k)
+    energy = bond_energy(k, eq.elongation)
+    return eq, energy, complementary_energy(model.force, eq.positions - model.lattice.positions, energy)
+
+
 def optimize(
     case: Case,
     out: str | Path | None = None,
@@ -83,39 +101,43 @@ def optimize(
     output = RunOutput(out, case, model, overwrite=overwrite, enabled=rank0) if out is not None else None
     lattice = model.lattice
     x0 = lattice.positions
+    volume = tributary_volume(lattice.area, case.material.tz, lattice.n_particles)
     own_engine = engine is None
+
+    def dump(name: str, iteration: int, chi: np.ndarray, eq: Equilibrium) -> None:
+        extra = {}
+        if case.output.stress:
+            extra = stress_columns(engine.stress_volume(model.bond_stiffness(chi), eq), volume)
+        output.dump(name, iteration, chi, eq.positions, extra)
+
     try:
         engine = engine or make_engine(case, model, log=output.dir / "lammps.log" if output and rank0 else None)
         filter_ = SensitivityFilter(lattice, case.filter_radius)
         chi = np.full(lattice.n_particles, opt.f)
         history: list[dict] = []
         converged, error = False, None
-        positions, c = x0, float("nan")
+        eq, c = None, float("nan")
         dump_every = case.output.dump_every
         for iteration in range(1, opt.max_iterations + 1):
             t0 = time.perf_counter()
-            k = model.bond_stiffness(chi)
             try:
-                eq = engine.solve(k)
+                eq_new, energy, c_new = evaluate(model, engine, chi)
             except EquilibriumError as err:
                 error = f"design iteration {iteration}: {err}"
                 break
             t1 = time.perf_counter()
-            u = eq.positions - x0
-            energy = bond_energy(k, eq.elongation)
-            c = complementary_energy(model.force, u, energy)
             dc = filter_(chi, sensitivity(chi, lattice.bonds, energy, model.p))
-            if not (np.isfinite(c) and np.all(np.isfinite(dc))):
+            if not (np.isfinite(c_new) and np.all(np.isfinite(dc))):
                 error = f"design iteration {iteration}: non-finite objective or sensitivity"
                 break
+            eq, c = eq_new, c_new
             chi_new = oc_update(chi, dc, opt.f, opt.chi_min, opt.move, opt.damping)
             change = float(np.abs(chi_new - chi).max())
-            positions = eq.positions
             row = {
                 "iteration": iteration,
                 "c": c,
                 "strain_energy": float(energy.sum()),
-                "external_work": external_work(model.force, u),
+                "external_work": external_work(model.force, eq.positions - x0),
                 "volume_fraction": float(chi.mean()),
                 "max_change": change,
                 "minimizer_iterations": eq.iterations,
@@ -127,19 +149,36 @@ def optimize(
             if output:
                 output.history_row(row)
                 if dump_every and (iteration == 1 or iteration % dump_every == 0):
-                    output.dump(iteration, chi, positions)
+                    dump(f"dumps/iter_{iteration:06d}.dump", iteration, chi, eq)
             if progress and rank0:
                 progress(row)
             if change <= opt.tol:
                 converged = True
                 break
             chi = chi_new
-        result = Result(
-            case, model, chi, positions, c, converged, len(history), time.perf_counter() - start, history, error
-        )
+        if eq is None:
+            eq = Equilibrium(x0.copy(), np.zeros(lattice.n_bonds), 0, float("nan"))
+        result = Result(case, model, chi, eq.positions, c, converged, len(history), 0.0, history, error)
+        solid_bond = (chi[lattice.bonds] >= 0.5).all(axis=1)
+        if history and solid_bond.any():
+            result.max_bond_strain = float(np.abs(bond_strain(eq.elongation[solid_bond], lattice.diameter)).max())
         if output:
-            output.dump(result.iterations, chi, positions, final=True)
+            dump("final.dump", result.iterations, chi, eq)
+        if case.output.zero_one and history:
+            result.chi_01 = zero_one_design(chi, opt.f, opt.chi_min)
+            try:
+                eq01, _, result.c_01 = evaluate(model, engine, result.chi_01)
+                if output:
+                    dump("final_01.dump", result.iterations, result.chi_01, eq01)
+            except EquilibriumError as err:
+                result.error = (result.error + "; " if result.error else "") + f"0-1 design: {err}"
+        result.wall_seconds = time.perf_counter() - start
+        if output:
             output.summary(result.summary())
+            if case.output.pictures and history:
+                from .plots import plot_run
+
+                plot_run(output.dir, lattice.diameter, case.name)
         return result
     finally:
         if own_engine and engine is not None:

@@ -51,7 +51,8 @@ class RunOutput:
             raise OutputExistsError(f"output folder {self.dir} exists and is not empty; pass --overwrite or choose --out")
         self.dumps = self.dir / "dumps"
         self.dumps.mkdir(parents=True, exist_ok=True)
-        for stale in ("summary.json", "history.csv", "final.dump"):
+        for stale in ("summary.json", "history.csv", "final.dump", "final_01.dump", "design.png",
+                      "convergence.png", "stress.png", "design_01.png"):
             (self.dir / stale).unlink(missing_ok=True)
         for stale in self.dumps.glob("*.dump"):
             stale.unlink()
@@ -68,14 +69,16 @@ class RunOutput:
         self._history.writerow({k: _fmt(row[k]) for k in HISTORY_COLUMNS})
         self._history_file.flush()
 
-    def dump(self, iteration: int, chi: np.ndarray, positions: np.ndarray, final: bool = False) -> None:
-        """Per-atom ``id type x y z chi ux uy`` on the deformed positions (mm)."""
+    def dump(
+        self, name: str, iteration: int, chi: np.ndarray, positions: np.ndarray, extra: dict | None = None
+    ) -> None:
+        """``DIR/name``: per-atom ``id type x y z chi ux uy`` (+ ``extra`` columns) on the deformed
+        positions (mm)."""
         if not self.enabled:
             return
         u = positions - self.model.lattice.positions
-        columns = {"chi": chi, "ux": u[:, 0], "uy": u[:, 1]}
-        name = self.dir / "final.dump" if final else self.dumps / f"iter_{iteration:06d}.dump"
-        write_dump(name, iteration, positions, self.model.atom_types, columns)
+        columns = {"chi": chi, "ux": u[:, 0], "uy": u[:, 1], **(extra or {})}
+        write_dump(self.dir / name, iteration, positions, self.model.atom_types, columns)
 
     def summary(self, summary: dict[str, Any]) -> None:
         if not self.enabled:

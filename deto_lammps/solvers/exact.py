@@ -16,6 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..model import Model, rigid_modes_free
+from ..stress import stress_volume
 from . import Equilibrium, EquilibriumError
 
 
@@ -68,6 +69,10 @@ class LinearEngine:
         elongation = np.einsum("mi,mi->m", e, u[bonds[:, 1]] - u[bonds[:, 0]])
         residual = float(np.linalg.norm(k @ u.ravel()[self.free] - self.f))
         return Equilibrium(self.model.lattice.positions + u, elongation, 1, residual)
+
+    def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
+        """Small-displacement virial: bond tensions on the undeformed geometry, kN mm."""
+        return stress_volume(self.model.lattice.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
 
     def close(self) -> None:
         pass
@@ -163,6 +168,10 @@ class NewtonEngine:
             )
         self.u = u
         return Equilibrium(self.model.lattice.positions + u, elong, it - 1, float(np.linalg.norm(grad[free])))
+
+    def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
+        """Virial on the deformed geometry (Eq. 17, tension positive), kN mm."""
+        return stress_volume(eq.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
 
     def close(self) -> None:
         pass

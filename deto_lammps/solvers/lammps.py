@@ -66,6 +66,7 @@ class LammpsEngine:
             raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
         self.r0 = model.lattice.diameter
         self.last_dt = None
+        self._stress_defined = False
 
     def _positions(self) -> np.ndarray:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
@@ -105,6 +106,30 @@ class LammpsEngine:
         bonds = self.model.lattice.bonds
         elongation = np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - self.r0
         return Equilibrium(positions, elongation, iterations, residual)
+
+    def stress_volume(self, bond_stiffness=None, eq=None) -> np.ndarray:
+        """Bond part of LAMMPS' ``compute stress/atom`` at the current equilibrium, ``(N, 3)``
+        [xx, yy, xy] in kN mm (stress x volume, tension positive), ordered by atom ID. The
+        arguments are ignored: LAMMPS holds the last equilibrium and its bond coefficients.
+
+        Only built when asked for: the per-atom virial is tallied on a ``run 0`` whose thermo
+        output references the compute, then thermo is set back, so minimisations never pay for it.
+        """
+        lmp = self.lmp
+        if not self._stress_defined:
+            lmp.commands_string(
+                "compute deto_stress all stress/atom NULL bond\n"
+                "variable deto_sxx atom c_deto_stress[1]\n"
+                "compute deto_stress_sum all reduce sum v_deto_sxx"
+            )
+            self._stress_defined = True
+        lmp.commands_string(
+            "thermo_style custom step pe fnorm fmax c_deto_stress_sum\n"
+            "run 0 post no\n"
+            "thermo_style custom step pe fnorm fmax"
+        )
+        s = np.ctypeslib.as_array(lmp.gather("c_deto_stress", 1, 6)).reshape(-1, 6)
+        return s[:, [0, 1, 3]].copy()
 
     def close(self) -> None:
         if self.lmp is not None:

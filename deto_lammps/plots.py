@@ -1,0 +1,128 @@
+"""Pictures of a run with matplotlib (Agg, no display needed): design, convergence, stress.
+
+Axes in mm, equal aspect; disks drawn at their true diameter on the deformed positions.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import EllipseCollection  # noqa: E402
+
+
+def read_dump(path: str | Path) -> tuple[int, dict[str, np.ndarray]]:
+    """A single-frame LAMMPS text dump -> (timestep, {column: values}), sorted by id."""
+    lines = Path(path).read_text().splitlines()
+    step = int(lines[lines.index("ITEM: TIMESTEP") + 1])
+    header = next(i for i, s in enumerate(lines) if s.startswith("ITEM: ATOMS"))
+    names = lines[header].split()[2:]
+    table = np.loadtxt(lines[header + 1 :], ndmin=2)
+    table = table[np.argsort(table[:, names.index("id")])]
+    return step, {name: table[:, j] for j, name in enumerate(names)}
+
+
+def read_history(path: str | Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in (rows[0] if rows else {})}
+
+
+def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):
+    coll = EllipseCollection(
+        np.full(len(x), diameter), np.full(len(x), diameter), np.zeros(len(x)),
+        units="xy", offsets=np.column_stack([x, y]), offset_transform=ax.transData,
+        cmap=cmap, linewidths=0,
+    )
+    coll.set_array(values)
+    coll.set_clim(vmin, vmax)
+    ax.add_collection(coll)
+    pad = diameter
+    ax.set_xlim(x.min() - pad, x.max() + pad)
+    ax.set_ylim(y.min() - pad, y.max() + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.figure.colorbar(coll, ax=ax, label=label, shrink=0.8)
+    return coll
+
+
+def _figure(x, y):
+    width = max(x.max() - x.min(), 1.0)
+    height = max(y.max() - y.min(), 1.0)
+    w = 10.0
+    return plt.subplots(figsize=(w, max(2.5, min(w, 0.85 * w * height / width + 1.2))), dpi=120)
+
+
+def plot_design(dump: str | Path, png: str | Path, diameter: float = 1.0, title: str = "") -> Path:
+    step, d = read_dump(dump)
+    fig, ax = _figure(d["x"], d["y"])
+    _disks(ax, d["x"], d["y"], d["chi"], diameter, "Greys", 0.0, 1.0, "chi")
+    ax.set_title(title or f"design, iteration {step}")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
+def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title: str = "") -> Path:
+    """Hydrostatic stress (diverging, tension positive) and von Mises, on solid particles."""
+    step, d = read_dump(dump)
+    solid = d["chi"] >= 0.5
+    x, y = d["x"][solid], d["y"][solid]
+    hyd, vm = d["s_hyd"][solid] * 1e3, d["s_vm"][solid] * 1e3  # GPa -> MPa
+    fig, axes = plt.subplots(2, 1, figsize=(10, 2 * max(2.5, 7.5 * (np.ptp(y) + 1) / (np.ptp(x) + 1) + 1.2)), dpi=120)
+    lim = float(np.percentile(np.abs(hyd), 99)) or 1.0
+    _disks(axes[0], x, y, hyd, diameter, "RdBu_r", -lim, lim, "hydrostatic stress (MPa), tension > 0")
+    _disks(axes[1], x, y, vm, diameter, "viridis", 0.0, float(np.percentile(vm, 99)) or 1.0, "von Mises stress (MPa)")
+    axes[0].set_title(title or f"stress on particles with chi >= 0.5, iteration {step}")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
+def plot_convergence(history_csv: str | Path, png: str | Path, title: str = "") -> Path:
+    h = read_history(history_csv)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    ax.plot(h["iteration"], h["c"], color="C0")
+    ax.set_xlabel("design iteration")
+    ax.set_ylabel("c = U* (J)", color="C0")
+    ax.set_yscale("log")
+    ax2 = ax.twinx()
+    ax2.plot(h["iteration"], h["volume_fraction"], color="C1")
+    ax2.set_ylabel("volume fraction", color="C1")
+    ax2.set_ylim(0, 1)
+    ax.set_title(title or f"final c = {h['c'][-1]:.5g} J after {int(h['iteration'][-1])} iterations")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
+def plot_run(directory: str | Path, diameter: float | None = None, name: str | None = None) -> list[Path]:
+    """All pictures of a run folder (``design.png``, ``convergence.png``, ``design_01.png`` and
+    ``stress.png`` when those dumps exist); returns the PNGs written."""
+    directory = Path(directory)
+    if diameter is None or name is None:
+        import json
+
+        summary = json.loads((directory / "summary.json").read_text())
+        diameter = diameter or summary["resolved_case"]["geometry"]["D"]
+        name = name or summary["case"]
+    out = [
+        plot_design(directory / "final.dump", directory / "design.png", diameter, f"{name}: final design"),
+        plot_convergence(directory / "history.csv", directory / "convergence.png"),
+    ]
+    if (directory / "final_01.dump").exists():
+        out.append(plot_design(directory / "final_01.dump", directory / "design_01.png", diameter,
+                               f"{name}: 0-1 design"))
+    _, cols = read_dump(directory / "final.dump")
+    if "s_hyd" in cols:
+        out.append(plot_stress(directory / "final.dump", directory / "stress.png", diameter))
+    return out

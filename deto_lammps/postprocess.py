@@ -1,0 +1,23 @@
+"""The 0-1 design: grey chi thresholded to solid or void at the target volume fraction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float) -> np.ndarray:
+    """The round(f N) particles of largest chi become solid (chi = 1), the rest void (chi_min).
+
+    Void keeps chi_min rather than 0 so every engine still sees a connected network (its bonds
+    carry chi_min^2p k0, negligible). Ties are broken by particle index, deterministically.
+    """
+    n_solid = int(round(volume_fraction * len(chi)))
+    order = np.lexsort((np.arange(len(chi)), -chi))
+    out = np.full(len(chi), chi_min)
+    out[order[:n_solid]] = 1.0
+    return out
+
+
+def fraction_differing(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
+    """Share of particles whose solid/void state (chi >= threshold) differs between two designs."""
+    return float(np.mean((a >= threshold) != (b >= threshold)))
