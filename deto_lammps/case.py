@@ -27,12 +27,17 @@ NAMED_SELECTORS = (
 )
 
 
+# solver.accuracy -> relative force tolerance: the loosest ftol whose final c stayed within
+# 1e-2, 1e-3 and 1e-4 of the exact-engine optimum on the paper's cases (benchmarks/optimization.py).
+ACCURACY_FTOL = {"fast": 1e-3, "balanced": 1e-4, "accurate": 1e-5}
+
+
 class CaseError(ValueError):
     """A case file or override that cannot be run; the message says which key and why."""
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -115,10 +120,15 @@ class Solver(_Section):
         Field(description="'lammps' (energy minimisation), 'newton' (exact, geometrically nonlinear), 'linear' (exact, small displacements)"),
     ] = "lammps"
     min_style: Annotated[Literal["fire", "cg"], Field(description="LAMMPS minimiser")] = "fire"
+    accuracy: Annotated[
+        Literal["fast", "balanced", "accurate"],
+        Field(description="preset for ftol, fixed by benchmarks/optimization.py (see README)"),
+    ] = "balanced"
     ftol: Annotated[
-        float,
-        Field(gt=0, lt=1, description="force tolerance relative to the largest applied load: |f| <= ftol * max|F|"),
-    ] = 1e-5
+        float | None,
+        Field(gt=0, lt=1, description="force tolerance relative to the largest load on a particle: "
+              "|f| <= ftol * max|F|; overrides the accuracy preset"),
+    ] = None
     max_iterations: Annotated[int, Field(ge=1, description="minimiser iterations cap per equilibrium")] = 200000
     dt: Annotated[
         Union[Literal["auto"], PositiveFloat],
@@ -126,6 +136,12 @@ class Solver(_Section):
     ] = "auto"
     dmax: Annotated[PositiveFloat, Field(description="largest move of a particle per minimiser step, mm")] = 0.01
     warm_start: Annotated[bool, Field(description="start each equilibrium from the previous one")] = True
+
+    @model_validator(mode="after")
+    def _resolve_ftol(self):
+        if self.ftol is None:
+            self.ftol = ACCURACY_FTOL[self.accuracy]
+        return self
 
 
 class Output(_Section):

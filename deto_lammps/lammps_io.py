@@ -107,10 +107,13 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
     )
 
 
-def bond_coeff_commands(stiffness: np.ndarray, r0: float) -> str:
-    """One ``bond_coeff`` per bond type with K = k/2 (LAMMPS' harmonic has no 1/2)."""
+def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | None = None) -> str:
+    """One ``bond_coeff`` per bond type with K = k/2 (LAMMPS' harmonic has no 1/2).
+
+    ``types`` (1-based bond types) selects which bonds ``stiffness`` belongs to; default all."""
     out = io.StringIO()
-    types = np.arange(1, len(stiffness) + 1)
+    if types is None:
+        types = np.arange(1, len(stiffness) + 1)
     np.savetxt(out, np.column_stack([types, 0.5 * stiffness]), fmt=f"bond_coeff %d %.17g {r0:.17g}")
     return out.getvalue()
 

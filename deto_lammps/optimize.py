@@ -92,8 +92,13 @@ def optimize(
     overwrite: bool = False,
     progress: Callable[[dict], None] | None = None,
     engine: Engine | None = None,
+    callback: Callable[[dict, np.ndarray, Equilibrium], None] | None = None,
 ) -> Result:
-    """Run DETO on a case. Writes to ``out`` when given (rank 0 only); returns the Result."""
+    """Run DETO on a case. Writes to ``out`` when given (rank 0 only); returns the Result.
+
+    ``callback(row, chi, eq)`` is called after every design iteration with the history row,
+    the design just evaluated and its equilibrium (for benchmarks and scripted studies).
+    """
     start = time.perf_counter()
     model = build_model(case)
     opt = case.optimizer
@@ -152,6 +157,8 @@ def optimize(
                     dump(f"dumps/iter_{iteration:06d}.dump", iteration, chi, eq)
             if progress and rank0:
                 progress(row)
+            if callback:
+                callback(row, chi, eq)
             if change <= opt.tol:
                 converged = True
                 break

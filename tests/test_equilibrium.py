@@ -132,3 +132,23 @@ def test_newton_solution_is_an_equilibrium(rng):
     np.add.at(net, bonds[:, 1], -t)
     assert np.abs(net[~model.fixed]).max() < 1e-9
     assert spla.norm is not None
+
+
+def test_only_changed_bond_coefficients_are_resent(rng):
+    model = build_model(beam_case(10, 5, force=-1.0))
+    k1 = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
+    k2 = k1.copy()
+    changed = rng.choice(model.lattice.n_bonds, 20, replace=False)
+    k2[changed] *= 3.0
+    lmp = LammpsEngine(model, ftol=1e-9)
+    try:
+        lmp.solve(k1)
+        sent = lmp.bonds_sent
+        eq = lmp.solve(k2)
+        assert lmp.bonds_sent - sent == 20
+        lmp.solve(k2)
+        assert lmp.bonds_sent - sent == 20  # nothing changed, nothing sent
+    finally:
+        lmp.close()
+    exact = NewtonEngine(model).solve(k2)
+    np.testing.assert_allclose(eq.positions, exact.positions, atol=1e-8)

@@ -29,20 +29,30 @@ def _free_dofs(model: Model) -> np.ndarray:
 
 
 class _Assembler:
-    """Sparse pattern of the 2N x 2N bond stiffness, built once; values per call."""
+    """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call."""
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, free: np.ndarray):
         bonds = model.lattice.bonds
         dof = np.stack([2 * bonds[:, 0], 2 * bonds[:, 0] + 1, 2 * bonds[:, 1], 2 * bonds[:, 1] + 1], axis=1)
-        self.rows = np.repeat(dof, 4, axis=1).ravel()
-        self.cols = np.tile(dof, (1, 4)).ravel()
-        self.n = 2 * model.lattice.n_particles
+        reduced = np.full(2 * model.lattice.n_particles, -1)
+        reduced[free] = np.arange(len(free))
+        rows = reduced[np.repeat(dof, 4, axis=1).ravel()]
+        cols = reduced[np.tile(dof, (1, 4)).ravel()]
+        self.keep = (rows >= 0) & (cols >= 0)
+        self.rows, self.cols = rows[self.keep], cols[self.keep]
+        self.n = len(free)
 
-    def matrix(self, blocks: np.ndarray) -> sp.csr_matrix:
-        """``blocks`` (M, 2, 2) per-bond 2x2 stiffness; assembles [[B, -B], [-B, B]]."""
+    def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
+        """``blocks`` (M, 2, 2) per-bond 2x2 stiffness; assembles [[B, -B], [-B, B]] on free dofs."""
         sign = np.array([[1, -1], [-1, 1]])
-        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), 4, 4)
-        return sp.csr_matrix((full.ravel(), (self.rows, self.cols)), shape=(self.n, self.n))
+        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), 16)
+        return sp.csc_matrix((full.ravel()[self.keep], (self.rows, self.cols)), shape=(self.n, self.n))
+
+
+def _solve_spd(matrix: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+    """Sparse LU in symmetric mode with a symmetric fill-reducing ordering (~1.7x SuperLU's default here)."""
+    lu = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    return lu.solve(rhs)
 
 
 class LinearEngine:
@@ -51,7 +61,7 @@ class LinearEngine:
     def __init__(self, model: Model):
         self.model = model
         self.free = _free_dofs(model)
-        self.assembler = _Assembler(model)
+        self.assembler = _Assembler(model, self.free)
         vec = model.lattice.bond_vectors
         self.direction = vec / np.hypot(*vec.T)[:, None]
         self.f = model.force.ravel()[self.free]
@@ -59,9 +69,12 @@ class LinearEngine:
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         e = self.direction
         blocks = bond_stiffness[:, None, None] * np.einsum("mi,mj->mij", e, e)
-        k = self.assembler.matrix(blocks)[self.free][:, self.free].tocsc()
+        k = self.assembler.matrix(blocks)
         u = np.zeros(2 * self.model.lattice.n_particles)
-        u[self.free] = spla.spsolve(k, self.f)
+        try:
+            u[self.free] = _solve_spd(k, self.f)
+        except RuntimeError as err:
+            raise EquilibriumError(f"linear solve failed ({err}): the stiffness matrix is singular") from None
         if not np.all(np.isfinite(u)):
             raise EquilibriumError("linear solve gave non-finite displacements: the stiffness matrix is singular")
         u = u.reshape(-1, 2)
@@ -86,7 +99,7 @@ class NewtonEngine:
     def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 50, warm_start: bool = True):
         self.model = model
         self.free = _free_dofs(model)
-        self.assembler = _Assembler(model)
+        self.assembler = _Assembler(model, self.free)
         self.tol = ftol * model.load_scale
         self.max_iterations = max_iterations
         self.warm_start = warm_start
@@ -110,9 +123,11 @@ class NewtonEngine:
         elong = (2 * np.einsum("mi,mi->m", self.d0, du) + np.einsum("mi,mi->m", du, du) + self.rest_error) / (r + r0)
         tension = k * elong
         e = d / r[:, None]
-        g = np.zeros_like(u)
-        np.add.at(g, bonds[:, 1], tension[:, None] * e)
-        np.add.at(g, bonds[:, 0], -tension[:, None] * e)
+        n = len(u)
+        te = tension[:, None] * e
+        g = np.column_stack(
+            [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(2)]
+        )
         grad = (g - self.model.force).ravel()
         energy = 0.5 * float(np.sum(k * elong**2)) - float(np.sum(self.model.force * u))
         return energy, grad, r, e, elong
@@ -122,7 +137,11 @@ class NewtonEngine:
         blocks = k[:, None, None] * ee
         if geometric:
             blocks = blocks + (k * (1 - self.model.lattice.diameter / r))[:, None, None] * (np.eye(2) - ee)
-        return self.assembler.matrix(blocks)[self.free][:, self.free].tocsc()
+        return self.assembler.matrix(blocks)
+
+    def set_positions(self, positions: np.ndarray) -> None:
+        """Start the next solve from these positions (``(N, 2)`` mm)."""
+        self.u = positions - self.model.lattice.positions
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         k = bond_stiffness
@@ -136,7 +155,7 @@ class NewtonEngine:
             step = None
             for geometric in (True, False):
                 try:
-                    dx = spla.spsolve(self._tangent(k, r, e, geometric), -grad[free])
+                    dx = _solve_spd(self._tangent(k, r, e, geometric), -grad[free])
                 except RuntimeError:
                     continue
                 # under compression the tangent can be indefinite: fall back to its PSD part

@@ -11,6 +11,8 @@ the stiffest current bond, since FIRE stalls silently once dt * tmax exceeds abo
 from __future__ import annotations
 
 import tempfile
+import time
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -67,22 +69,48 @@ class LammpsEngine:
         self.r0 = model.lattice.diameter
         self.last_dt = None
         self._stress_defined = False
+        self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
+        self._coeff_file = self.workdir / "bond_coeffs.in"
+        self.bonds_sent = 0
+        self.timings: dict[str, float] = defaultdict(float)
+        """Seconds spent per phase, summed over calls: bond_coeff, minimize, gather."""
 
     def _positions(self) -> np.ndarray:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
         x = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
         return x[:, :2].copy()
 
-    def _reset_positions(self) -> None:
+    def _send_bond_coefficients(self, k: np.ndarray) -> None:
+        """Rewrite the coefficients of the bonds whose stiffness changed since the last call.
+
+        Bonds between two particles held at a bound of chi (chi_min or 1) keep exactly the same
+        stiffness, so late in a run most of the 17,800 lines need not be formatted or parsed.
+        An include file parses about twice as fast as ``commands_string``.
+        """
+        changed = np.flatnonzero(k != self._k_sent)
+        if len(changed) == 0:
+            return
+        self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1))
+        self.lmp.command(f"include {self._coeff_file}")
+        self._k_sent = k.copy()
+        self.bonds_sent += len(changed)
+
+    def set_positions(self, positions: np.ndarray) -> None:
+        """Place the atoms (``(N, 2)`` mm, by particle index), e.g. to warm-start from a known state."""
         x = np.zeros((self.model.lattice.n_particles, 3))
-        x[:, :2] = self.model.lattice.positions
+        x[:, :2] = positions
         self.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
+
+    def _reset_positions(self) -> None:
+        self.set_positions(self.model.lattice.positions)
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         if not np.all(np.isfinite(bond_stiffness)) or np.any(bond_stiffness < 0):
             raise EquilibriumError("bond stiffness must be finite and non-negative")
         lmp = self.lmp
-        lmp.commands_string(bond_coeff_commands(bond_stiffness, self.r0))
+        t0 = time.perf_counter()
+        self._send_bond_coefficients(bond_stiffness)
+        t1 = time.perf_counter()
         if not self.warm_start:
             self._reset_positions()
         k_max = float(bond_stiffness.max())
@@ -91,10 +119,17 @@ class LammpsEngine:
             lmp.command(f"timestep {dt:.10g}")
             self.last_dt = dt
         step0 = int(lmp.get_thermo("step"))
+        t2 = time.perf_counter()
         lmp.command(f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}")
+        t3 = time.perf_counter()
         iterations = int(lmp.get_thermo("step")) - step0
         residual = float(lmp.get_thermo("fnorm"))
         positions = self._positions()
+        t4 = time.perf_counter()
+        self.timings["bond_coeff"] += t1 - t0
+        self.timings["minimize"] += t3 - t2
+        self.timings["gather"] += t4 - t3
+        self.timings["other"] += t2 - t1
         if not np.all(np.isfinite(positions)):
             raise EquilibriumError("LAMMPS returned non-finite positions: the minimiser diverged; lower solver.dt")
         if residual > self.force_tol:

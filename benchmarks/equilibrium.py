@@ -1,0 +1,130 @@
+"""Cost and error of one equilibrium: LAMMPS FIRE and CG, ftol 1e-3 .. 1e-9, cold and warm start.
+
+    python benchmarks/equilibrium.py                 # 135 x 45 base case (a few minutes)
+    python benchmarks/equilibrium.py --case cases/quick.toml --out /tmp/eq
+
+Designs: the uniform start (chi = f), a mid-run design (iteration 30) and the converged one,
+taken from an exact (Newton) optimisation run in-process. Warm starts begin at the exact
+equilibrium of the previous design iteration, as inside a DETO run; cold starts at the
+undeformed lattice. Errors are against the Newton equilibrium of the same design:
+max |u - u_exact| / max |u_exact| and |c / c_exact - 1|. Writes equilibrium.csv / .png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from deto_lammps.case import load_case  # noqa: E402
+from deto_lammps.model import build_model  # noqa: E402
+from deto_lammps.optimize import evaluate, optimize  # noqa: E402
+from deto_lammps.solvers import EquilibriumError  # noqa: E402
+from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
+from deto_lammps.solvers.lammps import LammpsEngine  # noqa: E402
+
+FTOLS = [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--case", type=Path, default=ROOT / "cases" / "simply_supported.toml")
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "equilibrium")
+    p.add_argument("--mid", type=int, default=30, help="design iteration of the mid-run design")
+    args = p.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    case = load_case(args.case, ["solver.engine=newton", "output.zero_one=false"])
+    model = build_model(case)
+
+    designs = {}
+    last = {}
+
+    def keep(row, chi, eq):
+        it = row["iteration"]
+        if it == 1:
+            designs["uniform"] = (None, chi.copy())
+        if it in (args.mid - 1, args.mid):
+            last[it] = (chi.copy(), eq.positions.copy())
+        last["prev"], last["cur"] = last.get("cur"), (chi.copy(), eq.positions.copy())
+
+    t = time.perf_counter()
+    optimize(case, callback=keep)
+    print(f"reference optimisation (newton): {time.perf_counter() - t:.0f} s", flush=True)
+    designs["mid-run"] = (last[args.mid - 1][1], last[args.mid][0])
+    designs["converged"] = (last["prev"][1], last["cur"][0])
+
+    rows = []
+    newton = NewtonEngine(model, warm_start=False)
+    for design, (warm_positions, chi) in designs.items():
+        k = model.bond_stiffness(chi)
+        eq_ref, _, c_ref = evaluate(model, newton, chi)
+        u_ref = eq_ref.positions - model.lattice.positions
+        for min_style in ("fire", "cg"):
+            for start in ("cold", "warm"):
+                if start == "warm" and warm_positions is None:
+                    continue
+                for ftol in FTOLS:
+                    engine = LammpsEngine(model, min_style=min_style, ftol=ftol, max_iterations=1_000_000)
+                    try:
+                        if start == "warm":
+                            engine.set_positions(warm_positions)
+                        t0 = time.perf_counter()
+                        try:
+                            eq, _, c = evaluate(model, engine, chi)
+                            ok = True
+                        except EquilibriumError as err:
+                            ok, c, eq = False, np.nan, None
+                            print(f"  {design} {min_style} {start} {ftol:g}: {err}")
+                        seconds = time.perf_counter() - t0
+                    finally:
+                        engine.close()
+                    u_err = np.nan if eq is None else np.abs(eq.positions - model.lattice.positions - u_ref).max()
+                    row = {
+                        "design": design, "min_style": min_style, "start": start, "ftol": ftol, "converged": ok,
+                        "iterations": eq.iterations if eq else "", "seconds": seconds,
+                        "u_rel_err": u_err / np.abs(u_ref).max(), "c_rel_err": abs(c / c_ref - 1),
+                    }
+                    rows.append(row)
+                    print(f"{design:9s} {min_style:4s} {start:4s} ftol {ftol:.0e}: it {row['iterations']!s:>7s} "
+                          f"{seconds:7.3f} s  u err {row['u_rel_err']:.2e}  c err {row['c_rel_err']:.2e}", flush=True)
+
+    with open(args.out / "equilibrium.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in r.items()})
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(designs), figsize=(5 * len(designs), 4.2), dpi=110, sharey=True)
+    for ax, design in zip(np.atleast_1d(axes), designs):
+        for j, (style, start) in enumerate([(s, st) for s in ("fire", "cg") for st in ("cold", "warm")]):
+            sel = [r for r in rows if r["design"] == design and r["min_style"] == style and r["start"] == start]
+            if not sel:
+                continue
+            ax.plot([r["seconds"] for r in sel], [max(r["c_rel_err"], 1e-16) for r in sel], "o-",
+                    color=f"C{j}", label=f"{style} {start}")
+            ax.plot([r["seconds"] for r in sel], [max(r["u_rel_err"], 1e-16) for r in sel], "x:", color=f"C{j}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"{design} design")
+        ax.set_xlabel("seconds per equilibrium")
+    np.atleast_1d(axes)[0].set_ylabel("error vs Newton: c (o), max u (x)")
+    np.atleast_1d(axes)[0].legend(fontsize=8)
+    fig.suptitle(f"{args.case.stem}: one equilibrium, ftol 1e-3 (left) .. 1e-9 (right)")
+    fig.tight_layout()
+    fig.savefig(args.out / "equilibrium.png")
+    print(args.out / "equilibrium.csv")
+
+
+if __name__ == "__main__":
+    main()
