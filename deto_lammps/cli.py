@@ -1,4 +1,4 @@
-"""Command line: ``deto run CASE``, ``deto check CASE``, ``deto plot DIR``."""
+"""Command line: ``deto run CASE``, ``deto check CASE``, ``deto sweep SWEEP``, ``deto plot DIR``."""
 
 from __future__ import annotations
 
@@ -40,6 +40,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
     run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
+    sweep = sub.add_parser("sweep", help="run every case of a sweep file (resumable)",
+                           description="Run a parameter sweep: one folder per case, results.csv, sweep.png, "
+                           "designs.png. Finished cases are skipped, so re-running resumes.")
+    sweep.add_argument("sweep", type=Path, help="sweep file (TOML), e.g. sweeps/volume_fraction.toml")
+    sweep.add_argument("--out", type=Path, help="output folder (default: ./<sweep name>)")
+    sweep.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="override applied to every case of the sweep (repeatable)")
+
     plot = sub.add_parser("plot", help="(re)draw the pictures of a run folder", description="Write design.png, "
                           "convergence.png, design_01.png and stress.png (when stresses were dumped) into DIR.")
     plot.add_argument("dir", type=Path, help="output folder of a run")
@@ -60,6 +68,21 @@ def main(argv: list[str] | None = None) -> int:
         for png in plot_run(args.dir):
             print(png)
         return EXIT_OK
+    if args.command == "sweep":
+        from .sweep import load_sweep, run_sweep
+
+        try:
+            sweep = load_sweep(args.sweep, args.overrides)
+        except CaseError as err:
+            print(f"deto: error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        out = args.out or Path(sweep.name)
+        print(f"deto: sweep {sweep.name}: {len(sweep.points)} cases from {sweep.case}, output {out}", flush=True)
+        rows = run_sweep(sweep, out)
+        failed = [r["name"] for r in rows if r.get("status") != "converged"]
+        print(f"deto: {len(rows) - len(failed)}/{len(rows)} converged; table {out / 'results.csv'}"
+              + (f"; not converged: {', '.join(failed)}" if failed else ""))
+        return EXIT_OK if not failed else EXIT_FAILED
     try:
         case = load_case(args.case, args.overrides)
         from .model import build_model

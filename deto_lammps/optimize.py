@@ -40,6 +40,8 @@ class Result:
     chi_01: np.ndarray | None = None
     """The 0-1 design (output.zero_one), and its c in J."""
     c_01: float | None = None
+    error_01: str | None = None
+    """Why the 0-1 design could not be solved (e.g. its solid part is not connected to the supports)."""
     max_bond_strain: float | None = None
     """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
 
@@ -55,6 +57,7 @@ class Result:
             "iterations": self.iterations,
             "c": self.c,
             "c_01": self.c_01,
+            "error_01": self.error_01,
             "strain_energy": last.get("strain_energy"),
             "external_work": last.get("external_work"),
             "volume_fraction": float(self.chi.mean()),
@@ -178,7 +181,7 @@ def optimize(
                 if output:
                     dump("final_01.dump", result.iterations, result.chi_01, eq01)
             except EquilibriumError as err:
-                result.error = (result.error + "; " if result.error else "") + f"0-1 design: {err}"
+                result.error_01 = str(err)
         result.wall_seconds = time.perf_counter() - start
         if output:
             output.summary(result.summary())

@@ -126,3 +126,60 @@ def plot_run(directory: str | Path, diameter: float | None = None, name: str | N
     if "s_hyd" in cols:
         out.append(plot_stress(directory / "final.dump", directory / "stress.png", diameter))
     return out
+
+
+def plot_sweep(sweep, rows: list[dict], out: str | Path) -> list[Path]:
+    """``sweep.png``: c (grey and 0-1) against the swept parameter; ``designs.png``: the final
+    designs stacked, each titled with its parameters and c."""
+    out = Path(out)
+    done = [r for r in rows if r.get("c") is not None]
+    written = []
+    if not done:
+        return written
+    keys = list(dict.fromkeys(k for p in sweep.points for k in p.overrides))
+    key = keys[0]
+    uniform = all(key in r for r in done)
+    labels = [str(r[key]) if uniform else r["name"] for r in done]
+    numeric = uniform and all(isinstance(r[key], (int, float)) and not isinstance(r[key], bool) for r in done)
+    xs = [r[key] for r in done] if numeric else list(range(len(done)))
+    fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
+    ax.plot(xs, [r["c"] for r in done], "o-", label="c, grey design")
+    if all(r.get("c_01") is not None for r in done):
+        ax.plot(xs, [r["c_01"] for r in done], "s--", label="c, 0-1 design")
+    if not numeric:
+        ax.set_xticks(xs, labels)
+    ax.set_xlabel(key if uniform and len(keys) == 1 else ("case" if not uniform else f"{key} (first of {keys})"))
+    ax.set_ylabel("c (J)")
+    ax.set_title(f"{sweep.name}")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "sweep.png")
+    plt.close(fig)
+    written.append(out / "sweep.png")
+
+    dumps = [(r, out / r["name"] / "final.dump") for r in done if (out / r["name"] / "final.dump").exists()]
+    if dumps:
+        fig, axes = plt.subplots(len(dumps), 1, figsize=(8, 3.2 * len(dumps)), dpi=100, squeeze=False)
+        for ax, (r, dump) in zip(axes[:, 0], dumps):
+            _, d = read_dump(dump)
+            summary = Path(dump).parent / "summary.json"
+            import json
+
+            diameter = json.loads(summary.read_text())["resolved_case"]["geometry"]["D"]
+            coll = EllipseCollection(
+                np.full(len(d["x"]), diameter), np.full(len(d["x"]), diameter), np.zeros(len(d["x"])), units="xy",
+                offsets=np.column_stack([d["x"], d["y"]]), offset_transform=ax.transData, cmap="Greys", linewidths=0)
+            coll.set_array(d["chi"])
+            coll.set_clim(0, 1)
+            ax.add_collection(coll)
+            ax.set_xlim(d["x"].min() - diameter, d["x"].max() + diameter)
+            ax.set_ylim(d["y"].min() - diameter, d["y"].max() + diameter)
+            ax.set_aspect("equal")
+            ax.set_title(", ".join(f"{k.split('.')[-1]} = {r[k]}" for k in keys if k in r)
+                         + f":  c = {r['c']:.4g} J", fontsize=10)
+            ax.tick_params(labelsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "designs.png")
+        plt.close(fig)
+        written.append(out / "designs.png")
+    return written

@@ -96,7 +96,7 @@ class NewtonEngine:
 
     name = "newton"
 
-    def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 50, warm_start: bool = True):
+    def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 100, warm_start: bool = True):
         self.model = model
         self.free = _free_dofs(model)
         self.assembler = _Assembler(model, self.free)
@@ -107,7 +107,7 @@ class NewtonEngine:
         self.d0 = model.lattice.bond_vectors
         self.rest_error = np.einsum("mi,mi->m", self.d0, self.d0) - model.lattice.diameter**2
 
-    def _state(self, u: np.ndarray, k: np.ndarray):
+    def _state(self, u: np.ndarray, k: np.ndarray, load: float = 1.0):
         """Energy, gradient and bond geometry at displacements ``u`` (N, 2).
 
         Elongations come from displacement differences, r - r0 = (2 d0.du + |du|^2) / (r + r0),
@@ -128,8 +128,8 @@ class NewtonEngine:
         g = np.column_stack(
             [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(2)]
         )
-        grad = (g - self.model.force).ravel()
-        energy = 0.5 * float(np.sum(k * elong**2)) - float(np.sum(self.model.force * u))
+        grad = (g - load * self.model.force).ravel()
+        energy = 0.5 * float(np.sum(k * elong**2)) - load * float(np.sum(self.model.force * u))
         return energy, grad, r, e, elong
 
     def _tangent(self, k, r, e, geometric: bool) -> sp.csr_matrix:
@@ -144,13 +144,39 @@ class NewtonEngine:
         self.u = positions - self.model.lattice.positions
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        """Newton from the previous equilibrium; if that fails, from the lattice with the load
+        applied in increments (continuation), which follows the stable branch."""
         k = bond_stiffness
-        u = self.u.copy() if self.warm_start else np.zeros_like(self.u)
+        start = self.u.copy() if self.warm_start else np.zeros_like(self.u)
+        try:
+            u, it, residual, elong = self._newton(start, k, 1.0)
+        except EquilibriumError as first:
+            u, it = np.zeros_like(self.u), 0
+            try:
+                for load in np.linspace(0.0, 1.0, 9)[1:]:
+                    u, steps, residual, elong = self._newton(u, k, load)
+                    it += steps
+            except EquilibriumError as err:
+                raise EquilibriumError(f"{first}; with the load in 8 increments: {err}") from None
+        self.u = u
+        return Equilibrium(self.model.lattice.positions + u, elong, it, residual)
+
+    def _newton(self, u: np.ndarray, k: np.ndarray, load: float):
         free = self.free
-        energy, grad, r, e, elong = self._state(u, k)
-        for it in range(1, self.max_iterations + 1):
+        tol = self.tol * max(load, 1e-300)
+        energy, grad, r, e, elong = self._state(u, k, load)
+        best, stalled = np.inf, 0
+        for it in range(self.max_iterations + 1):
             residual = float(np.linalg.norm(grad[free]))
-            if residual <= self.tol:
+            if residual <= tol:
+                return u, it, residual, elong
+            # Ill-conditioned designs (stiffness ratios ~1e12, mechanisms held by void bonds)
+            # hit a round-off floor above tol: accept a floor below 1e-6 of the load.
+            stalled = stalled + 1 if residual > 0.5 * best else 0
+            best = min(best, residual)
+            if stalled >= 5 and residual <= 1e-6 * self.model.load_scale * load:
+                return u, it, residual, elong
+            if it == self.max_iterations:
                 break
             step = None
             for geometric in (True, False):
@@ -170,7 +196,7 @@ class NewtonEngine:
                 trial[free] += t * step
                 trial = trial.reshape(-1, 2)
                 try:
-                    state = self._state(trial, k)
+                    state = self._state(trial, k, load)
                 except EquilibriumError:
                     state = None
                 if state is not None and state[0] <= energy + 1e-4 * t * (step @ grad[free]) + 1e-14 * abs(energy):
@@ -180,13 +206,9 @@ class NewtonEngine:
                     raise EquilibriumError("Newton line search failed: the load may exceed what the bonds can carry")
             u = trial
             energy, grad, r, e, elong = state
-        else:
-            raise EquilibriumError(
-                f"Newton did not reach |f| <= {self.tol:.3g} kN in {self.max_iterations} iterations "
-                f"(|f| = {np.linalg.norm(grad[free]):.3g} kN)"
-            )
-        self.u = u
-        return Equilibrium(self.model.lattice.positions + u, elong, it - 1, float(np.linalg.norm(grad[free])))
+        raise EquilibriumError(
+            f"Newton did not reach |f| <= {tol:.3g} kN in {self.max_iterations} iterations (|f| = {residual:.3g} kN)"
+        )
 
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
         """Virial on the deformed geometry (Eq. 17, tension positive), kN mm."""

@@ -1,0 +1,82 @@
+"""Sweep files: expansion, validation, resumable execution, one results table."""
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from deto_lammps.case import CaseError
+from deto_lammps.cli import main
+from deto_lammps.sweep import load_sweep, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASE = """
+[geometry]
+nelx = 14
+nely = 5
+[[supports]]
+select = "bottom-left"
+fix = "xy"
+[[supports]]
+select = "bottom-right"
+fix = "y"
+[[loads]]
+select = "top-middle"
+force = [0.0, -1.0]
+[optimizer]
+max_iterations = 8
+[solver]
+engine = "newton"
+[output]
+dump_every = 0
+pictures = false
+"""
+
+
+@pytest.fixture
+def sweep_file(tmp_path):
+    (tmp_path / "base.toml").write_text(BASE)
+    path = tmp_path / "s.toml"
+    path.write_text('case = "base.toml"\n[grid]\n"optimizer.f" = [0.4, 0.6]\n"optimizer.rmin" = ["off", 1.5]\n'
+                    '[[points]]\n"geometry.nelx" = 16\n')
+    return path
+
+
+def test_expansion_and_names(sweep_file):
+    sweep = load_sweep(sweep_file)
+    assert [p.name for p in sweep.points] == ["f-0.4_rmin-off", "f-0.4_rmin-1.5", "f-0.6_rmin-off",
+                                             "f-0.6_rmin-1.5", "nelx-16"]
+    assert sweep.points[1].overrides == {"optimizer.f": 0.4, "optimizer.rmin": 1.5}
+
+
+def test_invalid_point_is_rejected_before_running(sweep_file, tmp_path):
+    sweep_file.write_text(sweep_file.read_text().replace("0.6]", "1.6]"))
+    with pytest.raises(CaseError, match="optimizer.f"):
+        load_sweep(sweep_file)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('case = "base.toml"\ngird = 1\n')
+    assert main(["sweep", str(bad), "--out", str(tmp_path / "never")]) == 2
+    assert not (tmp_path / "never").exists()
+
+
+def test_run_resume_and_table(sweep_file, tmp_path):
+    out = tmp_path / "out"
+    rows = run_sweep(load_sweep(sweep_file), out, progress=None)
+    assert len(rows) == 5 and all(r["c"] > 0 for r in rows)
+    with open(out / "results.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert {"name", "optimizer.f", "optimizer.rmin", "geometry.nelx", "c", "iterations", "status"} <= set(table[0])
+    stamps = {p.name: (out / p.name / "summary.json").stat().st_mtime_ns for p in load_sweep(sweep_file).points}
+    (out / "nelx-16" / "summary.json").unlink()  # as if the sweep was cut off during this case
+    rows2 = run_sweep(load_sweep(sweep_file), out, progress=None)
+    for name, stamp in stamps.items():
+        now = (out / name / "summary.json").stat().st_mtime_ns
+        assert (now == stamp) == (name != "nelx-16"), name
+    assert [r["c"] for r in rows2] == pytest.approx([r["c"] for r in rows])
+    assert (out / "sweep.png").exists()
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "sweeps").glob("*.toml")))
+def test_shipped_sweeps_are_valid(name):
+    assert len(load_sweep(ROOT / "sweeps" / name).points) >= 3
