@@ -138,6 +138,13 @@ def optimize(
             if not (np.isfinite(c_new) and np.all(np.isfinite(dc))):
                 error = f"design iteration {iteration}: non-finite objective or sensitivity"
                 break
+            if c_new < 0:
+                # Along a stable loading path c = integral of F.u >= 0: a negative c is a folded,
+                # metastable state (collapse or snap-through), where Eq. 13 no longer drives the design.
+                error = (f"design iteration {iteration}: c = {c_new:.4g} J < 0, the equilibrium found lies above "
+                         "the unloaded state (the design collapsed or snapped through under this load); "
+                         "reduce the load, or raise optimizer.f or optimizer.chi_min")
+                break
             eq, c = eq_new, c_new
             chi_new = oc_update(chi, dc, opt.f, opt.chi_min, opt.move, opt.damping)
             change = float(np.abs(chi_new - chi).max())

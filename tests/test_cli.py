@@ -89,11 +89,11 @@ def test_short_run_writes_every_output(small_case, tmp_path, capsys):
 def test_set_overrides_and_refuses_to_overwrite(small_case, tmp_path):
     out = tmp_path / "o"
     args = ["run", str(small_case), "--out", str(out), "--quiet", "--set", "optimizer.f=0.5",
-            "--set", "optimizer.max_iterations=3", "--set", "loads.0.force=[0.0, -2.0]"]
+            "--set", "optimizer.max_iterations=3", "--set", "loads.0.force=[0.0, -0.5]"]
     main(args)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["resolved_case"]["optimizer"]["f"] == 0.5
-    assert summary["resolved_case"]["loads"][0]["force"] == [0.0, -2.0]
+    assert summary["resolved_case"]["loads"][0]["force"] == [0.0, -0.5]
     assert summary["iterations"] == 3
     assert main(args) == 2
     assert main(args + ["--overwrite"]) in (0, 1)

@@ -23,7 +23,7 @@ select = "bottom-right"
 fix = "y"
 [[loads]]
 select = "top-middle"
-force = [0.0, -1.0]
+force = [0.0, -0.1]
 [optimizer]
 max_iterations = 8
 [solver]
