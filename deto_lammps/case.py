@@ -147,6 +147,9 @@ class Solver(_Section):
 class Output(_Section):
     dump_every: Annotated[int, Field(ge=0, description="write a dump every N design iterations (0: final only)")] = 50
     progress: Annotated[bool, Field(description="print one line per design iteration")] = True
+    checkpoint_every: Annotated[
+        int, Field(ge=0, description="write checkpoint.npz every N design iterations for --resume (0: never)")
+    ] = 10
     stress: Annotated[bool, Field(description="add per-particle stress (GPa) to the dumps and a stress map")] = False
     zero_one: Annotated[
         bool, Field(description="also threshold the final design to 0-1 (round(f N) solid), re-solve and report its c")

@@ -22,8 +22,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"deto_lammps {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    def case_args(sp):
-        sp.add_argument("case", type=Path, help="case file (TOML), e.g. cases/quick.toml")
+    def case_args(sp, optional=False):
+        sp.add_argument("case", type=Path, nargs="?" if optional else None,
+                        help="case file (TOML), e.g. cases/quick.toml")
         sp.add_argument(
             "--set",
             dest="overrides",
@@ -35,8 +36,11 @@ def _parser() -> argparse.ArgumentParser:
         )
 
     run = sub.add_parser("run", help="run the optimisation of a case", description="Run DETO on a case file.")
-    case_args(run)
+    case_args(run, optional=True)
     run.add_argument("--out", type=Path, help="output folder (default: ./<case name>)")
+    run.add_argument("--resume", type=Path, metavar="DIR",
+                     help="continue the run in DIR from its last checkpoint (no CASE; --set may only change "
+                     "iteration caps and output settings)")
     run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
     run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
@@ -57,8 +61,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+RESUMABLE_OVERRIDES = ("optimizer.max_iterations", "solver.max_iterations", "output.")
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        if (args.case is None) == (args.resume is None):
+            parser.error("run: give a CASE file, or --resume DIR (not both)")
+        if args.resume is not None:
+            bad = [o for o in args.overrides if not o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
+            if bad:
+                print(f"deto: error: --resume keeps the case of the run; --set may only change "
+                      f"{', '.join(RESUMABLE_OVERRIDES)}*, not {', '.join(bad)}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            if not (args.resume / "checkpoint.npz").exists() or not (args.resume / "case.toml").exists():
+                print(f"deto: error: {args.resume} holds no checkpoint to resume (checkpoint.npz and case.toml)",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
+            args.case, args.out = args.resume / "case.toml", args.resume
     if args.command == "plot":
         if not (args.dir / "final.dump").exists() or not (args.dir / "summary.json").exists():
             print(f"deto: error: {args.dir} holds no finished run (final.dump and summary.json)", file=sys.stderr)
@@ -109,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     try:
-        result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress)
+        result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
+                          resume=getattr(args, "resume", None) is not None)
     except OutputExistsError as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -16,7 +16,7 @@ from .lammps_runtime import world_rank
 from .model import Model, build_model
 from .objective import bond_energy, complementary_energy, external_work, sensitivity
 from .oc import oc_update
-from .output import RunOutput
+from .output import CHECKPOINT, RunOutput, load_checkpoint
 from .postprocess import zero_one_design
 from .solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from .stress import bond_strain, stress_columns, tributary_volume
@@ -46,8 +46,9 @@ class Result:
     """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
 
     def summary(self) -> dict:
+        """Everything summary.json holds; non-finite numbers become null (valid JSON, no NaN)."""
         last = self.history[-1] if self.history else {}
-        return {
+        summary = {
             "case": self.case.name,
             "status": "converged" if self.converged else ("failed" if self.error else "max_iterations"),
             "converged": self.converged,
@@ -70,6 +71,7 @@ class Result:
             "deto_lammps_version": __version__,
             "resolved_case": self.case.to_dict(),
         }
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in summary.items()}
 
 
 def print_progress(row: dict) -> None:
@@ -96,8 +98,13 @@ def optimize(
     progress: Callable[[dict], None] | None = None,
     engine: Engine | None = None,
     callback: Callable[[dict, np.ndarray, Equilibrium], None] | None = None,
+    resume: bool = False,
 ) -> Result:
     """Run DETO on a case. Writes to ``out`` when given (rank 0 only); returns the Result.
+
+    ``resume=True`` continues the run in ``out`` from its last checkpoint (``checkpoint.npz``,
+    written every ``output.checkpoint_every`` iterations): same design sequence as a run that
+    was never interrupted.
 
     ``callback(row, chi, eq)`` is called after every design iteration with the history row,
     the design just evaluated and its equilibrium (for benchmarks and scripted studies).
@@ -106,7 +113,18 @@ def optimize(
     model = build_model(case)
     opt = case.optimizer
     rank0 = world_rank() == 0
-    output = RunOutput(out, case, model, overwrite=overwrite, enabled=rank0) if out is not None else None
+    state = None
+    if resume:
+        if out is None or not (Path(out) / CHECKPOINT).exists():
+            raise FileNotFoundError(f"nothing to resume: {out}/{CHECKPOINT} does not exist")
+        state = load_checkpoint(Path(out))
+        start -= state["elapsed"]
+    output = (
+        RunOutput(out, case, model, overwrite=overwrite, enabled=rank0,
+                  resume_history=state["history"] if state else None)
+        if out is not None
+        else None
+    )
     lattice = model.lattice
     x0 = lattice.positions
     volume = tributary_volume(lattice.area, case.material.tz, lattice.n_particles)
@@ -123,10 +141,15 @@ def optimize(
         filter_ = SensitivityFilter(lattice, case.filter_radius)
         chi = np.full(lattice.n_particles, opt.f)
         history: list[dict] = []
+        first = 1
+        if state:
+            chi, history, first = state["next_chi"], state["history"], state["iteration"] + 1
+            engine.set_positions(state["positions"])
         converged, error = False, None
         eq, c = None, float("nan")
         dump_every = case.output.dump_every
-        for iteration in range(1, opt.max_iterations + 1):
+        checkpoint_every = case.output.checkpoint_every
+        for iteration in range(first, opt.max_iterations + 1):
             t0 = time.perf_counter()
             try:
                 eq_new, energy, c_new = evaluate(model, engine, chi)
@@ -173,11 +196,16 @@ def optimize(
                 converged = True
                 break
             chi = chi_new
-        if eq is None:
-            eq = Equilibrium(x0.copy(), np.zeros(lattice.n_bonds), 0, float("nan"))
+            if output and checkpoint_every and iteration % checkpoint_every == 0:
+                output.checkpoint(iteration, chi, eq.positions, history, time.perf_counter() - start)
+        solved = eq is not None
+        if not solved:  # failed on the first design evaluated here
+            positions = state["positions"] if state else x0.copy()
+            eq = Equilibrium(positions, np.zeros(lattice.n_bonds), 0, float("nan"))
+            c = history[-1]["c"] if history else c
         result = Result(case, model, chi, eq.positions, c, converged, len(history), 0.0, history, error)
         solid_bond = (chi[lattice.bonds] >= 0.5).all(axis=1)
-        if history and solid_bond.any():
+        if solved and solid_bond.any():
             result.max_bond_strain = float(np.abs(bond_strain(eq.elongation[solid_bond], lattice.diameter)).max())
         if output:
             dump("final.dump", result.iterations, chi, eq)

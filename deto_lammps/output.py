@@ -36,10 +36,38 @@ class OutputExistsError(FileExistsError):
     pass
 
 
-class RunOutput:
-    """The output folder of one run. ``enabled=False`` (MPI ranks > 0) makes every call a no-op."""
+CHECKPOINT = "checkpoint.npz"
 
-    def __init__(self, directory: str | Path, case: Case, model: Model, overwrite: bool = False, enabled: bool = True):
+
+def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, positions: np.ndarray,
+                    history: list[dict], elapsed: float) -> None:
+    """State after design iteration ``iteration``: the next design to evaluate, the equilibrium
+    to warm-start from, the history so far. Written whole (temporary file, then rename)."""
+    tmp = directory / f".{CHECKPOINT}.tmp.npz"
+    np.savez(tmp, iteration=iteration, next_chi=next_chi, positions=positions, elapsed=elapsed,
+             history=json.dumps(history))
+    os.replace(tmp, directory / CHECKPOINT)
+
+
+def load_checkpoint(directory: Path) -> dict[str, Any]:
+    with np.load(directory / CHECKPOINT) as data:
+        return {
+            "iteration": int(data["iteration"]),
+            "next_chi": data["next_chi"].copy(),
+            "positions": data["positions"].copy(),
+            "elapsed": float(data["elapsed"]),
+            "history": json.loads(str(data["history"])),
+        }
+
+
+class RunOutput:
+    """The output folder of one run. ``enabled=False`` (MPI ranks > 0) makes every call a no-op.
+
+    ``resume=True`` keeps the folder and rewrites history.csv with the checkpointed rows, so rows
+    a killed run wrote after its last checkpoint do not appear twice."""
+
+    def __init__(self, directory: str | Path, case: Case, model: Model, overwrite: bool = False, enabled: bool = True,
+                 resume_history: list[dict] | None = None):
         self.dir = Path(directory)
         self.case = case
         self.model = model
@@ -47,21 +75,39 @@ class RunOutput:
         self._history = None
         if not enabled:
             return
+        if resume_history is not None:
+            self.dumps = self.dir / "dumps"
+            self._open_history(resume_history)
+            return
         if self.dir.exists() and any(self.dir.iterdir()) and not overwrite:
-            raise OutputExistsError(f"output folder {self.dir} exists and is not empty; pass --overwrite or choose --out")
+            hint = " or --resume to continue it" if (self.dir / CHECKPOINT).exists() else ""
+            raise OutputExistsError(
+                f"output folder {self.dir} exists and is not empty; pass --overwrite to replace it{hint}, "
+                "or choose another --out"
+            )
         self.dumps = self.dir / "dumps"
         self.dumps.mkdir(parents=True, exist_ok=True)
         for stale in ("summary.json", "history.csv", "final.dump", "final_01.dump", "design.png",
-                      "convergence.png", "stress.png", "design_01.png"):
+                      "convergence.png", "stress.png", "design_01.png", CHECKPOINT):
             (self.dir / stale).unlink(missing_ok=True)
         for stale in self.dumps.glob("*.dump"):
             stale.unlink()
         _atomic_text(self.dir / "case.toml", tomli_w.dumps(case.to_dict()))
         write_data(self.dir / "model.data", model, title=f"deto_lammps case {case.name}")
+        self._open_history([])
+
+    def _open_history(self, rows: list[dict]) -> None:
         self._history_file = open(self.dir / "history.csv", "w", newline="")
         self._history = csv.DictWriter(self._history_file, fieldnames=HISTORY_COLUMNS)
         self._history.writeheader()
+        for row in rows:
+            self._history.writerow({k: _fmt(row[k]) for k in HISTORY_COLUMNS})
         self._history_file.flush()
+
+    def checkpoint(self, iteration: int, next_chi: np.ndarray, positions: np.ndarray, history: list[dict],
+                   elapsed: float) -> None:
+        if self.enabled:
+            save_checkpoint(self.dir, iteration, next_chi, positions, history, elapsed)
 
     def history_row(self, row: dict[str, Any]) -> None:
         if self._history is None:
