@@ -137,8 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     status = "converged" if result.converged else "did NOT converge"
+    c_text = f"c = {result.c:.6e} J" if result.iterations else "no design evaluated"
     print(
-        f"deto: {case.name} {status} after {result.iterations} iterations, c = {result.c:.6e} J, "
+        f"deto: {case.name} {status} after {result.iterations} iterations, {c_text}, "
         f"V = {result.chi.mean():.4f}, {result.wall_seconds:.1f} s; results in {out}",
         file=sys.stderr if not result.converged else sys.stdout,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,6 +158,9 @@ def optimize(
                 error = f"design iteration {iteration}: {err}"
                 break
             t1 = time.perf_counter()
+            if rank0 and hasattr(engine, "new_warnings"):
+                for line in engine.new_warnings():
+                    print(f"deto: LAMMPS, design iteration {iteration}: {line}", file=sys.stderr, flush=True)
             dc = filter_(chi, sensitivity(chi, lattice.bonds, energy, model.p))
             if not (np.isfinite(c_new) and np.all(np.isfinite(dc))):
                 error = f"design iteration {iteration}: non-finite objective or sensitivity"

@@ -173,3 +173,19 @@ def test_readme_commands_are_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text()
     test_command = readme.split("Run the tests:")[1].split("```bash\n")[1].split("\n")[0]
     assert test_command in ci
+
+
+@pytest.mark.parametrize("overrides,message", [
+    (["solver.dt=0.1", "solver.max_iterations=3000"], "solver.dt = 'auto'"),
+    (["solver.max_iterations=40"], "time step halved twice"),
+])
+def test_minimiser_failure_stops_with_the_setting_to_change(small_case, tmp_path, capsys, overrides, message):
+    args = ["run", str(small_case), "--out", str(tmp_path / "r"), "--quiet"]
+    for o in overrides:
+        args += ["--set", o]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "LAMMPS fire stopped" in err and message in err and "solver.max_iterations" in err
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["status"] == "failed" and message in summary["error"]
+    assert "NaN" not in (tmp_path / "r" / "summary.json").read_text()

@@ -59,6 +59,10 @@ class LammpsEngine:
         self.workdir = Path(workdir)
         self.data_file = self.workdir / "model.data"
         write_data(self.data_file, model)
+        self.log = Path(log) if log else None
+        self._log_offset = 0
+        self._seen_warnings: set[str] = set()
+        self.retries = 0
         self.lmp = new_lammps(log=log)
         min_modify = "alpha0 0.1" if min_style == "fire" else ""
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify)
@@ -79,6 +83,26 @@ class LammpsEngine:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
         x = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
         return x[:, :2].copy()
+
+    def _minimize(self) -> float:
+        """One ``minimize`` on the absolute force norm; returns the final force norm (kN)."""
+        self.lmp.command(f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}")
+        return float(self.lmp.get_thermo("fnorm"))
+
+    def new_warnings(self) -> list[str]:
+        """LAMMPS WARNING lines written to the log since the last call, each distinct one once."""
+        if self.log is None or not self.log.exists():
+            return []
+        with open(self.log, "rb") as fh:
+            fh.seek(self._log_offset)
+            text = fh.read().decode(errors="replace")
+            self._log_offset = fh.tell()
+        found = []
+        for line in text.splitlines():
+            if line.startswith("WARNING") and line not in self._seen_warnings:
+                self._seen_warnings.add(line)
+                found.append(line)
+        return found
 
     def _send_bond_coefficients(self, k: np.ndarray) -> None:
         """Rewrite the coefficients of the bonds whose stiffness changed since the last call.
@@ -120,22 +144,39 @@ class LammpsEngine:
             self.last_dt = dt
         step0 = int(lmp.get_thermo("step"))
         t2 = time.perf_counter()
-        lmp.command(f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}")
+        residual = self._minimize()
+        # FIRE that stalls on its iteration cap is usually a time step too large for the stiffest
+        # bond: continue from where it stopped with half, then a quarter, of the time step.
+        for retry in range(2):
+            if residual <= self.force_tol or self.dt != "auto" or self.min_style != "fire":
+                break
+            self.retries += 1
+            dt /= 2
+            lmp.command(f"timestep {dt:.10g}")
+            self.last_dt = dt
+            residual = self._minimize()
         t3 = time.perf_counter()
         iterations = int(lmp.get_thermo("step")) - step0
-        residual = float(lmp.get_thermo("fnorm"))
         positions = self._positions()
         t4 = time.perf_counter()
         self.timings["bond_coeff"] += t1 - t0
         self.timings["minimize"] += t3 - t2
         self.timings["gather"] += t4 - t3
         self.timings["other"] += t2 - t1
-        if not np.all(np.isfinite(positions)):
-            raise EquilibriumError("LAMMPS returned non-finite positions: the minimiser diverged; lower solver.dt")
+        if lmp.get_natoms() != self.model.lattice.n_particles:
+            raise EquilibriumError(
+                f"LAMMPS lost atoms ({lmp.get_natoms()} of {self.model.lattice.n_particles} left): the minimiser "
+                "diverged; lower solver.dt or solver.dmax"
+            )
+        if not (np.all(np.isfinite(positions)) and np.isfinite(residual)):
+            raise EquilibriumError("LAMMPS returned non-finite positions or forces: the minimiser diverged; "
+                                   "lower solver.dt or solver.dmax")
         if residual > self.force_tol:
             raise EquilibriumError(
                 f"LAMMPS {self.min_style} stopped after {iterations} iterations with |f| = {residual:.3g} kN "
-                f"> ftol * max|F| = {self.force_tol:.3g} kN; raise solver.max_iterations or solver.ftol"
+                f"> ftol * max|F| = {self.force_tol:.3g} kN"
+                + (" (also with the time step halved twice)" if self.dt == "auto" and self.min_style == "fire" else "")
+                + "; raise solver.max_iterations or solver.ftol"
                 + ("" if self.dt == "auto" else ", or set solver.dt = 'auto'")
             )
         bonds = self.model.lattice.bonds
