@@ -49,6 +49,10 @@ def _parser() -> argparse.ArgumentParser:
                            "designs.png. Finished cases are skipped, so re-running resumes.")
     sweep.add_argument("sweep", type=Path, help="sweep file (TOML), e.g. sweeps/volume_fraction.toml")
     sweep.add_argument("--out", type=Path, help="output folder (default: ./<sweep name>)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="Dask scheduler to use (tcp://host:8786), or 'sequential' to run without Dask; "
+                       "default: the sweep file's [cluster], else a LocalCluster with one worker per core")
+    sweep.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")
     sweep.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override applied to every case of the sweep (repeatable)")
 
@@ -91,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             print(png)
         return EXIT_OK
     if args.command == "sweep":
-        from .sweep import load_sweep, run_sweep
+        from .sweeps import load_sweep, run_sweep
 
         try:
             sweep = load_sweep(args.sweep, args.overrides)
@@ -100,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
         out = args.out or Path(sweep.name)
         print(f"deto: sweep {sweep.name}: {len(sweep.points)} cases from {sweep.case}, output {out}", flush=True)
-        rows = run_sweep(sweep, out)
+        rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers)
         failed = [r["name"] for r in rows if r.get("status") != "converged"]
         print(f"deto: {len(rows) - len(failed)}/{len(rows)} converged; table {out / 'results.csv'}"
               + (f"; not converged: {', '.join(failed)}" if failed else ""))
