@@ -123,11 +123,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"# {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds", file=sys.stderr)
         return EXIT_OK
 
+    from .lammps_runtime import world_rank
     from .optimize import optimize, print_progress
     from .output import OutputExistsError
 
     out = args.out or Path(case.name)
-    quiet = args.quiet or not case.output.progress
+    rank0 = world_rank() == 0
+    quiet = args.quiet or not case.output.progress or not rank0
     if not quiet:
         print(
             f"deto: {case.name}: {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds, "
@@ -140,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     except OutputExistsError as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if not rank0:
+        return EXIT_OK if result.converged else EXIT_FAILED
     status = "converged" if result.converged else "did NOT converge"
     c_text = f"c = {result.c:.6e} J" if result.iterations else "no design evaluated"
     print(

@@ -188,22 +188,22 @@ class LammpsEngine:
         [xx, yy, xy] in kN mm (stress x volume, tension positive), ordered by atom ID. The
         arguments are ignored: LAMMPS holds the last equilibrium and its bond coefficients.
 
-        Only built when asked for: the per-atom virial is tallied on a ``run 0`` whose thermo
-        output references the compute, then thermo is set back, so minimisations never pay for it.
+        Built on first use: from then on thermo output references the compute, so LAMMPS
+        tallies the per-atom virial on the last step of every minimisation (a case that never
+        asks for stress never pays for it). The first call runs ``run 0`` to tally it now.
         """
         lmp = self.lmp
         if not self._stress_defined:
             lmp.commands_string(
                 "compute deto_stress all stress/atom NULL bond\n"
                 "variable deto_sxx atom c_deto_stress[1]\n"
-                "compute deto_stress_sum all reduce sum v_deto_sxx"
+                "compute deto_stress_sum all reduce sum v_deto_sxx\n"
+                "thermo_style custom step pe fnorm fmax c_deto_stress_sum\n"
+                "thermo_modify norm no\n"
+                "run 0 post no"
             )
             self._stress_defined = True
-        lmp.commands_string(
-            "thermo_style custom step pe fnorm fmax c_deto_stress_sum\n"
-            "run 0 post no\n"
-            "thermo_style custom step pe fnorm fmax"
-        )
+            self._log_offset = self.log.stat().st_size if self.log and self.log.exists() else 0  # our own warnings
         s = np.ctypeslib.as_array(lmp.gather("c_deto_stress", 1, 6)).reshape(-1, 6)
         return s[:, [0, 1, 3]].copy()
 

@@ -1,0 +1,66 @@
+"""mpiexec -n 2 deto run: LAMMPS domain-decomposed, rank 0 alone writes, result = serial."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deto_lammps.plots import read_dump, read_history
+
+MPIEXEC = Path(sys.executable).parent / "mpiexec"
+CASE = """
+name = "mpi"
+[geometry]
+nelx = 20
+nely = 7
+[[supports]]
+select = "bottom-left"
+fix = "xy"
+[[supports]]
+select = "bottom-right"
+fix = "y"
+[[loads]]
+select = "top-middle"
+force = [0.0, -0.5]
+[optimizer]
+max_iterations = 15
+[solver]
+ftol = 1e-8
+[output]
+dump_every = 5
+stress = true
+pictures = false
+"""
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_two_ranks_match_serial(tmp_path):
+    case = tmp_path / "mpi.toml"
+    case.write_text(CASE)
+    deto = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet"]
+    serial = subprocess.run(deto + ["--out", str(tmp_path / "serial")], capture_output=True, text=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    mpi = subprocess.run([str(MPIEXEC), "-n", "2"] + deto + ["--out", str(tmp_path / "mpi")],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert serial.returncode == mpi.returncode == 1, mpi.stderr  # 15 iterations: not converged, by design
+    assert mpi.stdout.count("did NOT converge") + mpi.stderr.count("did NOT converge") == 1  # rank 0 speaks
+    log = (tmp_path / "mpi" / "lammps.log").read_text()
+    assert "2 by 1 by 1 MPI processor grid" in log
+    a, b = (read_dump(tmp_path / d / "final.dump")[1] for d in ("mpi", "serial"))
+    np.testing.assert_allclose(a["chi"], b["chi"], atol=1e-6)
+    solid = b["chi"] > 0.5  # void particles (k ~ 1e-10 k0) sit anywhere within the force tolerance
+    np.testing.assert_allclose(a["x"][solid], b["x"][solid], atol=1e-6)
+    np.testing.assert_allclose(a["s_vm"][solid], b["s_vm"][solid], rtol=1e-5, atol=1e-9)
+    ha, hb = (read_history(tmp_path / d / "history.csv") for d in ("mpi", "serial"))
+    np.testing.assert_allclose(ha["c"], hb["c"], rtol=1e-7)
+    sa = json.loads((tmp_path / "mpi" / "summary.json").read_text())
+    assert sa["iterations"] == 15
+    assert sorted(p.name for p in (tmp_path / "mpi" / "dumps").iterdir()) == [
+        "iter_000001.dump", "iter_000005.dump", "iter_000010.dump", "iter_000015.dump"]
+    assert not list((tmp_path / "mpi").glob(".*.tmp*"))
+    shutil.rmtree(tmp_path / "serial")
