@@ -67,4 +67,7 @@ def test_dump_round_trip(tmp_path, rng):
 
 def test_bond_coeff_commands_halve_the_stiffness():
     text = bond_coeff_commands(np.array([100.0, 3.0]), 1.0)
-    assert text.splitlines() == ["bond_coeff 1 50 1", "bond_coeff 2 1.5 1"]
+    assert text.splitlines() == ["bond_coeff 1 50.0 1.0", "bond_coeff 2 1.5 1.0"]
+    k = np.array([1 / 3, 1e-12 * np.pi])
+    parsed = [float(line.split()[2]) for line in bond_coeff_commands(k, 1.0).splitlines()]
+    assert parsed == list(0.5 * k)  # exact round trip

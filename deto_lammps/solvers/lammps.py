@@ -22,8 +22,13 @@ from ..lammps_runtime import new_lammps
 from ..model import Model
 from . import Equilibrium, EquilibriumError
 
-FIRE_TMAX = 10.0  # LAMMPS default of min_modify tmax
-FIRE_SAFETY = 0.8  # fraction of the measured stability limit 0.5 sqrt(m / k_max)
+# FIRE starts every minimisation at dt and may grow it to tmax * dt. With warm starts most
+# equilibria need only tens to hundreds of steps, so growing dt from dtmax/10 (LAMMPS' default
+# tmax 10) wastes a large share of them: starting at the stable limit (tmax 1) took 2-3x fewer
+# steps on the base case (benchmarks/equilibrium.py). Overridable for experiments.
+FIRE_TMAX = 1.0
+FIRE_ALPHA0 = 0.1  # LAMMPS default 0.25; 0.1 took ~15 % fewer steps from cold starts (DESIGN.md)
+FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m / k_max)
 
 
 def fire_timestep(mass: float, k_max: float) -> float:
@@ -64,7 +69,7 @@ class LammpsEngine:
         self._seen_warnings: set[str] = set()
         self.retries = 0
         self.lmp = new_lammps(log=log)
-        min_modify = "alpha0 0.1" if min_style == "fire" else ""
+        min_modify = f"alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}" if min_style == "fire" else ""
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify)
         self.lmp.commands_string(self.input)
         natoms = self.lmp.get_natoms()
