@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, cKDTree
 
 ROW_PITCH = np.sqrt(3.0) / 2.0
 
@@ -68,6 +68,20 @@ class Lattice:
         """Undeformed bond vectors x_j - x_i, ``(M, 2)`` mm; each has length D."""
         return self.positions[self.bonds[:, 1]] - self.positions[self.bonds[:, 0]]
 
+    @cached_property
+    def triangles(self) -> np.ndarray:
+        """``(T, 3)`` particle indices of the elementary triangles (all three sides bonds),
+        counter-clockwise in the undeformed lattice."""
+        if self.n_particles < 3 or self.nely < 2:
+            return np.zeros((0, 3), dtype=np.int64)
+        tri = Delaunay(self.positions).simplices
+        x = self.positions
+        sides = np.stack([np.hypot(*(x[tri[:, a]] - x[tri[:, b]]).T) for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
+        tri = tri[np.all(sides < 1.01 * self.diameter, axis=1)]  # drop hull slivers at indented rows
+        area = signed_areas(x, tri)
+        tri[area < 0] = tri[area < 0][:, [0, 2, 1]]
+        return tri.astype(np.int64)
+
     def pairs_within(self, radius: float) -> np.ndarray:
         """All pairs ``(i, j)``, i < j, closer than ``radius`` (mm), as an ``(K, 2)`` array."""
         pairs = self.tree.query_pairs(radius, output_type="ndarray")
@@ -75,6 +89,12 @@ class Lattice:
             return np.zeros((0, 2), dtype=np.int64)
         pairs = np.sort(pairs, axis=1)
         return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+def signed_areas(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Signed areas (mm^2) of triangles ``(T, 3)``; negative once a triangle has turned inside out."""
+    a, b, c = (positions[triangles[:, i]] for i in range(3))
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
 
 
 def hexagonal_lattice(nelx: int, nely: int, diameter: float = 1.0) -> Lattice:

@@ -14,6 +14,7 @@ from . import __version__
 from .case import Case
 from .filters import SensitivityFilter
 from .lammps_runtime import world_rank
+from .lattice import signed_areas
 from .model import Model, build_model
 from .objective import bond_energy, complementary_energy, external_work, sensitivity
 from .oc import oc_update
@@ -82,6 +83,13 @@ def print_progress(row: dict) -> None:
         f"{row['seconds']:.2f} s",
         flush=True,
     )
+
+
+def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Indices of triangles with all three particles solid (chi >= 0.5) that have flipped."""
+    tri = lattice.triangles
+    solid = np.all(chi[tri] >= 0.5, axis=1)
+    return np.flatnonzero(solid & (signed_areas(positions, tri) <= 0))
 
 
 def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium, np.ndarray, float]:
@@ -164,6 +172,13 @@ def optimize(
             dc = filter_(chi, sensitivity(chi, lattice.bonds, energy, model.p))
             if not (np.isfinite(c_new) and np.all(np.isfinite(dc))):
                 error = f"design iteration {iteration}: non-finite objective or sensitivity"
+                break
+            inverted = inverted_solid_triangles(lattice, chi, eq_new.positions)
+            if len(inverted):
+                i, j, k = lattice.triangles[inverted[0]]
+                error = (f"design iteration {iteration}: the load turns {len(inverted)} solid triangle(s) inside out "
+                         f"(e.g. particles {i + 1}, {j + 1}, {k + 1}, atom IDs): bonds would pass through each other, "
+                         "which a network of central springs cannot represent; reduce the load")
                 break
             if c_new < 0:
                 # Along a stable loading path c = integral of F.u >= 0: a negative c is a folded,
