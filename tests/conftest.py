@@ -1,23 +1,36 @@
 import numpy as np
 import pytest
+import tomli_w
 
 from deto_lammps.case import case_from_dict
 
 
-def beam_case(nelx=12, nely=5, force=-1.0, supports=("xy", "y"), **sections):
+def beam_dict(nelx=12, nely=5, force=-1.0, fixes=("xy", "y"), **sections):
     """A small simply supported beam: supports at the bottom corners, load at the top middle."""
     data = {
         "name": "test_beam",
         "geometry": {"nelx": nelx, "nely": nely, "D": 1.0},
         "supports": [
-            {"select": "bottom-left", "fix": supports[0]},
-            {"select": "bottom-right", "fix": supports[1]},
+            {"select": "bottom-left", "fix": fixes[0]},
+            {"select": "bottom-right", "fix": fixes[1]},
         ],
         "loads": [{"select": "top-middle", "force": [0.0, force]}],
     }
     for key, value in sections.items():
-        data.setdefault(key, {}).update(value)
-    return case_from_dict(data)
+        if isinstance(value, dict):
+            data.setdefault(key, {}).update(value)
+        else:
+            data[key] = value
+    return data
+
+
+def beam_case(nelx=12, nely=5, force=-1.0, fixes=("xy", "y"), **sections):
+    return case_from_dict(beam_dict(nelx, nely, force, fixes, **sections))
+
+
+def beam_toml(nelx=12, nely=5, force=-1.0, **sections):
+    """The same beam as a case file's text."""
+    return tomli_w.dumps(beam_dict(nelx, nely, force, **sections))
 
 
 @pytest.fixture

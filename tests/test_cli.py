@@ -13,29 +13,12 @@ import numpy as np
 import pytest
 import tomllib
 
+from conftest import beam_toml
 from deto_lammps.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SMALL = """
-name = "small"
-[geometry]
-nelx = 16
-nely = 6
-[[supports]]
-select = "bottom-left"
-fix = "xy"
-[[supports]]
-select = "bottom-right"
-fix = "y"
-[[loads]]
-select = "top-middle"
-force = [0.0, -1.0]
-[optimizer]
-max_iterations = 25
-[output]
-dump_every = 10
-"""
+SMALL = beam_toml(16, 6, name="small", optimizer={"max_iterations": 25}, output={"dump_every": 10})
 
 
 @pytest.fixture
@@ -100,20 +83,25 @@ def test_set_overrides_and_refuses_to_overwrite(small_case, tmp_path):
 
 
 BAD = [
-    ("[material]\nk0 = 100.0\nfoo = 1\n", "material.foo", "unknown key"),
-    ("[material]\nk0 = 'stiff'\n", "material.k0", "number"),
-    ("[material]\np = 0.5\n", "material.p", "greater than or equal to 1"),
-    ("[optimizer]\nf = 1.5\n", "optimizer.f", "less than 1"),
-    ("[optimizer]\nrmin = 'of'\n", "optimizer.rmin", "'off'"),
-    ("[solver]\nmin_style = 'sd'\n", "solver.min_style", "'fire' or 'cg'"),
-    ("[geometry\nnelx = 3\n", "not valid TOML", ""),
+    ({"material": {"k0": 100.0, "foo": 1}}, "material.foo", "unknown key"),
+    ({"material": {"k0": "stiff"}}, "material.k0", "number"),
+    ({"material": {"p": 0.5}}, "material.p", "greater than or equal to 1"),
+    ({"optimizer": {"f": 1.5}}, "optimizer.f", "less than 1"),
+    ({"optimizer": {"rmin": "of"}}, "optimizer.rmin", "'off'"),
+    ({"solver": {"min_style": "sd"}}, "solver.min_style", "'fire' or 'cg'"),
+    ({"supports": [{"select": "bottom-left", "fix": "xy"}, {"select": "bottom-right", "fix": "z"}]},
+     "supports[1].fix", "'x', 'y' or 'xy'"),
+    ({"loads": [{"box": [100.0, 200.0, 0.0, 1.0], "force": [0.0, -1.0]}]}, "loads[0].box", "selects no particle"),
+    ({"supports": [{"select": "bottom-left", "fix": "x"}, {"select": "bottom-right", "fix": "y"}]},
+     "supports", "rigid body"),
+    ({"loads": [{"select": "top-middle", "force": [0.0, 0.0]}]}, "loads[0]", "non-zero"),
 ]
 
 
-@pytest.mark.parametrize("extra,key,allowed", BAD)
-def test_bad_case_exits_2_naming_the_key(tmp_path, capsys, extra, key, allowed):
+@pytest.mark.parametrize("change,key,allowed", BAD)
+def test_bad_case_exits_2_naming_the_key(tmp_path, capsys, change, key, allowed):
     path = tmp_path / "bad.toml"
-    path.write_text(SMALL.replace("[optimizer]\nmax_iterations = 25\n", "") + "\n" + extra)
+    path.write_text(beam_toml(16, 6, **change))
     out = tmp_path / "never"
     assert main(["run", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -121,17 +109,11 @@ def test_bad_case_exits_2_naming_the_key(tmp_path, capsys, extra, key, allowed):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("mutation,key", [
-    (("bottom-right\"\nfix = \"y\"", "bottom-right\"\nfix = \"z\""), "supports[1].fix"),
-    (("select = \"top-middle\"", "box = [100.0, 200.0, 0.0, 1.0]"), "loads[0].box"),
-    (("select = \"bottom-left\"\nfix = \"xy\"", "select = \"bottom-left\"\nfix = \"x\""), "rigid body"),
-    (("force = [0.0, -1.0]", "force = [0.0, 0.0]"), "loads[0]"),
-])
-def test_bad_supports_and_loads(tmp_path, capsys, mutation, key):
+def test_malformed_toml_exits_2(tmp_path, capsys):
     path = tmp_path / "bad.toml"
-    path.write_text(SMALL.replace(*mutation))
+    path.write_text("[geometry\nnelx = 3\n")
     assert main(["run", str(path), "--out", str(tmp_path / "never")]) == 2
-    assert key in capsys.readouterr().err
+    assert "not valid TOML" in capsys.readouterr().err
 
 
 def test_bad_override_exits_2(small_case, capsys):

@@ -10,32 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import beam_toml
 from deto_lammps.plots import read_dump, read_history
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
-CASE = """
-name = "mpi"
-[geometry]
-nelx = 20
-nely = 7
-[[supports]]
-select = "bottom-left"
-fix = "xy"
-[[supports]]
-select = "bottom-right"
-fix = "y"
-[[loads]]
-select = "top-middle"
-force = [0.0, -0.5]
-[optimizer]
-max_iterations = 15
-[solver]
-ftol = 1e-8
-[output]
-dump_every = 5
-stress = true
-pictures = false
-"""
+CASE = beam_toml(20, 7, force=-0.5, name="mpi", optimizer={"max_iterations": 15}, solver={"ftol": 1e-8},
+                 output={"dump_every": 5, "stress": True, "pictures": False})
 
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")

@@ -5,33 +5,15 @@ from pathlib import Path
 
 import pytest
 
+from conftest import beam_toml
 from deto_lammps.case import CaseError
 from deto_lammps.cli import main
 from deto_lammps.sweeps import load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
-BASE = """
-[geometry]
-nelx = 14
-nely = 5
-[[supports]]
-select = "bottom-left"
-fix = "xy"
-[[supports]]
-select = "bottom-right"
-fix = "y"
-[[loads]]
-select = "top-middle"
-force = [0.0, -0.1]
-[optimizer]
-max_iterations = 8
-[solver]
-engine = "newton"
-[output]
-dump_every = 0
-pictures = false
-"""
+BASE = beam_toml(14, 5, force=-0.1, optimizer={"max_iterations": 8}, solver={"engine": "newton"},
+                 output={"dump_every": 0, "pictures": False})
 
 
 @pytest.fixture
