@@ -18,7 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import load_case  # noqa: E402
+from deto_lammps.case import CaseError, load_case  # noqa: E402
+from deto_lammps.model import build_model  # noqa: E402
 from deto_lammps.optimize import optimize  # noqa: E402
 
 
@@ -33,13 +34,21 @@ def main():
     rows = []
     for name, overrides in cells.items():
         base = [o for o in args.overrides if not (name.startswith("lattice") and o.startswith("geometry."))]
-        case = load_case(args.case, ["output.progress=false", *base, *overrides])
         t = time.perf_counter()
+        try:
+            case = load_case(args.case, ["output.progress=false", *base, *overrides])
+            build_model(case)
+        except CaseError as err:
+            rows.append({"cell": name, "overrides": " ".join(overrides), "outcome": f"refused (exit 2): {err}",
+                         "iterations": 0, "c": "", "c_01": "", "volume_fraction": "", "seconds": "0.0"})
+            print(f"{name:45s} refused: {err}", flush=True)
+            continue
         r = optimize(case)
         outcome = "converged" if r.converged else ("stopped: " + r.error if r.error else "iteration cap")
         rows.append({
             "cell": name, "overrides": " ".join(overrides), "outcome": outcome, "iterations": r.iterations,
-            "c": f"{r.c:.6g}" if r.iterations else "", "c_01": f"{r.c_01:.6g}" if r.c_01 is not None else "",
+            "c": f"{r.c:.6g}" if r.iterations else "",
+            "c_01": f"{r.c_01:.6g}" if r.c_01 is not None else (f"not solved: {r.error_01}" if r.error_01 else ""),
             "volume_fraction": f"{r.chi.mean():.6f}", "seconds": f"{time.perf_counter() - t:.1f}",
         })
         print(f"{name:45s} {outcome[:110]:110s} it {r.iterations:5d} c {rows[-1]['c']}", flush=True)

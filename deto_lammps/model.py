@@ -148,4 +148,11 @@ def build_model(case: Case, lattice: Lattice | None = None) -> Model:
         picked = select_particles(lattice, load, f"loads[{i}]")
         force[picked] += np.asarray(load.force) / len(picked)
     _check_rigid_modes(lattice, fixed, force)
+    diagonal = float(np.hypot(lattice.width, lattice.height))
+    if case.filter_radius is not None and case.filter_radius >= diagonal:
+        raise CaseError(
+            f"optimizer.rmin = {case.filter_radius:g} mm reaches across the whole domain (diagonal {diagonal:.4g} mm): "
+            "Eq. 20 would average every sensitivity and the design could not leave its uniform start; "
+            f"use rmin < {diagonal:.4g} mm (a few D is usual) or 'off'"
+        )
     return Model(lattice, fixed, force, case.material.k0, case.material.p, case.material.m)

@@ -38,11 +38,18 @@ def check_cell(result):
         assert CLEAR_ERRORS.search(result.error), result.error
 
 
-@pytest.mark.parametrize("cell", list(MATRIX))
+@pytest.mark.parametrize("cell", [c for c in MATRIX if "beyond the domain" not in c])
 def test_extreme_cell(cell):
     overrides = SMALL if cell != "lattice 3 x 2" else SMALL[2:]
     result = optimize(load_case(ROOT / "cases" / "quick.toml", overrides + MATRIX[cell]))
     check_cell(result)
+
+
+def test_filter_wider_than_the_domain_is_refused():
+    from deto_lammps.case import CaseError
+
+    with pytest.raises(CaseError, match="optimizer.rmin = 100 mm reaches across the whole domain"):
+        build_model(load_case(ROOT / "cases" / "quick.toml", SMALL + MATRIX["rmin 100 D (beyond the domain)"]))
 
 
 def test_consistent_rescaling_of_units_leaves_the_design_unchanged():
