@@ -35,6 +35,7 @@ from deto_lammps.postprocess import fraction_differing  # noqa: E402
 SETTINGS = {
     "newton": ["solver.engine=newton"],
     "linear": ["solver.engine=linear"],
+    "fire-3e-3": ["solver.ftol=3e-3"],
     "fire-1e-3": ["solver.ftol=1e-3"],
     "fire-3e-4": ["solver.ftol=3e-4"],
     "fire-1e-4": ["solver.ftol=1e-4"],

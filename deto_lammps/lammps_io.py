@@ -73,7 +73,8 @@ def _group_commands(name: str, ids: np.ndarray) -> list[str]:
 
 def boundary_conditions(model: Model) -> str:
     """Supports as ``fix setforce`` (components held at zero force from the lattice positions),
-    loads as ``fix addforce`` per particle with its energy term, so CG line searches see it."""
+    loads as ``fix addforce`` per distinct load vector with its energy term, so CG line searches
+    see it."""
     lines: list[str] = []
     ids = np.arange(1, model.lattice.n_particles + 1)
     for comps, fx, fy in (((True, True), "0.0", "0.0"), ((True, False), "0.0", "NULL"), ((False, True), "NULL", "0.0")):
@@ -82,11 +83,14 @@ def boundary_conditions(model: Model) -> str:
             name = "fixed_" + "".join(c for c, on in zip("xy", comps) if on)
             lines += _group_commands(name, ids[sel])
             lines.append(f"fix             {name} {name} setforce {fx} {fy} 0.0")
+    # one group and one fix per distinct load vector: LAMMPS allows 32 groups, and a load
+    # spread over a box gives every particle the same vector
     loaded = np.flatnonzero((model.force != 0).any(axis=1))
-    for i in loaded:
-        name = f"load_{i + 1}"
-        lines.append(f"group           {name} id {i + 1}")
-        lines.append(f"fix             {name} {name} addforce {model.force[i, 0]:.16g} {model.force[i, 1]:.16g} 0.0")
+    vectors, which = np.unique(model.force[loaded], axis=0, return_inverse=True)
+    for n, (fx, fy) in enumerate(vectors):
+        name = f"load_{n + 1}"
+        lines += _group_commands(name, ids[loaded[which.ravel() == n]])
+        lines.append(f"fix             {name} {name} addforce {float(fx)!r} {float(fy)!r} 0.0")
         lines.append(f"fix_modify      {name} energy yes")
     return "\n".join(lines)
 

@@ -15,6 +15,8 @@ from .lattice import ROW_PITCH, Lattice, hexagonal_lattice
 
 # Atom types in the LAMMPS data file and dumps, so OVITO can colour the boundary conditions.
 FREE, SUPPORTED, LOADED = 1, 2, 3
+# LAMMPS has 32 groups: "all", up to three support groups, one group per distinct load vector.
+MAX_LOAD_VECTORS = 28
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,13 @@ def build_model(case: Case, lattice: Lattice | None = None) -> Model:
         picked = select_particles(lattice, load, f"loads[{i}]")
         force[picked] += np.asarray(load.force) / len(picked)
     _check_rigid_modes(lattice, fixed, force)
+    loaded = (force != 0).any(axis=1)
+    distinct = len(np.unique(force[loaded], axis=0))
+    if distinct > MAX_LOAD_VECTORS:
+        raise CaseError(
+            f"loads: {distinct} different force vectors on particles; LAMMPS groups allow at most "
+            f"{MAX_LOAD_VECTORS}: merge loads that act on the same particles or spread one load over a box"
+        )
     diagonal = float(np.hypot(lattice.width, lattice.height))
     if case.filter_radius is not None and case.filter_radius >= diagonal:
         raise CaseError(

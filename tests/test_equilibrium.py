@@ -152,3 +152,63 @@ def test_only_changed_bond_coefficients_are_resent(rng):
         lmp.close()
     exact = NewtonEngine(model).solve(k2)
     np.testing.assert_allclose(eq.positions, exact.positions, atol=1e-8)
+
+
+@pytest.mark.parametrize("engine", ["linear", "newton"])
+def test_uniformly_stretched_patch(engine):
+    """Closed form: load the boundary of a patch with exactly the forces a uniform strain
+    needs (interior particles need none); every engine must return that affine state."""
+    from deto_lammps.lattice import hexagonal_lattice
+    from deto_lammps.model import Model
+
+    lat = hexagonal_lattice(11, 9)
+    x0 = lat.positions
+    centre = int(np.argmin(np.hypot(*(x0 - x0.mean(axis=0)).T)))
+    # displacement gradient with a zero yx entry (shear plus a rotation), so u_y = 0 along the
+    # centre row, where a roller holds the rotation
+    strain = np.array([[2e-4, 1e-4], [0.0, -1e-4]]) if engine == "linear" else np.array([[2e-2, 1e-2], [0.0, -1e-2]])
+    x = x0 + (x0 - x0[centre]) @ strain.T
+    k = np.full(lat.n_bonds, 80.0)
+    d = x[lat.bonds[:, 1]] - x[lat.bonds[:, 0]]
+    r = np.hypot(*d.T)
+    pull = (k * (r - lat.diameter) / r)[:, None] * d  # force of each bond on its first particle
+    force = np.zeros_like(x0)
+    np.add.at(force, lat.bonds[:, 0], -pull)
+    np.add.at(force, lat.bonds[:, 1], pull)
+    if engine == "linear":  # small strain: the linear engine sees the same tractions on the undeformed lattice
+        e0 = lat.bond_vectors / lat.diameter
+        t = k * np.einsum("mi,mi->m", e0, (x - x0)[lat.bonds[:, 1]] - (x - x0)[lat.bonds[:, 0]])
+        force = np.zeros_like(x0)
+        np.add.at(force, lat.bonds[:, 0], -t[:, None] * e0)
+        np.add.at(force, lat.bonds[:, 1], t[:, None] * e0)
+    interior = np.bincount(lat.bonds.ravel(), minlength=lat.n_particles) == 6
+    # uniform strain: no interior load, up to round-off of r - r0 on positions of ~10 mm
+    assert np.abs(force[interior]).max() < 100 * np.finfo(float).eps * np.abs(x).max() * 80.0
+    fixed = np.zeros_like(x0, dtype=bool)
+    fixed[centre] = True
+    same_row = np.flatnonzero(np.isclose(x0[:, 1], x0[centre, 1]) & (np.arange(lat.n_particles) != centre))
+    fixed[same_row[-1], 1] = True
+    force[fixed] = 0.0
+    force[same_row[-1], 1] = 0.0
+    model = Model(lat, fixed, force, 80.0, 2.0, 1.0)
+    eq = {"linear": LinearEngine, "newton": NewtonEngine}[engine](model).solve(k)
+    u_exact = x - x0
+    np.testing.assert_allclose(eq.positions - x0, u_exact, rtol=0, atol=1e-9 * np.abs(u_exact).max())
+
+
+def test_a_load_spread_over_many_particles(rng):
+    """A distributed load (one vector on a whole edge) is one LAMMPS group, and matches Newton."""
+    case = beam_case(14, 5)
+    data = case.to_dict()
+    data["loads"] = [{"box": [0.0, 14.0, 3.5, 4.0], "force": [0.0, -1.0]}]  # the top row
+    from deto_lammps.case import case_from_dict
+
+    model = build_model(case_from_dict(data))
+    assert (model.force != 0).any(axis=1).sum() == 14
+    k = model.bond_stiffness(rng.uniform(0.4, 1, model.lattice.n_particles))
+    lmp = LammpsEngine(model, ftol=1e-9)
+    try:
+        eq = lmp.solve(k)
+    finally:
+        lmp.close()
+    np.testing.assert_allclose(eq.positions, NewtonEngine(model).solve(k).positions, atol=1e-7)
