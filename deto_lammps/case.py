@@ -27,9 +27,11 @@ NAMED_SELECTORS = (
 )
 
 
-# solver.accuracy -> relative force tolerance: the loosest ftol whose final c stayed within
-# 1e-2, 1e-3 and 1e-4 of the exact-engine optimum on the paper's cases (benchmarks/optimization.py).
-ACCURACY_FTOL = {"fast": 1e-3, "balanced": 1e-4, "accurate": 1e-5}
+# solver.accuracy -> relative force tolerance, fixed by benchmarks/optimization.py on the base
+# case (README, "Speed against accuracy"): fast, the fastest setting that converges with c within
+# 1e-2 of the exact (Newton) optimum; balanced, within 1e-3 and a 0-1 design that differs from
+# the exact one in < 5 % of the particles; accurate, within 1e-4. ftol 3e-3 no longer converges.
+ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
 
 
 class CaseError(ValueError):
