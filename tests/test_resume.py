@@ -64,3 +64,12 @@ def test_resume_can_raise_the_iteration_cap(tmp_path):
 def test_resume_without_checkpoint_is_refused(tmp_path, capsys):
     assert main(["run", "--resume", str(tmp_path)]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_resume_with_the_exact_engines(tmp_path):
+    for engine in ("linear", "newton"):
+        out = tmp_path / engine
+        args = [*ARGS, "--set", f"solver.engine={engine}"]
+        assert main(["run", str(QUICK), "--out", str(out), *args, "--set", "optimizer.max_iterations=12"]) == 1
+        assert main(["run", "--resume", str(out), "--quiet", "--set", "optimizer.max_iterations=15"]) == 1
+        assert json.loads((out / "summary.json").read_text())["iterations"] == 15

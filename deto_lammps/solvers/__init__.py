@@ -40,6 +40,10 @@ class Engine(Protocol):
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium: ...
 
+    def set_positions(self, positions: np.ndarray) -> None:
+        """Start the next solve from these positions (``(N, 2)`` mm), e.g. on resume."""
+        ...
+
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
         """Per-particle stress x volume ``(N, 3)`` [xx, yy, xy], kN mm, at the last equilibrium."""
         ...

@@ -83,6 +83,9 @@ class LinearEngine:
         residual = float(np.linalg.norm(k @ u.ravel()[self.free] - self.f))
         return Equilibrium(self.model.lattice.positions + u, elongation, 1, residual)
 
+    def set_positions(self, positions: np.ndarray) -> None:
+        """A linear solve has no starting point: nothing to do."""
+
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
         """Small-displacement virial: bond tensions on the undeformed geometry, kN mm."""
         return stress_volume(self.model.lattice.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
