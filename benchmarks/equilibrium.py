@@ -7,7 +7,10 @@ Designs: the uniform start (chi = f), a mid-run design (iteration 30) and the co
 taken from an exact (Newton) optimisation run in-process. Warm starts begin at the exact
 equilibrium of the previous design iteration, as inside a DETO run; cold starts at the
 undeformed lattice. Errors are against the Newton equilibrium of the same design:
-max |u - u_exact| / max |u_exact| and |c / c_exact - 1|. Writes equilibrium.csv / .png.
+max |u - u_exact| / max |u_exact| over the solid particles (chi >= 0.5; void ones, held by
+chi_min^2p k0 bonds, sit anywhere within the force tolerance) and |c / c_exact - 1|.
+Minimisations are capped at --max-steps FIRE/CG steps (reported as not converged).
+The designs are cached in OUT/designs.npz. Writes equilibrium.csv / .png.
 """
 
 from __future__ import annotations
@@ -38,27 +41,35 @@ def main():
     p.add_argument("--case", type=Path, default=ROOT / "cases" / "simply_supported.toml")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "equilibrium")
     p.add_argument("--mid", type=int, default=30, help="design iteration of the mid-run design")
+    p.add_argument("--max-steps", type=int, default=200_000)
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     case = load_case(args.case, ["solver.engine=newton", "output.zero_one=false"])
     model = build_model(case)
 
-    designs = {}
-    last = {}
+    cache = args.out / "designs.npz"
+    if cache.exists():
+        z = np.load(cache)
+        designs = {"uniform": (None, z["uniform"]), "mid-run": (z["mid_prev_x"], z["mid_chi"]),
+                   "converged": (z["conv_prev_x"], z["conv_chi"])}
+    else:
+        designs, last = {}, {}
 
-    def keep(row, chi, eq):
-        it = row["iteration"]
-        if it == 1:
-            designs["uniform"] = (None, chi.copy())
-        if it in (args.mid - 1, args.mid):
-            last[it] = (chi.copy(), eq.positions.copy())
-        last["prev"], last["cur"] = last.get("cur"), (chi.copy(), eq.positions.copy())
+        def keep(row, chi, eq):
+            it = row["iteration"]
+            if it == 1:
+                designs["uniform"] = (None, chi.copy())
+            if it in (args.mid - 1, args.mid):
+                last[it] = (chi.copy(), eq.positions.copy())
+            last["prev"], last["cur"] = last.get("cur"), (chi.copy(), eq.positions.copy())
 
-    t = time.perf_counter()
-    optimize(case, callback=keep)
-    print(f"reference optimisation (newton): {time.perf_counter() - t:.0f} s", flush=True)
-    designs["mid-run"] = (last[args.mid - 1][1], last[args.mid][0])
-    designs["converged"] = (last["prev"][1], last["cur"][0])
+        t = time.perf_counter()
+        optimize(case, callback=keep)
+        print(f"reference optimisation (newton): {time.perf_counter() - t:.0f} s", flush=True)
+        designs["mid-run"] = (last[args.mid - 1][1], last[args.mid][0])
+        designs["converged"] = (last["prev"][1], last["cur"][0])
+        np.savez(cache, uniform=designs["uniform"][1], mid_prev_x=designs["mid-run"][0], mid_chi=designs["mid-run"][1],
+                 conv_prev_x=designs["converged"][0], conv_chi=designs["converged"][1])
 
     rows = []
     newton = NewtonEngine(model, warm_start=False)
@@ -71,7 +82,7 @@ def main():
                 if start == "warm" and warm_positions is None:
                     continue
                 for ftol in FTOLS:
-                    engine = LammpsEngine(model, min_style=min_style, ftol=ftol, max_iterations=1_000_000)
+                    engine = LammpsEngine(model, min_style=min_style, ftol=ftol, max_iterations=args.max_steps)
                     try:
                         if start == "warm":
                             engine.set_positions(warm_positions)
@@ -85,11 +96,12 @@ def main():
                         seconds = time.perf_counter() - t0
                     finally:
                         engine.close()
-                    u_err = np.nan if eq is None else np.abs(eq.positions - model.lattice.positions - u_ref).max()
+                    solid = chi >= 0.5
+                    u_err = np.nan if eq is None else np.abs(eq.positions - model.lattice.positions - u_ref)[solid].max()
                     row = {
                         "design": design, "min_style": min_style, "start": start, "ftol": ftol, "converged": ok,
                         "iterations": eq.iterations if eq else "", "seconds": seconds,
-                        "u_rel_err": u_err / np.abs(u_ref).max(), "c_rel_err": abs(c / c_ref - 1),
+                        "u_rel_err": u_err / np.abs(u_ref[chi >= 0.5]).max(), "c_rel_err": abs(c / c_ref - 1),
                     }
                     rows.append(row)
                     print(f"{design:9s} {min_style:4s} {start:4s} ftol {ftol:.0e}: it {row['iterations']!s:>7s} "

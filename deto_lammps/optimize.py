@@ -92,6 +92,24 @@ def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) ->
     return np.flatnonzero(solid & (signed_areas(positions, tri) <= 0))
 
 
+def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.ndarray) -> str | None:
+    """Why an evaluated design cannot drive the next OC step, or None when it can."""
+    if not (np.isfinite(c) and np.all(np.isfinite(dc))):
+        return "non-finite objective or sensitivity"
+    inverted = inverted_solid_triangles(lattice, chi, eq.positions)
+    if len(inverted):
+        i, j, k = lattice.triangles[inverted[0]]
+        return (f"the load turns {len(inverted)} solid triangle(s) inside out (e.g. particles {i + 1}, {j + 1}, "
+                f"{k + 1}, atom IDs): bonds would pass through each other, which a network of central springs "
+                "cannot represent; reduce the load")
+    if c < 0:
+        # Along a stable loading path c = integral of F.u >= 0: a negative c is a folded,
+        # metastable state (collapse or snap-through), where Eq. 13 no longer drives the design.
+        return (f"c = {c:.4g} J < 0, the equilibrium found lies above the unloaded state (the design collapsed "
+                "or snapped through under this load); reduce the load, or raise optimizer.f or optimizer.chi_min")
+    return None
+
+
 def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium, np.ndarray, float]:
     """Equilibrium of design ``chi``, its bond energies (J) and c (J)."""
     k = model.bond_stiffness(chi)
@@ -170,22 +188,9 @@ def optimize(
                 for line in engine.new_warnings():
                     print(f"deto: LAMMPS, design iteration {iteration}: {line}", file=sys.stderr, flush=True)
             dc = filter_(chi, sensitivity(chi, lattice.bonds, energy, model.p))
-            if not (np.isfinite(c_new) and np.all(np.isfinite(dc))):
-                error = f"design iteration {iteration}: non-finite objective or sensitivity"
-                break
-            inverted = inverted_solid_triangles(lattice, chi, eq_new.positions)
-            if len(inverted):
-                i, j, k = lattice.triangles[inverted[0]]
-                error = (f"design iteration {iteration}: the load turns {len(inverted)} solid triangle(s) inside out "
-                         f"(e.g. particles {i + 1}, {j + 1}, {k + 1}, atom IDs): bonds would pass through each other, "
-                         "which a network of central springs cannot represent; reduce the load")
-                break
-            if c_new < 0:
-                # Along a stable loading path c = integral of F.u >= 0: a negative c is a folded,
-                # metastable state (collapse or snap-through), where Eq. 13 no longer drives the design.
-                error = (f"design iteration {iteration}: c = {c_new:.4g} J < 0, the equilibrium found lies above "
-                         "the unloaded state (the design collapsed or snapped through under this load); "
-                         "reduce the load, or raise optimizer.f or optimizer.chi_min")
+            problem = design_problem(lattice, chi, eq_new, c_new, dc)
+            if problem:
+                error = f"design iteration {iteration}: {problem}"
                 break
             eq, c = eq_new, c_new
             chi_new = oc_update(chi, dc, opt.f, opt.chi_min, opt.move, opt.damping)

@@ -53,9 +53,10 @@ def test_filter_wider_than_the_domain_is_refused():
 
 
 def test_consistent_rescaling_of_units_leaves_the_design_unchanged():
-    base = optimize(load_case(ROOT / "cases" / "quick.toml", SMALL))
+    tight = SMALL + ["solver.ftol=1e-6"]  # both runs well inside the tolerance the comparison needs
+    base = optimize(load_case(ROOT / "cases" / "quick.toml", tight))
     scaled = optimize(load_case(ROOT / "cases" / "quick.toml",
-                                SMALL + MATRIX["units rescaled (D x1e3, F x1e4, k0 x10, m x1e6)"]))
+                                tight + MATRIX["units rescaled (D x1e3, F x1e4, k0 x10, m x1e6)"]))
     assert scaled.c == pytest.approx(1e4 * 1e3 * base.c, rel=1e-4)  # c = F.u - U scales as force x length
     np.testing.assert_allclose(scaled.chi, base.chi, atol=1e-3)
     assert fraction_differing(scaled.chi_01, base.chi_01) == 0.0
