@@ -60,7 +60,8 @@ def one_point(nelx: int) -> dict:
         engine.solve(k)
     except Exception:
         pass  # the tolerance is unreachable on purpose: we time a fixed number of steps
-    fire = engine.timings["minimize"] / FIRE_STEPS
+    steps = int(engine.lmp.get_thermo("step"))  # FIRE_STEPS, times 3 with the engine's dt-halving retries
+    fire = engine.timings["minimize"] / steps
     send = engine.timings["bond_coeff"]
     positions = engine._positions()
     t3 = time.perf_counter()
@@ -80,7 +81,7 @@ def one_point(nelx: int) -> dict:
         "rank": world_rank(), "nelx": nelx, "nely": nely, "n_particles": model.lattice.n_particles,
         "n_bonds": model.lattice.n_bonds,
         "setup_model_filter_s": t1 - t0, "setup_lammps_s": t2 - t1,
-        "fire_step_s": fire, "bond_coeff_s": send, "gather_s": gather, "numpy_loop_s": numpy_loop,
+        "fire_steps_timed": steps, "fire_step_s": fire, "bond_coeff_s": send, "gather_s": gather, "numpy_loop_s": numpy_loop,
         "outside_s": send + gather + numpy_loop,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
