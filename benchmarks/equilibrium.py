@@ -36,13 +36,50 @@ from deto_lammps.solvers.lammps import LammpsEngine  # noqa: E402
 FTOLS = [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
 
 
+def plot(rows, designs, out, title):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(designs), figsize=(5 * len(designs), 4.4), dpi=110, sharey=True)
+    for ax, design in zip(np.atleast_1d(axes), designs):
+        for j, (style, start) in enumerate([(s, st) for s in ("fire", "cg") for st in ("cold", "warm")]):
+            sel = [r for r in rows if r["design"] == design and r["min_style"] == style and r["start"] == start
+                   and str(r["converged"]) == "True"]
+            if not sel:
+                continue
+            ax.plot([float(r["seconds"]) for r in sel], [max(float(r["c_rel_err"]), 1e-16) for r in sel], "o-",
+                    color=f"C{j}", label=f"{style} {start}: c")
+            ax.plot([float(r["seconds"]) for r in sel], [max(float(r["u_rel_err"]), 1e-16) for r in sel], "x:",
+                    color=f"C{j}", label=f"{style} {start}: max u (solid)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"{design} design")
+        ax.set_xlabel("seconds per equilibrium")
+    np.atleast_1d(axes)[0].set_ylabel("relative error against Newton")
+    handles, labels = {}, []
+    for ax in np.atleast_1d(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=4, fontsize=8)
+    fig.suptitle(f"{title}: one equilibrium, ftol 1e-3 (left) .. 1e-9 (right); unconverged cells omitted")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.savefig(Path(out) / "equilibrium.png")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--case", type=Path, default=ROOT / "cases" / "simply_supported.toml")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "equilibrium")
     p.add_argument("--mid", type=int, default=30, help="design iteration of the mid-run design")
     p.add_argument("--max-steps", type=int, default=200_000)
+    p.add_argument("--plot-only", action="store_true", help="redraw equilibrium.png from OUT/equilibrium.csv")
     args = p.parse_args()
+    if args.plot_only:
+        with open(args.out / "equilibrium.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        plot(rows, list(dict.fromkeys(r["design"] for r in rows)), args.out, args.case.stem)
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     case = load_case(args.case, ["solver.engine=newton", "output.zero_one=false"])
     model = build_model(case)
@@ -113,28 +150,7 @@ def main():
         for r in rows:
             w.writerow({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in r.items()})
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(designs), figsize=(5 * len(designs), 4.2), dpi=110, sharey=True)
-    for ax, design in zip(np.atleast_1d(axes), designs):
-        for j, (style, start) in enumerate([(s, st) for s in ("fire", "cg") for st in ("cold", "warm")]):
-            sel = [r for r in rows if r["design"] == design and r["min_style"] == style and r["start"] == start]
-            if not sel:
-                continue
-            ax.plot([r["seconds"] for r in sel], [max(r["c_rel_err"], 1e-16) for r in sel], "o-",
-                    color=f"C{j}", label=f"{style} {start}")
-            ax.plot([r["seconds"] for r in sel], [max(r["u_rel_err"], 1e-16) for r in sel], "x:", color=f"C{j}")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_title(f"{design} design")
-        ax.set_xlabel("seconds per equilibrium")
-    np.atleast_1d(axes)[0].set_ylabel("error vs Newton: c (o), max u (x)")
-    np.atleast_1d(axes)[0].legend(fontsize=8)
-    fig.suptitle(f"{args.case.stem}: one equilibrium, ftol 1e-3 (left) .. 1e-9 (right)")
-    fig.tight_layout()
-    fig.savefig(args.out / "equilibrium.png")
+    plot(rows, list(designs), args.out, args.case.stem)
     print(args.out / "equilibrium.csv")
 
 
