@@ -101,28 +101,36 @@ def main():
     p.add_argument("--ranks", type=int, nargs="*", default=[1, 2])
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scaling")
     p.add_argument("--point", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--result", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.point:
-        print("RESULT " + json.dumps(one_point(args.point)), flush=True)
+        result = one_point(args.point)
+        (args.result.parent / f"{args.result.name}.rank{result['rank']}.json").write_text(json.dumps(result))
         return
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     mpiexec = Path(sys.executable).parent / "mpiexec"
+    points = args.out / "points"
+    points.mkdir(exist_ok=True)
     for ranks in args.ranks:
         for nelx in args.nelx:
-            cmd = [sys.executable, __file__, "--point", str(nelx)]
-            if ranks > 1:
-                cmd = [str(mpiexec), "-n", str(ranks)] + cmd
+            stem = points / f"ranks{ranks}_nelx{nelx}"
             t = time.perf_counter()
-            proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-            results = [json.loads(line[7:]) for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+            if not Path(f"{stem}.rank0.json").exists():  # finished points are kept: re-runs resume
+                cmd = [sys.executable, __file__, "--point", str(nelx), "--result", str(stem)]
+                if ranks > 1:
+                    cmd = [str(mpiexec), "-n", str(ranks)] + cmd
+                proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+            else:
+                proc = subprocess.CompletedProcess([], 0, "", "")
+            results = [json.loads(Path(f).read_text()) for f in sorted(points.glob(f"{stem.name}.rank*.json"))]
             if not results:
                 print(f"nelx {nelx} ranks {ranks}: failed\n{proc.stderr[-2000:]}")
                 continue
             r = next(x for x in results if x["rank"] == 0)
             r["ranks"] = ranks
             r["peak_rss_mb_all_ranks"] = sum(x["peak_rss_mb"] for x in results)
-            r["wall_s"] = time.perf_counter() - t
+            r["wall_s"] = r.get("wall_s", time.perf_counter() - t)
             rows.append(r)
             print(f"ranks {ranks} N {r['n_particles']:8d}: FIRE step {1e3 * r['fire_step_s']:8.3f} ms, outside "
                   f"{1e3 * r['outside_s']:8.1f} ms/iteration, setup {r['setup_model_filter_s'] + r['setup_lammps_s']:6.2f}"
