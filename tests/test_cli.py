@@ -171,3 +171,15 @@ def test_minimiser_failure_stops_with_the_setting_to_change(small_case, tmp_path
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["status"] == "failed" and message in summary["error"]
     assert "NaN" not in (tmp_path / "r" / "summary.json").read_text()
+
+
+def test_plot_command_redraws_the_pictures(small_case, tmp_path, capsys):
+    out = tmp_path / "r"
+    main(["run", str(small_case), "--out", str(out), "--quiet", "--set", "optimizer.max_iterations=3",
+          "--set", "output.pictures=false"])
+    assert not (out / "design.png").exists()
+    assert main(["plot", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for name in ("design.png", "convergence.png", "design_01.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and name in printed
+    assert main(["plot", str(tmp_path / "nothing")]) == 2
