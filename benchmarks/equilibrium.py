@@ -57,7 +57,7 @@ def plot(rows, designs, out, title):
         ax.set_title(f"{design} design")
         ax.set_xlabel("seconds per equilibrium")
     np.atleast_1d(axes)[0].set_ylabel("relative error against Newton")
-    handles, labels = {}, []
+    handles = {}
     for ax in np.atleast_1d(axes):
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
@@ -111,7 +111,6 @@ def main():
     rows = []
     newton = NewtonEngine(model, warm_start=False)
     for design, (warm_positions, chi) in designs.items():
-        k = model.bond_stiffness(chi)
         eq_ref, _, c_ref = evaluate(model, newton, chi)
         u_ref = eq_ref.positions - model.lattice.positions
         for min_style in ("fire", "cg"):

@@ -152,7 +152,7 @@ class LammpsEngine:
         residual = self._minimize()
         # FIRE that stalls on its iteration cap is usually a time step too large for the stiffest
         # bond: continue from where it stopped with half, then a quarter, of the time step.
-        for retry in range(2):
+        for _ in range(2):
             if residual <= self.force_tol or self.dt != "auto" or self.min_style != "fire":
                 break
             self.retries += 1
