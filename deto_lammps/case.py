@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .laws import LAW_NAMES, BondLaw
+
 NAMED_SELECTORS = (
     "bottom-left",
     "bottom-middle",
@@ -32,6 +34,12 @@ NAMED_SELECTORS = (
 # 1e-2 of the exact (Newton) optimum; balanced, within 1e-3 and a 0-1 design that differs from
 # the exact one in < 5 % of the particles; accurate, within 1e-4. ftol 3e-3 no longer converges.
 ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
+
+# solver.load_steps = 'auto' for the nonlinear laws: from rest at the full load at once, Newton
+# and FIRE can land on an equilibrium off the loading path (measured on a 10 x 5 beam, a = 100:
+# c 41 % off at a load just above the limit load of the path); in increments the path is kept
+# and the limit load bracketed (solvers/path.py).
+NONLINEAR_LOAD_STEPS = 10
 
 
 class CaseError(ValueError):
@@ -58,6 +66,27 @@ class Material(_Section):
     p: Annotated[float, Field(ge=1, le=10, description="penalisation exponent of Eq. 12")] = 2.0
     m: Annotated[PositiveFloat, Field(description="particle mass, mg")] = 1.0
     tz: Annotated[PositiveFloat, Field(description="out-of-plane thickness, mm")] = 1.0
+    law: Annotated[
+        Literal[LAW_NAMES],  # type: ignore[valid-type]
+        Field(description="bond law U = k g(r - r0) (deto_lammps.laws): " + ", ".join(LAW_NAMES)),
+    ] = "harmonic"
+    a: Annotated[
+        PositiveFloat | None,
+        Field(description="nonlinearity parameter of the bond law, 1/mm: the law departs from linear at |r - r0| ~ 1/a"),
+    ] = None
+
+    @model_validator(mode="after")
+    def _law_parameter(self):
+        if self.law != "harmonic" and self.a is None:
+            raise ValueError(
+                f"law {self.law!r} needs its nonlinearity parameter a (1/mm), e.g. a = 10: the law departs "
+                "from linear at bond elongations of about 1/a mm"
+            )
+        return self
+
+    @property
+    def bond_law(self) -> BondLaw:
+        return BondLaw(self.law, 1.0 if self.a is None else float(self.a))
 
 
 class Selector(_Section):
@@ -138,6 +167,12 @@ class Solver(_Section):
     ] = "auto"
     dmax: Annotated[PositiveFloat, Field(description="largest move of a particle per minimiser step, mm")] = 0.01
     warm_start: Annotated[bool, Field(description="start each equilibrium from the previous one")] = True
+    load_steps: Annotated[
+        Union[Literal["auto"], Annotated[int, Field(ge=1)]],
+        Field(description="reach the load of a cold-started equilibrium (the first one) in N equal increments, "
+              "each started from the last, so that nonlinear laws follow their stable branch; 'auto': "
+              f"1 for the harmonic law, {NONLINEAR_LOAD_STEPS} for the others"),
+    ] = "auto"
 
     @model_validator(mode="after")
     def _resolve_ftol(self):
@@ -169,6 +204,22 @@ class Case(_Section):
     optimizer: Optimizer = Optimizer()
     solver: Solver = Solver()
     output: Output = Output()
+
+    @property
+    def load_steps(self) -> int:
+        """solver.load_steps resolved for this case's law."""
+        if self.solver.load_steps == "auto":
+            return 1 if self.material.law == "harmonic" else NONLINEAR_LOAD_STEPS
+        return int(self.solver.load_steps)
+
+    @model_validator(mode="after")
+    def _engine_runs_law(self):
+        if self.solver.engine == "linear" and self.material.law != "harmonic":
+            raise ValueError(
+                f"solver.engine = 'linear' solves the small-displacement harmonic model; material.law = "
+                f"{self.material.law!r} needs solver.engine = 'newton' or 'lammps'"
+            )
+        return self
 
     def to_dict(self) -> dict[str, Any]:
         """Every parameter, defaults included, ready for JSON or TOML (no None values)."""

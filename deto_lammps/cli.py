@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"# {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds", file=sys.stderr)
         return EXIT_OK
 
+    from .lammps_plugin import PluginBuildError
     from .lammps_runtime import world_rank
     from .optimize import optimize, print_progress
     from .output import OutputExistsError
@@ -142,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     except OutputExistsError as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except PluginBuildError as err:
+        print(f"deto: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
     if not rank0:
         return EXIT_OK if result.converged else EXIT_FAILED
     status = "converged" if result.converged else "did NOT converge"

@@ -71,10 +71,9 @@ def _group_commands(name: str, ids: np.ndarray) -> list[str]:
     return lines
 
 
-def boundary_conditions(model: Model) -> str:
-    """Supports as ``fix setforce`` (components held at zero force from the lattice positions),
-    loads as ``fix addforce`` per distinct load vector with its energy term, so CG line searches
-    see it."""
+def support_commands(model: Model) -> str:
+    """Supports as ``fix setforce``: the held components feel no force, so they stay at the
+    lattice positions."""
     lines: list[str] = []
     ids = np.arange(1, model.lattice.n_particles + 1)
     for comps, fx, fy in (((True, True), "0.0", "0.0"), ((True, False), "0.0", "NULL"), ((False, True), "NULL", "0.0")):
@@ -83,26 +82,58 @@ def boundary_conditions(model: Model) -> str:
             name = "fixed_" + "".join(c for c, on in zip("xy", comps) if on)
             lines += _group_commands(name, ids[sel])
             lines.append(f"fix             {name} {name} setforce {fx} {fy} 0.0")
-    # one group and one fix per distinct load vector: LAMMPS allows 32 groups, and a load
-    # spread over a box gives every particle the same vector
+    return "\n".join(lines)
+
+
+def load_groups(model: Model) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct load vectors ``(L, 2)`` and, per loaded particle (``np.flatnonzero`` order), which
+    one it carries. One group and one fix per distinct vector: LAMMPS allows 32 groups, and a load
+    spread over a box gives every particle the same vector."""
     loaded = np.flatnonzero((model.force != 0).any(axis=1))
     vectors, which = np.unique(model.force[loaded], axis=0, return_inverse=True)
+    return vectors, which.ravel()
+
+
+def load_group_commands(model: Model) -> str:
+    ids = np.arange(1, model.lattice.n_particles + 1)
+    loaded = np.flatnonzero((model.force != 0).any(axis=1))
+    vectors, which = load_groups(model)
+    lines: list[str] = []
+    for n in range(len(vectors)):
+        lines += _group_commands(f"load_{n + 1}", ids[loaded[which == n]])
+    return "\n".join(lines)
+
+
+def load_commands(model: Model, scale: float = 1.0) -> str:
+    """Loads as ``fix addforce`` per distinct load vector, times ``scale``, with the energy term
+    so that CG line searches see it. Issuing them again replaces the fixes (load steps)."""
+    vectors, _ = load_groups(model)
+    lines = []
     for n, (fx, fy) in enumerate(vectors):
         name = f"load_{n + 1}"
-        lines += _group_commands(name, ids[loaded[which.ravel() == n]])
-        lines.append(f"fix             {name} {name} addforce {float(fx)!r} {float(fy)!r} 0.0")
+        lines.append(f"fix             {name} {name} addforce {float(scale * fx)!r} {float(scale * fy)!r} 0.0")
         lines.append(f"fix_modify      {name} energy yes")
     return "\n".join(lines)
 
 
-def render_input(model: Model, data_file: str | Path, min_style: str, dmax: float, min_modify: str = "") -> str:
-    """The model's LAMMPS input from ``templates/model.in``."""
+def boundary_conditions(model: Model) -> str:
+    """Supports, load groups and loads at full scale."""
+    return "\n".join(part for part in (support_commands(model), load_group_commands(model), load_commands(model)) if part)
+
+
+def render_input(model: Model, data_file: str | Path, min_style: str, dmax: float, min_modify: str = "",
+                 plugin: str | Path | None = None, prefer_plugin: bool = False) -> str:
+    """The model's LAMMPS input from ``templates/model.in``; ``plugin``: the bond-style plugin
+    to load when the law's route needs it (``laws.LammpsRoute.plugin``)."""
     template = _LammpsTemplate((TEMPLATES / "model.in").read_text())
     d = model.lattice.diameter
+    route = model.law.lammps_route(d, prefer_plugin=prefer_plugin)
     return template.substitute(
         comm_cutoff=f"{2.5 * d:.16g}",
         data_file=str(data_file),
-        r0=f"{d:.16g}",
+        plugin_load=f"plugin load {plugin}" if route.plugin else "",
+        bond_style=route.bond_style,
+        bond_coeff_tail=_tail(route),
         skin=f"{0.3 * d:.16g}",
         boundary_conditions=boundary_conditions(model),
         min_style=min_style,
@@ -111,16 +142,25 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
     )
 
 
-def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | None = None) -> str:
-    """One ``bond_coeff`` per bond type with K = k/2 (LAMMPS' harmonic has no 1/2).
+def _tail(route) -> str:
+    return " ".join(repr(float(v)) for v in route.tail)
+
+
+def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | None = None, route=None) -> str:
+    """One ``bond_coeff`` per bond type for the law's LAMMPS route (default harmonic, K = k/2:
+    LAMMPS' harmonic has no 1/2).
 
     ``types`` (1-based bond types) selects which bonds ``stiffness`` belongs to; default all."""
+    if route is None:
+        from .laws import BondLaw
+
+        route = BondLaw().lammps_route(r0)
     if types is None:
         types = np.arange(1, len(stiffness) + 1)
     # repr() is the shortest string that round-trips the double exactly; an f-string per line
     # formats 17,800 lines in ~11 ms, np.savetxt needs ~25 ms.
-    tail = f" {r0!r}\n"
-    return "".join([f"bond_coeff {t} {k!r}{tail}" for t, k in zip(types.tolist(), (0.5 * stiffness).tolist())])
+    tail = f" {_tail(route)}\n"
+    return "".join([f"bond_coeff {t} {k!r}{tail}" for t, k in zip(types.tolist(), route.coefficient(stiffness).tolist())])
 
 
 def write_dump(

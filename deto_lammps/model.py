@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .case import Case, CaseError, Selector
+from .laws import BondLaw
 from .objective import bond_stiffness
 from .lattice import ROW_PITCH, Lattice, hexagonal_lattice
 
@@ -29,6 +30,8 @@ class Model:
     k0: float
     p: float
     mass: float
+    law: BondLaw = BondLaw()
+    """The bond law U_ij = k_ij g(r_ij - r0) (material.law, material.a)."""
 
     @property
     def atom_types(self) -> np.ndarray:
@@ -45,6 +48,14 @@ class Model:
     def bond_stiffness(self, chi: np.ndarray) -> np.ndarray:
         """Eq. 12 on this model's bonds, kN/mm."""
         return bond_stiffness(chi, self.lattice.bonds, self.k0, self.p)
+
+    def bond_energy(self, stiffness: np.ndarray, elongation: np.ndarray) -> np.ndarray:
+        """U_ij = k_ij g(r_ij - r0) under this model's law, J."""
+        return self.law.energy(stiffness, elongation)
+
+    def bond_tension(self, stiffness: np.ndarray, elongation: np.ndarray) -> np.ndarray:
+        """T_ij = k_ij g'(r_ij - r0), kN, tension positive."""
+        return self.law.tension(stiffness, elongation)
 
 
 def _named_points(lattice: Lattice) -> dict[str, tuple[float, float]]:
@@ -164,4 +175,4 @@ def build_model(case: Case, lattice: Lattice | None = None) -> Model:
             "Eq. 20 would average every sensitivity and the design could not leave its uniform start; "
             f"use rmin < {diagonal:.4g} mm (a few D is usual) or 'off'"
         )
-    return Model(lattice, fixed, force, case.material.k0, case.material.p, case.material.m)
+    return Model(lattice, fixed, force, case.material.k0, case.material.p, case.material.m, case.material.bond_law)

@@ -1,4 +1,4 @@
-"""Penalised stiffness (Eq. 12), complementary energy (Eq. 9) and its sensitivity (Eq. 13).
+"""Penalised stiffness (Eq. 12), complementary energy (Eq. 9) and its sensitivity (Eq. 13, 16).
 
 Inputs per bond are elongations r_ij - r0 (mm); energies are kN mm = J.
 """
@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .laws import BondLaw
+
+HARMONIC = BondLaw()
+
 
 def bond_stiffness(chi: np.ndarray, bonds: np.ndarray, k0: float, p: float) -> np.ndarray:
     """Eq. 12: k_ij = chi_i^p chi_j^p k0, kN/mm, one value per bond."""
@@ -14,9 +18,9 @@ def bond_stiffness(chi: np.ndarray, bonds: np.ndarray, k0: float, p: float) -> n
     return k0 * chi_p[bonds[:, 0]] * chi_p[bonds[:, 1]]
 
 
-def bond_energy(stiffness: np.ndarray, elongation: np.ndarray) -> np.ndarray:
-    """Eq. 7: U_ij = 1/2 k_ij (r_ij - r0)^2 per bond, J."""
-    return 0.5 * stiffness * elongation**2
+def bond_energy(stiffness: np.ndarray, elongation: np.ndarray, law: BondLaw = HARMONIC) -> np.ndarray:
+    """Eq. 14: U_ij = k_ij g(r_ij - r0) per bond, J; the harmonic law is Eq. 7, 1/2 k_ij (r_ij - r0)^2."""
+    return law.energy(stiffness, elongation)
 
 
 def external_work(force: np.ndarray, displacement: np.ndarray) -> float:
@@ -30,9 +34,11 @@ def complementary_energy(force: np.ndarray, displacement: np.ndarray, energy: np
 
 
 def sensitivity(chi: np.ndarray, bonds: np.ndarray, energy: np.ndarray, p: float) -> np.ndarray:
-    """Eq. 13: dc/dchi_i = -1/2 sum_j p chi_i^(p-1) chi_j^p k0 (r_ij - r0)^2 = -(p / chi_i) sum_j U_ij.
+    """Eq. 13 and 16: dc/dchi_i = -(p / chi_i) sum_j U_ij (for the harmonic law
+    -1/2 sum_j p chi_i^(p-1) chi_j^p k0 (r_ij - r0)^2).
 
-    Exact for dead loads at exact equilibrium (envelope theorem), geometric nonlinearity included.
+    Exact for dead loads at exact equilibrium (envelope theorem), geometric nonlinearity and
+    any bond law included: every U_ij is linear in k_ij = chi_i^p chi_j^p k0.
     """
     per_particle = np.bincount(bonds[:, 0], energy, len(chi)) + np.bincount(bonds[:, 1], energy, len(chi))
     return -p * per_particle / chi

@@ -16,7 +16,7 @@ from .filters import SensitivityFilter
 from .lammps_runtime import world_rank
 from .lattice import signed_areas
 from .model import Model, build_model
-from .objective import bond_energy, complementary_energy, external_work, sensitivity
+from .objective import complementary_energy, external_work, sensitivity
 from .oc import oc_update
 from .output import CHECKPOINT, RunOutput, load_checkpoint
 from .postprocess import zero_one_design
@@ -114,7 +114,7 @@ def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium
     """Equilibrium of design ``chi``, its bond energies (J) and c (J)."""
     k = model.bond_stiffness(chi)
     eq = engine.solve(k)
-    energy = bond_energy(k, eq.elongation)
+    energy = model.bond_energy(k, eq.elongation)
     return eq, energy, complementary_energy(model.force, eq.positions - model.lattice.positions, energy)
 
 

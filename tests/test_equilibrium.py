@@ -45,8 +45,8 @@ def test_chain_in_series(rng, engine, n):
 def _stiffness_bound(model, k, eq, geometric):
     """Smallest eigenvalue of the reduced (tangent) stiffness at ``eq``, kN/mm."""
     newton = NewtonEngine(model)
-    _, _, r, e, _ = newton._state(eq.positions - model.lattice.positions, k)
-    kt = newton._tangent(k, r, e, geometric).toarray()
+    _, _, r, e, elong = newton._state(eq.positions - model.lattice.positions, k)
+    kt = newton._tangent(k, r, e, elong, geometric).toarray()
     return np.linalg.eigvalsh(kt)[0]
 
 

@@ -40,6 +40,11 @@ class Engine(Protocol):
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium: ...
 
+    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float) -> Equilibrium:
+        """Equilibrium under ``load`` x the dead loads from positions ``start`` (``(N, 2)`` mm;
+        None: the engine's current state). The building block of load paths (``path.py``)."""
+        ...
+
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, 2)`` mm), e.g. on resume."""
         ...
@@ -66,9 +71,10 @@ def make_engine(case, model, log=None) -> Engine:
             dt=s.dt,
             dmax=s.dmax,
             warm_start=s.warm_start,
+            load_steps=case.load_steps,
         )
     from .exact import LinearEngine, NewtonEngine
 
     if s.engine == "linear":
         return LinearEngine(model)
-    return NewtonEngine(model)
+    return NewtonEngine(model, warm_start=s.warm_start, load_steps=case.load_steps)

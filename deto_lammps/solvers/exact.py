@@ -1,9 +1,10 @@
-"""Exact equilibria of harmonic bond networks with scipy.sparse: the oracle, and a fast path.
+"""Exact equilibria of bond networks with scipy.sparse: the oracle, and a fast path.
 
-``LinearEngine``: small displacements, K u = F with K = sum_b k_b e_b e_b^T on the undeformed
-bond directions. ``NewtonEngine``: geometrically nonlinear, Newton on the total potential
-Pi(x) = sum_b 1/2 k_b (|x_j - x_i| - r0)^2 - F . u with the tangent stiffness and a
-backtracking line search. Lengths mm, forces kN, stiffness kN/mm.
+``LinearEngine``: small displacements and the harmonic law, K u = F with K = sum_b k_b e_b e_b^T
+on the undeformed bond directions. ``NewtonEngine``: geometrically nonlinear and any bond law,
+Newton on the total potential Pi(x) = sum_b k_b g(|x_j - x_i| - r0) - F . u with the tangent
+k g'' e e^T + (k g' / r)(I - e e^T) per bond and a backtracking line search. Lengths mm,
+forces kN, stiffness kN/mm.
 
 A free x translation (two rollers, no x load) is pinned at the particle nearest the centroid;
 it does no work, so c and the elongations are unaffected.
@@ -18,6 +19,7 @@ import scipy.sparse.linalg as spla
 from ..model import Model, rigid_modes_free
 from ..stress import stress_volume
 from . import Equilibrium, EquilibriumError
+from .path import solve_on_path
 
 
 def _free_dofs(model: Model) -> np.ndarray:
@@ -59,6 +61,11 @@ class LinearEngine:
     name = "linear"
 
     def __init__(self, model: Model):
+        if not model.law.is_linear:
+            raise ValueError(
+                f"the linear engine solves the small-displacement harmonic model; material.law = "
+                f"{model.law.name!r} needs solver.engine = 'newton' or 'lammps'"
+            )
         self.model = model
         self.free = _free_dofs(model)
         self.assembler = _Assembler(model, self.free)
@@ -99,8 +106,11 @@ class NewtonEngine:
 
     name = "newton"
 
-    def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 100, warm_start: bool = True):
+    def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 100, warm_start: bool = True,
+                 load_steps: int = 1):
         self.model = model
+        self.load_steps = load_steps
+        self._solved = False
         self.free = _free_dofs(model)
         self.assembler = _Assembler(model, self.free)
         self.tol = ftol * model.load_scale
@@ -124,7 +134,7 @@ class NewtonEngine:
         if np.any(r < 1e-9 * r0):
             raise EquilibriumError("two bonded particles coincide: the load inverts a bond")
         elong = (2 * np.einsum("mi,mi->m", self.d0, du) + np.einsum("mi,mi->m", du, du) + self.rest_error) / (r + r0)
-        tension = k * elong
+        tension = self.model.bond_tension(k, elong)
         e = d / r[:, None]
         n = len(u)
         te = tension[:, None] * e
@@ -132,37 +142,43 @@ class NewtonEngine:
             [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(2)]
         )
         grad = (g - load * self.model.force).ravel()
-        energy = 0.5 * float(np.sum(k * elong**2)) - load * float(np.sum(self.model.force * u))
+        energy = float(np.sum(self.model.bond_energy(k, elong))) - load * float(np.sum(self.model.force * u))
+        if not np.isfinite(energy):
+            raise EquilibriumError("a bond energy overflowed: the trial state strains a stiffening bond beyond range")
         return energy, grad, r, e, elong
 
-    def _tangent(self, k, r, e, geometric: bool) -> sp.csr_matrix:
+    def _tangent(self, k, r, e, elong, geometric: bool) -> sp.csr_matrix:
+        """Tangent stiffness; without ``geometric`` its positive semi-definite part, for
+        states under compression (or past a softening law's peak) where the full one is indefinite."""
         ee = np.einsum("mi,mj->mij", e, e)
-        blocks = k[:, None, None] * ee
+        axial = k * self.model.law.d2g(elong)
         if geometric:
-            blocks = blocks + (k * (1 - self.model.lattice.diameter / r))[:, None, None] * (np.eye(2) - ee)
+            blocks = axial[:, None, None] * ee
+            blocks = blocks + (self.model.bond_tension(k, elong) / r)[:, None, None] * (np.eye(2) - ee)
+        else:
+            blocks = np.maximum(axial, 1e-12 * k)[:, None, None] * ee
         return self.assembler.matrix(blocks)
 
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, 2)`` mm)."""
         self.u = positions - self.model.lattice.positions
+        self._solved = True
+
+    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float) -> Equilibrium:
+        """Newton at ``load`` (fraction of the dead loads) from positions ``start`` (None: the last equilibrium)."""
+        u0 = self.u if start is None else start - self.model.lattice.positions
+        u, it, residual, elong = self._newton(u0, bond_stiffness, load)
+        return Equilibrium(self.model.lattice.positions + u, elong, it, residual)
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
-        """Newton from the previous equilibrium; if that fails, from the lattice with the load
-        applied in increments (continuation), which follows the stable branch."""
-        k = bond_stiffness
-        start = self.u.copy() if self.warm_start else np.zeros_like(self.u)
-        try:
-            u, it, residual, elong = self._newton(start, k, 1.0)
-        except EquilibriumError as first:
-            u, it = np.zeros_like(self.u), 0
-            try:
-                for load in np.linspace(0.0, 1.0, 9)[1:]:
-                    u, steps, residual, elong = self._newton(u, k, load)
-                    it += steps
-            except EquilibriumError as err:
-                raise EquilibriumError(f"{first}; with the load in 8 increments: {err}") from None
-        self.u = u
-        return Equilibrium(self.model.lattice.positions + u, elong, it, residual)
+        """Newton from the previous equilibrium (the first: in ``load_steps`` increments from
+        rest); if that fails or leaves the loading path, from rest with the load in increments
+        (continuation), which follows the stable branch or brackets the limit load."""
+        cold = not (self.warm_start and self._solved)
+        eq = solve_on_path(self, self.model, bond_stiffness, cold, self.load_steps, fallback=True)
+        self.u = eq.positions - self.model.lattice.positions
+        self._solved = True
+        return eq
 
     def _newton(self, u: np.ndarray, k: np.ndarray, load: float):
         free = self.free
@@ -184,7 +200,7 @@ class NewtonEngine:
             step = None
             for geometric in (True, False):
                 try:
-                    dx = _solve_spd(self._tangent(k, r, e, geometric), -grad[free])
+                    dx = _solve_spd(self._tangent(k, r, e, elong, geometric), -grad[free])
                 except RuntimeError:
                     continue
                 # under compression the tangent can be indefinite: fall back to its PSD part
@@ -214,8 +230,9 @@ class NewtonEngine:
         )
 
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
-        """Virial on the deformed geometry (Eq. 17, tension positive), kN mm."""
-        return stress_volume(eq.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
+        """Virial on the deformed geometry (Eq. 17 with the law's bond force, tension positive), kN mm."""
+        tension = self.model.bond_tension(bond_stiffness, eq.elongation)
+        return stress_volume(eq.positions, self.model.lattice.bonds, tension)
 
     def close(self) -> None:
         pass

@@ -1,11 +1,12 @@
 """Equilibrium by LAMMPS energy minimisation through its Python module.
 
-Each call rewrites every bond coefficient in one ``commands_string`` and minimises from the
-previous equilibrium (warm start). Convergence is on the absolute force norm
+Each call rewrites the bond coefficients that changed (one include file) and minimises from the
+previous equilibrium (warm start). The bond law's route (``laws.LammpsRoute``) names the bond
+style: LAMMPS' harmonic or morse, or the package's ``bond_style deto`` plugin. Convergence is on the absolute force norm
 (``ftol * max|F|``), never on ``etol``: ``fix addforce`` energy is -F.x in absolute
 coordinates, which makes LAMMPS' relative energy test meaningless. FIRE's time step follows
-the stiffest current bond, since FIRE stalls silently once dt * tmax exceeds about
-0.5 sqrt(m / k_max).
+the stiffest current bond (its tangent stiffness k g'', for a law that stiffens), since FIRE
+stalls silently once dt * tmax exceeds about 0.5 sqrt(m / k_max).
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..lammps_io import bond_coeff_commands, render_input, write_data
+from ..lammps_io import bond_coeff_commands, load_commands, render_input, write_data
 from ..lammps_runtime import new_lammps
 from ..model import Model
 from . import Equilibrium, EquilibriumError
+from .path import MAX_SOLID_STRAIN, off_path, solve_on_path
 
 # FIRE starts every minimisation at dt and may grow it to tmax * dt. With warm starts most
 # equilibria need only tens to hundreds of steps, so growing dt from dtmax/10 (LAMMPS' default
@@ -50,8 +52,17 @@ class LammpsEngine:
         dmax: float = 0.01,
         warm_start: bool = True,
         log: str | Path | None = None,
+        load_steps: int = 1,
+        prefer_plugin: bool = False,
     ):
         self.model = model
+        self.load_steps = load_steps
+        self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
+        plugin = None
+        if self.route.plugin:
+            from ..lammps_plugin import resolve_plugin
+
+            plugin = resolve_plugin()
         self.min_style = min_style
         self.force_tol = ftol * model.load_scale
         self.max_iterations = max_iterations
@@ -70,7 +81,8 @@ class LammpsEngine:
         self.retries = 0
         self.lmp = new_lammps(log=log)
         min_modify = f"alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}" if min_style == "fire" else ""
-        self.input = render_input(model, self.data_file, min_style, dmax, min_modify)
+        self.input = render_input(model, self.data_file, min_style, dmax, min_modify, plugin=plugin,
+                                  prefer_plugin=prefer_plugin)
         self.lmp.commands_string(self.input)
         natoms = self.lmp.get_natoms()
         if natoms != model.lattice.n_particles:
@@ -79,6 +91,14 @@ class LammpsEngine:
         self.last_dt = None
         self._stress_defined = False
         self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
+        self._load_scale = 1.0
+        self._solved = False
+        self._halt = model.law.saturates
+        self._halt_fix = (f"fix deto_halt all halt 20 bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} "
+                          "error continue message no")
+        if self._halt:
+            self.lmp.command(self._halt_fix)
+        self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
         self.timings: dict[str, float] = defaultdict(float)
@@ -90,9 +110,29 @@ class LammpsEngine:
         return x[:, :2].copy()
 
     def _minimize(self) -> float:
-        """One ``minimize`` on the absolute force norm; returns the final force norm (kN)."""
-        self.lmp.command(f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}")
-        return float(self.lmp.get_thermo("fnorm"))
+        """One ``minimize`` on the absolute force norm; returns the final force norm (kN).
+
+        For a law that saturates, ``fix halt`` stops a minimisation whose longest bond passes
+        (1 + MAX_SOLID_STRAIN) r0: past the limit load the minimiser runs away, and would
+        otherwise spend its whole iteration cap doing so. A halt caused by void bonds only
+        (solid ones within the limit) is no runaway: the minimisation then continues without it.
+        """
+        cmd = f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}"
+        self.lmp.command(cmd)
+        fnorm = float(self.lmp.get_thermo("fnorm"))
+        if self._halt and fnorm > self.force_tol:
+            positions = self._positions()
+            elongation = self._elongations(positions)
+            if elongation.max() > MAX_SOLID_STRAIN * self.r0:
+                eq = Equilibrium(positions, elongation, 0, fnorm)
+                why = off_path(self.model, self._k_sent, eq)
+                if why is not None:
+                    raise EquilibriumError(f"LAMMPS {self.min_style}: {why}")
+                self.lmp.command("unfix deto_halt")
+                self.lmp.command(cmd)
+                self.lmp.command(self._halt_fix)
+                fnorm = float(self.lmp.get_thermo("fnorm"))
+        return fnorm
 
     def new_warnings(self) -> list[str]:
         """LAMMPS WARNING lines written to the log since the last call, each distinct one once."""
@@ -119,30 +159,56 @@ class LammpsEngine:
         changed = np.flatnonzero(k != self._k_sent)
         if len(changed) == 0:
             return
-        self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1))
+        self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1, self.route))
         self.lmp.command(f"include {self._coeff_file}")
         self._k_sent = k.copy()
         self.bonds_sent += len(changed)
 
     def set_positions(self, positions: np.ndarray) -> None:
-        """Place the atoms (``(N, 2)`` mm, by particle index), e.g. to warm-start from a known state."""
+        """Start the next solve from these positions (``(N, 2)`` mm, by particle index), e.g. on resume."""
+        self._place(positions)
+        self._solved = True
+
+    def _place(self, positions: np.ndarray) -> None:
         x = np.zeros((self.model.lattice.n_particles, 3))
         x[:, :2] = positions
         self.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
+        self._elongation = self._elongations(positions)
 
-    def _reset_positions(self) -> None:
-        self.set_positions(self.model.lattice.positions)
+    def _set_load_scale(self, scale: float) -> None:
+        if scale != self._load_scale:
+            self.lmp.commands_string(load_commands(self.model, scale))
+            self._load_scale = scale
+
+    def _elongations(self, positions: np.ndarray) -> np.ndarray:
+        bonds = self.model.lattice.bonds
+        return np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - self.r0
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        """Equilibrium of one design at the full load: from the previous equilibrium (warm start),
+        or from the lattice in ``load_steps`` increments. A law that saturates falls back to
+        following the load from rest when one go fails, to bracket its limit load."""
+        cold = not (self.warm_start and self._solved)
+        eq = solve_on_path(self, self.model, bond_stiffness, cold, self.load_steps,
+                           fallback=self.model.law.saturates)
+        self._solved = True
+        return eq
+
+    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float) -> Equilibrium:
+        """Minimise under ``load`` x the dead loads from positions ``start`` (None: where the atoms are)."""
         if not np.all(np.isfinite(bond_stiffness)) or np.any(bond_stiffness < 0):
             raise EquilibriumError("bond stiffness must be finite and non-negative")
         lmp = self.lmp
         t0 = time.perf_counter()
         self._send_bond_coefficients(bond_stiffness)
         t1 = time.perf_counter()
-        if not self.warm_start:
-            self._reset_positions()
-        k_max = float(bond_stiffness.max())
+        if start is not None:
+            self._place(start)
+        self._set_load_scale(load)
+        # the stiffest bond at the start, by its tangent k g'' for laws that stiffen with strain
+        tangent = bond_stiffness if self.model.law.is_linear else (
+            bond_stiffness * np.maximum(1.0, self.model.law.d2g(self._elongation)))
+        k_max = float(tangent.max())
         dt = fire_timestep(self.model.mass, k_max) if self.dt == "auto" else float(self.dt)
         if dt != self.last_dt:
             lmp.command(f"timestep {dt:.10g}")
@@ -176,6 +242,7 @@ class LammpsEngine:
         if not (np.all(np.isfinite(positions)) and np.isfinite(residual)):
             raise EquilibriumError("LAMMPS returned non-finite positions or forces: the minimiser diverged; "
                                    "lower solver.dt or solver.dmax")
+        self._elongation = self._elongations(positions)
         if residual > self.force_tol:
             raise EquilibriumError(
                 f"LAMMPS {self.min_style} stopped after {iterations} iterations with |f| = {residual:.3g} kN "
@@ -184,9 +251,7 @@ class LammpsEngine:
                 + "; raise solver.max_iterations or solver.ftol"
                 + ("" if self.dt == "auto" else ", or set solver.dt = 'auto'")
             )
-        bonds = self.model.lattice.bonds
-        elongation = np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - self.r0
-        return Equilibrium(positions, elongation, iterations, residual)
+        return Equilibrium(positions, self._elongation.copy(), iterations, residual)
 
     def stress_volume(self, bond_stiffness=None, eq=None) -> np.ndarray:
         """Bond part of LAMMPS' ``compute stress/atom`` at the current equilibrium, ``(N, 3)``

@@ -1,0 +1,248 @@
+// bond_style deto: E = k g(r - r0) per bond type, for the bond laws of deto_lammps/laws.py.
+//
+//   bond_style deto LAW A      LAW: harmonic tanh exp-tension-soft exp-compression-soft sinh morse
+//                              A:   nonlinearity parameter a (1/length), ignored by harmonic
+//   bond_coeff N K R0          K: small-strain bond stiffness (force/length), R0: rest length
+//
+// Every g has g(0) = g'(0) = 0 and g''(0) = 1, so K is the small-strain stiffness of each law
+// (note: LAMMPS' own harmonic is E = K (r - r0)^2; here E = K (r - r0)^2 / 2). The formulas
+// are those of deto_lammps/laws.py, written to stay accurate at tiny |a delta| and to avoid
+// overflow where the law itself stays finite. Loaded with `plugin load bond_detoplugin.so`.
+
+#include "atom.h"
+#include "bond.h"
+#include "comm.h"
+#include "error.h"
+#include "force.h"
+#include "lammps.h"
+#include "memory.h"
+#include "neighbor.h"
+#include "utils.h"
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <string>
+
+namespace {
+
+enum Law { HARMONIC, TANH, EXP_TENSION_SOFT, EXP_COMPRESSION_SOFT, SINH, MORSE };
+
+const char *law_names[] = {"harmonic", "tanh", "exp-tension-soft", "exp-compression-soft", "sinh", "morse"};
+const int n_laws = 6;
+
+// (exp(-x) - 1 + x): series below |x| = 1e-3, where expm1 + x would cancel
+inline double exp_minus_one_plus(double x)
+{
+  if (std::fabs(x) < 1e-3) return x * x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x / 120.0)));
+  return std::expm1(-x) + x;
+}
+
+// ln cosh x without cancellation near 0 or overflow for large |x|
+inline double log_cosh(double x)
+{
+  double ax = std::fabs(x);
+  if (ax < 40.0) {
+    double s = std::sinh(0.5 * x);
+    return std::log1p(2.0 * s * s);
+  }
+  return ax + std::log1p(std::exp(-2.0 * ax)) - std::log(2.0);
+}
+
+// g(delta) and g'(delta) of a law with parameter a
+inline void law_eval(int law, double a, double d, double &g, double &dg)
+{
+  double x = a * d;
+  switch (law) {
+    case TANH:
+      g = log_cosh(x) / (a * a);
+      dg = std::tanh(x) / a;
+      return;
+    case EXP_TENSION_SOFT:
+      g = exp_minus_one_plus(x) / (a * a);
+      dg = -std::expm1(-x) / a;
+      return;
+    case EXP_COMPRESSION_SOFT:
+      g = exp_minus_one_plus(-x) / (a * a);
+      dg = std::expm1(x) / a;
+      return;
+    case SINH: {
+      double s = std::sinh(0.5 * x);
+      g = 2.0 * s * s / (a * a);
+      dg = std::sinh(x) / a;
+      return;
+    }
+    case MORSE: {
+      double e = std::exp(-x);
+      double m = -std::expm1(-x);
+      g = 0.5 * m * m / (a * a);
+      dg = m * e / a;
+      return;
+    }
+    default:
+      g = 0.5 * d * d;
+      dg = d;
+  }
+}
+
+}    // namespace
+
+namespace LAMMPS_NS {
+
+class BondDeto : public Bond {
+ public:
+  BondDeto(LAMMPS *lmp) : Bond(lmp), law(HARMONIC), a(1.0), k(nullptr), r0(nullptr) { writedata = 1; }
+
+  ~BondDeto() override
+  {
+    if (allocated) {
+      memory->destroy(setflag);
+      memory->destroy(k);
+      memory->destroy(r0);
+    }
+  }
+
+  void settings(int narg, char **arg) override
+  {
+    if (narg != 2) error->all(FLERR, "Illegal bond_style deto command: expected LAW A");
+    law = -1;
+    for (int i = 0; i < n_laws; ++i)
+      if (strcmp(arg[0], law_names[i]) == 0) law = i;
+    if (law < 0) error->all(FLERR, std::string("bond_style deto: unknown law ") + arg[0]);
+    a = utils::numeric(FLERR, arg[1], false, lmp);
+    if (!(a > 0.0)) error->all(FLERR, "bond_style deto: A must be > 0");
+  }
+
+  void compute(int eflag, int vflag) override
+  {
+    double ebond = 0.0, g = 0.0, dg = 0.0, fbond;
+    ev_init(eflag, vflag);
+    double **x = atom->x;
+    double **f = atom->f;
+    int **bondlist = neighbor->bondlist;
+    int nbondlist = neighbor->nbondlist;
+    int nlocal = atom->nlocal;
+    int newton_bond = force->newton_bond;
+
+    for (int n = 0; n < nbondlist; n++) {
+      int i1 = bondlist[n][0];
+      int i2 = bondlist[n][1];
+      int type = bondlist[n][2];
+      double delx = x[i1][0] - x[i2][0];
+      double dely = x[i1][1] - x[i2][1];
+      double delz = x[i1][2] - x[i2][2];
+      double r = std::sqrt(delx * delx + dely * dely + delz * delz);
+      law_eval(law, a, r - r0[type], g, dg);
+      fbond = (r > 0.0) ? -k[type] * dg / r : 0.0;
+      if (eflag) ebond = k[type] * g;
+      if (newton_bond || i1 < nlocal) {
+        f[i1][0] += delx * fbond;
+        f[i1][1] += dely * fbond;
+        f[i1][2] += delz * fbond;
+      }
+      if (newton_bond || i2 < nlocal) {
+        f[i2][0] -= delx * fbond;
+        f[i2][1] -= dely * fbond;
+        f[i2][2] -= delz * fbond;
+      }
+      if (evflag) ev_tally(i1, i2, nlocal, newton_bond, ebond, fbond, delx, dely, delz);
+    }
+  }
+
+  void coeff(int narg, char **arg) override
+  {
+    if (narg != 3) error->all(FLERR, "Incorrect args for bond coefficients: expected N K R0");
+    if (!allocated) allocate();
+    int ilo, ihi;
+    utils::bounds(FLERR, arg[0], 1, atom->nbondtypes, ilo, ihi, error);
+    double k_one = utils::numeric(FLERR, arg[1], false, lmp);
+    double r0_one = utils::numeric(FLERR, arg[2], false, lmp);
+    int count = 0;
+    for (int i = ilo; i <= ihi; i++) {
+      k[i] = k_one;
+      r0[i] = r0_one;
+      setflag[i] = 1;
+      count++;
+    }
+    if (count == 0) error->all(FLERR, "Incorrect args for bond coefficients");
+  }
+
+  double equilibrium_distance(int i) override { return r0[i]; }
+
+  void write_restart(FILE *) override { error->all(FLERR, "bond_style deto does not write restart files"); }
+  void read_restart(FILE *) override { error->all(FLERR, "bond_style deto does not read restart files"); }
+
+  void write_data(FILE *fp) override
+  {
+    for (int i = 1; i <= atom->nbondtypes; i++) fprintf(fp, "%d %.17g %.17g\n", i, k[i], r0[i]);
+  }
+
+  double single(int type, double rsq, int, int, double &fforce) override
+  {
+    double r = std::sqrt(rsq), g, dg;
+    law_eval(law, a, r - r0[type], g, dg);
+    fforce = (r > 0.0) ? -k[type] * dg / r : 0.0;
+    return k[type] * g;
+  }
+
+  void *extract(const char *str, int &dim) override
+  {
+    dim = 1;
+    if (strcmp(str, "r0") == 0) return (void *) r0;
+    if (strcmp(str, "k") == 0) return (void *) k;
+    return nullptr;
+  }
+
+ private:
+  int law;
+  double a;
+  double *k, *r0;
+
+  void allocate()
+  {
+    allocated = 1;
+    const int np1 = atom->nbondtypes + 1;
+    memory->create(k, np1, "bond:k");
+    memory->create(r0, np1, "bond:r0");
+    memory->create(setflag, np1, "bond:setflag");
+    for (int i = 1; i < np1; i++) setflag[i] = 0;
+  }
+};
+
+}    // namespace LAMMPS_NS
+
+// The registration record LAMMPS' `plugin load` expects (its PLUGIN package's ABI).
+extern "C" {
+typedef void *(deto_factory1)(void *);
+typedef struct {
+  const char *version;
+  const char *style;
+  const char *name;
+  const char *info;
+  const char *author;
+  union {
+    deto_factory1 *v1;
+    void *v2;
+  } creator;
+  void *handle;
+} deto_plugin_t;
+typedef void (*deto_regfunc)(deto_plugin_t *, void *);
+
+static void *deto_creator(void *lmp)
+{
+  return (void *) new LAMMPS_NS::BondDeto((LAMMPS_NS::LAMMPS *) lmp);
+}
+
+void lammpsplugin_init(void *lmp, void *handle, void *regfunc)
+{
+  deto_plugin_t plugin;
+  plugin.version = ((LAMMPS_NS::LAMMPS *) lmp)->version;
+  plugin.style = "bond";
+  plugin.name = "deto";
+  plugin.info = "deto_lammps bond laws E = k g(r - r0)";
+  plugin.author = "deto_lammps";
+  plugin.creator.v1 = &deto_creator;
+  plugin.handle = handle;
+  (*(deto_regfunc) regfunc)(&plugin, lmp);
+}
+}

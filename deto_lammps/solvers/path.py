@@ -1,0 +1,162 @@
+"""Loading paths: an equilibrium reached in load increments, and the limit load where none exists.
+
+Under force control a network of saturating bonds (tanh, exp-tension-soft, morse, ...) has a
+limit load: above it there is no equilibrium on the branch that starts from the unloaded
+lattice. A minimiser asked for the full load at once may then drift without converging, or
+land on a remote equilibrium (a particle pulled through the lattice, bond strains near 100 %)
+that is no state the structure could reach. Following the load in increments, each started
+from the last, keeps to the loading path, and tells where it ends:
+
+* a step that does not converge, or
+* a step that jumps: a particle moves more than ``SNAP_RATE`` times faster per unit load than
+  in the step before, and by more than ``SNAP_MIN_JUMP`` D (the tangent stiffness vanishes at
+  the limit point, so the response runs away just before it), or
+* a state with a solid bond strained beyond ``MAX_SOLID_STRAIN``.
+
+Engines provide ``equilibrium_from(start_positions, bond_stiffness, load_fraction)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import Equilibrium, EquilibriumError
+
+SNAP_RATE = 5.0
+SNAP_MIN_JUMP = 0.05
+MAX_SOLID_STRAIN = 0.5
+REFINEMENTS = 4
+
+
+class LimitLoadError(EquilibriumError):
+    """No equilibrium on the loading path at the full load; ``reached`` and ``failed`` bracket
+    the limit as fractions of the load."""
+
+    def __init__(self, message: str, reached: float, failed: float):
+        super().__init__(message)
+        self.reached, self.failed = reached, failed
+
+
+def solid_bonds(model, bond_stiffness: np.ndarray) -> np.ndarray:
+    """Bonds at least as stiff as one between two particles of chi = 0.5 (or the stiffest ones,
+    on a design that has none): the bonds whose strain says whether a state is physical."""
+    threshold = min(0.5 ** (2 * model.p) * model.k0, float(bond_stiffness.max()))
+    return bond_stiffness >= threshold * (1 - 1e-12)
+
+
+def off_path(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> str | None:
+    """Why an equilibrium cannot lie on a loading path of the bonded network, or None."""
+    solid = solid_bonds(model, bond_stiffness)
+    if not solid.any():
+        return None
+    strain = np.abs(eq.elongation[solid]) / model.lattice.diameter
+    worst = int(np.argmax(strain))
+    if strain[worst] > MAX_SOLID_STRAIN:
+        i, j = model.lattice.bonds[np.flatnonzero(solid)[worst]] + 1
+        return (f"a solid bond (atoms {i}-{j}) is strained {100 * strain[worst]:.0f} % "
+                f"(more than {100 * MAX_SOLID_STRAIN:.0f} %): the equilibrium found is not on the loading path")
+    return None
+
+
+def _jump(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.hypot(*(a - b).T)))
+
+
+def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int,
+                start: np.ndarray | None = None, first: float = 0.0) -> Equilibrium:
+    """The equilibrium at the full load, reached in increments of 1/``steps`` of the load from
+    ``start`` (default: the unloaded lattice) at load fraction ``first``.
+
+    An increment that fails, leaves the path or jumps is retried at half its size, down to
+    1/(``steps`` 2^``REFINEMENTS``): a steep but continuous response passes once the increments
+    are small enough, a snap or a limit point does not. Raises ``LimitLoadError`` with the last
+    load fraction reached and the one that failed.
+    """
+    x = model.lattice.positions.copy() if start is None else start
+    d = model.lattice.diameter
+    full = 1.0 / steps
+    smallest = full / 2**REFINEMENTS
+    t, dt, rate, eq, iterations = first, full, None, None, 0
+    while t < 1.0 - 1e-12:
+        t_next = min(1.0, t + dt)
+        try:
+            trial = engine.equilibrium_from(x, bond_stiffness, float(t_next))
+            why = off_path(model, bond_stiffness, trial)
+        except EquilibriumError as err:
+            trial, why = None, str(err)
+        if trial is not None and why is None:
+            jump = _jump(trial.positions, x)
+            new_rate = jump / (t_next - t)
+            if rate is not None and new_rate > SNAP_RATE * rate and jump > SNAP_MIN_JUMP * d:
+                why = (f"the equilibrium jumped by {jump / d:.2g} D in a load step of {t_next - t:.3g}, "
+                       f"{new_rate / rate:.0f}x the rate of the step before")
+        if why is not None:
+            if dt > smallest * (1 + 1e-9):
+                dt /= 2
+                continue
+            raise LimitLoadError(limit_load_message(model, t, t_next, why), t, t_next)
+        iterations += trial.iterations
+        rate, x, t, eq = new_rate, trial.positions, t_next, trial
+    eq.iterations = iterations
+    return eq
+
+
+def limit_load_bracket(engine, model, bond_stiffness: np.ndarray, steps: int = 10) -> tuple[float, float] | None:
+    """Load fractions bracketing the limit load of a design, by following its load from rest;
+    None when the full load is reached."""
+    try:
+        follow_load(engine, model, bond_stiffness, steps)
+    except LimitLoadError as err:
+        return err.reached, err.failed
+    return None
+
+
+def total_load(model) -> float:
+    """Magnitude of the resultant dead load, kN."""
+    return float(np.hypot(*model.force.sum(axis=0)))
+
+
+def limit_load_message(model, lo: float, hi: float, why: str) -> str:
+    law = model.law
+    total = total_load(model)
+    if law.saturates:
+        advice = (f"lower the load, or choose a smaller material.a (a {law.name} bond carries at most "
+                  f"{law.strength}: the smaller a, the stronger the bond) or a law that does not saturate")
+    else:
+        advice = "lower the load, or stiffen the design (optimizer.f, optimizer.chi_min)"
+    return (
+        f"no equilibrium on the loading path: under force control this design of {law.label} bonds carries "
+        f"{lo * total:.3g} kN of the {total:.3g} kN load and fails below {hi * total:.3g} kN (its limit load; "
+        f"load fraction {lo:.3g} to {hi:.3g}; there: {why}); {advice}"
+    )
+
+
+def solve_on_path(engine, model, bond_stiffness: np.ndarray, cold: bool, steps: int, fallback: bool,
+                  fallback_steps: int = 8) -> Equilibrium:
+    """An engine's equilibrium of one design at the full load.
+
+    Warm (``cold`` False): from the engine's current state in one go. Cold: from the unloaded
+    lattice, in ``steps`` increments. When one go fails or leaves the loading path and
+    ``fallback`` is set, the load is followed from rest in ``fallback_steps`` increments, which
+    either finds the equilibrium on the path or brackets the limit load (``LimitLoadError``).
+    """
+    if cold and steps > 1:
+        return follow_load(engine, model, bond_stiffness, steps)
+    start = model.lattice.positions if cold else None
+    try:
+        eq = engine.equilibrium_from(start, bond_stiffness, 1.0)
+        why, first = off_path(model, bond_stiffness, eq), None
+    except EquilibriumError as err:
+        if not fallback:
+            raise
+        eq, why, first = None, str(err), err
+    if why is None:
+        return eq
+    if not fallback:
+        raise EquilibriumError(f"{why}; lower the load, or stiffen the design (optimizer.f, optimizer.chi_min)")
+    n = max(steps, fallback_steps)
+    try:
+        return follow_load(engine, model, bond_stiffness, n)
+    except LimitLoadError as err:
+        head = f"{first}; with the load in {n} increments from rest: " if first and model.law.is_linear else ""
+        raise LimitLoadError(head + str(err), err.reached, err.failed) from None
