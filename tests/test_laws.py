@@ -277,3 +277,34 @@ def test_saturating_design_beyond_its_limit_stops_with_a_clear_message(tmp_path)
         assert not result.converged and result.iterations == 0
         assert "design iteration 1: no equilibrium on the loading path" in result.error
         assert "tanh (a = 40 1/mm)" in result.error and "of the 1 kN load" in result.error
+
+
+@pytest.mark.parametrize("name", LAW_NAMES)
+def test_lammps_bond_energy_and_forces_match_numpy(rng, name):
+    """Energy and forces of every route at a random strained state (|a delta| up to ~2)
+    against laws.py: the plugin's formulas are written independently of numpy's."""
+    model = build_model(beam_case(6, 3, force=-0.1, material={"law": name, "a": 40.0}))
+    k = rng.uniform(10, 100, model.lattice.n_bonds)
+    x = model.lattice.positions + rng.uniform(-0.02, 0.02, model.lattice.positions.shape)
+    engine = lammps_engine(model)
+    try:
+        engine._send_bond_coefficients(k)
+        engine._place(x)
+        engine.lmp.commands_string("thermo_style custom step pe ebond\nthermo_modify norm no")
+        engine.lmp.command("run 0 post no")
+        ebond = engine.lmp.get_thermo("ebond")
+        f = np.ctypeslib.as_array(engine.lmp.gather_atoms("f", 1, 3)).reshape(-1, 3)[:, :2]
+    finally:
+        engine.close()
+    bonds = model.lattice.bonds
+    d = x[bonds[:, 1]] - x[bonds[:, 0]]
+    r = np.hypot(*d.T)
+    delta = r - model.lattice.diameter
+    assert np.abs(model.law.a * delta).max() > 1.0
+    assert ebond == pytest.approx(np.sum(model.law.energy(k, delta)), rel=1e-12)
+    t = (model.law.tension(k, delta) / r)[:, None] * d  # pulls atom 0 towards atom 1 when stretched
+    n = model.lattice.n_particles
+    expected = np.column_stack([np.bincount(bonds[:, 0], t[:, c], n) - np.bincount(bonds[:, 1], t[:, c], n)
+                                for c in range(2)])
+    free = ~model.fixed.any(axis=1) & ~(model.force != 0).any(axis=1)  # no fix acts on these atoms
+    np.testing.assert_allclose(f[free], expected[free], rtol=1e-10, atol=1e-12 * np.abs(expected).max())

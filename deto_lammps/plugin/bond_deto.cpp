@@ -31,52 +31,58 @@ enum Law { HARMONIC, TANH, EXP_TENSION_SOFT, EXP_COMPRESSION_SOFT, SINH, MORSE }
 const char *law_names[] = {"harmonic", "tanh", "exp-tension-soft", "exp-compression-soft", "sinh", "morse"};
 const int n_laws = 6;
 
-// (exp(-x) - 1 + x): series below |x| = 1e-3, where expm1 + x would cancel
-inline double exp_minus_one_plus(double x)
+// (exp(-x) - 1 + x) from em = expm1(-x): its series below |x| = 1e-3, where em + x cancels
+inline double exp_minus_one_plus(double x, double em)
 {
   if (std::fabs(x) < 1e-3) return x * x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x / 120.0)));
-  return std::expm1(-x) + x;
+  return em + x;
 }
 
-// ln cosh x without cancellation near 0 or overflow for large |x|
-inline double log_cosh(double x)
-{
-  double ax = std::fabs(x);
-  if (ax < 40.0) {
-    double s = std::sinh(0.5 * x);
-    return std::log1p(2.0 * s * s);
-  }
-  return ax + std::log1p(std::exp(-2.0 * ax)) - std::log(2.0);
-}
-
-// g(delta) and g'(delta) of a law with parameter a
+// g(delta) and g'(delta) of a law with parameter a; one exponential per bond and call
 inline void law_eval(int law, double a, double d, double &g, double &dg)
 {
-  double x = a * d;
+  const double x = a * d;
+  const double ia = 1.0 / a;
   switch (law) {
-    case TANH:
-      g = log_cosh(x) / (a * a);
-      dg = std::tanh(x) / a;
+    case TANH: {
+      // tanh x = -expm1(-2x) / (2 + expm1(-2x)); ln cosh x by its series below |x| = 0.1
+      // (error < 1e-12 relative there), else |x| - ln 2 + log1p(e^-2|x|)
+      const double ax = std::fabs(x);
+      const double em = std::expm1(-2.0 * ax);
+      const double t = -em / (2.0 + em);
+      dg = (x < 0.0 ? -t : t) * ia;
+      if (ax < 0.1) {
+        const double x2 = x * x;
+        g = x2 * (0.5 - x2 * (1.0 / 12.0 - x2 * (1.0 / 45.0 - x2 * 17.0 / 2520.0))) * ia * ia;
+      } else {
+        g = (ax - 0.69314718055994530942 + std::log1p(em + 1.0)) * ia * ia;
+      }
       return;
-    case EXP_TENSION_SOFT:
-      g = exp_minus_one_plus(x) / (a * a);
-      dg = -std::expm1(-x) / a;
+    }
+    case EXP_TENSION_SOFT: {
+      const double em = std::expm1(-x);
+      g = exp_minus_one_plus(x, em) * ia * ia;
+      dg = -em * ia;
       return;
-    case EXP_COMPRESSION_SOFT:
-      g = exp_minus_one_plus(-x) / (a * a);
-      dg = std::expm1(x) / a;
+    }
+    case EXP_COMPRESSION_SOFT: {
+      const double em = std::expm1(x);
+      g = exp_minus_one_plus(-x, em) * ia * ia;
+      dg = em * ia;
       return;
+    }
     case SINH: {
-      double s = std::sinh(0.5 * x);
-      g = 2.0 * s * s / (a * a);
-      dg = std::sinh(x) / a;
+      // with em = expm1(x): cosh x - 1 = em^2 / (2 (1 + em)), sinh x = em (2 + em) / (2 (1 + em))
+      const double em = std::expm1(x);
+      const double h = 0.5 / (1.0 + em);
+      g = em * em * h * ia * ia;
+      dg = em * (2.0 + em) * h * ia;
       return;
     }
     case MORSE: {
-      double e = std::exp(-x);
-      double m = -std::expm1(-x);
-      g = 0.5 * m * m / (a * a);
-      dg = m * e / a;
+      const double m = -std::expm1(-x);
+      g = 0.5 * m * m * ia * ia;
+      dg = m * (1.0 - m) * ia;
       return;
     }
     default:
