@@ -72,7 +72,7 @@ def plugin_path() -> Path:
     if target.exists():
         return target
     compiler = _compiler()
-    cmd = [compiler, "-O2", "-std=c++17", "-fPIC", "-shared", "-DLAMMPS_SMALLBIG", f"-I{include}"]
+    cmd = [compiler, "-O3", "-std=c++17", "-fPIC", "-shared", "-DLAMMPS_SMALLBIG", f"-I{include}"]
     mpi = _mpi_include()
     if mpi is not None:
         cmd.append(f"-I{mpi}")

@@ -38,12 +38,11 @@ inline double exp_minus_one_plus(double x, double em)
   return em + x;
 }
 
-// g(delta) and g'(delta) of a law with parameter a; one exponential per bond and call
-inline void law_eval(int law, double a, double d, double &g, double &dg)
+// g(delta) and g'(delta) of law LAW with parameter a (ia = 1/a); one exponential per bond
+template <int LAW> inline void law_eval(double a, double ia, double d, double &g, double &dg)
 {
   const double x = a * d;
-  const double ia = 1.0 / a;
-  switch (law) {
+  switch (LAW) {
     case TANH: {
       // tanh x = -expm1(-2x) / (2 + expm1(-2x)); ln cosh x by its series below |x| = 0.1
       // (error < 1e-12 relative there), else |x| - ln 2 + log1p(e^-2|x|)
@@ -121,24 +120,38 @@ class BondDeto : public Bond {
 
   void compute(int eflag, int vflag) override
   {
-    double ebond = 0.0, g = 0.0, dg = 0.0, fbond;
     ev_init(eflag, vflag);
+    switch (law) {
+      case TANH: loop<TANH>(eflag); break;
+      case EXP_TENSION_SOFT: loop<EXP_TENSION_SOFT>(eflag); break;
+      case EXP_COMPRESSION_SOFT: loop<EXP_COMPRESSION_SOFT>(eflag); break;
+      case SINH: loop<SINH>(eflag); break;
+      case MORSE: loop<MORSE>(eflag); break;
+      default: loop<HARMONIC>(eflag);
+    }
+  }
+
+  // the force loop with the law fixed at compile time, so that each law's loop is branch-free
+  template <int LAW> void loop(int eflag)
+  {
+    double ebond = 0.0, g = 0.0, dg = 0.0, fbond;
     double **x = atom->x;
     double **f = atom->f;
     int **bondlist = neighbor->bondlist;
-    int nbondlist = neighbor->nbondlist;
-    int nlocal = atom->nlocal;
-    int newton_bond = force->newton_bond;
+    const int nbondlist = neighbor->nbondlist;
+    const int nlocal = atom->nlocal;
+    const int newton_bond = force->newton_bond;
+    const double ia = 1.0 / a;
 
     for (int n = 0; n < nbondlist; n++) {
-      int i1 = bondlist[n][0];
-      int i2 = bondlist[n][1];
-      int type = bondlist[n][2];
-      double delx = x[i1][0] - x[i2][0];
-      double dely = x[i1][1] - x[i2][1];
-      double delz = x[i1][2] - x[i2][2];
-      double r = std::sqrt(delx * delx + dely * dely + delz * delz);
-      law_eval(law, a, r - r0[type], g, dg);
+      const int i1 = bondlist[n][0];
+      const int i2 = bondlist[n][1];
+      const int type = bondlist[n][2];
+      const double delx = x[i1][0] - x[i2][0];
+      const double dely = x[i1][1] - x[i2][1];
+      const double delz = x[i1][2] - x[i2][2];
+      const double r = std::sqrt(delx * delx + dely * dely + delz * delz);
+      law_eval<LAW>(a, ia, r - r0[type], g, dg);
       fbond = (r > 0.0) ? -k[type] * dg / r : 0.0;
       if (eflag) ebond = k[type] * g;
       if (newton_bond || i1 < nlocal) {
@@ -185,8 +198,15 @@ class BondDeto : public Bond {
 
   double single(int type, double rsq, int, int, double &fforce) override
   {
-    double r = std::sqrt(rsq), g, dg;
-    law_eval(law, a, r - r0[type], g, dg);
+    double r = std::sqrt(rsq), g, dg, d = r - r0[type], ia = 1.0 / a;
+    switch (law) {
+      case TANH: law_eval<TANH>(a, ia, d, g, dg); break;
+      case EXP_TENSION_SOFT: law_eval<EXP_TENSION_SOFT>(a, ia, d, g, dg); break;
+      case EXP_COMPRESSION_SOFT: law_eval<EXP_COMPRESSION_SOFT>(a, ia, d, g, dg); break;
+      case SINH: law_eval<SINH>(a, ia, d, g, dg); break;
+      case MORSE: law_eval<MORSE>(a, ia, d, g, dg); break;
+      default: law_eval<HARMONIC>(a, ia, d, g, dg);
+    }
     fforce = (r > 0.0) ? -k[type] * dg / r : 0.0;
     return k[type] * g;
   }

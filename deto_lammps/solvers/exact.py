@@ -21,6 +21,8 @@ from ..stress import stress_volume
 from . import Equilibrium, EquilibriumError
 from .path import solve_on_path
 
+STALL_LIMIT = 15  # Newton iterations without halving the residual: near a limit point it creeps
+
 
 def _free_dofs(model: Model) -> np.ndarray:
     fixed = model.fixed.copy()
@@ -195,6 +197,10 @@ class NewtonEngine:
             best = min(best, residual)
             if stalled >= 5 and residual <= 1e-6 * self.model.load_scale * load:
                 return u, it, residual, elong
+            if stalled >= STALL_LIMIT:
+                raise EquilibriumError(
+                    f"Newton stalled at |f| = {residual:.3g} kN after {it} iterations (no halving of the residual "
+                    f"in {STALL_LIMIT}): no equilibrium near this state")
             if it == self.max_iterations:
                 break
             step = None
