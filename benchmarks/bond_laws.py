@@ -82,6 +82,9 @@ def main():
     tiny = sweep(SWEEP, out=args.out / "tiny_load", overrides=args.overrides + [TINY], workers=args.workers,
                  progress=print)
     t_tiny = time.perf_counter() - t0 - t_designs
+    everything = rows
+    failed = [r for r in rows if r.get("status") == "failed"]
+    rows = [r for r in rows if r not in failed]
     designs, table = cross_evaluate(rows, args.out / "designs", args.overrides)
     t_cross = time.perf_counter() - t0 - t_designs - t_tiny
     names = [label(r) for r in rows]
@@ -94,14 +97,12 @@ def main():
              "## The designs", "",
              "| law | status | iterations | c (J) | c 0-1 (J) | max solid bond strain | a x max solid elongation | wall (s) |",
              "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+    for r in everything:
         a, strain = float(r["material.a"]), r.get("max_bond_strain")
         lines.append(f"| {label(r)} | {r['status']} | {r['iterations']} | {fmt(r.get('c'), '.6g')} | "
                      f"{fmt(r.get('c_01'), '.6g')} | {fmt(strain, '.4f')} | {fmt(strain and a * strain, '.3f')} | "
                      f"{fmt(r.get('wall_seconds'), '.0f')} |")
-    failed = [r for r in rows if r.get("status") == "failed" or not (args.out / "designs" / r["name"] / "final.dump").exists()]
     lines += [f"* {label(r)}: {r.get('error')}" for r in failed]
-    rows = [r for r in rows if r not in failed]
     lines += ["", "![designs](figures/bond_laws_designs.png)", "",
               "## Every design under every law (exact equilibrium, load followed from rest)", "",
               "Rows: the design, optimised for that law. Columns: the law it is evaluated with. Each cell is "
