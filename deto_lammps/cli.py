@@ -1,4 +1,5 @@
-"""Command line: ``deto run CASE``, ``deto check CASE``, ``deto sweep SWEEP``, ``deto plot DIR``."""
+"""Command line: ``deto run CASE``, ``deto check CASE``, ``deto sweep SWEEP``, ``deto plot DIR``,
+``deto export DIR``."""
 
 from __future__ import annotations
 
@@ -60,6 +61,16 @@ def _parser() -> argparse.ArgumentParser:
                           "convergence.png, design_01.png and stress.png (when stresses were dumped) into DIR.")
     plot.add_argument("dir", type=Path, help="output folder of a run")
 
+    export = sub.add_parser(
+        "export", help="write a design as a standalone LAMMPS input (design.data, in.design)",
+        description="Write one design of a run folder as a LAMMPS data file with every bond's coefficients "
+        "and an input that finds its equilibrium and prints 'deto: c = ... J': run it with "
+        "'lmp -in in.design' (or under mpiexec) in the folder written.")
+    export.add_argument("dir", type=Path, help="output folder of a run")
+    export.add_argument("--design", default="final",
+                        help="final (default), 01 (the 0-1 design) or an iteration number that has a dump")
+    export.add_argument("--out", type=Path, help="folder to write (default: DIR/lammps)")
+
     check = sub.add_parser("check", help="validate a case and print it resolved, with every default")
     case_args(check)
     return p
@@ -93,6 +104,16 @@ def main(argv: list[str] | None = None) -> int:
 
         for png in plot_run(args.dir):
             print(png)
+        return EXIT_OK
+    if args.command == "export":
+        from .export import ExportError, export_design
+
+        try:
+            folder = export_design(args.dir, args.design, args.out)
+        except ExportError as err:
+            print(f"deto: error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"deto: wrote {folder}: run it with  cd {folder} && lmp -in in.design")
         return EXIT_OK
     if args.command == "sweep":
         from .sweeps import load_sweep, run_sweep

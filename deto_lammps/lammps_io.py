@@ -30,11 +30,14 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_data(path: str | Path, model: Model, title: str = "deto_lammps model") -> Path:
+def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
+               bond_stiffness: np.ndarray | None = None) -> Path:
     """``atom_style bond`` data file, one bond type per bond, no fix sections.
 
     Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
     1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D.
+    With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
+    (its LAMMPS route), so that the file alone defines a design's mechanics.
     """
     path = Path(path)
     lat = model.lattice
@@ -48,6 +51,10 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model")
     out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
     for t in (1, 2, 3):
         out.write(f"{t} {model.mass:.16g}\n")
+    if bond_stiffness is not None:
+        route = model.law.lammps_route(lat.diameter)
+        out.write(f"\nBond Coeffs # {route.bond_style.split()[0]}\n\n")
+        out.write(bond_coeff_commands(bond_stiffness, lat.diameter, route=route).replace("bond_coeff ", ""))
     out.write("\nAtoms # bond\n\n")
     ids = np.arange(1, n + 1)
     np.savetxt(
@@ -104,14 +111,20 @@ def load_group_commands(model: Model) -> str:
     return "\n".join(lines)
 
 
-def load_commands(model: Model, scale: float = 1.0) -> str:
+def load_commands(model: Model, scale: float = 1.0, scale_variable: str | None = None) -> str:
     """Loads as ``fix addforce`` per distinct load vector, times ``scale``, with the energy term
-    so that CG line searches see it. Issuing them again replaces the fixes (load steps)."""
+    so that CG line searches see it. Issuing them again replaces the fixes (load steps).
+    ``scale_variable``: an equal-style LAMMPS variable to scale by instead, evaluated when the
+    command is read (``$(v_t*(F))``)."""
     vectors, _ = load_groups(model)
     lines = []
     for n, (fx, fy) in enumerate(vectors):
         name = f"load_{n + 1}"
-        lines.append(f"fix             {name} {name} addforce {float(scale * fx)!r} {float(scale * fy)!r} 0.0")
+        if scale_variable:
+            gx, gy = (f"$(v_{scale_variable}*({float(f)!r}))" for f in (fx, fy))
+        else:
+            gx, gy = repr(float(scale * fx)), repr(float(scale * fy))
+        lines.append(f"fix             {name} {name} addforce {gx} {gy} 0.0")
         lines.append(f"fix_modify      {name} energy yes")
     return "\n".join(lines)
 

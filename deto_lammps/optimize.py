@@ -192,7 +192,7 @@ def optimize(
             if problem:
                 error = f"design iteration {iteration}: {problem}"
                 break
-            eq, c = eq_new, c_new
+            eq, c, evaluated = eq_new, c_new, chi
             chi_new = oc_update(chi, dc, opt.f, opt.chi_min, opt.move, opt.damping)
             change = float(np.abs(chi_new - chi).max())
             row = {
@@ -223,7 +223,9 @@ def optimize(
             if output and checkpoint_every and iteration % checkpoint_every == 0:
                 output.checkpoint(iteration, chi, eq.positions, history, time.perf_counter() - start)
         solved = eq is not None
-        if not solved:  # failed on the first design evaluated here
+        if solved:
+            chi = evaluated  # the last design evaluated, whose equilibrium and c are reported, not the next one
+        else:  # failed on the first design evaluated here
             positions = state["positions"] if state else x0.copy()
             eq = Equilibrium(positions, np.zeros(lattice.n_bonds), 0, float("nan"))
             c = history[-1]["c"] if history else c

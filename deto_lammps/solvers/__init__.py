@@ -40,9 +40,11 @@ class Engine(Protocol):
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium: ...
 
-    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float) -> Equilibrium:
+    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
+                         path: bool = False) -> Equilibrium:
         """Equilibrium under ``load`` x the dead loads from positions ``start`` (``(N, 2)`` mm;
-        None: the engine's current state). The building block of load paths (``path.py``)."""
+        None: the engine's current state); ``path``: one step of a load path (``path.py``),
+        where an engine may give up sooner."""
         ...
 
     def set_positions(self, positions: np.ndarray) -> None:

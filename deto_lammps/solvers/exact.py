@@ -166,10 +166,13 @@ class NewtonEngine:
         self.u = positions - self.model.lattice.positions
         self._solved = True
 
-    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float) -> Equilibrium:
-        """Newton at ``load`` (fraction of the dead loads) from positions ``start`` (None: the last equilibrium)."""
+    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
+                         path: bool = False) -> Equilibrium:
+        """Newton at ``load`` (fraction of the dead loads) from positions ``start`` (None: the last
+        equilibrium). ``path``: a step of a load path, which gives up after ``STALL_LIMIT``
+        iterations without progress (a state near a limit point) instead of ``max_iterations``."""
         u0 = self.u if start is None else start - self.model.lattice.positions
-        u, it, residual, elong = self._newton(u0, bond_stiffness, load)
+        u, it, residual, elong = self._newton(u0, bond_stiffness, load, STALL_LIMIT if path else self.max_iterations)
         return Equilibrium(self.model.lattice.positions + u, elong, it, residual)
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
@@ -182,7 +185,7 @@ class NewtonEngine:
         self._solved = True
         return eq
 
-    def _newton(self, u: np.ndarray, k: np.ndarray, load: float):
+    def _newton(self, u: np.ndarray, k: np.ndarray, load: float, stall_limit: int):
         free = self.free
         tol = self.tol * max(load, 1e-300)
         energy, grad, r, e, elong = self._state(u, k, load)
@@ -197,10 +200,10 @@ class NewtonEngine:
             best = min(best, residual)
             if stalled >= 5 and residual <= 1e-6 * self.model.load_scale * load:
                 return u, it, residual, elong
-            if stalled >= STALL_LIMIT:
+            if stalled >= stall_limit:
                 raise EquilibriumError(
                     f"Newton stalled at |f| = {residual:.3g} kN after {it} iterations (no halving of the residual "
-                    f"in {STALL_LIMIT}): no equilibrium near this state")
+                    f"in {stall_limit}): no equilibrium near this state")
             if it == self.max_iterations:
                 break
             step = None

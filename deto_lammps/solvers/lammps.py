@@ -194,8 +194,10 @@ class LammpsEngine:
         self._solved = True
         return eq
 
-    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float) -> Equilibrium:
-        """Minimise under ``load`` x the dead loads from positions ``start`` (None: where the atoms are)."""
+    def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
+                         path: bool = False) -> Equilibrium:
+        """Minimise under ``load`` x the dead loads from positions ``start`` (None: where the atoms
+        are). ``path`` (a step of a load path) changes nothing here: fix halt already ends runaways."""
         if not np.all(np.isfinite(bond_stiffness)) or np.any(bond_stiffness < 0):
             raise EquilibriumError("bond stiffness must be finite and non-negative")
         lmp = self.lmp

@@ -80,7 +80,7 @@ def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int,
     while t < 1.0 - 1e-12:
         t_next = min(1.0, t + dt)
         try:
-            trial = engine.equilibrium_from(x, bond_stiffness, float(t_next))
+            trial = engine.equilibrium_from(x, bond_stiffness, float(t_next), path=True)
             why = off_path(model, bond_stiffness, trial)
         except EquilibriumError as err:
             trial, why = None, str(err)

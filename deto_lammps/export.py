@@ -1,0 +1,187 @@
+"""Export a design of a run folder to plain LAMMPS: ``design.data`` and ``in.design``.
+
+The folder that ``deto export DIR`` writes (default ``DIR/lammps/``) runs with any LAMMPS that
+has the MOLECULE package (``lmp -in in.design``, also under ``mpiexec``): ``design.data`` holds
+the lattice, the boundary-condition atom types and every bond's coefficients under the case's
+law, ``chi.txt`` the design, ``in.design`` the supports, loads, minimiser and the lines that
+print ``deto: c = ... J`` from the equilibrium LAMMPS finds. Laws LAMMPS has no bond style for
+use ``bond_style deto``: the folder then carries the plugin compiled for the lammps wheel and
+its source, with how to build it for another LAMMPS (``PLUGIN.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from string import Template
+
+import numpy as np
+
+from .case import CaseError, load_case
+from .lammps_io import (TEMPLATES, _atomic_write, load_commands, load_group_commands, load_groups,
+                        support_commands, write_data)
+from .model import build_model
+from .plots import read_dump, read_history
+from .solvers.lammps import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
+
+
+class ExportError(ValueError):
+    """A design that cannot be exported; the message says which and why."""
+
+
+class _Template(Template):
+    delimiter = "@"
+
+
+def design_file(run: Path, design: str) -> tuple[Path, float | None]:
+    """The dump holding ``design`` ('final', '01' or an iteration number) and the c the run
+    reported for it (J, None when unknown)."""
+    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
+    if design == "final":
+        return run / "final.dump", summary.get("c")
+    if design == "01":
+        return run / "final_01.dump", summary.get("c_01")
+    if not design.isdigit():
+        raise ExportError(f"--design {design!r}: use final, 01 or an iteration number")
+    dump = run / "dumps" / f"iter_{int(design):06d}.dump"
+    if not dump.exists():
+        have = sorted(int(p.stem.split("_")[1]) for p in (run / "dumps").glob("iter_*.dump"))
+        raise ExportError(f"--design {design}: {run}/dumps has no dump of iteration {int(design)}; "
+                          f"dumped iterations: {', '.join(map(str, have)) or 'none'} (or use final, 01)")
+    c = None
+    if (run / "history.csv").exists():
+        history = read_history(run / "history.csv")
+        hit = np.flatnonzero(history.get("iteration", np.array([])) == int(design))
+        c = float(history["c"][hit[0]]) if len(hit) else None
+    return dump, c
+
+
+def export_design(run: str | Path, design: str = "final", out: str | Path | None = None) -> Path:
+    """Write the standalone LAMMPS folder of one design of a run; returns the folder."""
+    run = Path(run)
+    if not (run / "case.toml").exists():
+        raise ExportError(f"{run} holds no run (case.toml is missing)")
+    dump, c_expected = design_file(run, design)
+    if not dump.exists():
+        raise ExportError(f"{run} has no {dump.name}: the run has not finished (or wrote no 0-1 design)")
+    try:
+        case = load_case(run / "case.toml")
+        model = build_model(case)
+    except CaseError as err:
+        raise ExportError(f"{run}/case.toml: {err}") from None
+    step, columns = read_dump(dump)
+    chi = columns["chi"]
+    if len(chi) != model.lattice.n_particles:
+        raise ExportError(f"{dump} has {len(chi)} particles, the case {model.lattice.n_particles}")
+    out = Path(out) if out is not None else run / "lammps"
+    out.mkdir(parents=True, exist_ok=True)
+    k = model.bond_stiffness(chi)
+    write_data(out / "design.data", model, title=f"deto_lammps design {case.name} ({design}, iteration {step})",
+               bond_stiffness=k)
+    ids = np.arange(1, len(chi) + 1)
+    _atomic_write(out / "chi.txt", f"# chi per atom ID: deto_lammps design {case.name} ({design})\n{len(chi)}\n"
+                  + "".join(f"{i} {v!r}\n" for i, v in zip(ids.tolist(), chi.tolist())))
+    law = model.law
+    route = law.lammps_route(model.lattice.diameter)
+    needs = "Needs: the MOLECULE package (bond_style " + route.bond_style.split()[0] + ")."
+    plugin_load = ""
+    if route.plugin:
+        from .lammps_plugin import SOURCE, resolve_plugin
+
+        shutil.copy(resolve_plugin(), out / "bond_detoplugin.so")
+        shutil.copy(SOURCE, out / "bond_deto.cpp")
+        _atomic_write(out / "PLUGIN.md", _plugin_notes(law))
+        needs = ("Needs: the PLUGIN package and bond_detoplugin.so built for this LAMMPS (the one here is for the "
+                 "PyPI lammps wheel; PLUGIN.md says how to build it for another LAMMPS).")
+        plugin_load = "plugin load     ./bond_detoplugin.so"
+    dt = _timestep(case, model, k, np.column_stack([columns["x"], columns["y"]]))
+    _atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt))
+    return out
+
+
+def _plugin_notes(law) -> str:
+    return f"""# bond_style deto
+
+The law of this design, {law.label}, has no bond style in LAMMPS itself. `bond_style deto LAW A`
+(`bond_deto.cpp`, one file, from deto_lammps) evaluates E = k g(r - r0) per bond with
+`bond_coeff N k r0`, for the laws harmonic, tanh, exp-tension-soft, exp-compression-soft,
+sinh and morse. `bond_detoplugin.so` here was compiled for the PyPI lammps wheel. For another
+LAMMPS build with the PLUGIN package (LAMMPS 2023 or newer), compile it against that build's
+headers and library:
+
+```bash
+c++ -O3 -std=c++17 -fPIC -shared -DLAMMPS_SMALLBIG -I$LAMMPS_DIR/src -I$MPI_INCLUDE \\
+    bond_deto.cpp -o bond_detoplugin.so -L$LAMMPS_DIR/build -llammps
+```
+
+(`-DLAMMPS_SMALLBIG` is LAMMPS' default integer size; use the setting your build used. The
+compile needs the MPI headers your LAMMPS was built with, or its `STUBS` folder for a serial build.)
+"""
+
+
+def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt) -> str:
+    d = model.lattice.diameter
+    solver = case.solver
+    vectors, _ = load_groups(model)
+    work_lines, terms = [], []
+    for n, (fx, fy) in enumerate(vectors, start=1):
+        work_lines.append(f"variable        deto_w{n} atom ({float(fx)!r})*c_u[1]+({float(fy)!r})*c_u[2]")
+        work_lines.append(f"compute         deto_w{n} load_{n} reduce sum v_deto_w{n}")
+        terms.append(f"c_deto_w{n}")
+    force_tol = solver.ftol * model.load_scale
+    minimize = f"minimize        0.0 {force_tol:.10g} {solver.max_iterations} {10 * solver.max_iterations}"
+    steps = case.load_steps
+    if steps > 1:
+        solve = "\n".join([
+            f"# The load in {steps} equal steps, each minimised from the last (law {model.law.name}: the stable branch)",
+            f"variable        deto_n loop {steps}",
+            "label           deto_ramp",
+            f"variable        deto_t equal v_deto_n/{steps}",
+            load_commands(model, scale_variable="deto_t"),
+            minimize,
+            "next            deto_n",
+            "jump            SELF deto_ramp",
+        ])
+    else:
+        solve = load_commands(model) + "\n" + minimize
+    min_modify = f"dmax {solver.dmax!r}"
+    if solver.min_style == "fire":
+        min_modify += f" alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}"
+    coefficients = {"harmonic": "K r0 with E = K (r - r0)^2, K = k_ij / 2",
+                    "morse": "D0 alpha r0 with D0 = k_ij / (2 a^2), alpha = a"}.get(
+        route.bond_style.split()[0], "k r0 with E = k_ij g(r - r0)")
+    fields = {
+        "title": f"case {case.name}, design {design} (iteration {step}), {model.lattice.n_particles} particles, "
+                 f"{model.lattice.n_bonds} bonds",
+        "needs": needs,
+        "c_expected": "an unknown c" if c_expected is None else f"c = {c_expected:.10g}",
+        "comm_cutoff": f"{2.5 * d:.16g}",
+        "plugin_load": plugin_load,
+        "law": model.law.label,
+        "coefficients": coefficients,
+        "bond_style": route.bond_style,
+        "skin": f"{0.3 * d:.16g}",
+        "supports": support_commands(model),
+        "load_groups": load_group_commands(model),
+        "work": "\n".join(work_lines),
+        "thermo_every": "1000",
+        "force_tol": f"{force_tol:.4g}",
+        "min_style": solver.min_style,
+        "min_modify": min_modify,
+        "dt": f"{dt:.10g}",
+        "solve": solve,
+        "external_work": "+".join(terms) if terms else "0",
+    }
+    return _Template((TEMPLATES / "design.in").read_text()).substitute(fields)
+
+
+def _timestep(case, model, k: np.ndarray, positions: np.ndarray) -> float:
+    """FIRE's time step for the stiffest bond of the design, by its tangent k g'' at the
+    equilibrium the run found (a stiffening law is stiffer there than at rest)."""
+    if case.solver.dt != "auto":
+        return float(case.solver.dt)
+    bonds = model.lattice.bonds
+    delta = np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - model.lattice.diameter
+    tangent = k * np.maximum(1.0, model.law.d2g(delta))
+    return fire_timestep(model.mass, float(tangent.max()))

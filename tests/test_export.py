@@ -1,0 +1,120 @@
+"""deto export: the standalone LAMMPS folder reproduces the run's c with the wheel's own lmp."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import ase.io
+import MDAnalysis as mda
+import numpy as np
+import pytest
+
+from conftest import beam_toml
+from deto_lammps.cli import main
+from deto_lammps.plots import read_dump
+
+BIN = Path(sys.executable).parent
+LMP, MPIEXEC = BIN / "lmp", BIN / "mpiexec"
+needs_lmp = pytest.mark.skipif(not LMP.exists(), reason="the lammps wheel's lmp executable is not in this environment")
+
+
+def run_case(tmp_path, name, **sections):
+    case = tmp_path / f"{name}.toml"
+    case.write_text(beam_toml(14, 6, force=-0.4, name=name, **sections))
+    out = tmp_path / name
+    main(["run", str(case), "--out", str(out), "--quiet"])
+    return out
+
+
+def lmp_c(folder, ranks=1):
+    cmd = [str(LMP), "-in", "in.design", "-log", "none"]
+    if ranks > 1:
+        cmd = [str(MPIEXEC), "-n", str(ranks)] + cmd
+    done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    c = [float(v) for v in re.findall(r"^deto: c = (\S+) J$", done.stdout, re.M)]
+    u = [float(v) for v in re.findall(r"^deto: U = (\S+) J$", done.stdout, re.M)]
+    assert len(c) == len(u) == 1, done.stdout[-2000:]  # printed once, by rank 0
+    return c[0], u[0]
+
+
+COMMON = {"optimizer": {"max_iterations": 12}, "solver": {"ftol": 1e-7}, "output": {"pictures": False}}
+
+
+@needs_lmp
+@pytest.mark.parametrize("law", ["harmonic", "morse", "tanh"])
+def test_exported_input_reproduces_c_serial(tmp_path, law):
+    """harmonic and morse on LAMMPS' own styles, tanh on the plugin shipped in the folder."""
+    run = run_case(tmp_path, f"e_{law}", material={"law": law, "a": 10.0}, **COMMON)
+    summary = json.loads((run / "summary.json").read_text())
+    assert main(["export", str(run)]) == 0
+    folder = run / "lammps"
+    text = (folder / "in.design").read_text()
+    assert ("plugin load" in text) == (law == "tanh") and (folder / "bond_detoplugin.so").exists() == (law == "tanh")
+    c, u = lmp_c(folder)
+    assert c == pytest.approx(summary["c"], rel=1e-6)  # ftol 1e-7 of the load: cold vs warm start
+    assert u == pytest.approx(summary["strain_energy"], rel=1e-6)
+    # the equilibrium dump has final.dump's columns, positions and chi
+    _, ours = read_dump(folder / "equilibrium.dump")
+    _, final = read_dump(run / "final.dump")
+    assert list(ours) == list(final)
+    np.testing.assert_allclose(ours["chi"], final["chi"], rtol=1e-9)
+    solid = final["chi"] > 0.5
+    for col in ("x", "y", "ux", "uy"):
+        np.testing.assert_allclose(ours[col][solid], final[col][solid], atol=1e-6)
+
+
+@needs_lmp
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_exported_input_runs_on_two_ranks(tmp_path):
+    run = run_case(tmp_path, "e_mpi", material={"law": "tanh", "a": 10.0}, **COMMON)
+    summary = json.loads((run / "summary.json").read_text())
+    main(["export", str(run), "--design", "01", "--out", str(tmp_path / "x01")])
+    c, _ = lmp_c(tmp_path / "x01", ranks=2)
+    assert c == pytest.approx(summary["c_01"], rel=1e-6)
+
+
+@needs_lmp
+def test_export_of_a_dumped_iteration_and_bad_requests(tmp_path, capsys):
+    run = run_case(tmp_path, "e_it", optimizer={"max_iterations": 12}, solver={"ftol": 1e-8},
+                   output={"dump_every": 5, "pictures": False})
+    assert main(["export", str(run), "--design", "5", "--out", str(tmp_path / "it5")]) == 0
+    history = np.genfromtxt(run / "history.csv", delimiter=",", names=True)
+    c, _ = lmp_c(tmp_path / "it5")
+    assert c == pytest.approx(history["c"][history["iteration"] == 5][0], rel=1e-6)
+    assert main(["export", str(run), "--design", "7"]) == 2
+    assert "dumped iterations: 1, 5, 10" in capsys.readouterr().err
+    assert main(["export", str(tmp_path / "nothing")]) == 2
+    assert main(["export", str(run), "--design", "best"]) == 2
+
+
+def test_exported_data_file_round_trips(tmp_path):
+    run = run_case(tmp_path, "e_rt", optimizer={"max_iterations": 3}, output={"pictures": False})
+    main(["export", str(run)])
+    path = run / "lammps" / "design.data"
+    text = path.read_text()
+    assert "Bond Coeffs # harmonic" in text
+    model_data = (run / "model.data").read_text()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u = mda.Universe(str(path), atom_style="id resid type x y z")
+        ref = mda.Universe(str(run / "model.data"), atom_style="id resid type x y z")
+    np.testing.assert_allclose(u.atoms.positions, ref.atoms.positions)
+    np.testing.assert_array_equal(u.bonds.indices, ref.bonds.indices)
+    atoms = ase.io.read(path, format="lammps-data", atom_style="bond", units="metal")
+    ref_atoms = ase.io.read(run / "model.data", format="lammps-data", atom_style="bond", units="metal")
+    np.testing.assert_allclose(atoms.positions, ref_atoms.positions)
+    np.testing.assert_array_equal(atoms.get_array("type"), ref_atoms.get_array("type"))
+    # the coefficients are the design's: K = k/2 with k = chi_i^p chi_j^p k0
+    lines = text.split("Bond Coeffs # harmonic\n\n")[1].split("\n\n")[0].splitlines()
+    K = np.array([float(line.split()[1]) for line in lines])
+    _, final = read_dump(run / "final.dump")
+    bonds = np.array([[int(v) for v in line.split()[2:4]] for line in
+                      model_data.split("Bonds\n\n")[1].strip().splitlines()]) - 1
+    chi = final["chi"]
+    np.testing.assert_allclose(K, 0.5 * 100.0 * chi[bonds[:, 0]] ** 2 * chi[bonds[:, 1]] ** 2, rtol=1e-15)
