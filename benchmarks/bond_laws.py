@@ -142,6 +142,20 @@ def main():
         chi = read_dump(args.out / "tiny_load" / r["name"] / "final_01.dump")[1]["chi"]
         lines.append(f"| {label(r)} | {r['c'] / 1e-8:.6g} | {r['c'] / tiny_h['c'] - 1:+.1e} | "
                      f"{100 * fraction_differing(chi, chi_h):.2f} % |")
+    ax = max(float(r["material.a"]) * r["max_bond_strain"] for r in rows if r.get("max_bond_strain"))
+    cross = [abs(c / table[(law, law)][0] - 1) for (d, law), (c, _) in table.items()
+             if d != law and c is not None and table[(law, law)][0]]
+    tiny_c = [r["c"] for r in tiny if r.get("c")]
+    lines += ["", "## Reading", "",
+              f"Under force control the uniform start must carry the load, and the optimum is much stiffer than "
+              f"the start: at this load its solid bonds reach a x elongation = {ax:.2f} at most, where every law "
+              f"is within a few per cent of linear. So the laws change c by at most {max(cross):.1e} across the "
+              "designs and the 0-1 designs by a few per cent of the particles: the size of the LAMMPS path's own "
+              "noise between neighbouring optima at the default preset, which the tiny-load runs show (the same "
+              f"problem for every law to ~1e-5, yet c spread by {max(tiny_c) / min(tiny_c) - 1:.1e}). A law shapes "
+              "the optimum only where the design is strained to ~1/a, which force control cannot reach without "
+              "the start failing first (the uniform start's limit load, tanh at a = 40: 0.69-0.70 kN by both "
+              "engines); this is why Part 2 imposes displacements instead."]
     if args.overrides:
         print("\n".join(lines))
         print("(not written to docs/: --set was given)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -91,6 +92,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"deto: error: --resume keeps the case of the run; --set may only change "
                       f"{', '.join(RESUMABLE_OVERRIDES)}*, not {', '.join(bad)}", file=sys.stderr)
                 return EXIT_BAD_INPUT
+            from .locks import describe, holder
+
+            if holder(args.resume) is not None:
+                print(f"deto: error: {args.resume} is in use by {describe(holder(args.resume))}; wait for it to "
+                      "finish or stop it", file=sys.stderr)
+                return EXIT_BAD_INPUT
             if not (args.resume / "checkpoint.npz").exists() or not (args.resume / "case.toml").exists():
                 print(f"deto: error: {args.resume} holds no checkpoint to resume (checkpoint.npz and case.toml)",
                       file=sys.stderr)
@@ -125,7 +132,17 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
         out = args.out or Path(sweep.name)
         print(f"deto: sweep {sweep.name}: {len(sweep.points)} cases from {sweep.case}, output {out}", flush=True)
-        rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers)
+        from .sweeps import SweepInterrupted
+
+        def stop(signum, frame):
+            raise KeyboardInterrupt
+        for signum in (signal.SIGTERM, signal.SIGUSR1):  # a scheduler stopping the controller: as Ctrl-C
+            signal.signal(signum, stop)
+        try:
+            rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers)
+        except SweepInterrupted as err:
+            print(f"deto: {err}: deto sweep {args.sweep} --out {out}", file=sys.stderr)
+            return 128 + signal.SIGINT
         failed = [r["name"] for r in rows if r.get("status") != "converged"]
         print(f"deto: {len(rows) - len(failed)}/{len(rows)} converged; table {out / 'results.csv'}"
               + (f"; not converged: {', '.join(failed)}" if failed else ""))
@@ -158,15 +175,36 @@ def main(argv: list[str] | None = None) -> int:
             f"engine {case.solver.engine}, output {out}",
             flush=True,
         )
+    from .interrupts import StopRequests
+    from .locks import RunLocked
+
     try:
-        result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
-                          resume=getattr(args, "resume", None) is not None)
-    except OutputExistsError as err:
+        with StopRequests() as stops:
+            result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
+                              resume=getattr(args, "resume", None) is not None, stops=stops)
+    except (OutputExistsError, RunLocked) as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as err:  # a file that cannot be written: the checkpoint and summary stay whole
+        if err.filename is None:
+            raise
+        print(f"deto: error: cannot write {err.filename}: {err.strerror or err}; the files written before "
+              f"(checkpoint.npz, history.csv) are whole: fix the cause and continue with "
+              f"deto run --resume {out}", file=sys.stderr)
+        return EXIT_FAILED
     except PluginBuildError as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_FAILED
+    if result.interrupted:
+        stop = result.interrupted
+        if rank0:
+            last = result.iterations
+            saved = (f"checkpoint.npz holds design iteration {last} (the last row of history.csv)" if last
+                     else "no design iteration had finished (checkpoint.npz restarts from the first)")
+            how = "at once" if stop.immediate else "at the end of a design iteration"
+            print(f"deto: {case.name} stopped by {signal.Signals(stop.signum).name} {how}; {saved}; "
+                  f"continue with: deto run --resume {out}", file=sys.stderr, flush=True)
+        return stop.exit_code
     if not rank0:
         return EXIT_OK if result.converged else EXIT_FAILED
     status = "converged" if result.converged else "did NOT converge"
@@ -181,5 +219,14 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK if result.converged else EXIT_FAILED
 
 
+def entry() -> int:
+    """The console script: ``main`` without a traceback for a Ctrl-C outside a run's iterations."""
+    try:
+        return main()
+    except KeyboardInterrupt:
+        print("deto: interrupted (SIGINT) before a design iteration finished; nothing to resume", file=sys.stderr)
+        return 128 + signal.SIGINT
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -19,7 +19,7 @@ from string import Template
 import numpy as np
 
 from .case import CaseError, load_case
-from .lammps_io import (TEMPLATES, _atomic_write, load_commands, load_group_commands, load_groups,
+from .lammps_io import (TEMPLATES, atomic_write, load_commands, load_group_commands, load_groups,
                         support_commands, write_data)
 from .model import build_model
 from .plots import read_dump, read_history
@@ -80,7 +80,7 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
     write_data(out / "design.data", model, title=f"deto_lammps design {case.name} ({design}, iteration {step})",
                bond_stiffness=k)
     ids = np.arange(1, len(chi) + 1)
-    _atomic_write(out / "chi.txt", f"# chi per atom ID: deto_lammps design {case.name} ({design})\n{len(chi)}\n"
+    atomic_write(out / "chi.txt", f"# chi per atom ID: deto_lammps design {case.name} ({design})\n{len(chi)}\n"
                   + "".join(f"{i} {v!r}\n" for i, v in zip(ids.tolist(), chi.tolist())))
     law = model.law
     route = law.lammps_route(model.lattice.diameter)
@@ -91,12 +91,12 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
 
         shutil.copy(resolve_plugin(), out / "bond_detoplugin.so")
         shutil.copy(SOURCE, out / "bond_deto.cpp")
-        _atomic_write(out / "PLUGIN.md", _plugin_notes(law))
+        atomic_write(out / "PLUGIN.md", _plugin_notes(law))
         needs = ("Needs: the PLUGIN package and bond_detoplugin.so built for this LAMMPS (the one here is for the "
                  "PyPI lammps wheel; PLUGIN.md says how to build it for another LAMMPS).")
         plugin_load = "plugin load     ./bond_detoplugin.so"
     dt = _timestep(case, model, k, np.column_stack([columns["x"], columns["y"]]))
-    _atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt))
+    atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt))
     return out
 
 

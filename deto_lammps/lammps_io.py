@@ -24,10 +24,18 @@ class _LammpsTemplate(Template):
     delimiter = "@"  # LAMMPS itself uses $ for variables
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def atomic_write(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all (a temporary file, then rename). A write that fails
+    (disk full, read-only folder) raises OSError naming ``path`` and leaves the old file as it was."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise OSError(err.errno, err.strerror, str(path)) from err
+
+
 
 
 def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
@@ -65,7 +73,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     out.write("\nBonds\n\n")
     bond_ids = np.arange(1, m + 1)
     np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
-    _atomic_write(path, out.getvalue())
+    atomic_write(path, out.getvalue())
     return path
 
 
@@ -201,5 +209,5 @@ def write_dump(
     out.write(f"ITEM: ATOMS id type x y z {names}\n")
     table = np.column_stack([np.arange(1, n + 1), atom_types, positions, np.zeros(n), *columns.values()])
     np.savetxt(out, table, fmt=["%d", "%d"] + ["%.10g"] * (3 + len(columns)))
-    _atomic_write(path, out.getvalue())
+    atomic_write(path, out.getvalue())
     return path

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -13,6 +14,7 @@ import numpy as np
 from . import __version__
 from .case import Case
 from .filters import SensitivityFilter
+from .interrupts import NoStops, RunInterrupted
 from .lammps_runtime import world_rank
 from .lattice import signed_areas
 from .model import Model, build_model
@@ -46,13 +48,24 @@ class Result:
     """Why the 0-1 design could not be solved (e.g. its solid part is not connected to the supports)."""
     max_bond_strain: float | None = None
     """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
+    interrupted: RunInterrupted | None = None
+    """The signal that stopped the run (its folder then resumes from checkpoint.npz)."""
+
+    @property
+    def status(self) -> str:
+        if self.converged:
+            return "converged"
+        if self.interrupted:
+            return "interrupted"
+        return "failed" if self.error else "max_iterations"
 
     def summary(self) -> dict:
         """Everything summary.json holds; non-finite numbers become null (valid JSON, no NaN)."""
         last = self.history[-1] if self.history else {}
         summary = {
             "case": self.case.name,
-            "status": "converged" if self.converged else ("failed" if self.error else "max_iterations"),
+            "status": self.status,
+            "interrupted_by": self.interrupted and signal.Signals(self.interrupted.signum).name,
             "converged": self.converged,
             "error": self.error,
             "n_particles": self.model.lattice.n_particles,
@@ -126,6 +139,7 @@ def optimize(
     engine: Engine | None = None,
     callback: Callable[[dict, np.ndarray, Equilibrium], None] | None = None,
     resume: bool = False,
+    stops=None,
 ) -> Result:
     """Run DETO on a case. Writes to ``out`` when given (rank 0 only); returns the Result.
 
@@ -135,7 +149,12 @@ def optimize(
 
     ``callback(row, chi, eq)`` is called after every design iteration with the history row,
     the design just evaluated and its equilibrium (for benchmarks and scripted studies).
+
+    ``stops`` (``interrupts.StopRequests``): signals that stop the run, at the end of the
+    iteration or at once; the run then checkpoints its last finished iteration and returns a
+    Result with ``interrupted`` set (see interrupts.py).
     """
+    stops = stops or NoStops()
     start = time.perf_counter()
     model = build_model(case)
     opt = case.optimizer
@@ -164,15 +183,19 @@ def optimize(
         output.dump(name, iteration, chi, eq.positions, extra)
 
     try:
-        engine = engine or make_engine(case, model, log=output.dir / "lammps.log" if output and rank0 else None)
+        engine = engine or make_engine(case, model, log=output.dir / "lammps.log" if output and rank0 else None,
+                                       stops=stops)
         filter_ = SensitivityFilter(lattice, case.filter_radius)
         chi = np.full(lattice.n_particles, opt.f)
         history: list[dict] = []
         first = 1
+        last_positions = x0
         if state:
             chi, history, first = state["next_chi"], state["history"], state["iteration"] + 1
-            engine.set_positions(state["positions"])
-        converged, error = False, None
+            last_positions = state["positions"]
+            if state["iteration"] > 0:  # a checkpoint of iteration 0 holds the lattice: start cold
+                engine.set_positions(state["positions"])
+        converged, error, interrupted = False, None, None
         eq, c = None, float("nan")
         dump_every = case.output.dump_every
         checkpoint_every = case.output.checkpoint_every
@@ -182,6 +205,12 @@ def optimize(
                 eq_new, energy, c_new = evaluate(model, engine, chi)
             except EquilibriumError as err:
                 error = f"design iteration {iteration}: {err}"
+                break
+            except RunInterrupted as stop:
+                # stopped at once: this iteration is dropped, the state after the last one is kept
+                interrupted = stop
+                if output:
+                    output.checkpoint(iteration - 1, chi, last_positions, history, time.perf_counter() - start)
                 break
             t1 = time.perf_counter()
             if rank0 and hasattr(engine, "new_warnings"):
@@ -219,9 +248,13 @@ def optimize(
             if change <= opt.tol:
                 converged = True
                 break
-            chi = chi_new
-            if output and checkpoint_every and iteration % checkpoint_every == 0:
+            chi, last_positions = chi_new, eq.positions
+            stop_now = engine.stop_requested()  # the same answer on every MPI rank
+            if output and (stop_now or (checkpoint_every and iteration % checkpoint_every == 0)):
                 output.checkpoint(iteration, chi, eq.positions, history, time.perf_counter() - start)
+            if stop_now:
+                interrupted = RunInterrupted(stops.signum or signal.SIGINT, immediate=False)
+                break
         solved = eq is not None
         if solved:
             chi = evaluated  # the last design evaluated, whose equilibrium and c are reported, not the next one
@@ -230,6 +263,12 @@ def optimize(
             eq = Equilibrium(positions, np.zeros(lattice.n_bonds), 0, float("nan"))
             c = history[-1]["c"] if history else c
         result = Result(case, model, chi, eq.positions, c, converged, len(history), 0.0, history, error)
+        result.interrupted = interrupted
+        if interrupted:  # the folder stays as a resumable run: no final dump, 0-1 design or pictures
+            result.wall_seconds = time.perf_counter() - start
+            if output:
+                output.summary(result.summary())
+            return result
         solid_bond = (chi[lattice.bonds] >= 0.5).all(axis=1)
         if solved and solid_bond.any():
             result.max_bond_strain = float(np.abs(bond_strain(eq.elongation[solid_bond], lattice.diameter)).max())
@@ -243,6 +282,8 @@ def optimize(
                     dump("final_01.dump", result.iterations, result.chi_01, eq01)
             except EquilibriumError as err:
                 result.error_01 = str(err)
+            except RunInterrupted:
+                result.error_01 = "interrupted before its equilibrium was found"
         result.wall_seconds = time.perf_counter() - start
         if output:
             output.summary(result.summary())

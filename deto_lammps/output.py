@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,8 @@ import numpy as np
 import tomli_w
 
 from .case import Case
-from .lammps_io import write_data, write_dump
+from .lammps_io import atomic_write, write_data, write_dump
+from .locks import LOCK, RunLock
 from .model import Model
 
 HISTORY_COLUMNS = (
@@ -44,9 +46,13 @@ def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, posit
     """State after design iteration ``iteration``: the next design to evaluate, the equilibrium
     to warm-start from, the history so far. Written whole (temporary file, then rename)."""
     tmp = directory / f".{CHECKPOINT}.tmp.npz"
-    np.savez(tmp, iteration=iteration, next_chi=next_chi, positions=positions, elapsed=elapsed,
-             history=json.dumps(history))
-    os.replace(tmp, directory / CHECKPOINT)
+    try:
+        np.savez(tmp, iteration=iteration, next_chi=next_chi, positions=positions, elapsed=elapsed,
+                 history=json.dumps(history))
+        os.replace(tmp, directory / CHECKPOINT)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise OSError(err.errno, err.strerror, str(directory / CHECKPOINT)) from err
 
 
 def load_checkpoint(directory: Path) -> dict[str, Any]:
@@ -73,13 +79,24 @@ class RunOutput:
         self.model = model
         self.enabled = enabled
         self._history = None
+        self.lock = None
         if not enabled:
             return
+        self.lock = RunLock(self.dir).acquire()  # RunLocked when another live process writes here
+        if self.lock.note:
+            print(f"deto: note: {self.dir}: {self.lock.note}", file=sys.stderr, flush=True)
+        try:
+            self._prepare(case, model, overwrite, resume_history)
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def _prepare(self, case: Case, model: Model, overwrite: bool, resume_history: list[dict] | None) -> None:
         if resume_history is not None:
             self.dumps = self.dir / "dumps"
             self._open_history(resume_history)
             return
-        if self.dir.exists() and any(self.dir.iterdir()) and not overwrite:
+        if any(p.name != LOCK for p in self.dir.iterdir()) and not overwrite:
             hint = " or --resume to continue it" if (self.dir / CHECKPOINT).exists() else ""
             raise OutputExistsError(
                 f"output folder {self.dir} exists and is not empty; pass --overwrite to replace it{hint}, "
@@ -92,7 +109,7 @@ class RunOutput:
             (self.dir / stale).unlink(missing_ok=True)
         for stale in self.dumps.glob("*.dump"):
             stale.unlink()
-        _atomic_text(self.dir / "case.toml", tomli_w.dumps(case.to_dict()))
+        atomic_write(self.dir / "case.toml", tomli_w.dumps(case.to_dict()))
         write_data(self.dir / "model.data", model, title=f"deto_lammps case {case.name}")
         self._open_history([])
 
@@ -129,12 +146,14 @@ class RunOutput:
     def summary(self, summary: dict[str, Any]) -> None:
         if not self.enabled:
             return
-        _atomic_text(self.dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        atomic_write(self.dir / "summary.json", json.dumps(summary, indent=2) + "\n")
 
     def close(self) -> None:
         if self._history is not None:
             self._history_file.close()
             self._history = None
+        if self.lock is not None:
+            self.lock.release()
 
 
 def _fmt(value):
@@ -143,7 +162,4 @@ def _fmt(value):
     return value
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+

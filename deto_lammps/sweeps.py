@@ -141,26 +141,79 @@ def load_sweep(path: str | Path, extra_overrides: list[str] | None = None) -> Sw
     return sweep
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent (a Dask worker) dies, so that a sweep whose workers
+    are stopped leaves checkpoints, not orphans; SIGINT back to its default (it is ignored in
+    background jobs)."""
+    import ctypes
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def point_state(out_dir: Path) -> tuple[str, dict[str, Any] | None]:
+    """'finished' (with its summary), 'running' (another live process holds the folder),
+    'resumable' (interrupted, or cut off with a checkpoint) or 'new'."""
+    from .locks import holder
+
+    summary_file = out_dir / "summary.json"
+    summary = json.loads(summary_file.read_text()) if summary_file.exists() else None
+    if out_dir.exists() and holder(out_dir) is not None:
+        return "running", summary
+    if summary is not None and summary.get("status") != "interrupted":
+        return "finished", summary
+    if (out_dir / "checkpoint.npz").exists() and (out_dir / "case.toml").exists():
+        return "resumable", summary
+    return "new", summary
+
+
 def run_point(case_path: str, set_args: list[str], out: str) -> dict[str, Any]:
     """Run one case into ``out`` in a fresh ``deto run`` process (its own LAMMPS; a crash of
-    one case cannot take the others down); return its summary. A finished case is not rerun."""
+    one case cannot take the others down); return its summary. A finished case is not rerun, an
+    interrupted one is resumed, one that another process is running is reported as running."""
+    from .locks import describe, holder
+
     out_dir = Path(out)
     summary_file = out_dir / "summary.json"
-    if summary_file.exists():
-        return json.loads(summary_file.read_text())
-    cmd = [sys.executable, "-m", "deto_lammps.cli", "run", case_path, "--out", str(out_dir), "--overwrite", "--quiet"]
-    for arg in set_args:
-        cmd += ["--set", arg]
+    state, summary = point_state(out_dir)
+    if state == "finished":
+        return summary
+    if state == "running":
+        return {"status": "running", "converged": False, "error": f"in use by {describe(holder(out_dir))}"}
+    if state == "resumable":
+        cmd = [sys.executable, "-m", "deto_lammps.cli", "run", "--resume", str(out_dir), "--quiet"]
+    else:
+        cmd = [sys.executable, "-m", "deto_lammps.cli", "run", case_path, "--out", str(out_dir), "--overwrite",
+               "--quiet"]
+        for arg in set_args:
+            cmd += ["--set", arg]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_die_with_parent)
+    try:
+        _, stderr = proc.communicate()
+    except BaseException:  # Ctrl-C on the sweep: let the case checkpoint, as a Ctrl-C on deto run would
+        import signal
+
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.terminate()
+            proc.wait()
+        raise
     if summary_file.exists():
         summary = json.loads(summary_file.read_text())
-        if proc.returncode not in (0, 1) and not summary.get("error"):
+        if proc.returncode not in (0, 1) and not summary.get("error") and summary.get("status") != "interrupted":
             summary["error"] = f"deto run exited {proc.returncode}"
         return summary
     out_dir.mkdir(parents=True, exist_ok=True)
     failure = {"status": "failed", "converged": False,
-               "error": f"deto run exited {proc.returncode}: {proc.stderr.strip()[-2000:]}"}
+               "error": f"deto run exited {proc.returncode}: {stderr.strip()[-2000:]}"}
     (out_dir / "failure.json").write_text(json.dumps(failure, indent=2))
     return failure
 
@@ -227,8 +280,9 @@ def run_sweep(sweep: Sweep, out: str | Path, progress: Callable[[str], None] | N
     summaries: dict[str, dict[str, Any]] = {}
     todo = []
     for p in sweep.points:
-        if (out / p.name / "summary.json").exists():
-            summaries[p.name] = json.loads((out / p.name / "summary.json").read_text())
+        state, summary = point_state(out / p.name)
+        if state == "finished":
+            summaries[p.name] = summary
         else:
             todo.append(p)
     total = len(sweep.points)
@@ -236,6 +290,26 @@ def run_sweep(sweep: Sweep, out: str | Path, progress: Callable[[str], None] | N
     if progress and summaries:
         progress(f"{len(summaries)} of {total} cases already finished in {out}")
     args = {p.name: (str(sweep.case), sweep.common_args + p.set_args, str(out / p.name)) for p in todo}
+    try:
+        _run_points(sweep, todo, args, summaries, out, progress, scheduler, workers, total, failed)
+    except KeyboardInterrupt:
+        results_table(sweep, summaries, out / "results.csv")
+        finished = sum(1 for s in summaries.values() if s.get("status") not in ("interrupted", "running"))
+        raise SweepInterrupted(
+            f"sweep {sweep.name} interrupted: {finished} of {total} cases finished; the running ones were stopped "
+            f"and keep checkpoints; the same command continues the sweep") from None
+    rows = results_table(sweep, summaries, out / "results.csv")
+    from .plots import plot_sweep
+
+    plot_sweep(sweep, rows, out)
+    return rows
+
+
+class SweepInterrupted(RuntimeError):
+    """Ctrl-C on a sweep: finished cases stay finished, running ones keep their checkpoints."""
+
+
+def _run_points(sweep, todo, args, summaries, out, progress, scheduler, workers, total, failed) -> None:
     if todo and scheduler == "sequential":
         for p in todo:
             summaries[p.name] = s = run_point(*args[p.name])
@@ -265,11 +339,6 @@ def run_sweep(sweep: Sweep, out: str | Path, progress: Callable[[str], None] | N
             client.close()
             if cluster is not None:
                 cluster.close()
-    rows = results_table(sweep, summaries, out / "results.csv")
-    from .plots import plot_sweep
-
-    plot_sweep(sweep, rows, out)
-    return rows
 
 
 def sweep(path: str | Path, out: str | Path | None = None, overrides: list[str] | None = None,

@@ -55,11 +55,17 @@ class Engine(Protocol):
         """Per-particle stress x volume ``(N, 3)`` [xx, yy, xy], kN mm, at the last equilibrium."""
         ...
 
+    def stop_requested(self, level: str = "soft") -> bool:
+        """Whether a signal asked the run to stop (``interrupts``); under MPI the same answer on
+        every rank, so call it on every rank at the same point."""
+        ...
+
     def close(self) -> None: ...
 
 
-def make_engine(case, model, log=None) -> Engine:
-    """The engine a case asks for (``solver.engine``); ``log``: LAMMPS log file path."""
+def make_engine(case, model, log=None, stops=None) -> Engine:
+    """The engine a case asks for (``solver.engine``); ``log``: LAMMPS log file path; ``stops``:
+    the run's ``interrupts.StopRequests``."""
     s = case.solver
     if s.engine == "lammps":
         from .lammps import LammpsEngine
@@ -74,9 +80,10 @@ def make_engine(case, model, log=None) -> Engine:
             dmax=s.dmax,
             warm_start=s.warm_start,
             load_steps=case.load_steps,
+            stops=stops,
         )
     from .exact import LinearEngine, NewtonEngine
 
     if s.engine == "linear":
-        return LinearEngine(model)
-    return NewtonEngine(model, warm_start=s.warm_start, load_steps=case.load_steps)
+        return LinearEngine(model, stops=stops)
+    return NewtonEngine(model, warm_start=s.warm_start, load_steps=case.load_steps, stops=stops)

@@ -16,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
 from ..model import Model, rigid_modes_free
 from ..stress import stress_volume
 from . import Equilibrium, EquilibriumError
@@ -62,7 +63,8 @@ def _solve_spd(matrix: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
 class LinearEngine:
     name = "linear"
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, stops=None):
+        self.stops = stops or NoStops()
         if not model.law.is_linear:
             raise ValueError(
                 f"the linear engine solves the small-displacement harmonic model; material.law = "
@@ -95,6 +97,9 @@ class LinearEngine:
     def set_positions(self, positions: np.ndarray) -> None:
         """A linear solve has no starting point: nothing to do."""
 
+    def stop_requested(self, level: str = SOFT) -> bool:
+        return self.stops.requested(level)
+
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
         """Small-displacement virial: bond tensions on the undeformed geometry, kN mm."""
         return stress_volume(self.model.lattice.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
@@ -109,8 +114,9 @@ class NewtonEngine:
     name = "newton"
 
     def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 100, warm_start: bool = True,
-                 load_steps: int = 1):
+                 load_steps: int = 1, stops=None):
         self.model = model
+        self.stops = stops or NoStops()
         self.load_steps = load_steps
         self._solved = False
         self.free = _free_dofs(model)
@@ -166,6 +172,9 @@ class NewtonEngine:
         self.u = positions - self.model.lattice.positions
         self._solved = True
 
+    def stop_requested(self, level: str = SOFT) -> bool:
+        return self.stops.requested(level)
+
     def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
                          path: bool = False) -> Equilibrium:
         """Newton at ``load`` (fraction of the dead loads) from positions ``start`` (None: the last
@@ -191,6 +200,8 @@ class NewtonEngine:
         energy, grad, r, e, elong = self._state(u, k, load)
         best, stalled = np.inf, 0
         for it in range(self.max_iterations + 1):
+            if self.stops.requested(HARD):
+                raise RunInterrupted(self.stops.signum, immediate=True)
             residual = float(np.linalg.norm(grad[free]))
             if residual <= tol:
                 return u, it, residual, elong

@@ -11,6 +11,7 @@ stalls silently once dt * tmax exceeds about 0.5 sqrt(m / k_max).
 
 from __future__ import annotations
 
+import signal
 import tempfile
 import time
 from collections import defaultdict
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
 from ..lammps_io import bond_coeff_commands, load_commands, render_input, write_data
 from ..lammps_runtime import new_lammps
 from ..model import Model
@@ -31,6 +33,22 @@ from .path import MAX_SOLID_STRAIN, off_path, solve_on_path
 FIRE_TMAX = 1.0
 FIRE_ALPHA0 = 0.1  # LAMMPS default 0.25; 0.1 took ~15 % fewer steps from cold starts (DESIGN.md)
 FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m / k_max)
+
+
+STOP_CHECK_EVERY = 50  # minimiser steps between checks for a stop request (fix halt)
+
+
+def _stop_commands(stops) -> str:
+    """A stop request of any rank, seen by LAMMPS: is_file() on this rank's flag files,
+    reduced (max) over the atoms of every rank, so that all ranks halt at the same step."""
+    lines = []
+    for level in (SOFT, HARD):
+        lines += [f"variable        deto_stop_{level}_f equal is_file({stops.flag(level)})",
+                  f"variable        deto_stop_{level}_a atom v_deto_stop_{level}_f",
+                  f"compute         deto_stop_{level} all reduce max v_deto_stop_{level}_a"]
+    lines += [f"variable        deto_stop_now equal c_deto_stop_{HARD}",
+              f"fix             deto_stop all halt {STOP_CHECK_EVERY} v_deto_stop_now > 0.5 error continue message no"]
+    return "\n".join(lines)
 
 
 def fire_timestep(mass: float, k_max: float) -> float:
@@ -54,8 +72,10 @@ class LammpsEngine:
         log: str | Path | None = None,
         load_steps: int = 1,
         prefer_plugin: bool = False,
+        stops=None,
     ):
         self.model = model
+        self.stops = stops or NoStops()
         self.load_steps = load_steps
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
@@ -98,6 +118,8 @@ class LammpsEngine:
                           "error continue message no")
         if self._halt:
             self.lmp.command(self._halt_fix)
+        if self.stops.folder is not None:
+            self.lmp.commands_string(_stop_commands(self.stops))
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
@@ -119,6 +141,8 @@ class LammpsEngine:
         """
         cmd = f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}"
         self.lmp.command(cmd)
+        if self.stop_requested(HARD):  # fix deto_stop halted it: drop this equilibrium
+            raise RunInterrupted(self.stops.signum or signal.SIGTERM, immediate=True)
         fnorm = float(self.lmp.get_thermo("fnorm"))
         if self._halt and fnorm > self.force_tol:
             positions = self._positions()
@@ -174,6 +198,17 @@ class LammpsEngine:
         x[:, :2] = positions
         self.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
         self._elongation = self._elongations(positions)
+
+    def stop_requested(self, level: str = SOFT) -> bool:
+        """Whether any MPI rank was asked to stop (a reduction in LAMMPS: collective)."""
+        if self.stops.folder is None:
+            return False
+        from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR
+
+        # extract_compute returns a value cached for the current step: define the compute anew
+        name = f"deto_stop_{level}"
+        self.lmp.commands_string(f"uncompute {name}\ncompute {name} all reduce max v_{name}_a")
+        return self.lmp.extract_compute(name, LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR) > 0.5
 
     def _set_load_scale(self, scale: float) -> None:
         if scale != self._load_scale:
