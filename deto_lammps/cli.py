@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="continue the run in DIR from its last checkpoint (no CASE; --set may only change "
                      "iteration caps and output settings)")
     run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
+    run.add_argument("--continue", dest="continue_", action="store_true",
+                     help="resume the run in --out if it was cut off (checkpoint, not finished), report it if it "
+                     "finished, start it otherwise: one command for a batch script that is simply resubmitted")
     run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
     sweep = sub.add_parser("sweep", help="run every case of a sweep file (resumable)",
@@ -80,12 +83,54 @@ def _parser() -> argparse.ArgumentParser:
 RESUMABLE_OVERRIDES = ("optimizer.max_iterations", "solver.max_iterations", "output.")
 
 
+def _continue(args) -> int | None:
+    """``deto run CASE --out DIR --continue``: turn the arguments into a resume when DIR holds a
+    run that was cut off; return an exit status when there is nothing to run."""
+    from .sweeps import point_state
+
+    try:
+        case = load_case(args.case, args.overrides)
+    except CaseError as err:
+        print(f"deto: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out = args.out or Path(case.name)
+    state, summary = point_state(out)
+    if state == "running":
+        from .locks import describe, holder
+
+        print(f"deto: error: {out} is in use by {describe(holder(out) or {})}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if state == "finished":
+        print(f"deto: {out} holds a finished run ({summary.get('status')}, {summary.get('iterations')} iterations); "
+              "nothing to continue", file=sys.stderr)
+        return EXIT_OK if summary.get("converged") else EXIT_FAILED
+    if state == "resumable":
+        started = load_case(out / "case.toml").to_dict()
+        given = case.to_dict()
+        differ = [k for k in given if k not in ("output", "name") and given[k] != started.get(k)]
+        if differ:
+            print(f"deto: error: {out} was started from another case ({', '.join(differ)} differ); "
+                  "--overwrite without --continue starts it anew", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        args.resume, args.case, args.out = out, out / "case.toml", out
+        args.overrides = [o for o in args.overrides if o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
+    elif state == "new":
+        args.overwrite = True  # whatever is there has no checkpoint: nothing to keep
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command == "run":
         if (args.case is None) == (args.resume is None):
             parser.error("run: give a CASE file, or --resume DIR (not both)")
+        if args.continue_:
+            if args.resume is not None:
+                parser.error("run: --continue goes with a CASE file (and --out), not with --resume")
+            code = _continue(args)
+            if code is not None:
+                return code
         if args.resume is not None:
             bad = [o for o in args.overrides if not o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
             if bad:

@@ -20,7 +20,8 @@ from .lattice import signed_areas
 from .model import Model, build_model
 from .objective import complementary_energy, external_work, sensitivity
 from .oc import oc_update
-from .output import CHECKPOINT, RunOutput, load_checkpoint
+from .locks import RunLocked
+from .output import CHECKPOINT, OutputExistsError, RunOutput, load_checkpoint
 from .postprocess import zero_one_design
 from .solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from .stress import bond_strain, stress_columns, tributary_volume
@@ -165,12 +166,7 @@ def optimize(
             raise FileNotFoundError(f"nothing to resume: {out}/{CHECKPOINT} does not exist")
         state = load_checkpoint(Path(out))
         start -= state["elapsed"]
-    output = (
-        RunOutput(out, case, model, overwrite=overwrite, enabled=rank0,
-                  resume_history=state["history"] if state else None)
-        if out is not None
-        else None
-    )
+    output = None
     lattice = model.lattice
     x0 = lattice.positions
     volume = tributary_volume(lattice.area, case.material.tz, lattice.n_particles)
@@ -183,8 +179,20 @@ def optimize(
         output.dump(name, iteration, chi, eq.positions, extra)
 
     try:
-        engine = engine or make_engine(case, model, log=output.dir / "lammps.log" if output and rank0 else None,
-                                       stops=stops)
+        # The engine first: under MPI it starts MPI in every rank, so that a refusal on rank 0 (a folder
+        # in use, or not empty) can be agreed by all ranks instead of leaving them waiting in LAMMPS.
+        engine = engine or make_engine(case, model, stops=stops)
+        refused = None
+        if out is not None:
+            try:
+                output = RunOutput(out, case, model, overwrite=overwrite, enabled=rank0,
+                                   resume_history=state["history"] if state else None)
+            except (OutputExistsError, RunLocked) as err:
+                refused = err
+        if engine.any_rank(refused is not None):
+            raise refused or RunLocked(f"{out}: refused by MPI rank 0 (its message says why)")
+        if output and rank0 and hasattr(engine, "set_log"):
+            engine.set_log(output.dir / "lammps.log")
         filter_ = SensitivityFilter(lattice, case.filter_radius)
         chi = np.full(lattice.n_particles, opt.f)
         history: list[dict] = []

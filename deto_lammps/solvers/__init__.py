@@ -60,6 +60,10 @@ class Engine(Protocol):
         every rank, so call it on every rank at the same point."""
         ...
 
+    def any_rank(self, flag: bool) -> bool:
+        """Whether ``flag`` holds on any MPI rank (collective; ``flag`` itself on one process)."""
+        ...
+
     def close(self) -> None: ...
 
 

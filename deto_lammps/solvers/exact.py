@@ -100,6 +100,9 @@ class LinearEngine:
     def stop_requested(self, level: str = SOFT) -> bool:
         return self.stops.requested(level)
 
+    def any_rank(self, flag: bool) -> bool:
+        return flag  # the exact engines do not communicate: each process decides for itself
+
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
         """Small-displacement virial: bond tensions on the undeformed geometry, kN mm."""
         return stress_volume(self.model.lattice.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
@@ -174,6 +177,9 @@ class NewtonEngine:
 
     def stop_requested(self, level: str = SOFT) -> bool:
         return self.stops.requested(level)
+
+    def any_rank(self, flag: bool) -> bool:
+        return flag  # the exact engines do not communicate: each process decides for itself
 
     def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
                          path: bool = False) -> Equilibrium:

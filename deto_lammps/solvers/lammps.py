@@ -11,6 +11,7 @@ stalls silently once dt * tmax exceeds about 0.5 sqrt(m / k_max).
 
 from __future__ import annotations
 
+import shutil
 import signal
 import tempfile
 import time
@@ -95,11 +96,12 @@ class LammpsEngine:
         self.workdir = Path(workdir)
         self.data_file = self.workdir / "model.data"
         write_data(self.data_file, model)
-        self.log = Path(log) if log else None
+        # without a log of its own the engine logs into its work folder: set_log moves it later
+        self.log = Path(log) if log else self.workdir / "lammps.log"
         self._log_offset = 0
         self._seen_warnings: set[str] = set()
         self.retries = 0
-        self.lmp = new_lammps(log=log)
+        self.lmp = new_lammps(log=self.log)
         min_modify = f"alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}" if min_style == "fire" else ""
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify, plugin=plugin,
                                   prefer_plugin=prefer_plugin)
@@ -120,6 +122,8 @@ class LammpsEngine:
             self.lmp.command(self._halt_fix)
         if self.stops.folder is not None:
             self.lmp.commands_string(_stop_commands(self.stops))
+        self.lmp.commands_string("variable deto_any internal 0\nvariable deto_any_a atom v_deto_any\n"
+                                 "compute deto_any all reduce max v_deto_any_a")
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
@@ -198,6 +202,23 @@ class LammpsEngine:
         x[:, :2] = positions
         self.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
         self._elongation = self._elongations(positions)
+
+    def set_log(self, path: str | Path) -> None:
+        """Continue LAMMPS' log in ``path``, with what it logged so far (rank 0 alone calls this)."""
+        path = Path(path)
+        self.lmp.command("log none")
+        if self.log.exists():
+            shutil.copyfile(self.log, path)
+        self.lmp.command(f"log {path} append")
+        self.log = path
+
+    def any_rank(self, flag: bool) -> bool:
+        """Whether ``flag`` holds on any MPI rank: a max over the atoms of all ranks (collective)."""
+        from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR
+
+        self.lmp.set_internal_variable("deto_any", 1.0 if flag else 0.0)
+        self.lmp.commands_string("uncompute deto_any\ncompute deto_any all reduce max v_deto_any_a")
+        return self.lmp.extract_compute("deto_any", LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR) > 0.5
 
     def stop_requested(self, level: str = SOFT) -> bool:
         """Whether any MPI rank was asked to stop (a reduction in LAMMPS: collective)."""

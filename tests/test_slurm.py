@@ -1,0 +1,146 @@
+"""On a real (single-node) SLURM: the README's batch recipe, scancel, a time limit, a sweep.
+
+Needs a running SLURM (``bash .ci/slurm.sh`` starts one as root on Debian; CI does); skipped,
+with the reason, where ``sinfo`` does not answer.
+"""
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import beam_toml
+from deto_lammps.output import load_checkpoint
+from deto_lammps.plots import read_history
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV = Path(sys.executable).parent
+
+
+def _slurm_up() -> str | None:
+    if not shutil.which("sbatch"):
+        return "no SLURM here (sbatch not found); bash .ci/slurm.sh starts a single-node one"
+    done = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True)
+    if done.returncode != 0 or not re.search(r"idle|mix|alloc", done.stdout):
+        return f"SLURM does not answer (sinfo: {done.stderr.strip() or done.stdout.strip()})"
+    return None
+
+
+pytestmark = pytest.mark.skipif(_slurm_up() is not None, reason=_slurm_up() or "")
+
+SLOW = beam_toml(36, 12, force=-1.0, name="job", optimizer={"max_iterations": 300}, solver={"ftol": 1e-6},
+                 output={"pictures": False, "checkpoint_every": 1000, "dump_every": 0})
+
+
+def readme_recipe(case: Path, out: Path, ntasks: int = 2, extra: str = "") -> str:
+    """The README's batch script, with this venv, this case and folder, and ``extra`` directives."""
+    text = (ROOT / "README.md").read_text()
+    script = text.split("SLURM, one MPI case (`sbatch case.sh`):\n\n```bash\n")[1].split("```")[0]
+    script = script.replace("$HOME/deto_lammps/.venv/bin/activate", str(VENV / "activate"))
+    script = script.replace("cases/simply_supported.toml", str(case)).replace("runs/ss", str(out))
+    script = re.sub(r"#SBATCH --ntasks=\d+", f"#SBATCH --ntasks={ntasks}", script)
+    script = re.sub(r"#SBATCH --mem=\S+\n", "#SBATCH --mem=2G\n", script)
+    script = script.replace("#SBATCH --time=04:00:00\n", extra or "#SBATCH --time=00:10:00\n")
+    return script
+
+
+def sbatch(script: str, folder: Path) -> str:
+    path = folder / "job.sh"
+    path.write_text(script)
+    done = subprocess.run(["sbatch", "--parsable", "-o", str(folder / "slurm-%j.out"), str(path)],
+                          capture_output=True, text=True, cwd=folder)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip().split(";")[0]
+
+
+def job_state(job: str) -> str:
+    done = subprocess.run(["sacct", "-n", "-X", "-j", job, "-o", "State"], capture_output=True, text=True)
+    state = done.stdout.split()[0] if done.stdout.split() else ""
+    if state:
+        return state
+    done = subprocess.run(["squeue", "-h", "-j", job, "-o", "%T"], capture_output=True, text=True)
+    return done.stdout.strip() or "GONE"
+
+
+def wait_gone(job: str, timeout: float = 300) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if subprocess.run(["squeue", "-h", "-j", job], capture_output=True, text=True).stdout.strip() == "":
+            return
+        time.sleep(1)
+    subprocess.run(["scancel", job])
+    raise AssertionError(f"job {job} still in the queue after {timeout} s")
+
+
+def wait_rows(history: Path, n: int, timeout: float = 240) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if history.exists() and history.stat().st_size and len(history.read_text().splitlines()) > n:
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"{history} did not reach {n} rows")
+
+
+def test_scancel_then_resubmitted_recipe_continues(tmp_path):
+    case, out = tmp_path / "job.toml", tmp_path / "run"
+    case.write_text(SLOW)
+    job = sbatch(readme_recipe(case, out), tmp_path)
+    wait_rows(out / "history.csv", 8)
+    subprocess.run(["scancel", "--full", "--signal=TERM", job], check=True)
+    wait_gone(job)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["interrupted_by"] == "SIGTERM"
+    stopped = load_checkpoint(out)["iteration"]
+    assert stopped == int(read_history(out / "history.csv")["iteration"][-1]) >= 8
+    log = (tmp_path / f"slurm-{job}.out").read_text()
+    assert "Traceback" not in log and "continue with: deto run --resume" in log
+    again = sbatch(readme_recipe(case, out), tmp_path)  # the same script, resubmitted
+    wait_gone(again, 600)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] in ("converged", "max_iterations"), summary
+    history = read_history(out / "history.csv")
+    assert list(history["iteration"]) == list(range(1, len(history["iteration"]) + 1))
+    assert len(history["iteration"]) > stopped
+    third = sbatch(readme_recipe(case, out), tmp_path)
+    wait_gone(third)
+    assert "holds a finished run" in (tmp_path / f"slurm-{third}.out").read_text()
+
+
+def test_time_limit_with_a_warning_signal_leaves_a_resumable_folder(tmp_path):
+    """--time 1 minute, USR1 50 s ahead (SLURM may send it up to a minute early): the run ends
+    its iteration and checkpoints before the limit; the resubmitted script continues."""
+    case, out = tmp_path / "job.toml", tmp_path / "run"
+    case.write_text(SLOW.replace("max_iterations = 300", "max_iterations = 2000").replace("ftol = 1e-06", "ftol = 1e-09"))
+    script = readme_recipe(case, out, extra="#SBATCH --time=00:01:00\n").replace("USR1@300", "USR1@50")
+    job = sbatch(script, tmp_path)
+    wait_gone(job, 240)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["interrupted_by"] in ("SIGUSR1", "SIGTERM"), summary
+    assert load_checkpoint(out)["iteration"] == int(read_history(out / "history.csv")["iteration"][-1])
+    assert "Traceback" not in (tmp_path / f"slurm-{job}.out").read_text()
+    again = sbatch(readme_recipe(case, out, extra="#SBATCH --time=00:01:00\n").replace("USR1@300", "USR1@50"),
+                   tmp_path)
+    wait_rows(out / "history.csv", len(read_history(out / "history.csv")["iteration"]) + 2)
+    subprocess.run(["scancel", again])
+    wait_gone(again)
+
+
+def test_sweep_on_slurm_workers(tmp_path):
+    (tmp_path / "base.toml").write_text(beam_toml(16, 6, name="b", optimizer={"max_iterations": 20},
+                                                  output={"pictures": False}))
+    (tmp_path / "s.toml").write_text(
+        'case = "base.toml"\n[grid]\n"optimizer.f" = [0.5, 0.6]\n'
+        '[cluster]\nkind = "slurm"\njobs = 1\ncores = 2\nmemory = "2GB"\nwalltime = "00:10:00"\n'
+        f'job_script_prologue = ["export OMP_NUM_THREADS=1", "source {VENV / "activate"}"]\n')
+    done = subprocess.run([sys.executable, "-m", "deto_lammps.cli", "sweep", str(tmp_path / "s.toml"), "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=600, cwd=tmp_path,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode in (0, 1), done.stderr[-3000:]
+    rows = (tmp_path / "out" / "results.csv").read_text().splitlines()
+    assert len(rows) == 3 and all(",max_iterations," in r or ",converged," in r for r in rows[1:]), rows
