@@ -19,7 +19,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="deto",
         description="Discrete Element Topology Optimisation driven by LAMMPS. Units: mm, mg, us, kN (energy J).",
-        epilog="Exit status: 0 converged, 1 ran but did not converge or failed, 2 bad input.",
+        epilog="Exit status: 0 converged, 1 ran but did not converge or failed, 2 bad input or a folder in use, "
+        "128+N stopped by signal N (130 Ctrl-C, 143 SIGTERM, 138 SIGUSR1), resumable with deto run --resume DIR.",
     )
     p.add_argument("--version", action="version", version=f"deto_lammps {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -74,6 +75,8 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("--design", default="final",
                         help="final (default), 01 (the 0-1 design) or an iteration number that has a dump")
     export.add_argument("--out", type=Path, help="folder to write (default: DIR/lammps)")
+    export.add_argument("--ftol", type=float, help="force tolerance relative to the largest load (default: the run's "
+                        "solver.ftol); the export starts from rest, so e.g. 1e-5 brings its c to the run's")
 
     check = sub.add_parser("check", help="validate a case and print it resolved, with every default")
     case_args(check)
@@ -161,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         from .export import ExportError, export_design
 
         try:
-            folder = export_design(args.dir, args.design, args.out)
+            folder = export_design(args.dir, args.design, args.out, args.ftol)
         except ExportError as err:
             print(f"deto: error: {err}", file=sys.stderr)
             return EXIT_BAD_INPUT

@@ -57,16 +57,23 @@ def design_file(run: Path, design: str) -> tuple[Path, float | None]:
     return dump, c
 
 
-def export_design(run: str | Path, design: str = "final", out: str | Path | None = None) -> Path:
-    """Write the standalone LAMMPS folder of one design of a run; returns the folder."""
+def export_design(run: str | Path, design: str = "final", out: str | Path | None = None,
+                  ftol: float | None = None) -> Path:
+    """Write the standalone LAMMPS folder of one design of a run; returns the folder.
+
+    ``ftol``: force tolerance relative to the largest load, as solver.ftol; default the run's.
+    The exported input starts from rest, where a loose tolerance stops further from equilibrium
+    than the run's warm starts do (README: *Taking a design to plain LAMMPS*)."""
     run = Path(run)
     if not (run / "case.toml").exists():
         raise ExportError(f"{run} holds no run (case.toml is missing)")
     dump, c_expected = design_file(run, design)
     if not dump.exists():
         raise ExportError(f"{run} has no {dump.name}: the run has not finished (or wrote no 0-1 design)")
+    if ftol is not None and not (0 < ftol < 1):
+        raise ExportError(f"--ftol {ftol}: a force tolerance relative to the load, between 0 and 1 (e.g. 1e-5)")
     try:
-        case = load_case(run / "case.toml")
+        case = load_case(run / "case.toml", [] if ftol is None else [f"solver.ftol={ftol!r}"])
         model = build_model(case)
     except CaseError as err:
         raise ExportError(f"{run}/case.toml: {err}") from None
