@@ -35,7 +35,7 @@ def wait_for_iteration(proc, n):
     for line in proc.stdout:
         if line.startswith("it") and int(line.split()[1]) >= n:
             return
-    raise AssertionError("the run ended before iteration %d" % n)
+    raise AssertionError(f"the run ended before iteration {n}: {proc.stderr.read()[-2000:]}")
 
 
 @pytest.fixture(scope="module")
@@ -94,8 +94,9 @@ def test_signal_leaves_a_folder_that_resumes_bit_for_bit(tmp_path, reference, si
     resume_matches(folder, reference)
 
 
-def test_second_process_on_a_folder_is_refused_and_a_stale_lock_taken_over(tmp_path, reference):
-    (tmp_path / "sig.toml").write_text(CASE)
+def test_second_process_on_a_folder_is_refused_and_a_stale_lock_taken_over(tmp_path):
+    # long enough that the first run is still going while two more processes start (~2 s each)
+    (tmp_path / "sig.toml").write_text(CASE.replace("max_iterations = 40", "max_iterations = 400"))
     folder = tmp_path / "run"
     first = start(["run", str(tmp_path / "sig.toml"), "--out", str(folder)])
     wait_for_iteration(first, 2)
@@ -108,13 +109,15 @@ def test_second_process_on_a_folder_is_refused_and_a_stale_lock_taken_over(tmp_p
     first.send_signal(signal.SIGINT)
     first.communicate(timeout=60)
     # a crash: SIGKILL leaves the lock behind; the next run takes it over with a note
+    stopped_at = load_checkpoint(folder)["iteration"]
     crash = start(["run", "--resume", str(folder)])
-    wait_for_iteration(crash, 10)
+    wait_for_iteration(crash, stopped_at + 2)
     crash.kill()
     crash.communicate()
     assert json.loads((folder / ".deto.lock").read_text())["pid"] == crash.pid
     done = subprocess.run(DETO + ["run", "--resume", str(folder), "--quiet"], capture_output=True, text=True)
-    assert done.returncode == reference[1], done.stderr
+    assert done.returncode in (0, 1), done.stderr
+    assert json.loads((folder / "summary.json").read_text())["status"] in ("converged", "max_iterations")
     assert f"took over the lock of PID {crash.pid}" in done.stderr
     assert not (folder / ".deto.lock").exists()
 
