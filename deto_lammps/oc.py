@@ -50,3 +50,25 @@ def oc_update(
         return candidate(lo)
     log_lambda = brentq(excess, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps, maxiter=500)
     return candidate(log_lambda)
+
+
+CYCLE_WINDOW = 10
+
+
+def period_two_cycle(c: list[float], change: list[float], move: float, window: int = CYCLE_WINDOW) -> bool:
+    """Whether the last ``window`` designs alternate between two states: c goes up and down every
+    iteration and comes back within 1 % of its value two iterations before, while the update
+    stays at the move limit (max |dchi| >= move / 2), so that the stop rule is never met.
+
+    Measured (DESIGN.md 3b): with p = 2 and damping 0.5 cantilevers, displacement-controlled and
+    multi-load cases fall into such a cycle; damping 0.3 converges them, to a lower c. A damped
+    oscillation whose steps shrink (max |dchi| falling towards tol) is not a cycle.
+    """
+    if len(c) <= window or len(change) < window:
+        return False
+    recent = np.asarray(c[-(window + 1):], dtype=float)
+    steps = np.diff(recent)
+    alternating = bool(np.all(steps[1:] * steps[:-1] < 0))
+    returning = float(np.max(np.abs(recent[2:] - recent[:-2]))) <= 1e-2 * float(np.max(np.abs(recent)))
+    at_limit = float(np.min(change[-window:])) >= 0.5 * move
+    return alternating and returning and at_limit

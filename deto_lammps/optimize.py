@@ -19,7 +19,7 @@ from .lammps_runtime import world_rank
 from .lattice import signed_areas
 from .model import Model, build_model
 from .objective import complementary_energy, external_work, sensitivity
-from .oc import oc_update
+from .oc import CYCLE_WINDOW, oc_update, period_two_cycle
 from .locks import RunLocked
 from .output import CHECKPOINT, OutputExistsError, RunOutput, load_checkpoint
 from .postprocess import zero_one_design
@@ -51,6 +51,8 @@ class Result:
     """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
     interrupted: RunInterrupted | None = None
     """The signal that stopped the run (its folder then resumes from checkpoint.npz)."""
+    cycle_since: int | None = None
+    """First design iteration at which the design was seen alternating between two states."""
 
     @property
     def status(self) -> str:
@@ -80,6 +82,7 @@ class Result:
             "volume_fraction": float(self.chi.mean()),
             "volume_fraction_01": None if self.chi_01 is None else float(np.mean(self.chi_01 == 1.0)),
             "max_change": last.get("max_change"),
+            "cycle_since_iteration": self.cycle_since,
             "max_bond_strain": self.max_bond_strain,
             "minimizer_iterations": int(sum(r["minimizer_iterations"] for r in self.history)),
             "wall_seconds": self.wall_seconds,
@@ -203,7 +206,7 @@ def optimize(
             last_positions = state["positions"]
             if state["iteration"] > 0:  # a checkpoint of iteration 0 holds the lattice: start cold
                 engine.set_positions(state["positions"])
-        converged, error, interrupted = False, None, None
+        converged, error, interrupted, cycle_since = False, None, None, None
         eq, c = None, float("nan")
         dump_every = case.output.dump_every
         checkpoint_every = case.output.checkpoint_every
@@ -245,6 +248,14 @@ def optimize(
                 "seconds": time.perf_counter() - t0,
             }
             history.append(row)
+            if cycle_since is None and period_two_cycle([r["c"] for r in history[-CYCLE_WINDOW - 1:]],
+                                                          [r["max_change"] for r in history[-CYCLE_WINDOW:]], opt.move):
+                cycle_since = iteration
+                if rank0:
+                    low, high = sorted(r["c"] for r in history[-2:])
+                    print(f"deto: design iteration {iteration}: the design alternates between two states at the OC "
+                          f"move limit (c between {low:.6g} and {high:.6g} J): it will not meet optimizer.tol; "
+                          f"a smaller optimizer.damping (0.3) converges such cases", file=sys.stderr, flush=True)
             if output:
                 output.history_row(row)
                 if dump_every and (iteration == 1 or iteration % dump_every == 0):
@@ -271,7 +282,7 @@ def optimize(
             eq = Equilibrium(positions, np.zeros(lattice.n_bonds), 0, float("nan"))
             c = history[-1]["c"] if history else c
         result = Result(case, model, chi, eq.positions, c, converged, len(history), 0.0, history, error)
-        result.interrupted = interrupted
+        result.interrupted, result.cycle_since = interrupted, cycle_since
         if interrupted:  # the folder stays as a resumable run: no final dump, 0-1 design or pictures
             result.wall_seconds = time.perf_counter() - start
             if output:

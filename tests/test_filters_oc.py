@@ -84,3 +84,40 @@ def test_oc_moves_material_towards_high_sensitivity():
     assert new[0] > new[1] > new[3]
     assert new[1] == pytest.approx(new[2], rel=1e-14)
     assert new.sum() == pytest.approx(2.0, abs=1e-12)
+
+
+def test_period_two_cycle_is_told_from_a_damped_oscillation():
+    from deto_lammps.oc import period_two_cycle
+
+    n = np.arange(30)
+    cycling = list(1.0 + 0.01 * (-1.0) ** n)
+    assert period_two_cycle(cycling, [0.2] * 30, move=0.2)
+    assert not period_two_cycle(cycling, [0.05] * 30, move=0.2)  # steps well below the move limit
+    descending = list(1.0 / (1 + n))
+    assert not period_two_cycle(descending, [0.2] * 30, move=0.2)
+    damped = list(1.0 + 0.05 * (-0.5) ** n)
+    assert not period_two_cycle(damped, list(0.2 * 0.5 ** n), move=0.2)
+    assert not period_two_cycle(cycling[:5], [0.2] * 5, move=0.2)  # too short to tell
+
+
+def test_cantilever_cycle_is_reported_and_smaller_damping_converges():
+    """DESIGN.md 3b: with p = 2 and damping 0.5 a cantilever falls into a period-2 cycle at the
+    move limit; damping 0.3 converges to a lower c."""
+    from deto_lammps.case import case_from_dict
+    from deto_lammps.optimize import optimize
+
+    def cantilever(damping):
+        return case_from_dict({
+            "geometry": {"nelx": 30, "nely": 10},
+            "supports": [{"box": [0.0, 0.6, 0.0, 20.0], "fix": "xy"}],
+            "loads": [{"select": "right-mid", "force": [0.0, -1.0]}],
+            "optimizer": {"max_iterations": 250, "damping": damping},
+            "solver": {"engine": "newton"}, "output": {"progress": False},
+        })
+
+    cycling = optimize(cantilever(0.5))
+    assert not cycling.converged and cycling.cycle_since is not None
+    assert cycling.summary()["cycle_since_iteration"] == cycling.cycle_since
+    damped = optimize(cantilever(0.3))
+    assert damped.converged and damped.cycle_since is None
+    assert damped.c < cycling.c
