@@ -53,6 +53,8 @@ class _Section(BaseModel):
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
 Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
+Circle = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
 
 
 class Geometry(_Section):
@@ -89,23 +91,30 @@ class Material(_Section):
         return BondLaw(self.law, 1.0 if self.a is None else float(self.a))
 
 
+SELECTOR_KEYS = ("select", "at", "box", "circle")
+
+
 class Selector(_Section):
-    """Particles picked by name, by the particle nearest a point, or by a box (mm)."""
+    """Particles picked by name, by the particle nearest a point, by a box or by a circle (mm)."""
 
     select: Literal[NAMED_SELECTORS] | None = None  # type: ignore[valid-type]
     at: Point | None = None
     box: Annotated[Box | None, Field(description="[xmin, xmax, ymin, ymax] in mm")] = None
+    circle: Annotated[Circle | None, Field(description="[x, y, radius] in mm: the particles whose centre lies "
+                                           "within radius of (x, y)")] = None
 
     @model_validator(mode="after")
     def _exactly_one(self):
-        given = [k for k in ("select", "at", "box") if getattr(self, k) is not None]
+        given = [k for k in SELECTOR_KEYS if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError(
-                f"give exactly one of 'select', 'at' or 'box' (got {given or 'none'}); "
+                f"give exactly one of 'select', 'at', 'box' or 'circle' (got {given or 'none'}); "
                 f"select is one of {', '.join(NAMED_SELECTORS)}"
             )
         if self.box is not None and not (self.box[0] <= self.box[1] and self.box[2] <= self.box[3]):
             raise ValueError(f"box must be [xmin, xmax, ymin, ymax] with min <= max, got {self.box}")
+        if self.circle is not None and not self.circle[2] > 0:
+            raise ValueError(f"circle must be [x, y, radius] with radius > 0, got {self.circle}")
         return self
 
 
@@ -124,6 +133,20 @@ class Load(Selector):
         if self.force[0] == 0 and self.force[1] == 0:
             raise ValueError("force is [0, 0]: a load must have a non-zero component")
         return self
+
+
+class LoadCase(_Section):
+    """One load case: its own dead loads, the supports of the case; c = sum_l weight_l c_l."""
+
+    name: Annotated[Name, Field(description="names its history column c_NAME and its dump final.NAME.dump")]
+    weight: Annotated[float, Field(ge=0, allow_inf_nan=False, description="weight w_l of c_l in c = sum w_l c_l")] = 1.0
+    loads: Annotated[list[Load], Field(min_length=1)]
+
+
+class Passive(Selector):
+    """Particles that are not design variables: chi = 1 (solid) or chi_min (void) throughout."""
+
+    value: Annotated[Literal["solid", "void"], Field(description="'solid': chi = 1; 'void': chi = optimizer.chi_min")]
 
 
 class Optimizer(_Section):
@@ -200,7 +223,9 @@ class Case(_Section):
     geometry: Geometry = Geometry()
     material: Material = Material()
     supports: Annotated[list[Support], Field(min_length=1)]
-    loads: Annotated[list[Load], Field(min_length=1)]
+    loads: Annotated[list[Load] | None, Field(min_length=1, description="the loads of a single load case")] = None
+    load_cases: Annotated[list[LoadCase] | None, Field(min_length=1, description="several load cases")] = None
+    passive: list[Passive] = []
     optimizer: Optimizer = Optimizer()
     solver: Solver = Solver()
     output: Output = Output()
@@ -211,6 +236,29 @@ class Case(_Section):
         if self.solver.load_steps == "auto":
             return 1 if self.material.law == "harmonic" else NONLINEAR_LOAD_STEPS
         return int(self.solver.load_steps)
+
+    @model_validator(mode="after")
+    def _one_way_to_load(self):
+        if (self.loads is None) == (self.load_cases is None):
+            raise ValueError(
+                "give either [[loads]] (one load case) or [[load_cases]] each with its own [[load_cases.loads]], "
+                f"not {'both' if self.loads else 'neither'}"
+            )
+        if self.load_cases is not None:
+            names = [lc.name for lc in self.load_cases]
+            repeated = sorted({n for n in names if names.count(n) > 1})
+            if repeated:
+                raise ValueError(f"load_cases: names must differ; repeated: {', '.join(repeated)}")
+            if not any(lc.weight > 0 for lc in self.load_cases):
+                raise ValueError("load_cases: every weight is 0; at least one load case needs weight > 0")
+        return self
+
+    @property
+    def load_case_list(self) -> list[LoadCase]:
+        """The load cases; a case with [[loads]] has one, named 'load', of weight 1."""
+        if self.load_cases is not None:
+            return list(self.load_cases)
+        return [LoadCase(name="load", weight=1.0, loads=self.loads)]
 
     @model_validator(mode="after")
     def _engine_runs_law(self):

@@ -77,6 +77,8 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("--out", type=Path, help="folder to write (default: DIR/lammps)")
     export.add_argument("--ftol", type=float, help="force tolerance relative to the largest load (default: the run's "
                         "solver.ftol); the export starts from rest, so e.g. 1e-5 brings its c to the run's")
+    export.add_argument("--load-case", metavar="NAME",
+                        help="for a run with several load cases: whose loads the input applies (default: the first)")
 
     check = sub.add_parser("check", help="validate a case and print it resolved, with every default")
     case_args(check)
@@ -164,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         from .export import ExportError, export_design
 
         try:
-            folder = export_design(args.dir, args.design, args.out, args.ftol)
+            folder = export_design(args.dir, args.design, args.out, args.ftol, args.load_case)
         except ExportError as err:
             print(f"deto: error: {err}", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -197,16 +199,23 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK if not failed else EXIT_FAILED
     try:
         case = load_case(args.case, args.overrides)
-        from .model import build_model
+        from .problem import build_problem
 
-        model = build_model(case)
+        problem = build_problem(case)
+        model = problem.model
     except CaseError as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
     if args.command == "check":
         print(json.dumps(case.to_dict(), indent=2))
-        print(f"# {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds", file=sys.stderr)
+        extra = ""
+        if len(problem.names) > 1:
+            extra += f", {len(problem.names)} load cases ({', '.join(problem.names)})"
+        if (~problem.design).any():
+            extra += (f", passive: {int(problem.passive_solid.sum())} solid, {int(problem.passive_void.sum())} void; "
+                      f"design particles hold mean chi {problem.design_volume_fraction():.4g}")
+        print(f"# {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds{extra}", file=sys.stderr)
         return EXIT_OK
 
     from .lammps_plugin import PluginBuildError

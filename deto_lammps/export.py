@@ -18,7 +18,8 @@ from string import Template
 
 import numpy as np
 
-from .case import CaseError, load_case
+from .case import CaseError
+from .case import load_case as read_case
 from .lammps_io import (TEMPLATES, atomic_write, load_commands, load_group_commands, load_groups,
                         support_commands, write_data)
 from .model import build_model
@@ -34,10 +35,13 @@ class _Template(Template):
     delimiter = "@"
 
 
-def design_file(run: Path, design: str) -> tuple[Path, float | None]:
+def design_file(run: Path, design: str, load_case: str | None = None) -> tuple[Path, float | None]:
     """The dump holding ``design`` ('final', '01' or an iteration number) and the c the run
-    reported for it (J, None when unknown)."""
+    reported for it (J, None when unknown); with ``load_case``, that load case's c_l."""
     summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
+    if load_case is not None:
+        entry = next((lc for lc in summary.get("load_cases", []) if lc["name"] == load_case), {})
+        summary = {"c": entry.get("c"), "c_01": entry.get("c_01")}
     if design == "final":
         return run / "final.dump", summary.get("c")
     if design == "01":
@@ -53,30 +57,38 @@ def design_file(run: Path, design: str) -> tuple[Path, float | None]:
     if (run / "history.csv").exists():
         history = read_history(run / "history.csv")
         hit = np.flatnonzero(history.get("iteration", np.array([])) == int(design))
-        c = float(history["c"][hit[0]]) if len(hit) else None
+        column = "c" if load_case is None else f"c_{load_case}"
+        c = float(history[column][hit[0]]) if len(hit) and column in history else None
     return dump, c
 
 
 def export_design(run: str | Path, design: str = "final", out: str | Path | None = None,
-                  ftol: float | None = None) -> Path:
+                  ftol: float | None = None, load_case: str | None = None) -> Path:
     """Write the standalone LAMMPS folder of one design of a run; returns the folder.
 
     ``ftol``: force tolerance relative to the largest load, as solver.ftol; default the run's.
+    ``load_case``: for a run with several load cases, whose loads the input applies (by name;
+    default the first); one LAMMPS input holds one load case.
     The exported input starts from rest, where a loose tolerance stops further from equilibrium
     than the run's warm starts do (README: *Taking a design to plain LAMMPS*)."""
     run = Path(run)
     if not (run / "case.toml").exists():
         raise ExportError(f"{run} holds no run (case.toml is missing)")
-    dump, c_expected = design_file(run, design)
-    if not dump.exists():
-        raise ExportError(f"{run} has no {dump.name}: the run has not finished (or wrote no 0-1 design)")
     if ftol is not None and not (0 < ftol < 1):
         raise ExportError(f"--ftol {ftol}: a force tolerance relative to the load, between 0 and 1 (e.g. 1e-5)")
     try:
-        case = load_case(run / "case.toml", [] if ftol is None else [f"solver.ftol={ftol!r}"])
-        model = build_model(case)
+        case = read_case(run / "case.toml", [] if ftol is None else [f"solver.ftol={ftol!r}"])
+        names = [lc.name for lc in case.load_case_list]
+        if load_case is not None and load_case not in names:
+            raise ExportError(f"--load-case {load_case!r}: the run's load cases are {', '.join(names)}")
+        index = 0 if load_case is None else names.index(load_case)
+        model = build_model(case, load_case=index)
     except CaseError as err:
         raise ExportError(f"{run}/case.toml: {err}") from None
+    chosen = names[index] if len(names) > 1 else None
+    dump, c_expected = design_file(run, design, chosen)
+    if not dump.exists():
+        raise ExportError(f"{run} has no {dump.name}: the run has not finished (or wrote no 0-1 design)")
     step, columns = read_dump(dump)
     chi = columns["chi"]
     if len(chi) != model.lattice.n_particles:
@@ -103,7 +115,7 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
                  "PyPI lammps wheel; PLUGIN.md says how to build it for another LAMMPS).")
         plugin_load = "plugin load     ./bond_detoplugin.so"
     dt = _timestep(case, model, k, np.column_stack([columns["x"], columns["y"]]))
-    atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt))
+    atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt, chosen))
     return out
 
 
@@ -127,7 +139,7 @@ compile needs the MPI headers your LAMMPS was built with, or its `STUBS` folder 
 """
 
 
-def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt) -> str:
+def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt, load_case=None) -> str:
     d = model.lattice.diameter
     solver = case.solver
     vectors, _ = load_groups(model)
@@ -160,7 +172,7 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt)
         route.bond_style.split()[0], "k r0 with E = k_ij g(r - r0)")
     fields = {
         "title": f"case {case.name}, design {design} (iteration {step}), {model.lattice.n_particles} particles, "
-                 f"{model.lattice.n_bonds} bonds",
+                 f"{model.lattice.n_bonds} bonds" + (f", load case {load_case}" if load_case else ""),
         "needs": needs,
         "c_expected": "an unknown c" if c_expected is None else f"c = {c_expected:.10g}",
         "comm_cutoff": f"{2.5 * d:.16g}",

@@ -39,13 +39,14 @@ def atomic_write(path: Path, text: str) -> None:
 
 
 def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
-               bond_stiffness: np.ndarray | None = None) -> Path:
+               bond_stiffness: np.ndarray | None = None, atom_types: np.ndarray | None = None) -> Path:
     """``atom_style bond`` data file, one bond type per bond, no fix sections.
 
     Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
     1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D.
     With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
-    (its LAMMPS route), so that the file alone defines a design's mechanics.
+    (its LAMMPS route), so that the file alone defines a design's mechanics. ``atom_types``:
+    instead of the model's (e.g. loaded in any of several load cases).
     """
     path = Path(path)
     lat = model.lattice
@@ -67,7 +68,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     ids = np.arange(1, n + 1)
     np.savetxt(
         out,
-        np.column_stack([ids, np.ones(n), model.atom_types, x, np.zeros(n)]),
+        np.column_stack([ids, np.ones(n), model.atom_types if atom_types is None else atom_types, x, np.zeros(n)]),
         fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
     )
     out.write("\nBonds\n\n")

@@ -81,6 +81,15 @@ def select_particles(lattice: Lattice, selector: Selector, key: str) -> np.ndarr
     particles tied for nearest (e.g. the two middle disks of an even row), so that symmetric
     cases stay symmetric."""
     x = lattice.positions
+    if selector.circle is not None:
+        cx, cy, radius = selector.circle
+        picked = np.flatnonzero(np.hypot(x[:, 0] - cx, x[:, 1] - cy) <= radius * (1 + 1e-9))
+        if len(picked) == 0:
+            raise CaseError(
+                f"{key}.circle = {selector.circle} selects no particle; the lattice spans "
+                f"x in [{x[:, 0].min():g}, {x[:, 0].max():g}], y in [{x[:, 1].min():g}, {x[:, 1].max():g}] mm"
+            )
+        return picked
     if selector.box is not None:
         xmin, xmax, ymin, ymax = selector.box
         tol = 1e-9 * lattice.diameter
@@ -144,28 +153,41 @@ def _check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -
         )
 
 
-def build_model(case: Case, lattice: Lattice | None = None) -> Model:
-    """Resolve the case's supports and loads on its lattice. Raises ``CaseError``."""
-    g = case.geometry
-    lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
-    n = lattice.n_particles
-    fixed = np.zeros((n, 2), dtype=bool)
+def supports_fixed(case: Case, lattice: Lattice) -> np.ndarray:
+    """``(N, 2)`` bool: the components the case's supports hold."""
+    fixed = np.zeros((lattice.n_particles, 2), dtype=bool)
     for i, support in enumerate(case.supports):
         picked = select_particles(lattice, support, f"supports[{i}]")
         if "x" in support.fix:
             fixed[picked, 0] = True
         if "y" in support.fix:
             fixed[picked, 1] = True
+    return fixed
+
+
+def load_key(case: Case, load_case: int) -> str:
+    """The case-file key of one load case's loads: 'loads' or 'load_cases[l].loads'."""
+    return "loads" if case.load_cases is None else f"load_cases[{load_case}].loads"
+
+
+def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) -> Model:
+    """Resolve the case's supports and the loads of one load case (``Case.load_case_list``, by
+    index) on its lattice. Raises ``CaseError``."""
+    g = case.geometry
+    lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
+    n = lattice.n_particles
+    fixed = supports_fixed(case, lattice)
     force = np.zeros((n, 2))
-    for i, load in enumerate(case.loads):
-        picked = select_particles(lattice, load, f"loads[{i}]")
+    key = load_key(case, load_case)
+    for i, load in enumerate(case.load_case_list[load_case].loads):
+        picked = select_particles(lattice, load, f"{key}[{i}]")
         force[picked] += np.asarray(load.force) / len(picked)
     _check_rigid_modes(lattice, fixed, force)
     loaded = (force != 0).any(axis=1)
     distinct = len(np.unique(force[loaded], axis=0))
     if distinct > MAX_LOAD_VECTORS:
         raise CaseError(
-            f"loads: {distinct} different force vectors on particles; LAMMPS groups allow at most "
+            f"{key}: {distinct} different force vectors on particles; LAMMPS groups allow at most "
             f"{MAX_LOAD_VECTORS}: merge loads that act on the same particles or spread one load over a box"
         )
     diagonal = float(np.hypot(lattice.width, lattice.height))

@@ -17,12 +17,12 @@ from .filters import SensitivityFilter
 from .interrupts import NoStops, RunInterrupted
 from .lammps_runtime import world_rank
 from .lattice import signed_areas
-from .model import Model, build_model
+from .model import Model
 from .objective import complementary_energy, external_work, sensitivity
 from .oc import CYCLE_WINDOW, oc_update, period_two_cycle
 from .locks import RunLocked
 from .output import CHECKPOINT, OutputExistsError, RunOutput, load_checkpoint
-from .postprocess import zero_one_design
+from .problem import Problem, build_problem
 from .solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from .stress import bond_strain, stress_columns, tributary_volume
 
@@ -53,6 +53,11 @@ class Result:
     """The signal that stopped the run (its folder then resumes from checkpoint.npz)."""
     cycle_since: int | None = None
     """First design iteration at which the design was seen alternating between two states."""
+    problem: Problem | None = None
+    """The load cases and passive regions the run solved."""
+    c_cases: list[float] | None = None
+    """c_l of each load case (``problem.names``) for the final design, J; c = sum_l w_l c_l."""
+    c_01_cases: list[float] | None = None
 
     @property
     def status(self) -> str:
@@ -61,6 +66,18 @@ class Result:
         if self.interrupted:
             return "interrupted"
         return "failed" if self.error else "max_iterations"
+
+    def _load_case_summary(self) -> list[dict]:
+        if self.problem is None:
+            return []
+        cases = []
+        for l, (name, weight) in enumerate(zip(self.problem.names, self.problem.weights)):
+            c = None if self.c_cases is None else self.c_cases[l]
+            c_01 = None if self.c_01_cases is None else self.c_01_cases[l]
+            cases.append({"name": name, "weight": float(weight),
+                          "c": c if c is not None and np.isfinite(c) else None,
+                          "c_01": c_01 if c_01 is not None and np.isfinite(c_01) else None})
+        return cases
 
     def summary(self) -> dict:
         """Everything summary.json holds; non-finite numbers become null (valid JSON, no NaN)."""
@@ -81,6 +98,11 @@ class Result:
             "external_work": last.get("external_work"),
             "volume_fraction": float(self.chi.mean()),
             "volume_fraction_01": None if self.chi_01 is None else float(np.mean(self.chi_01 == 1.0)),
+            "volume_fraction_design": (None if self.problem is None
+                                       else float(self.chi[self.problem.design].mean())),
+            "n_passive_solid": 0 if self.problem is None else int(self.problem.passive_solid.sum()),
+            "n_passive_void": 0 if self.problem is None else int(self.problem.passive_void.sum()),
+            "load_cases": self._load_case_summary(),
             "max_change": last.get("max_change"),
             "cycle_since_iteration": self.cycle_since,
             "max_bond_strain": self.max_bond_strain,
@@ -135,12 +157,40 @@ def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium
     return eq, energy, complementary_energy(model.force, eq.positions - model.lattice.positions, energy)
 
 
+class LoadCaseError(EquilibriumError):
+    """An equilibrium of one load case that could not be found; the message names the load case."""
+
+
+def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> list[tuple[Equilibrium, np.ndarray, float]]:
+    """``evaluate`` for every load case, each on its own engine (warm-started from its own last
+    equilibrium)."""
+    out = []
+    for name, model, engine in zip(problem.names, problem.models, engines):
+        try:
+            out.append(evaluate(model, engine, chi))
+        except EquilibriumError as err:
+            if len(engines) == 1:
+                raise
+            raise LoadCaseError(f"load case {name!r}: {err}") from None
+    return out
+
+
+def _engines_for(problem: Problem, engine) -> list[Engine]:
+    if engine is None:
+        return []
+    engines = list(engine) if isinstance(engine, (list, tuple)) else [engine]
+    if len(engines) != len(problem.models):
+        raise ValueError(f"optimize: {len(engines)} engine(s) given for {len(problem.models)} load case(s); "
+                         "pass one engine per load case (Problem.models), or none")
+    return engines
+
+
 def optimize(
     case: Case,
     out: str | Path | None = None,
     overwrite: bool = False,
     progress: Callable[[dict], None] | None = None,
-    engine: Engine | None = None,
+    engine: Engine | list[Engine] | None = None,
     callback: Callable[[dict, np.ndarray, Equilibrium], None] | None = None,
     resume: bool = False,
     stops=None,
@@ -151,8 +201,11 @@ def optimize(
     written every ``output.checkpoint_every`` iterations): same design sequence as a run that
     was never interrupted.
 
+    ``engine``: the engine to use, or one per load case (default: ``make_engine`` for each).
+
     ``callback(row, chi, eq)`` is called after every design iteration with the history row,
-    the design just evaluated and its equilibrium (for benchmarks and scripted studies).
+    the design just evaluated and its equilibrium (the first load case's) for benchmarks and
+    scripted studies.
 
     ``stops`` (``interrupts.StopRequests``): signals that stop the run, at the end of the
     iteration or at once; the run then checkpoints its last finished iteration and returns a
@@ -160,7 +213,10 @@ def optimize(
     """
     stops = stops or NoStops()
     start = time.perf_counter()
-    model = build_model(case)
+    problem = build_problem(case)
+    model = problem.model
+    names, weights = problem.names, problem.weights
+    several = len(names) > 1
     opt = case.optimizer
     rank0 = world_rank() == 0
     state = None
@@ -168,52 +224,76 @@ def optimize(
         if out is None or not (Path(out) / CHECKPOINT).exists():
             raise FileNotFoundError(f"nothing to resume: {out}/{CHECKPOINT} does not exist")
         state = load_checkpoint(Path(out))
+        if len(state["positions"]) != len(names):
+            raise ValueError(f"{out}/{CHECKPOINT} holds {len(state['positions'])} load case(s), the case has "
+                             f"{len(names)}: it belongs to another case")
         start -= state["elapsed"]
     output = None
     lattice = model.lattice
     x0 = lattice.positions
     volume = tributary_volume(lattice.area, case.material.tz, lattice.n_particles)
-    own_engine = engine is None
+    engines = _engines_for(problem, engine)
+    own_engine = not engines
 
-    def dump(name: str, iteration: int, chi: np.ndarray, eq: Equilibrium) -> None:
+    def dump(name: str, iteration: int, chi: np.ndarray, eqs: list[Equilibrium], load_case: int | None = None) -> None:
+        """One dump: on the deformed positions of ``load_case`` (default the first), with the
+        displacements of every load case as ux_NAME, uy_NAME when there are several."""
+        l = load_case or 0
         extra = {}
         if case.output.stress:
-            extra = stress_columns(engine.stress_volume(model.bond_stiffness(chi), eq), volume)
-        output.dump(name, iteration, chi, eq.positions, extra)
+            extra = stress_columns(engines[l].stress_volume(model.bond_stiffness(chi), eqs[l]), volume)
+        if several and load_case is None:
+            for n, eq_l in zip(names, eqs):
+                extra[f"ux_{n}"], extra[f"uy_{n}"] = (eq_l.positions - x0).T
+        output.dump(name, iteration, chi, eqs[l].positions, extra)
+
+    def dumps_of_each(stem: str, iteration: int, chi: np.ndarray, eqs: list[Equilibrium]) -> None:
+        dump(f"{stem}.dump", iteration, chi, eqs)
+        if several:
+            for l, n in enumerate(names):
+                dump(f"{stem}.{n}.dump", iteration, chi, eqs, load_case=l)
 
     try:
-        # The engine first: under MPI it starts MPI in every rank, so that a refusal on rank 0 (a folder
+        # The engines first: under MPI they start MPI in every rank, so that a refusal on rank 0 (a folder
         # in use, or not empty) can be agreed by all ranks instead of leaving them waiting in LAMMPS.
-        engine = engine or make_engine(case, model, stops=stops)
+        if own_engine:
+            for m in problem.models:
+                engines.append(make_engine(case, m, stops=stops))
+        lead = engines[0]  # collective questions (stops, refusals) go through the first engine
         refused = None
         if out is not None:
             try:
                 output = RunOutput(out, case, model, overwrite=overwrite, enabled=rank0,
-                                   resume_history=state["history"] if state else None)
+                                   resume_history=state["history"] if state else None,
+                                   columns=[f"c_{n}" for n in names] if several else [],
+                                   atom_types=problem.atom_types)
             except (OutputExistsError, RunLocked) as err:
                 refused = err
-        if engine.any_rank(refused is not None):
+        if lead.any_rank(refused is not None):
             raise refused or RunLocked(f"{out}: refused by MPI rank 0 (its message says why)")
-        if output and rank0 and hasattr(engine, "set_log"):
-            engine.set_log(output.dir / "lammps.log")
+        if output and rank0:
+            for n, e in zip(names, engines):
+                if hasattr(e, "set_log"):
+                    e.set_log(output.dir / ("lammps.log" if e is lead else f"lammps.{n}.log"))
         filter_ = SensitivityFilter(lattice, case.filter_radius)
-        chi = np.full(lattice.n_particles, opt.f)
+        chi = problem.initial_chi()
         history: list[dict] = []
         first = 1
-        last_positions = x0
+        last_positions = [x0] * len(names)
         if state:
             chi, history, first = state["next_chi"], state["history"], state["iteration"] + 1
-            last_positions = state["positions"]
+            last_positions = list(state["positions"])
             if state["iteration"] > 0:  # a checkpoint of iteration 0 holds the lattice: start cold
-                engine.set_positions(state["positions"])
+                for e, positions in zip(engines, last_positions):
+                    e.set_positions(positions)
         converged, error, interrupted, cycle_since = False, None, None, None
-        eq, c = None, float("nan")
+        eqs, c, c_cases = None, float("nan"), None
         dump_every = case.output.dump_every
         checkpoint_every = case.output.checkpoint_every
         for iteration in range(first, opt.max_iterations + 1):
             t0 = time.perf_counter()
             try:
-                eq_new, energy, c_new = evaluate(model, engine, chi)
+                evaluated_cases = evaluate_all(problem, engines, chi)
             except EquilibriumError as err:
                 error = f"design iteration {iteration}: {err}"
                 break
@@ -221,32 +301,47 @@ def optimize(
                 # stopped at once: this iteration is dropped, the state after the last one is kept
                 interrupted = stop
                 if output:
-                    output.checkpoint(iteration - 1, chi, last_positions, history, time.perf_counter() - start)
+                    output.checkpoint(iteration - 1, chi, np.stack(last_positions), history, time.perf_counter() - start)
                 break
             t1 = time.perf_counter()
-            if rank0 and hasattr(engine, "new_warnings"):
-                for line in engine.new_warnings():
-                    print(f"deto: LAMMPS, design iteration {iteration}: {line}", file=sys.stderr, flush=True)
-            dc = filter_(chi, sensitivity(chi, lattice.bonds, energy, model.p))
-            problem = design_problem(lattice, chi, eq_new, c_new, dc)
-            if problem:
-                error = f"design iteration {iteration}: {problem}"
+            if rank0:
+                for n, e in zip(names, engines):
+                    for line in (e.new_warnings() if hasattr(e, "new_warnings") else []):
+                        where = f", load case {n!r}" if several else ""
+                        print(f"deto: LAMMPS, design iteration {iteration}{where}: {line}", file=sys.stderr, flush=True)
+            eqs_new = [eq for eq, _, _ in evaluated_cases]
+            c_new_cases = [c_l for _, _, c_l in evaluated_cases]
+            c_new = float(np.dot(weights, c_new_cases))
+            # Eq. 13 per load case, summed with the weights: the filter of Eq. 20 is linear in dc
+            dc = filter_(chi, sum(w * sensitivity(chi, lattice.bonds, energy, model.p)
+                                  for w, (_, energy, _) in zip(weights, evaluated_cases)))
+            problem_found = None
+            for n, eq_l, c_l in zip(names, eqs_new, c_new_cases):
+                why = design_problem(lattice, chi, eq_l, c_l, dc)
+                if why:
+                    problem_found = f"load case {n!r}: {why}" if several else why
+                    break
+            if problem_found:
+                error = f"design iteration {iteration}: {problem_found}"
                 break
-            eq, c, evaluated = eq_new, c_new, chi
-            chi_new = oc_update(chi, dc, opt.f, opt.chi_min, opt.move, opt.damping)
+            eqs, c, c_cases, evaluated = eqs_new, c_new, c_new_cases, chi
+            chi_new = problem.update(chi, dc, opt.move, opt.damping)
             change = float(np.abs(chi_new - chi).max())
             row = {
                 "iteration": iteration,
                 "c": c,
-                "strain_energy": float(energy.sum()),
-                "external_work": external_work(model.force, eq.positions - x0),
+                "strain_energy": float(sum(w * energy.sum() for w, (_, energy, _) in zip(weights, evaluated_cases))),
+                "external_work": float(sum(w * external_work(m.force, eq_l.positions - x0)
+                                           for w, m, eq_l in zip(weights, problem.models, eqs))),
                 "volume_fraction": float(chi.mean()),
                 "max_change": change,
-                "minimizer_iterations": eq.iterations,
-                "residual": eq.residual,
+                "minimizer_iterations": int(sum(eq_l.iterations for eq_l in eqs)),
+                "residual": max(eq_l.residual for eq_l in eqs),
                 "minimizer_seconds": t1 - t0,
                 "seconds": time.perf_counter() - t0,
             }
+            if several:
+                row.update({f"c_{n}": c_l for n, c_l in zip(names, c_cases)})
             history.append(row)
             if cycle_since is None and period_two_cycle([r["c"] for r in history[-CYCLE_WINDOW - 1:]],
                                                           [r["max_change"] for r in history[-CYCLE_WINDOW:]], opt.move):
@@ -259,30 +354,30 @@ def optimize(
             if output:
                 output.history_row(row)
                 if dump_every and (iteration == 1 or iteration % dump_every == 0):
-                    dump(f"dumps/iter_{iteration:06d}.dump", iteration, chi, eq)
+                    dump(f"dumps/iter_{iteration:06d}.dump", iteration, chi, eqs)
             if progress and rank0:
                 progress(row)
             if callback:
-                callback(row, chi, eq)
+                callback(row, chi, eqs[0])
             if change <= opt.tol:
                 converged = True
                 break
-            chi, last_positions = chi_new, eq.positions
-            stop_now = engine.stop_requested()  # the same answer on every MPI rank
+            chi, last_positions = chi_new, [eq_l.positions for eq_l in eqs]
+            stop_now = lead.stop_requested()  # the same answer on every MPI rank
             if output and (stop_now or (checkpoint_every and iteration % checkpoint_every == 0)):
-                output.checkpoint(iteration, chi, eq.positions, history, time.perf_counter() - start)
+                output.checkpoint(iteration, chi, np.stack(last_positions), history, time.perf_counter() - start)
             if stop_now:
                 interrupted = RunInterrupted(stops.signum or signal.SIGINT, immediate=False)
                 break
-        solved = eq is not None
+        solved = eqs is not None
         if solved:
             chi = evaluated  # the last design evaluated, whose equilibrium and c are reported, not the next one
         else:  # failed on the first design evaluated here
-            positions = state["positions"] if state else x0.copy()
-            eq = Equilibrium(positions, np.zeros(lattice.n_bonds), 0, float("nan"))
+            eqs = [Equilibrium(p.copy(), np.zeros(lattice.n_bonds), 0, float("nan")) for p in last_positions]
             c = history[-1]["c"] if history else c
-        result = Result(case, model, chi, eq.positions, c, converged, len(history), 0.0, history, error)
-        result.interrupted, result.cycle_since = interrupted, cycle_since
+        result = Result(case, model, chi, eqs[0].positions, c, converged, len(history), 0.0, history, error)
+        result.interrupted, result.cycle_since, result.problem = interrupted, cycle_since, problem
+        result.c_cases = c_cases if solved else None
         if interrupted:  # the folder stays as a resumable run: no final dump, 0-1 design or pictures
             result.wall_seconds = time.perf_counter() - start
             if output:
@@ -290,15 +385,18 @@ def optimize(
             return result
         solid_bond = (chi[lattice.bonds] >= 0.5).all(axis=1)
         if solved and solid_bond.any():
-            result.max_bond_strain = float(np.abs(bond_strain(eq.elongation[solid_bond], lattice.diameter)).max())
+            result.max_bond_strain = float(max(np.abs(bond_strain(eq_l.elongation[solid_bond], lattice.diameter)).max()
+                                               for eq_l in eqs))
         if output:
-            dump("final.dump", result.iterations, chi, eq)
+            dumps_of_each("final", result.iterations, chi, eqs)
         if case.output.zero_one and history:
-            result.chi_01 = zero_one_design(chi, opt.f, opt.chi_min)
+            result.chi_01 = problem.zero_one(chi)
             try:
-                eq01, _, result.c_01 = evaluate(model, engine, result.chi_01)
+                evaluated_01 = evaluate_all(problem, engines, result.chi_01)
+                result.c_01_cases = [c_l for _, _, c_l in evaluated_01]
+                result.c_01 = float(np.dot(weights, result.c_01_cases))
                 if output:
-                    dump("final_01.dump", result.iterations, result.chi_01, eq01)
+                    dumps_of_each("final_01", result.iterations, result.chi_01, [eq_l for eq_l, _, _ in evaluated_01])
             except EquilibriumError as err:
                 result.error_01 = str(err)
             except RunInterrupted:
@@ -312,7 +410,8 @@ def optimize(
                 plot_run(output.dir, lattice.diameter, case.name)
         return result
     finally:
-        if own_engine and engine is not None:
-            engine.close()
+        if own_engine:
+            for e in engines:
+                e.close()
         if output:
             output.close()

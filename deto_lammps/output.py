@@ -43,8 +43,9 @@ CHECKPOINT = "checkpoint.npz"
 
 def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, positions: np.ndarray,
                     history: list[dict], elapsed: float) -> None:
-    """State after design iteration ``iteration``: the next design to evaluate, the equilibrium
-    to warm-start from, the history so far. Written whole (temporary file, then rename)."""
+    """State after design iteration ``iteration``: the next design to evaluate, the equilibria
+    to warm-start from (``positions``: ``(L, N, 2)`` mm, one per load case), the history so far.
+    Written whole (temporary file, then rename)."""
     tmp = directory / f".{CHECKPOINT}.tmp.npz"
     try:
         np.savez(tmp, iteration=iteration, next_chi=next_chi, positions=positions, elapsed=elapsed,
@@ -60,7 +61,8 @@ def load_checkpoint(directory: Path) -> dict[str, Any]:
         return {
             "iteration": int(data["iteration"]),
             "next_chi": data["next_chi"].copy(),
-            "positions": data["positions"].copy(),
+            # (L, N, 2); checkpoints of single-load runs before load cases existed hold (N, 2)
+            "positions": data["positions"].copy() if data["positions"].ndim == 3 else data["positions"][None].copy(),
             "elapsed": float(data["elapsed"]),
             "history": json.loads(str(data["history"])),
         }
@@ -70,11 +72,15 @@ class RunOutput:
     """The output folder of one run. ``enabled=False`` (MPI ranks > 0) makes every call a no-op.
 
     ``resume=True`` keeps the folder and rewrites history.csv with the checkpointed rows, so rows
-    a killed run wrote after its last checkpoint do not appear twice."""
+    a killed run wrote after its last checkpoint do not appear twice. ``columns``: history
+    columns after the standard ones (c_NAME per load case); ``atom_types``: instead of the model's."""
 
     def __init__(self, directory: str | Path, case: Case, model: Model, overwrite: bool = False, enabled: bool = True,
-                 resume_history: list[dict] | None = None):
+                 resume_history: list[dict] | None = None, columns: list[str] | None = None,
+                 atom_types: np.ndarray | None = None):
         self.dir = Path(directory)
+        self.atom_types = model.atom_types if atom_types is None else atom_types
+        self.columns = HISTORY_COLUMNS + tuple(columns or ())
         self.case = case
         self.model = model
         self.enabled = enabled
@@ -104,21 +110,23 @@ class RunOutput:
             )
         self.dumps = self.dir / "dumps"
         self.dumps.mkdir(parents=True, exist_ok=True)
-        for stale in ("summary.json", "history.csv", "final.dump", "final_01.dump", "design.png",
-                      "convergence.png", "stress.png", "design_01.png", CHECKPOINT):
+        for stale in ("summary.json", "history.csv", "design.png", "convergence.png", "stress.png",
+                      "design_01.png", "deformed.png", CHECKPOINT):
             (self.dir / stale).unlink(missing_ok=True)
+        for stale in [*self.dir.glob("final*.dump"), *self.dir.glob("lammps.*.log")]:
+            stale.unlink()
         for stale in self.dumps.glob("*.dump"):
             stale.unlink()
         atomic_write(self.dir / "case.toml", tomli_w.dumps(case.to_dict()))
-        write_data(self.dir / "model.data", model, title=f"deto_lammps case {case.name}")
+        write_data(self.dir / "model.data", model, title=f"deto_lammps case {case.name}", atom_types=self.atom_types)
         self._open_history([])
 
     def _open_history(self, rows: list[dict]) -> None:
         self._history_file = open(self.dir / "history.csv", "w", newline="")
-        self._history = csv.DictWriter(self._history_file, fieldnames=HISTORY_COLUMNS)
+        self._history = csv.DictWriter(self._history_file, fieldnames=self.columns)
         self._history.writeheader()
         for row in rows:
-            self._history.writerow({k: _fmt(row[k]) for k in HISTORY_COLUMNS})
+            self._history.writerow({k: _fmt(row[k]) for k in self.columns})
         self._history_file.flush()
 
     def checkpoint(self, iteration: int, next_chi: np.ndarray, positions: np.ndarray, history: list[dict],
@@ -129,7 +137,7 @@ class RunOutput:
     def history_row(self, row: dict[str, Any]) -> None:
         if self._history is None:
             return
-        self._history.writerow({k: _fmt(row[k]) for k in HISTORY_COLUMNS})
+        self._history.writerow({k: _fmt(row[k]) for k in self.columns})
         self._history_file.flush()
 
     def dump(
@@ -141,7 +149,7 @@ class RunOutput:
             return
         u = positions - self.model.lattice.positions
         columns = {"chi": chi, "ux": u[:, 0], "uy": u[:, 1], **(extra or {})}
-        write_dump(self.dir / name, iteration, positions, self.model.atom_types, columns)
+        write_dump(self.dir / name, iteration, positions, self.atom_types, columns)
 
     def summary(self, summary: dict[str, Any]) -> None:
         if not self.enabled:

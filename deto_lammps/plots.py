@@ -87,10 +87,43 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
     return Path(png)
 
 
+def load_case_names(columns: dict) -> list[str]:
+    """The load cases of a dump with several (its ux_NAME columns), in file order."""
+    return [k[3:] for k in columns if k.startswith("ux_")]
+
+
+def plot_deformed(dump: str | Path, png: str | Path, diameter: float = 1.0, title: str = "") -> Path:
+    """The design on each load case's deformed shape (ux_NAME, uy_NAME of the dump), one panel
+    per load case, displacements magnified by one factor so that the largest is 5 % of the span."""
+    step, d = read_dump(dump)
+    names = load_case_names(d)
+    x0, y0 = d["x"] - d["ux"], d["y"] - d["uy"]
+    largest = max(float(np.hypot(d[f"ux_{n}"], d[f"uy_{n}"]).max()) for n in names)
+    span = max(float(np.ptp(x0)), float(np.ptp(y0)), diameter)
+    scale = 0.05 * span / largest if largest > 0 else 1.0
+    width, height = np.ptp(x0) + 2 * diameter, np.ptp(y0) + 2 * diameter
+    fig, axes = plt.subplots(len(names), 1, figsize=(10, len(names) * max(2.5, 8.5 * height / width + 1.0)),
+                             dpi=120, squeeze=False)
+    for ax, n in zip(axes[:, 0], names):
+        _disks(ax, x0 + scale * d[f"ux_{n}"], y0 + scale * d[f"uy_{n}"], d["chi"], diameter, "Greys", 0.0, 1.0, "chi")
+        ax.set_title(f"load case {n}: displacements x {scale:.3g}", fontsize=10)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
 def plot_convergence(history_csv: str | Path, png: str | Path, title: str = "") -> Path:
     h = read_history(history_csv)
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
-    ax.plot(h["iteration"], h["c"], color="C0")
+    ax.plot(h["iteration"], h["c"], color="C0", label="c")
+    cases = [k for k in h if k.startswith("c_")]
+    for j, k in enumerate(cases):
+        ax.plot(h["iteration"], h[k], color="C0", lw=0.8, ls=("--", ":", "-.")[j % 3], label=f"{k} (load case)")
+    if cases:
+        ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("design iteration")
     ax.set_ylabel("c = U* (J)", color="C0")
     ax.set_yscale("log")
@@ -106,8 +139,9 @@ def plot_convergence(history_csv: str | Path, png: str | Path, title: str = "") 
 
 
 def plot_run(directory: str | Path, diameter: float | None = None, name: str | None = None) -> list[Path]:
-    """All pictures of a run folder (``design.png``, ``convergence.png``, ``design_01.png`` and
-    ``stress.png`` when those dumps exist); returns the PNGs written."""
+    """All pictures of a run folder (``design.png``, ``convergence.png``, ``design_01.png``,
+    ``deformed.png`` for several load cases, and ``stress.png`` when those dumps exist); returns
+    the PNGs written."""
     directory = Path(directory)
     if diameter is None or name is None:
         import json
@@ -123,6 +157,9 @@ def plot_run(directory: str | Path, diameter: float | None = None, name: str | N
         out.append(plot_design(directory / "final_01.dump", directory / "design_01.png", diameter,
                                f"{name}: 0-1 design"))
     _, cols = read_dump(directory / "final.dump")
+    if load_case_names(cols):
+        out.append(plot_deformed(directory / "final.dump", directory / "deformed.png", diameter,
+                                 f"{name}: final design under each load case"))
     if "s_hyd" in cols:
         out.append(plot_stress(directory / "final.dump", directory / "stress.png", diameter))
     return out

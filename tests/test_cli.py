@@ -133,15 +133,17 @@ def test_shipped_cases_are_valid(name):
 
 
 def test_readme_documents_every_case_key():
-    from deto_lammps.case import Case, Load, Support
+    from deto_lammps.case import SELECTOR_KEYS, Case, Load, LoadCase, Passive, Selector, Support
 
     readme = (ROOT / "README.md").read_text()
+    lists = {"supports": Support, "loads": Load, "load_cases": LoadCase, "passive": Passive}
     for section, field_info in Case.model_fields.items():
         model = field_info.annotation
-        if section in ("supports", "loads"):
-            model = Support if section == "supports" else Load
-            names = [f"{section}[].{k}" for k in model.model_fields if k not in ("select", "at", "box")]
-            names.append(f"{section}[].select")
+        if section in lists:
+            model = lists[section]
+            names = [f"{section}[].{k}" for k in model.model_fields if k not in SELECTOR_KEYS]
+            if issubclass(model, Selector):
+                names.append(f"{section}[].select")
         elif hasattr(model, "model_fields"):
             names = [f"{section}.{k}" for k in model.model_fields]
         else:

@@ -118,3 +118,24 @@ def test_exported_data_file_round_trips(tmp_path):
                       model_data.split("Bonds\n\n")[1].strip().splitlines()]) - 1
     chi = final["chi"]
     np.testing.assert_allclose(K, 0.5 * 100.0 * chi[bonds[:, 0]] ** 2 * chi[bonds[:, 1]] ** 2, rtol=1e-15)
+
+
+@needs_lmp
+def test_export_of_one_load_case_reproduces_its_c(tmp_path):
+    import tomli_w
+
+    from test_load_cases import two_load_dict
+
+    data = two_load_dict(optimizer={"max_iterations": 8, "damping": 0.3}, solver={"ftol": 1e-7},
+                         output={"pictures": False})
+    case = tmp_path / "two.toml"
+    case.write_text(tomli_w.dumps(data))
+    run = tmp_path / "two"
+    main(["run", str(case), "--out", str(run), "--quiet"])
+    cases = {lc["name"]: lc for lc in json.loads((run / "summary.json").read_text())["load_cases"]}
+    for name in ("case0", "case1"):
+        assert main(["export", str(run), "--load-case", name, "--out", str(tmp_path / name)]) == 0
+        c, _ = lmp_c(tmp_path / name)
+        assert c == pytest.approx(cases[name]["c"], rel=1e-6)
+    assert cases["case0"]["c"] != pytest.approx(cases["case1"]["c"], rel=1e-3)
+    assert main(["export", str(run), "--load-case", "other"]) == 2

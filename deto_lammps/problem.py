@@ -1,0 +1,148 @@
+"""The design problem of a case: its load cases and its passive regions, on one lattice.
+
+Load cases share the lattice, the supports and the design chi; each has its own dead loads
+(one ``Model`` each) and its own equilibrium, and the objective is c = sum_l w_l c_l.
+
+Passive particles are not design variables: chi = 1 (solid) or chi_min (void) throughout.
+The volume constraint counts them, as top88 does: sum_i chi_i = f N over all N particles, so
+the design particles share f N minus what the passive ones hold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .case import Case, CaseError
+from .lattice import Lattice, hexagonal_lattice
+from .model import LOADED, Model, build_model, load_key, select_particles
+from .oc import oc_update
+from .postprocess import zero_one_design
+
+
+@dataclass(frozen=True)
+class Problem:
+    models: tuple[Model, ...]
+    """One model per load case (same lattice and supports, own dead loads)."""
+    names: tuple[str, ...]
+    weights: np.ndarray
+    """w_l of c = sum_l w_l c_l."""
+    passive_solid: np.ndarray
+    """``(N,)`` bool: chi = 1 throughout."""
+    passive_void: np.ndarray
+    """``(N,)`` bool: chi = chi_min throughout."""
+    volume_fraction: float
+    chi_min: float
+
+    @property
+    def lattice(self) -> Lattice:
+        return self.models[0].lattice
+
+    @property
+    def model(self) -> Model:
+        """The first load case's model."""
+        return self.models[0]
+
+    @property
+    def design(self) -> np.ndarray:
+        """``(N,)`` bool: the particles whose chi the optimiser sets."""
+        return ~(self.passive_solid | self.passive_void)
+
+    @property
+    def passive_chi(self) -> np.ndarray:
+        """chi of the passive particles (1 or chi_min), in the order of ``~design``."""
+        return np.where(self.passive_solid, 1.0, self.chi_min)[~self.design]
+
+    @property
+    def atom_types(self) -> np.ndarray:
+        """Atom types for the data file and dumps (model.FREE, SUPPORTED, LOADED), loaded in any load case."""
+        types = self.models[0].atom_types
+        for m in self.models[1:]:
+            types[(m.force != 0).any(axis=1)] = LOADED
+        return types
+
+    def design_volume_fraction(self) -> float:
+        """The mean chi the design particles must hold so that sum chi = f N."""
+        n = self.lattice.n_particles
+        return float((self.volume_fraction * n - self.passive_chi.sum()) / self.design.sum())
+
+    def initial_chi(self) -> np.ndarray:
+        """The uniform start: passive particles at their value, the design ones at the mean that
+        meets the volume constraint."""
+        chi = np.where(self.passive_solid, 1.0, self.chi_min)
+        chi[self.design] = self.design_volume_fraction()
+        return chi
+
+    def update(self, chi: np.ndarray, dc: np.ndarray, move: float, damping: float) -> np.ndarray:
+        """The OC step (Eq. 5) on the design particles; the passive ones keep their value."""
+        design = self.design
+        out = chi.copy()
+        out[design] = oc_update(chi[design], dc[design], self.design_volume_fraction(), self.chi_min, move, damping)
+        return out
+
+    def zero_one(self, chi: np.ndarray) -> np.ndarray:
+        """The 0-1 design with round(f N) solid particles, the passive solid among them and the
+        passive void not (postprocess.zero_one_design)."""
+        ranked = np.where(self.passive_solid, 2.0, np.where(self.passive_void, -1.0, chi))
+        out = zero_one_design(ranked, self.volume_fraction, self.chi_min)
+        out[self.passive_solid], out[self.passive_void] = 1.0, self.chi_min
+        return out
+
+
+def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
+    """Resolve the case's load cases and passive regions. Raises ``CaseError`` on a problem
+    that cannot be posed: overlapping solid and void, supports or loads on void, or a volume
+    fraction the passive particles alone make unreachable."""
+    g = case.geometry
+    lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
+    load_cases = case.load_case_list
+    models = tuple(build_model(case, lattice, load_case=i) for i in range(len(load_cases)))
+    n = lattice.n_particles
+    solid = np.zeros(n, dtype=bool)
+    void = np.zeros(n, dtype=bool)
+    first_solid: dict[int, int] = {}
+    for i, region in enumerate(case.passive):
+        picked = select_particles(lattice, region, f"passive[{i}]")
+        (solid if region.value == "solid" else void)[picked] = True
+        if region.value == "solid":
+            for j in picked:
+                first_solid.setdefault(int(j), i)
+    both = np.flatnonzero(solid & void)
+    if len(both):
+        j = int(both[0])
+        voids = [i for i, r in enumerate(case.passive) if r.value == "void" and j in select_particles(lattice, r, "")]
+        raise CaseError(
+            f"passive[{first_solid[j]}] (solid) and passive[{voids[0]}] (void) overlap on {len(both)} particle(s), "
+            f"e.g. atom ID {j + 1}: a particle cannot be both; shrink one of the regions")
+    for i, support in enumerate(case.supports):
+        on_void = np.intersect1d(select_particles(lattice, support, f"supports[{i}]"), np.flatnonzero(void))
+        if len(on_void):
+            raise CaseError(f"supports[{i}] holds {len(on_void)} particle(s) of a passive void (e.g. atom ID "
+                            f"{on_void[0] + 1}): a support on void holds nothing; move it or shrink the void")
+    for l, lc in enumerate(load_cases):
+        for i, load in enumerate(lc.loads):
+            key = f"{load_key(case, l)}[{i}]"
+            on_void = np.intersect1d(select_particles(lattice, load, key), np.flatnonzero(void))
+            if len(on_void):
+                raise CaseError(f"{key} acts on {len(on_void)} particle(s) of a passive void (e.g. atom ID "
+                                f"{on_void[0] + 1}): a void carries no load; move it or shrink the void")
+    opt = case.optimizer
+    n_design = n - int(solid.sum()) - int(void.sum())
+    if n_design == 0:
+        raise CaseError("passive: every particle is passive, nothing is left to design")
+    target = opt.f * n
+    least = solid.sum() + opt.chi_min * (n - solid.sum())
+    most = solid.sum() + opt.chi_min * void.sum() + n_design
+    if least > target:
+        raise CaseError(
+            f"passive: the passive solid alone holds {int(solid.sum())} of {n} particles (with the rest at chi_min, "
+            f"a volume fraction of {least / n:.4g}) > optimizer.f = {opt.f:g}: raise optimizer.f or shrink the solid "
+            "regions (the volume constraint counts passive particles)")
+    if most < target:
+        raise CaseError(
+            f"passive: with the passive void at chi_min, even every design particle at chi = 1 gives a volume fraction "
+            f"of {most / n:.4g} < optimizer.f = {opt.f:g}: lower optimizer.f or shrink the void regions "
+            "(the volume constraint counts passive particles)")
+    return Problem(models, tuple(lc.name for lc in load_cases), np.array([lc.weight for lc in load_cases]),
+                   solid, void, float(opt.f), float(opt.chi_min))
