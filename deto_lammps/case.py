@@ -123,6 +123,21 @@ class Support(Selector):
         Literal["x", "y", "xy"],
         Field(description="fixed displacement components: 'y' roller on a horizontal surface, 'xy' hinge"),
     ]
+    displacement: Annotated[
+        Point | None,
+        Field(description="[ux, uy] in mm imposed on the components this support holds (displacement "
+              "control); a component it does not hold must be 0"),
+    ] = None
+
+    @model_validator(mode="after")
+    def _displaced_components_are_held(self):
+        if self.displacement is not None:
+            for c, value in zip("xy", self.displacement):
+                if value != 0 and c not in self.fix:
+                    raise ValueError(
+                        f"displacement {self.displacement}: the {c} component is {value:g} mm but fix = {self.fix!r} "
+                        f"does not hold {c}; use fix = 'xy' or set it to 0")
+        return self
 
 
 class Load(Selector):
@@ -140,7 +155,7 @@ class LoadCase(_Section):
 
     name: Annotated[Name, Field(description="names its history column c_NAME and its dump final.NAME.dump")]
     weight: Annotated[float, Field(ge=0, allow_inf_nan=False, description="weight w_l of c_l in c = sum w_l c_l")] = 1.0
-    loads: Annotated[list[Load], Field(min_length=1)]
+    loads: Annotated[list[Load], Field(description="the load case's dead loads (may be empty under displacement control)")] = []
 
 
 class Passive(Selector):
@@ -237,14 +252,26 @@ class Case(_Section):
             return 1 if self.material.law == "harmonic" else NONLINEAR_LOAD_STEPS
         return int(self.solver.load_steps)
 
+    @property
+    def displacement_controlled(self) -> bool:
+        """Whether a support imposes a non-zero displacement."""
+        return any(s.displacement is not None and any(s.displacement) for s in self.supports)
+
     @model_validator(mode="after")
     def _one_way_to_load(self):
-        if (self.loads is None) == (self.load_cases is None):
+        if self.loads is not None and self.load_cases is not None:
+            raise ValueError("give either [[loads]] (one load case) or [[load_cases]] each with its own "
+                             "[[load_cases.loads]], not both")
+        if self.loads is None and self.load_cases is None and not self.displacement_controlled:
             raise ValueError(
-                "give either [[loads]] (one load case) or [[load_cases]] each with its own [[load_cases.loads]], "
-                f"not {'both' if self.loads else 'neither'}"
+                "nothing loads the structure: give [[loads]] (one load case), [[load_cases]] each with its own "
+                "[[load_cases.loads]], or a support displacement, not neither"
             )
         if self.load_cases is not None:
+            empty = [lc.name for lc in self.load_cases if not lc.loads]
+            if empty and not self.displacement_controlled:
+                raise ValueError(f"load_cases: {', '.join(empty)} has no [[load_cases.loads]] and no support "
+                                 "imposes a displacement: nothing loads it")
             names = [lc.name for lc in self.load_cases]
             repeated = sorted({n for n in names if names.count(n) > 1})
             if repeated:
@@ -255,10 +282,11 @@ class Case(_Section):
 
     @property
     def load_case_list(self) -> list[LoadCase]:
-        """The load cases; a case with [[loads]] has one, named 'load', of weight 1."""
+        """The load cases; a case with [[loads]] (or only support displacements) has one, named
+        'load', of weight 1."""
         if self.load_cases is not None:
             return list(self.load_cases)
-        return [LoadCase(name="load", weight=1.0, loads=self.loads)]
+        return [LoadCase(name="load", weight=1.0, loads=self.loads or [])]
 
     @model_validator(mode="after")
     def _engine_runs_law(self):

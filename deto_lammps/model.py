@@ -5,6 +5,7 @@ Positions in mm, forces in kN, stiffness in kN/mm.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,26 @@ class Model:
     mass: float
     law: BondLaw = BondLaw()
     """The bond law U_ij = k_ij g(r_ij - r0) (material.law, material.a)."""
+    prescribed: np.ndarray | None = None
+    """``(N, 2)`` displacement imposed on the held components, mm (None: all zero)."""
+    support_index: np.ndarray | None = None
+    """``(N, 2)`` int: which ``[[supports]]`` entry holds each component (the first that does), -1 free."""
+    reaction_scale: float | None = None
+    """Largest support reaction on one particle of the uniform design (linear estimate), kN: the
+    force scale of tolerances under pure displacement control."""
+
+    @property
+    def displacement_controlled(self) -> bool:
+        return self.prescribed is not None and bool(np.any(self.prescribed != 0))
+
+    @property
+    def imposed(self) -> np.ndarray:
+        """``(N, 2)`` imposed displacement, mm (zeros where none)."""
+        return np.zeros_like(self.force) if self.prescribed is None else self.prescribed
+
+    @property
+    def n_supports(self) -> int:
+        return 0 if self.support_index is None else int(self.support_index.max()) + 1
 
     @property
     def atom_types(self) -> np.ndarray:
@@ -42,8 +63,12 @@ class Model:
 
     @property
     def load_scale(self) -> float:
-        """Largest force on one particle, kN: the scale of force tolerances."""
-        return float(np.abs(self.force).max())
+        """Largest dead load on one particle, kN, or without dead loads the reaction scale: the
+        scale of force tolerances."""
+        largest = float(np.abs(self.force).max())
+        if largest == 0 and self.reaction_scale:
+            return self.reaction_scale
+        return largest
 
     def bond_stiffness(self, chi: np.ndarray) -> np.ndarray:
         """Eq. 12 on this model's bonds, kN/mm."""
@@ -153,16 +178,47 @@ def _check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -
         )
 
 
-def supports_fixed(case: Case, lattice: Lattice) -> np.ndarray:
-    """``(N, 2)`` bool: the components the case's supports hold."""
-    fixed = np.zeros((lattice.n_particles, 2), dtype=bool)
+def supports_fixed(case: Case, lattice: Lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The components the case's supports hold (``(N, 2)`` bool), the displacement imposed on
+    them (``(N, 2)`` mm) and which support holds each (``(N, 2)`` int, -1 free; the first entry
+    that holds a component owns it). Raises ``CaseError`` where two supports impose different
+    displacements on one component."""
+    n = lattice.n_particles
+    index = np.full((n, 2), -1)
+    prescribed = np.zeros((n, 2))
     for i, support in enumerate(case.supports):
         picked = select_particles(lattice, support, f"supports[{i}]")
-        if "x" in support.fix:
-            fixed[picked, 0] = True
-        if "y" in support.fix:
-            fixed[picked, 1] = True
-    return fixed
+        d = support.displacement or [0.0, 0.0]
+        for c, name in enumerate("xy"):
+            if name not in support.fix:
+                continue
+            held = picked[index[picked, c] >= 0]
+            clash = held[prescribed[held, c] != d[c]]
+            if len(clash):
+                j = int(clash[0])
+                raise CaseError(
+                    f"supports[{i}] and supports[{index[j, c]}] both hold the {name} component of atom ID {j + 1} "
+                    f"and impose different displacements ({d[c]:g} and {prescribed[j, c]:g} mm); make them agree")
+            free = picked[index[picked, c] < 0]
+            index[free, c] = i
+            prescribed[free, c] = d[c]
+    return index >= 0, prescribed, index
+
+
+def _reaction_scale(model: Model, f: float) -> float:
+    """The largest per-particle support reaction of the uniform design chi = f under the imposed
+    displacements, small-displacement estimate, kN."""
+    from .reactions import nodal_forces
+    from .solvers.exact import LinearEngine
+
+    k = model.bond_stiffness(np.full(model.lattice.n_particles, f))
+    linear = dataclasses.replace(model, law=BondLaw())
+    eq = LinearEngine(linear).solve(k)
+    scale = float(np.abs(nodal_forces(linear, k, eq)[model.fixed]).max())
+    if not scale > 0:
+        raise CaseError("supports: the imposed displacements load no bond (a rigid-body motion?): impose a "
+                        "displacement that deforms the structure")
+    return scale
 
 
 def load_key(case: Case, load_case: int) -> str:
@@ -176,7 +232,7 @@ def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) 
     g = case.geometry
     lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
     n = lattice.n_particles
-    fixed = supports_fixed(case, lattice)
+    fixed, prescribed, support_index = supports_fixed(case, lattice)
     force = np.zeros((n, 2))
     key = load_key(case, load_case)
     for i, load in enumerate(case.load_case_list[load_case].loads):
@@ -197,4 +253,8 @@ def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) 
             "Eq. 20 would average every sensitivity and the design could not leave its uniform start; "
             f"use rmin < {diagonal:.4g} mm (a few D is usual) or 'off'"
         )
-    return Model(lattice, fixed, force, case.material.k0, case.material.p, case.material.m, case.material.bond_law)
+    model = Model(lattice, fixed, force, case.material.k0, case.material.p, case.material.m, case.material.bond_law,
+                  prescribed=prescribed if np.any(prescribed) else None, support_index=support_index)
+    if model.displacement_controlled:
+        model = dataclasses.replace(model, reaction_scale=_reaction_scale(model, case.optimizer.f))
+    return model

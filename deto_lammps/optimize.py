@@ -23,6 +23,7 @@ from .oc import CYCLE_WINDOW, oc_update, period_two_cycle
 from .locks import RunLocked
 from .output import CHECKPOINT, OutputExistsError, RunOutput, load_checkpoint
 from .problem import Problem, build_problem
+from .reactions import support_reactions
 from .solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from .stress import bond_strain, stress_columns, tributary_volume
 
@@ -67,6 +68,17 @@ class Result:
             return "interrupted"
         return "failed" if self.error else "max_iterations"
 
+    def _reaction_summary(self, last: dict) -> list[dict]:
+        """The reaction of each [[supports]] entry (and load case) on the final design, kN."""
+        out = []
+        for key in last:
+            if key.startswith("reaction_") and key.split("_")[2] == "x":
+                s, _, *name = key.split("_")[1:]
+                suffix = f"_{'_'.join(name)}" if name else ""
+                out.append({"support": int(s), "load_case": "_".join(name) or (self.problem.names[0] if self.problem else "load"),
+                            "fx": last[key], "fy": last[f"reaction_{s}_y{suffix}"]})
+        return out
+
     def _load_case_summary(self) -> list[dict]:
         if self.problem is None:
             return []
@@ -103,6 +115,7 @@ class Result:
             "n_passive_solid": 0 if self.problem is None else int(self.problem.passive_solid.sum()),
             "n_passive_void": 0 if self.problem is None else int(self.problem.passive_void.sum()),
             "load_cases": self._load_case_summary(),
+            "reactions": self._reaction_summary(last),
             "max_change": last.get("max_change"),
             "cycle_since_iteration": self.cycle_since,
             "max_bond_strain": self.max_bond_strain,
@@ -131,8 +144,10 @@ def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) ->
     return np.flatnonzero(solid & (signed_areas(positions, tri) <= 0))
 
 
-def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.ndarray) -> str | None:
-    """Why an evaluated design cannot drive the next OC step, or None when it can."""
+def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.ndarray,
+                   displacement_controlled: bool = False) -> str | None:
+    """Why an evaluated design cannot drive the next OC step, or None when it can. Under
+    displacement control c = F.u - U_tot may be negative (-U_tot without dead loads)."""
     if not (np.isfinite(c) and np.all(np.isfinite(dc))):
         return "non-finite objective or sensitivity"
     inverted = inverted_solid_triangles(lattice, chi, eq.positions)
@@ -141,7 +156,7 @@ def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.n
         return (f"the load turns {len(inverted)} solid triangle(s) inside out (e.g. particles {i + 1}, {j + 1}, "
                 f"{k + 1}, atom IDs): bonds would pass through each other, which a network of central springs "
                 "cannot represent; reduce the load")
-    if c < 0:
+    if c < 0 and not displacement_controlled:
         # Along a stable loading path c = integral of F.u >= 0: a negative c is a folded,
         # metastable state (collapse or snap-through), where Eq. 13 no longer drives the design.
         return (f"c = {c:.4g} J < 0, the equilibrium found lies above the unloaded state (the design collapsed "
@@ -172,6 +187,24 @@ def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> li
             if len(engines) == 1:
                 raise
             raise LoadCaseError(f"load case {name!r}: {err}") from None
+    return out
+
+
+def reaction_column_names(names, n_supports: int) -> list[str]:
+    """History columns of the support reactions: reaction_S_x, reaction_S_y per [[supports]]
+    entry S (0-based), suffixed _NAME per load case when there are several."""
+    suffixes = [""] if len(names) == 1 else [f"_{n}" for n in names]
+    return [f"reaction_{s}_{c}{suffix}" for suffix in suffixes for s in range(n_supports) for c in "xy"]
+
+
+def reaction_columns(problem: Problem, chi: np.ndarray, eqs: list[Equilibrium], n_supports: int) -> dict:
+    out = {}
+    names = problem.names
+    for l, (m, eq) in enumerate(zip(problem.models, eqs)):
+        r = support_reactions(m, m.bond_stiffness(chi), eq, n_supports)
+        suffix = "" if len(names) == 1 else f"_{names[l]}"
+        for s in range(n_supports):
+            out[f"reaction_{s}_x{suffix}"], out[f"reaction_{s}_y{suffix}"] = float(r[s, 0]), float(r[s, 1])
     return out
 
 
@@ -234,6 +267,7 @@ def optimize(
     volume = tributary_volume(lattice.area, case.material.tz, lattice.n_particles)
     engines = _engines_for(problem, engine)
     own_engine = not engines
+    n_supports = len(case.supports)
 
     def dump(name: str, iteration: int, chi: np.ndarray, eqs: list[Equilibrium], load_case: int | None = None) -> None:
         """One dump: on the deformed positions of ``load_case`` (default the first), with the
@@ -265,7 +299,8 @@ def optimize(
             try:
                 output = RunOutput(out, case, model, overwrite=overwrite, enabled=rank0,
                                    resume_history=state["history"] if state else None,
-                                   columns=[f"c_{n}" for n in names] if several else [],
+                                   columns=([f"c_{n}" for n in names] if several else [])
+                                   + reaction_column_names(names, n_supports),
                                    atom_types=problem.atom_types)
             except (OutputExistsError, RunLocked) as err:
                 refused = err
@@ -316,8 +351,8 @@ def optimize(
             dc = filter_(chi, sum(w * sensitivity(chi, lattice.bonds, energy, model.p)
                                   for w, (_, energy, _) in zip(weights, evaluated_cases)))
             problem_found = None
-            for n, eq_l, c_l in zip(names, eqs_new, c_new_cases):
-                why = design_problem(lattice, chi, eq_l, c_l, dc)
+            for n, m, eq_l, c_l in zip(names, problem.models, eqs_new, c_new_cases):
+                why = design_problem(lattice, chi, eq_l, c_l, dc, m.displacement_controlled)
                 if why:
                     problem_found = f"load case {n!r}: {why}" if several else why
                     break
@@ -342,6 +377,7 @@ def optimize(
             }
             if several:
                 row.update({f"c_{n}": c_l for n, c_l in zip(names, c_cases)})
+            row.update(reaction_columns(problem, chi, eqs, n_supports))
             history.append(row)
             if cycle_since is None and period_two_cycle([r["c"] for r in history[-CYCLE_WINDOW - 1:]],
                                                           [r["max_change"] for r in history[-CYCLE_WINDOW:]], opt.move):

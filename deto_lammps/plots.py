@@ -118,15 +118,18 @@ def plot_deformed(dump: str | Path, png: str | Path, diameter: float = 1.0, titl
 def plot_convergence(history_csv: str | Path, png: str | Path, title: str = "") -> Path:
     h = read_history(history_csv)
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
-    ax.plot(h["iteration"], h["c"], color="C0", label="c")
     cases = [k for k in h if k.startswith("c_")]
+    # under displacement control c = F.u - U_tot is negative (-U_tot without dead loads): plot -c
+    sign, label = (-1.0, "-c = U_tot - F.u (J)") if np.all(h["c"] < 0) else (1.0, "c = U* (J)")
+    ax.plot(h["iteration"], sign * h["c"], color="C0", label=label.split(" (")[0])
     for j, k in enumerate(cases):
-        ax.plot(h["iteration"], h[k], color="C0", lw=0.8, ls=("--", ":", "-.")[j % 3], label=f"{k} (load case)")
+        ax.plot(h["iteration"], sign * h[k], color="C0", lw=0.8, ls=("--", ":", "-.")[j % 3], label=f"{k} (load case)")
     if cases:
         ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("design iteration")
-    ax.set_ylabel("c = U* (J)", color="C0")
-    ax.set_yscale("log")
+    ax.set_ylabel(label, color="C0")
+    if np.all(sign * h["c"] > 0):
+        ax.set_yscale("log")
     ax2 = ax.twinx()
     ax2.plot(h["iteration"], h["volume_fraction"], color="C1")
     ax2.set_ylabel("volume fraction", color="C1")

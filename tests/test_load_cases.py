@@ -210,7 +210,7 @@ def test_impossible_passive_regions_are_refused(passive, message):
     (lambda d: [lc.update(weight=0.0) for lc in d["load_cases"]], "every weight is 0"),
     (lambda d: d["load_cases"][0].update(weight=-1.0), "load_cases[0].weight"),
     (lambda d: d["load_cases"][0].update(name="left case"), "load_cases[0].name"),
-    (lambda d: d["load_cases"][0].update(loads=[]), "load_cases[0].loads"),
+    (lambda d: d["load_cases"][0].update(loads=[]), "case0 has no"),
     (lambda d: d["load_cases"][1]["loads"][0].update(box=[50.0, 60.0, 0.0, 1.0]) or d["load_cases"][1]["loads"][0].pop("at"),
      "load_cases[1].loads[0].box"),
 ])

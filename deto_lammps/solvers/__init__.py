@@ -33,6 +33,9 @@ class Equilibrium:
     """Minimiser or Newton iterations spent on this equilibrium."""
     residual: float
     """Norm of the out-of-balance force at the end, kN."""
+    small_displacement: bool = False
+    """Whether the equilibrium is of the small-displacement (linear) model: forces act along the
+    undeformed bond directions."""
 
 
 class Engine(Protocol):

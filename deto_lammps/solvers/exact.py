@@ -72,18 +72,36 @@ class LinearEngine:
             )
         self.model = model
         self.free = _free_dofs(model)
-        self.assembler = _Assembler(model, self.free)
         vec = model.lattice.bond_vectors
         self.direction = vec / np.hypot(*vec.T)[:, None]
         self.f = model.force.ravel()[self.free]
+        self.held = np.flatnonzero(model.fixed.ravel())
+        self.u_held = model.imposed.ravel()[self.held]
+        if model.displacement_controlled:
+            # K_ff u_f = F_f - K_fh u_h: the whole matrix, then its free rows
+            self.assembler = _Assembler(model, np.arange(2 * model.lattice.n_particles))
+        else:
+            self.assembler = _Assembler(model, self.free)
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        return self.equilibrium_from(None, bond_stiffness, 1.0)
+
+    def equilibrium_from(self, start, bond_stiffness: np.ndarray, load: float, path: bool = False) -> Equilibrium:
+        """K u = load F with the held components at load x the imposed displacements (``start``
+        and ``path`` mean nothing to a linear solve)."""
         e = self.direction
         blocks = bond_stiffness[:, None, None] * np.einsum("mi,mj->mij", e, e)
-        k = self.assembler.matrix(blocks)
         u = np.zeros(2 * self.model.lattice.n_particles)
+        rhs = load * self.f
+        if self.model.displacement_controlled:
+            full = self.assembler.matrix(blocks).tocsr()
+            k = full[self.free][:, self.free].tocsc()
+            u[self.held] = load * self.u_held
+            rhs = rhs - full[self.free][:, self.held] @ u[self.held]
+        else:
+            k = self.assembler.matrix(blocks)
         try:
-            u[self.free] = _solve_spd(k, self.f)
+            u[self.free] = _solve_spd(k, rhs)
         except RuntimeError as err:
             raise EquilibriumError(f"linear solve failed ({err}): the stiffness matrix is singular") from None
         if not np.all(np.isfinite(u)):
@@ -91,8 +109,8 @@ class LinearEngine:
         u = u.reshape(-1, 2)
         bonds = self.model.lattice.bonds
         elongation = np.einsum("mi,mi->m", e, u[bonds[:, 1]] - u[bonds[:, 0]])
-        residual = float(np.linalg.norm(k @ u.ravel()[self.free] - self.f))
-        return Equilibrium(self.model.lattice.positions + u, elongation, 1, residual)
+        residual = float(np.linalg.norm(k @ u.ravel()[self.free] - rhs))
+        return Equilibrium(self.model.lattice.positions + u, elongation, 1, residual, small_displacement=True)
 
     def set_positions(self, positions: np.ndarray) -> None:
         """A linear solve has no starting point: nothing to do."""
@@ -187,6 +205,9 @@ class NewtonEngine:
         equilibrium). ``path``: a step of a load path, which gives up after ``STALL_LIMIT``
         iterations without progress (a state near a limit point) instead of ``max_iterations``."""
         u0 = self.u if start is None else start - self.model.lattice.positions
+        if self.model.displacement_controlled:
+            u0 = u0.copy()
+            u0[self.model.fixed] = load * self.model.imposed[self.model.fixed]
         u, it, residual, elong = self._newton(u0, bond_stiffness, load, STALL_LIMIT if path else self.max_iterations)
         return Equilibrium(self.model.lattice.positions + u, elong, it, residual)
 

@@ -114,6 +114,7 @@ class LammpsEngine:
         self._stress_defined = False
         self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
         self._load_scale = 1.0
+        self._imposed_scale = 0.0  # the atoms start on the lattice: no displacement imposed yet
         self._solved = False
         self._halt = model.law.saturates
         self._halt_fix = (f"fix deto_halt all halt 20 bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} "
@@ -196,6 +197,7 @@ class LammpsEngine:
         """Start the next solve from these positions (``(N, 2)`` mm, by particle index), e.g. on resume."""
         self._place(positions)
         self._solved = True
+        self._imposed_scale = 1.0  # positions of a full-load equilibrium
 
     def _place(self, positions: np.ndarray) -> None:
         x = np.zeros((self.model.lattice.n_particles, 3))
@@ -260,7 +262,14 @@ class LammpsEngine:
         t0 = time.perf_counter()
         self._send_bond_coefficients(bond_stiffness)
         t1 = time.perf_counter()
-        if start is not None:
+        if self.model.displacement_controlled and (start is not None or load != self._imposed_scale):
+            # the held components sit at load x the imposed displacement; fix setforce keeps them there
+            x = (self._positions() if start is None else start).copy()
+            held = self.model.fixed
+            x[held] = (self.model.lattice.positions + load * self.model.imposed)[held]
+            self._place(x)
+            self._imposed_scale = load
+        elif start is not None:
             self._place(start)
         self._set_load_scale(load)
         # the stiffest bond at the start, by its tangent k g'' for laws that stiffen with strain

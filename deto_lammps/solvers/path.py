@@ -118,6 +118,11 @@ def total_load(model) -> float:
 
 def limit_load_message(model, lo: float, hi: float, why: str) -> str:
     law = model.law
+    if model.displacement_controlled:
+        d = float(np.abs(model.imposed).max())
+        return (f"no equilibrium on the loading path beyond {lo * d:.4g} mm of the {d:.4g} mm imposed displacement "
+                f"(fraction {lo:.3g} to {hi:.3g}; there: {why}): under displacement control of {law.label} bonds "
+                "this is a snap-back or a collapse; impose a smaller displacement")
     total = total_load(model)
     if law.saturates:
         advice = (f"lower the load, or choose a smaller material.a (a {law.name} bond carries at most "

@@ -1,0 +1,49 @@
+"""Support reactions from the bond lengths: the force each [[supports]] entry exerts, kN.
+
+At equilibrium every particle satisfies -dU/dx_i + F_i + R_i = 0, so the reaction on a held
+component is R_i = dU/dx_i - F_i, with dU/dx_i = sum_j -T_ij e_ij over the bonds of i (T the
+bond tension k g'(r - r0), e_ij the unit vector from i to j). On the free components the same
+expression is the out-of-balance force, ~0 at equilibrium.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def nodal_forces(model, bond_stiffness: np.ndarray, eq) -> np.ndarray:
+    """``(N, 2)`` dU/dx_i - F_i, kN: the support reaction on held components. Bond directions on
+    the deformed positions, or on the lattice for a small-displacement equilibrium."""
+    bonds = model.lattice.bonds
+    x = model.lattice.positions if getattr(eq, "small_displacement", False) else eq.positions
+    d = x[bonds[:, 1]] - x[bonds[:, 0]]
+    e = d / np.hypot(*d.T)[:, None]
+    te = model.bond_tension(bond_stiffness, eq.elongation)[:, None] * e
+    n = model.lattice.n_particles
+    grad = np.column_stack([np.bincount(bonds[:, 0], -te[:, c], n) + np.bincount(bonds[:, 1], te[:, c], n)
+                            for c in range(2)])
+    return grad - model.force
+
+
+def support_reactions(model, bond_stiffness: np.ndarray, eq, n_supports: int | None = None) -> np.ndarray:
+    """``(S, 2)`` the resultant force of each [[supports]] entry on the structure, kN, summed
+    over the components it holds (a component held by two entries belongs to the first; an
+    entry that holds none reports 0). ``n_supports``: S, default the last entry holding one."""
+    n = model.n_supports if n_supports is None else n_supports
+    r = nodal_forces(model, bond_stiffness, eq)
+    out = np.zeros((n, 2))
+    for c in range(2):
+        held = model.support_index[:, c] >= 0
+        out[:, c] = np.bincount(model.support_index[held, c], r[held, c], n)
+    return out
+
+
+def reaction_work_rate(model, bond_stiffness: np.ndarray, eq) -> float:
+    """sum_i R_i . d_i / max|d|, kN: the force conjugate to the imposed displacements (its
+    integral over the imposed displacement scale is the work the supports do)."""
+    d = model.imposed
+    scale = float(np.abs(d).max())
+    if scale == 0:
+        return 0.0
+    r = nodal_forces(model, bond_stiffness, eq)
+    return float(np.sum(r[model.fixed] * d[model.fixed]) / scale)
