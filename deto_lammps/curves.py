@@ -1,0 +1,263 @@
+"""Load-displacement curves of a design: its stiffness, strength and ductility.
+
+The controlled quantity is ramped in equal steps, each equilibrium started from the last:
+
+* displacement control (a support imposes a displacement d): the abscissa is the imposed
+  displacement s max|d| (mm), the ordinate the force conjugate to it, sum_i R_i . d_i / max|d|
+  (kN; for one displaced support its reaction along d);
+* force control: the ordinate is the load s |sum F| (kN), the abscissa the displacement conjugate
+  to it, F . u / |sum F| (mm).
+
+Either way the area under the curve is the work done on the structure, which for these
+conservative bonds is U_tot (tested). Initial stiffness is the slope at zero, from the exact
+small-displacement solve (every law is harmonic at the origin, g''(0) = 1); the strength is
+the largest ordinate on the curve. A step that fails, jumps or leaves the loading path is
+halved (up to ``path.REFINEMENTS`` times); after that the curve ends there with a message: a
+limit point under force control, a snap-back or collapse under displacement control.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .lammps_io import atomic_write
+from .model import Model
+from .laws import BondLaw
+from .objective import complementary_energy
+from .reactions import reaction_work_rate
+from .solvers import EquilibriumError
+from .solvers.exact import LinearEngine
+from .solvers.path import REFINEMENTS, SNAP_MIN_JUMP, SNAP_RATE, _jump, off_path, total_load
+
+CURVE_COLUMNS = ("step", "scale", "displacement", "reaction", "strain_energy", "c", "minimizer_iterations")
+
+
+@dataclass
+class Curve:
+    control: str
+    """'displacement' or 'force'."""
+    rows: list[dict] = field(default_factory=list)
+    initial_stiffness: float | None = None
+    """kN/mm, slope at zero."""
+    ended: str | None = None
+    """Why the curve stopped before ``to``, or None."""
+
+    @property
+    def peak(self) -> dict | None:
+        return max(self.rows, key=lambda r: r["reaction"]) if self.rows else None
+
+    def summary(self) -> dict:
+        peak = self.peak
+        last = self.rows[-1] if self.rows else None
+        return {
+            "control": self.control,
+            "units": {"displacement": "mm", "reaction": "kN", "strain_energy": "J", "c": "J",
+                      "initial_stiffness": "kN/mm"},
+            "initial_stiffness": self.initial_stiffness,
+            "peak_reaction": peak and peak["reaction"],
+            "displacement_at_peak": peak and peak["displacement"],
+            "peak_is_last_point": bool(peak is last) if peak else None,
+            "last_displacement": last and last["displacement"],
+            "last_reaction": last and last["reaction"],
+            "steps": len(self.rows) - 1,
+            "ended": self.ended,
+        }
+
+
+def control_of(model: Model) -> str:
+    return "displacement" if model.displacement_controlled else "force"
+
+
+def reference(model: Model) -> float:
+    """What scale 1 means: max|d| in mm (displacement control) or |sum F| in kN (force control)."""
+    if model.displacement_controlled:
+        return float(np.abs(model.imposed).max())
+    return total_load(model)
+
+
+def point(model: Model, k: np.ndarray, eq, scale: float) -> tuple[float, float]:
+    """(displacement in mm, reaction in kN) of an equilibrium at load scale ``scale``."""
+    ref = reference(model)
+    if model.displacement_controlled:
+        return scale * ref, reaction_work_rate(model, k, eq)
+    u = eq.positions - model.lattice.positions
+    return float(np.sum(model.force * u)) / ref, scale * ref
+
+
+def initial_stiffness(model: Model, k: np.ndarray) -> float:
+    """Slope of the curve at zero, kN/mm: the small-displacement harmonic solve (g''(0) = 1)."""
+    import dataclasses
+
+    linear = dataclasses.replace(model, law=BondLaw())
+    eq = LinearEngine(linear).solve(k)
+    x, y = point(linear, k, eq, 1.0)
+    return y / x
+
+
+def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress=None) -> Curve:
+    """The curve of design ``chi`` from rest to ``to`` (mm or kN, in the control's unit) in
+    ``steps`` equal steps on ``engine`` (anything with ``equilibrium_from``)."""
+    k = model.bond_stiffness(chi)
+    curve = Curve(control_of(model))
+    ref = reference(model)
+    if not ref > 0:
+        raise ValueError("the case imposes no displacement and no load: there is no curve to draw")
+    curve.initial_stiffness = initial_stiffness(model, k)
+    x0 = model.lattice.positions
+    curve.rows.append({"step": 0, "scale": 0.0, "displacement": 0.0, "reaction": 0.0, "strain_energy": 0.0,
+                       "c": 0.0, "minimizer_iterations": 0})
+    full = to / ref / steps
+    smallest = full / 2**REFINEMENTS
+    s, ds, rate, x = 0.0, full, None, x0.copy()
+    target = to / ref
+    while s < target * (1 - 1e-12):
+        s_next = min(target, s + ds)
+        try:
+            trial = engine.equilibrium_from(x, k, float(s_next), path=True)
+            why = off_path(model, k, trial)
+        except EquilibriumError as err:
+            trial, why = None, str(err)
+        if trial is not None and why is None:
+            jump = _jump(trial.positions, x)
+            new_rate = jump / (s_next - s)
+            if rate is not None and new_rate > SNAP_RATE * rate and jump > SNAP_MIN_JUMP * model.lattice.diameter:
+                why = (f"the equilibrium jumped by {jump / model.lattice.diameter:.2g} D in a step of "
+                       f"{(s_next - s) * ref:.3g} {'mm' if curve.control == 'displacement' else 'kN'}, "
+                       f"{new_rate / rate:.0f}x the rate of the step before")
+        if why is not None:
+            if ds > smallest * (1 + 1e-9):
+                ds /= 2
+                continue
+            unit = "mm" if curve.control == "displacement" else "kN"
+            what = ("a limit point: the load cannot rise further on this path" if curve.control == "force"
+                    else "a snap-back or collapse: the response jumps to another branch")
+            curve.ended = (f"the curve ends at {s * ref:.4g} {unit} (the step to {s_next * ref:.4g} {unit} found no "
+                           f"equilibrium on the path: {why}): {what}")
+            break
+        energy = model.bond_energy(k, trial.elongation)
+        xd, yr = point(model, k, trial, s_next)
+        row = {"step": len(curve.rows), "scale": s_next, "displacement": xd, "reaction": yr,
+               "strain_energy": float(energy.sum()),
+               "c": complementary_energy(s_next * model.force, trial.positions - x0, energy),
+               "minimizer_iterations": trial.iterations}
+        curve.rows.append(row)
+        if progress:
+            progress(row)
+        rate, x, s = new_rate, trial.positions, s_next
+        ds = min(full, ds * 2)  # back to the full step after a refined one
+    return curve
+
+
+def write_curve(curve: Curve, out: Path, title: str, extra: dict | None = None) -> list[Path]:
+    """curve.csv, curve.json and curve.png in ``out`` (created), each written whole."""
+    out.mkdir(parents=True, exist_ok=True)
+    import io
+
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=CURVE_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in curve.rows:
+        w.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in r.items()})
+    atomic_write(out / "curve.csv", text.getvalue())
+    summary = {**(extra or {}), **curve.summary()}
+    atomic_write(out / "curve.json", json.dumps(summary, indent=2) + "\n")
+    plot_curve(curve, out / "curve.png", title)
+    return [out / "curve.csv", out / "curve.json", out / "curve.png"]
+
+
+def plot_curve(curve: Curve, png: Path, title: str) -> Path:
+    from .plots import plt
+
+    x = np.array([r["displacement"] for r in curve.rows])
+    y = np.array([r["reaction"] for r in curve.rows])
+    fig, ax = plt.subplots(figsize=(6.5, 4.2), dpi=120)
+    ax.plot(x, y, "o-", ms=3, color="C0", label="equilibria")
+    if curve.initial_stiffness and len(x) > 1:
+        xs = np.array([0.0, x.max()])
+        ylim = max(abs(y).max(), 1e-300)
+        line = np.clip(curve.initial_stiffness * xs, -1.2 * ylim, 1.2 * ylim)
+        ax.plot(xs, line, "--", color="0.5", lw=1, label=f"initial stiffness {curve.initial_stiffness:.4g} kN/mm")
+    peak = curve.peak
+    if peak and len(x) > 1:
+        ax.plot([peak["displacement"]], [peak["reaction"]], "s", color="C3",
+                label=f"peak {peak['reaction']:.4g} kN at {peak['displacement']:.4g} mm")
+    ax.set_xlabel(("imposed displacement" if curve.control == "displacement" else "load-point displacement") + " (mm)")
+    ax.set_ylabel(("reaction" if curve.control == "displacement" else "load") + " (kN)")
+    ax.set_title(title + ("\n" + "curve ended early (see curve.json)" if curve.ended else ""), fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+class CurveError(ValueError):
+    """A curve that cannot be drawn as asked; the message says which argument and why."""
+
+
+def curve_of(source: Path, design: str = "final", overrides: list[str] | None = None, steps: int = 20,
+             to: float | None = None, out: Path | None = None, load_case: str | None = None,
+             progress=None) -> tuple[Curve, Path]:
+    """``deto curve``: the curve of a run folder's final (or 0-1) design, or of a case file's
+    uniform start design, under the case's law (or ``--set material.law=...``).
+
+    ``to``: the end of the ramp in the control's unit (mm imposed, or kN of load); default the
+    case's own displacement or load. Returns the curve and the folder written."""
+    from .case import CaseError, load_case as read_case
+    from .model import build_model
+    from .plots import read_dump
+    from .problem import build_problem
+    from .solvers import make_engine
+
+    source = Path(source)
+    run = source.is_dir()
+    case_file = source / "case.toml" if run else source
+    if run and not case_file.exists():
+        raise CurveError(f"{source} holds no run (case.toml is missing)")
+    if steps < 1:
+        raise CurveError(f"--steps {steps}: at least 1")
+    if to is not None and not (np.isfinite(to) and to > 0):
+        raise CurveError(f"--to {to}: a positive displacement (mm) or load (kN)")
+    try:
+        case = read_case(case_file, overrides or [])
+        names = [lc.name for lc in case.load_case_list]
+        if load_case is not None and load_case not in names:
+            raise CurveError(f"--load-case {load_case!r}: the case's load cases are {', '.join(names)}")
+        index = 0 if load_case is None else names.index(load_case)
+        model = build_model(case, load_case=index)
+        problem = build_problem(case)
+    except CaseError as err:
+        raise CurveError(str(err)) from None
+    if run:
+        if design not in ("final", "01"):
+            raise CurveError(f"--design {design!r}: final or 01")
+        dump = source / ("final.dump" if design == "final" else "final_01.dump")
+        if not dump.exists():
+            raise CurveError(f"{source} has no {dump.name}: the run has not finished (or wrote no 0-1 design)")
+        chi = read_dump(dump)[1]["chi"]
+        if len(chi) != model.lattice.n_particles:
+            raise CurveError(f"{dump} has {len(chi)} particles, the case {model.lattice.n_particles}")
+        label = f"{case.name}, {'final' if design == 'final' else '0-1'} design"
+    else:
+        chi = problem.initial_chi()
+        label = f"{case.name}, uniform design chi = {chi.mean():.3g}"
+    ref = reference(model)
+    to = ref if to is None else float(to)
+    if out is None:
+        out = (source / ("curve" if design == "final" else "curve_01")) if run else Path(f"{case.name}_curve")
+    engine = make_engine(case, model)
+    try:
+        curve = trace(engine, model, chi, to, steps, progress)
+    finally:
+        engine.close()
+    title = f"{label}, {model.law.label}" + (f", load case {names[index]}" if len(names) > 1 else "")
+    write_curve(curve, Path(out), title, {"source": str(source), "design": design if run else "uniform",
+                                          "law": model.law.label, "engine": case.solver.engine,
+                                          "load_case": names[index], "to": to})
+    return curve, Path(out)
