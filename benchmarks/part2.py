@@ -7,7 +7,7 @@ control for one bond law, made of another.
 1. Two structures under displacement control, each optimised (LAMMPS, default preset,
    damping 0.3) for harmonic, tanh, exp-tension-soft and exp-compression-soft bonds at a = 40/mm:
    the base-case beam (135 x 45, hinge and roller at the bottom corners, the top middle pushed
-   down 0.15 mm) and the 45 x 15 cantilever (left edge held, the free end pushed down 1.5 mm at
+   down 0.25 mm) and the 45 x 15 cantilever (left edge held, the free end pushed down 3 mm at
    mid-height). Displacements imposed on a few particles, so that no single bond carries them.
 2. Every design's load-displacement curve under every law (exact Newton engine, 24 steps to
    4x the design displacement): initial stiffness (law-independent: every law is harmonic at
@@ -51,16 +51,20 @@ STRUCTURES = {
     "beam": {
         "geometry": {"nelx": 135, "nely": 45},
         "supports": [{"select": "bottom-left", "fix": "xy"}, {"select": "bottom-right", "fix": "y"},
-                     {"box": [65.5, 69.5, 38.0, 39.0], "fix": "y", "displacement": [0.0, -0.15]}],
-        "displacement": 0.15,
+                     {"box": [65.5, 69.5, 38.0, 39.0], "fix": "y", "displacement": [0.0, -0.25]}],
+        "displacement": 0.25,
     },
     "cantilever": {
         "geometry": {"nelx": 45, "nely": 15},
         "supports": [{"box": [0.0, 0.6, 0.0, 15.0], "fix": "xy"},
-                     {"box": [43.9, 45.0, 5.0, 7.5], "fix": "y", "displacement": [0.0, -1.5]}],
-        "displacement": 1.5,
+                     {"box": [43.9, 45.0, 5.0, 7.5], "fix": "y", "displacement": [0.0, -3.0]}],
+        "displacement": 3.0,
     },
 }
+
+
+def fmt(value, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
 
 
 def case_dict(structure: str, law: str, **optimizer) -> dict:
@@ -150,7 +154,8 @@ def designs_picture(path: Path) -> None:
             ax.set_aspect("equal")
             ax.set_axis_off()
             summary = json.loads((OUT / f"{structure}_{law}" / "summary.json").read_text())
-            ax.set_title(f"{structure}, optimised for {law}: c = {summary['c']:.4g} J", fontsize=9)
+            ax.set_title(f"{structure}, optimised for {law}: c = {fmt(summary['c'], '.4g')} J ({summary['status']})",
+                         fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -220,7 +225,7 @@ def report(curves, cycle) -> str:
                   "| optimised for | status | iterations | c (J) | wall (s) |", "|---|---|---|---|---|"]
         for law in LAWS:
             s = json.loads((OUT / f"{structure}_{law}" / "summary.json").read_text())
-            lines.append(f"| {law} | {s['status']} | {s['iterations']} | {s['c']:.6g} | {s['wall_seconds']:.0f} |")
+            lines.append(f"| {law} | {s['status']} | {s['iterations']} | {fmt(s['c'], '.6g')} | {s['wall_seconds']:.0f} |")
         lines += ["", "Strength (largest reaction on the curve, kN) of each design made of each material:", "",
                   "| design \\ made of | " + " | ".join(LAWS) + " |", "|---" * (len(LAWS) + 1) + "|"]
         for design in LAWS:
@@ -241,8 +246,10 @@ def report(curves, cycle) -> str:
     lines += ["## The paper's three findings against these numbers", ""] + findings(curves)
     if cycle:
         lines += ["## Damping", "", f"The cantilever under displacement control (harmonic) at the paper's damping 0.5: "
-                  f"{cycle['status']} after {cycle['iterations']} iterations, a period-2 cycle detected from iteration "
-                  f"{cycle['cycle_since_iteration']}, c = {cycle['c']:.6g} J; at 0.3 (the study and "
+                  f"{cycle['status']} after {cycle['iterations']} iterations, "
+                  + (f"a period-2 cycle detected from iteration {cycle['cycle_since_iteration']}"
+                     if cycle["cycle_since_iteration"] else "no period-2 cycle detected")
+                  + f", c = {fmt(cycle['c'], '.6g')} J; at 0.3 (the study and "
                   "`cases/cantilever_displacement.toml`): "
                   + (lambda s: f"{s['status']} in {s['iterations']} iterations, c = {s['c']:.6g} J.")(
                       json.loads((OUT / "cantilever_harmonic" / "summary.json").read_text())), ""]

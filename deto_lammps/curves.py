@@ -32,7 +32,7 @@ from .objective import complementary_energy
 from .reactions import reaction_work_rate
 from .solvers import EquilibriumError
 from .solvers.exact import LinearEngine
-from .solvers.path import REFINEMENTS, SNAP_MIN_JUMP, SNAP_RATE, _jump, off_path, total_load
+from .solvers.path import MAX_SOLID_STRAIN, REFINEMENTS, SNAP_MIN_JUMP, SNAP_RATE, _jump, off_path, total_load
 
 CURVE_COLUMNS = ("step", "scale", "displacement", "reaction", "strain_energy", "c", "minimizer_iterations")
 
@@ -134,8 +134,13 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
                 ds /= 2
                 continue
             unit = "mm" if curve.control == "displacement" else "kN"
-            what = ("a limit point: the load cannot rise further on this path" if curve.control == "force"
-                    else "a snap-back or collapse: the response jumps to another branch")
+            if "strained" in why:
+                what = (f"solid bonds strained beyond {100 * MAX_SOLID_STRAIN:.0f} %, where a bond network no longer "
+                        "models the solid: ramp less far")
+            elif curve.control == "force":
+                what = "a limit point: the load cannot rise further on this path"
+            else:
+                what = "a snap-back or collapse: the response jumps to another branch"
             curve.ended = (f"the curve ends at {s * ref:.4g} {unit} (the step to {s_next * ref:.4g} {unit} found no "
                            f"equilibrium on the path: {why}): {what}")
             break

@@ -163,16 +163,17 @@ class NewtonEngine:
         if np.any(r < 1e-9 * r0):
             raise EquilibriumError("two bonded particles coincide: the load inverts a bond")
         elong = (2 * np.einsum("mi,mi->m", self.d0, du) + np.einsum("mi,mi->m", du, du) + self.rest_error) / (r + r0)
-        tension = self.model.bond_tension(k, elong)
         e = d / r[:, None]
         n = len(u)
-        te = tension[:, None] * e
-        g = np.column_stack(
-            [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(2)]
-        )
+        with np.errstate(over="ignore", invalid="ignore"):  # a trial state beyond range: caught below
+            te = self.model.bond_tension(k, elong)[:, None] * e
+            g = np.column_stack(
+                [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(2)]
+            )
         grad = (g - load * self.model.force).ravel()
-        energy = float(np.sum(self.model.bond_energy(k, elong))) - load * float(np.sum(self.model.force * u))
-        if not np.isfinite(energy):
+        with np.errstate(over="ignore", invalid="ignore"):
+            energy = float(np.sum(self.model.bond_energy(k, elong))) - load * float(np.sum(self.model.force * u))
+        if not (np.isfinite(energy) and np.all(np.isfinite(g))):
             raise EquilibriumError("a bond energy overflowed: the trial state strains a stiffening bond beyond range")
         return energy, grad, r, e, elong
 
