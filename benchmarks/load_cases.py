@@ -240,11 +240,14 @@ def report(cross: dict, swap: dict) -> str:
               "(solid/void at chi = 0.5).", ""]
     cyc = s.get("two_load_cases.lammps.damping05")
     if cyc:
-        lines += ["## The period-2 cycle at damping 0.5", "",
+        own = s["two_load_cases.lammps"]
+        lines += ["## Damping 0.5 against 0.3", "",
                   f"`two_load_cases` at the paper's damping 0.5 (LAMMPS): {cyc['status']} after {cyc['iterations']} "
-                  f"iterations, cycle detected from iteration {cyc['cycle_since_iteration']}, last c = {cyc['c']:.6g} J "
-                  f"(damping 0.3: {s['two_load_cases.lammps']['status']} in {s['two_load_cases.lammps']['iterations']} "
-                  f"iterations, c = {s['two_load_cases.lammps']['c']:.6g} J). The shipped case sets damping = 0.3.", ""]
+                  "iterations, " + (f"a period-2 cycle detected from iteration {cyc['cycle_since_iteration']}"
+                                    if cyc["cycle_since_iteration"] else "no period-2 cycle at the move limit detected")
+                  + f", last max abs(dchi) = {cyc['max_change']:.3g} (tol 4e-3), last c = {cyc['c']:.6g} J. At damping 0.3: "
+                  f"{own['status']} in {own['iterations']} iterations, c = {own['c']:.6g} J. The shipped case sets "
+                  "damping = 0.3.", ""]
     a, b = swap["instance per load case"], swap["one instance, swapped"]
     lines += ["## One LAMMPS instance per load case, or one swapped between them", "",
               f"The same {swap['designs']} designs (the first iterations of `two_load_cases`), warm-started, "
