@@ -8,7 +8,8 @@
    ``cases/hole_and_pads.toml``; and the base case ``cases/simply_supported.toml``.
 2. Each design of the load-case pair evaluated (Newton) under the other's objective: the
    two-load-case design against the two loads at once, and vice versa.
-3. The period-2 cycle of the two-load-case beam at the paper's damping 0.5 (LAMMPS, 400 iterations).
+3. The two-load-case beam at the paper's damping 0.5 (LAMMPS, 400 iterations), and the hole and
+   the pads of ``hole_and_pads`` each on their own (LAMMPS).
 4. Engine layout for several load cases, timed in one run on the same 100 designs of the
    two-load-case beam: one LAMMPS instance per load case (what deto_lammps does) against one
    instance that swaps positions and loads between the cases (bond coefficients sent once).
@@ -72,6 +73,13 @@ def runs() -> dict[str, dict]:
             d.setdefault("solver", {})["engine"] = engine
             d.setdefault("output", {}).update(QUIET)
             out[f"{name}.{engine}"] = d
+    hole_and_pads = case_data("hole_and_pads")
+    for name, keep in (("hole_only", slice(0, 1)), ("pads_only", slice(1, None))):
+        d = copy.deepcopy(hole_and_pads)
+        d["passive"], d["name"] = d["passive"][keep], name
+        d.setdefault("solver", {})["engine"] = "lammps"
+        d.setdefault("output", {}).update(QUIET)
+        out[f"{name}.lammps"] = d
     cycle = copy.deepcopy(two)
     cycle["optimizer"].update(damping=0.5, max_iterations=400)
     cycle.setdefault("solver", {})["engine"] = "lammps"
@@ -224,7 +232,8 @@ def report(cross: dict, swap: dict) -> str:
              "![designs](figures/load_cases_designs.png)", "",
              "| run | status | iterations | c (J) | c_01 (J) | c per load case (J) | wall (s) |",
              "|---|---|---|---|---|---|---|"]
-    names = [n for n in ("two_load_cases", "two_loads_together", "hole_and_pads", "simply_supported")]
+    names = [n for n in ("two_load_cases", "two_loads_together", "hole_and_pads", "hole_only", "pads_only",
+                         "simply_supported")]
     lines += [row(f"{n}.{e}") for n in names for e in ("lammps", "newton") if f"{n}.{e}" in s]
     lines += ["", "c of the two-load-case objective is c_third + c_two_thirds; of the together case, the "
               "complementary energy of both loads at once. LAMMPS against Newton: "
