@@ -151,19 +151,22 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
     force_tol = solver.ftol * model.load_scale
     minimize = f"minimize        0.0 {force_tol:.10g} {solver.max_iterations} {10 * solver.max_iterations}"
     steps = case.load_steps
+    group_lines, moves = imposed_displacement_commands(model, steps)
     if steps > 1:
         solve = "\n".join([
             f"# The load in {steps} equal steps, each minimised from the last (law {model.law.name}: the stable branch)",
+            *group_lines,
             f"variable        deto_n loop {steps}",
             "label           deto_ramp",
             f"variable        deto_t equal v_deto_n/{steps}",
             load_commands(model, scale_variable="deto_t"),
+            *moves,
             minimize,
             "next            deto_n",
             "jump            SELF deto_ramp",
         ])
     else:
-        solve = load_commands(model) + "\n" + minimize
+        solve = "\n".join([*group_lines, *moves, load_commands(model), minimize])
     min_modify = f"dmax {solver.dmax!r}"
     if solver.min_style == "fire":
         min_modify += f" alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}"
@@ -193,6 +196,23 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
         "external_work": "+".join(terms) if terms else "0",
     }
     return _Template((TEMPLATES / "design.in").read_text()).substitute(fields)
+
+
+def imposed_displacement_commands(model, steps: int) -> tuple[list[str], list[str]]:
+    """Groups of the atoms with an imposed displacement (one per distinct vector) and the
+    ``displace_atoms`` lines that move them by 1/``steps`` of it (fix setforce then holds them)."""
+    if not model.displacement_controlled:
+        return [], []
+    d = np.where(model.fixed, model.imposed, 0.0)
+    moved = np.flatnonzero((d != 0).any(axis=1))
+    vectors, which = np.unique(d[moved], axis=0, return_inverse=True)
+    groups = ["# --- Imposed displacements (mm): fix setforce holds these atoms where displace_atoms puts them"]
+    moves = []
+    for n, (dx, dy) in enumerate(vectors, start=1):
+        ids = " ".join(str(i) for i in (moved[which.ravel() == n - 1] + 1).tolist())
+        groups.append(f"group           imposed_{n} id {ids}")
+        moves.append(f"displace_atoms  imposed_{n} move {float(dx) / steps!r} {float(dy) / steps!r} 0.0 units box")
+    return groups, moves
 
 
 def _timestep(case, model, k: np.ndarray, positions: np.ndarray) -> float:

@@ -60,8 +60,8 @@ def test_sensitivity_matches_finite_difference_newton(rng, control, law):
         assert dc[i] == pytest.approx(fd, rel=1e-6, abs=1e-9 * np.abs(dc).max())
 
 
-@pytest.mark.parametrize("law,control", [("harmonic", "displacement"), ("harmonic", "mixed"), ("tanh", "displacement"),
-                                         ("exp-compression-soft", "mixed")])
+@pytest.mark.parametrize("law,control", [(law, "displacement") for law in LAW_NAMES]
+                         + [("harmonic", "mixed"), ("tanh", "mixed"), ("exp-compression-soft", "mixed")])
 def test_sensitivity_matches_finite_difference_lammps(rng, law, control):
     model = build_model(cantilever(control, law=law, d=-0.12, force=-0.3))
     engine = LammpsEngine(model, min_style="cg", ftol=1e-10)

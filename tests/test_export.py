@@ -139,3 +139,30 @@ def test_export_of_one_load_case_reproduces_its_c(tmp_path):
         assert c == pytest.approx(cases[name]["c"], rel=1e-6)
     assert cases["case0"]["c"] != pytest.approx(cases["case1"]["c"], rel=1e-3)
     assert main(["export", str(run), "--load-case", "other"]) == 2
+
+
+@needs_lmp
+@pytest.mark.parametrize("law", ["harmonic", "tanh"])
+def test_export_under_displacement_control_imposes_the_displacement(tmp_path, law):
+    """The exported input moves the displaced atoms (displace_atoms, ramped with the load steps of
+    a nonlinear law) and finds the run's c = -U_tot."""
+    import tomli_w
+
+    from test_displacement_control import cantilever
+
+    data = cantilever("displacement", 12, 5, d=-0.2, law=law, a=10.0, optimizer={"max_iterations": 8},
+                      solver={"ftol": 1e-7}, output={"pictures": False}).to_dict()
+    case = tmp_path / "cant.toml"
+    case.write_text(tomli_w.dumps(data))
+    run = tmp_path / "cant"
+    main(["run", str(case), "--out", str(run), "--quiet"])
+    summary = json.loads((run / "summary.json").read_text())
+    assert main(["export", str(run)]) == 0
+    text = (run / "lammps" / "in.design").read_text()
+    assert text.count("displace_atoms  imposed_1 move") == 1
+    c, u = lmp_c(run / "lammps")
+    assert c < 0 and c == pytest.approx(summary["c"], rel=1e-6) and u == pytest.approx(-c, rel=1e-12)
+    _, ours = read_dump(run / "lammps" / "equilibrium.dump")
+    _, final = read_dump(run / "final.dump")
+    tip = np.argmin(final["uy"])
+    assert ours["uy"][tip] == pytest.approx(-0.2, abs=1e-12)
