@@ -7,6 +7,7 @@ anything runs; a bad value raises ``CaseError`` naming the key, the value and wh
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from pathlib import Path
@@ -40,6 +41,10 @@ ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
 # c 41 % off at a load just above the limit load of the path); in increments the path is kept
 # and the limit load bracketed (solvers/path.py).
 NONLINEAR_LOAD_STEPS = 10
+# and under displacement control at least enough steps that each moves the displaced particles by no
+# more than IMPOSED_STEP D: placed 3 mm (3 D) off in one go, the tip particles of a 45 x 15 cantilever
+# start with their triangles inside out and FIRE does not untangle them (benchmarks/part2.py).
+IMPOSED_STEP = 0.25
 
 
 class CaseError(ValueError):
@@ -209,7 +214,8 @@ class Solver(_Section):
         Union[Literal["auto"], Annotated[int, Field(ge=1)]],
         Field(description="reach the load of a cold-started equilibrium (the first one) in N equal increments, "
               "each started from the last, so that nonlinear laws follow their stable branch; 'auto': "
-              f"1 for the harmonic law, {NONLINEAR_LOAD_STEPS} for the others"),
+              f"1 for the harmonic law, {NONLINEAR_LOAD_STEPS} for the others, and at least one step per "
+              f"{IMPOSED_STEP:g} D of imposed displacement"),
     ] = "auto"
 
     @model_validator(mode="after")
@@ -247,9 +253,11 @@ class Case(_Section):
 
     @property
     def load_steps(self) -> int:
-        """solver.load_steps resolved for this case's law."""
+        """solver.load_steps resolved for this case's law and imposed displacements."""
         if self.solver.load_steps == "auto":
-            return 1 if self.material.law == "harmonic" else NONLINEAR_LOAD_STEPS
+            steps = 1 if self.material.law == "harmonic" else NONLINEAR_LOAD_STEPS
+            largest = max((abs(v) for s in self.supports for v in (s.displacement or [])), default=0.0)
+            return max(steps, math.ceil(largest / (IMPOSED_STEP * self.geometry.D) - 1e-9))
         return int(self.solver.load_steps)
 
     @property
