@@ -197,7 +197,8 @@ def findings(curves) -> list[str]:
         weakest = min(strong, key=lambda law: curves[(structure, law, law)]["peak_reaction"])
         robust = max(worst, key=worst.get)
         service = [curves[(structure, dsg, law)]["secant_at_design"] / curves[(structure, law, law)]["secant_at_design"]
-                   for dsg in LAWS for law in LAWS if dsg != law]
+                   for dsg in LAWS for law in LAWS if dsg != law
+                   and curves[(structure, dsg, law)]["secant_at_design"] and curves[(structure, law, law)]["secant_at_design"]]
         lines += [
             f"**{structure}.** (1) Strength of a design made of a material it was not optimised for, relative to "
             f"the design optimised for that material: {min(off):.3f} to {max(off):.3f} "
@@ -207,7 +208,7 @@ def findings(curves) -> list[str]:
             f"strength ratio over the saturating materials is the one optimised for {robust} "
             f"({worst[robust]:.3f}; optimised for {weakest}: {worst[weakest]:.3f}). "
             f"(3) Secant stiffness at the design displacement, design A made of B over the design optimised for B: "
-            f"{min(service):.3f} to {max(service):.3f}.", ""]
+            (f"{min(service):.3f} to {max(service):.3f}." if service else "n/a (no curve reached it)."), ""]
     return lines
 
 
@@ -232,9 +233,13 @@ def report(curves, cycle) -> str:
             cells = []
             for law in LAWS:
                 c = curves[(structure, design, law)]
-                cells.append(f"{'>= ' if c['peak_is_last_point'] else ''}{c['peak_reaction']:.4g}")
+                mark = "" if not c["peak_is_last_point"] else (" (end)" if c["ended"] else " (>=)")
+                cells.append(f"{c['peak_reaction']:.4g}{mark}")
             lines.append(f"| optimised for {design} | " + " | ".join(cells) + " |")
-        lines += ["", "Strength relative to the design optimised for the material (column):", ""]
+        lines += ["", "(end): the largest reaction is the last point of a curve that ended where solid bonds pass 50 % "
+                  "strain (the network fails there); (>=): the curve was still rising at "
+                  f"{CURVE_REACH:g}x the design displacement.", "",
+                  "Strength relative to the design optimised for the material (column):", ""]
         lines += ratio_table(curves, structure, "peak_reaction")
         lines += ["", "Secant stiffness at the design displacement (serviceability), relative to the design "
                   "optimised for the material:", ""]

@@ -89,12 +89,18 @@ def point(model: Model, k: np.ndarray, eq, scale: float) -> tuple[float, float]:
     return float(np.sum(model.force * u)) / ref, scale * ref
 
 
-def initial_stiffness(model: Model, k: np.ndarray) -> float:
-    """Slope of the curve at zero, kN/mm: the small-displacement harmonic solve (g''(0) = 1)."""
+def linear_response(model: Model, k: np.ndarray):
+    """The small-displacement harmonic equilibrium at scale 1 (every law has g''(0) = 1) and its
+    model."""
     import dataclasses
 
     linear = dataclasses.replace(model, law=BondLaw())
-    eq = LinearEngine(linear).solve(k)
+    return linear, LinearEngine(linear).solve(k)
+
+
+def initial_stiffness(model: Model, k: np.ndarray) -> float:
+    """Slope of the curve at zero, kN/mm: the small-displacement harmonic solve (g''(0) = 1)."""
+    linear, eq = linear_response(model, k)
     x, y = point(linear, k, eq, 1.0)
     return y / x
 
@@ -109,6 +115,8 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
         raise ValueError("the case imposes no displacement and no load: there is no curve to draw")
     curve.initial_stiffness = initial_stiffness(model, k)
     x0 = model.lattice.positions
+    u_linear = linear_response(model, k)[1].positions - x0
+    x_before, s_before = None, None
     curve.rows.append({"step": 0, "scale": 0.0, "displacement": 0.0, "reaction": 0.0, "strain_energy": 0.0,
                        "c": 0.0, "minimizer_iterations": 0})
     full = to / ref / steps
@@ -117,8 +125,14 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
     target = to / ref
     while s < target * (1 - 1e-12):
         s_next = min(target, s + ds)
+        # predictor: the secant of the last two equilibria (the first step: the linear response), so
+        # that the displaced particles do not start a step alone, ahead of their neighbours
+        if x_before is None:
+            guess = x0 + s_next * u_linear
+        else:
+            guess = x + (x - x_before) * ((s_next - s) / (s - s_before))
         try:
-            trial = engine.equilibrium_from(x, k, float(s_next), path=True)
+            trial = engine.equilibrium_from(guess, k, float(s_next), path=True)
             why = off_path(model, k, trial)
         except EquilibriumError as err:
             trial, why = None, str(err)
@@ -153,6 +167,7 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
         curve.rows.append(row)
         if progress:
             progress(row)
+        x_before, s_before = x, s
         rate, x, s = new_rate, trial.positions, s_next
         ds = min(full, ds * 2)  # back to the full step after a refined one
     return curve
