@@ -7,7 +7,7 @@ control for one bond law, made of another.
 1. Two structures under displacement control, each optimised (LAMMPS, default preset,
    damping 0.3) for harmonic, tanh, exp-tension-soft and exp-compression-soft bonds at a = 40/mm:
    the base-case beam (135 x 45, hinge and roller at the bottom corners, the top middle pushed
-   down 1 mm) and the 45 x 15 cantilever (left edge held, the free end pushed down 3 mm at
+   down 0.6 mm) and the 45 x 15 cantilever (left edge held, the free end pushed down 3 mm at
    mid-height). Displacements imposed on a few particles, so that no single bond carries them.
 2. Every design's load-displacement curve under every law (exact Newton engine, 24 steps to
    4x the design displacement): initial stiffness (law-independent: every law is harmonic at
@@ -51,8 +51,8 @@ STRUCTURES = {
     "beam": {
         "geometry": {"nelx": 135, "nely": 45},
         "supports": [{"select": "bottom-left", "fix": "xy"}, {"select": "bottom-right", "fix": "y"},
-                     {"box": [65.5, 69.5, 38.0, 39.0], "fix": "y", "displacement": [0.0, -1.0]}],
-        "displacement": 1.0,
+                     {"box": [65.5, 69.5, 38.0, 39.0], "fix": "y", "displacement": [0.0, -0.6]}],
+        "displacement": 0.6,
     },
     "cantilever": {
         "geometry": {"nelx": 45, "nely": 15},
