@@ -1,7 +1,7 @@
 """The Part 2 study (Masoero et al., Meccanica 57, 2022): designs optimised under displacement
 control for one bond law, made of another.
 
-    python benchmarks/part2.py              # about 20 minutes on 2 cores
+    python benchmarks/part2.py              # about 5 minutes on 2 cores (295 s measured)
     python benchmarks/part2.py --reuse      # keep finished runs and curves, redo the report
 
 1. Two structures under displacement control, each optimised (LAMMPS, default preset,
