@@ -155,12 +155,24 @@ class Load(Selector):
         return self
 
 
+class ImposedDisplacement(_Section):
+    """A displacement one load case imposes on a support of the case, instead of the support's own."""
+
+    support: Annotated[int, Field(ge=0, description="index of the [[supports]] entry (0-based)")]
+    displacement: Annotated[Point, Field(description="[ux, uy] in mm on the components that support holds")]
+
+
 class LoadCase(_Section):
-    """One load case: its own dead loads, the supports of the case; c = sum_l weight_l c_l."""
+    """One load case: its own dead loads (and support displacements), the supports of the case;
+    c = sum_l weight_l c_l."""
 
     name: Annotated[Name, Field(description="names its history column c_NAME and its dump final.NAME.dump")]
     weight: Annotated[float, Field(ge=0, allow_inf_nan=False, description="weight w_l of c_l in c = sum w_l c_l")] = 1.0
     loads: Annotated[list[Load], Field(description="the load case's dead loads (may be empty under displacement control)")] = []
+    displacements: Annotated[
+        list[ImposedDisplacement],
+        Field(description="support displacements of this load case, replacing those of the [[supports]] entries named"),
+    ] = []
 
 
 class Passive(Selector):
@@ -256,14 +268,37 @@ class Case(_Section):
         """solver.load_steps resolved for this case's law and imposed displacements."""
         if self.solver.load_steps == "auto":
             steps = 1 if self.material.law == "harmonic" else NONLINEAR_LOAD_STEPS
-            largest = max((abs(v) for s in self.supports for v in (s.displacement or [])), default=0.0)
+            n = 1 if self.load_cases is None else len(self.load_cases)
+            largest = max((abs(v) for l in range(n) for d in self.support_displacements(l) for v in (d or [])),
+                          default=0.0)
             return max(steps, math.ceil(largest / (IMPOSED_STEP * self.geometry.D) - 1e-9))
         return int(self.solver.load_steps)
 
+    def support_displacements(self, load_case: int = 0) -> list[list[float] | None]:
+        """The displacement each [[supports]] entry imposes in one load case (None: none)."""
+        out = [s.displacement for s in self.supports]
+        if self.load_cases is not None:
+            for d in self.load_cases[load_case].displacements:
+                out[d.support] = d.displacement
+        return out
+
     @property
     def displacement_controlled(self) -> bool:
-        """Whether a support imposes a non-zero displacement."""
-        return any(s.displacement is not None and any(s.displacement) for s in self.supports)
+        """Whether a support imposes a non-zero displacement (in any load case)."""
+        n = 1 if self.load_cases is None else len(self.load_cases)
+        return any(d is not None and any(d) for l in range(n) for d in self.support_displacements(l))
+
+    def _load_case_displacements_fit(self) -> None:
+        for l, lc in enumerate(self.load_cases or []):
+            for j, d in enumerate(lc.displacements):
+                key = f"load_cases[{l}].displacements[{j}]"
+                if d.support >= len(self.supports):
+                    raise ValueError(f"{key}.support = {d.support}: the case has supports 0 to {len(self.supports) - 1}")
+                fix = self.supports[d.support].fix
+                for c, value in zip("xy", d.displacement):
+                    if value != 0 and c not in fix:
+                        raise ValueError(f"{key}.displacement {d.displacement}: the {c} component is {value:g} mm but "
+                                         f"supports[{d.support}] (fix = {fix!r}) does not hold {c}")
 
     @model_validator(mode="after")
     def _one_way_to_load(self):
@@ -276,10 +311,12 @@ class Case(_Section):
                 "[[load_cases.loads]], or a support displacement, not neither"
             )
         if self.load_cases is not None:
-            empty = [lc.name for lc in self.load_cases if not lc.loads]
-            if empty and not self.displacement_controlled:
+            self._load_case_displacements_fit()
+            empty = [lc.name for l, lc in enumerate(self.load_cases) if not lc.loads
+                     and not any(d is not None and any(d) for d in self.support_displacements(l))]
+            if empty:
                 raise ValueError(f"load_cases: {', '.join(empty)} has no [[load_cases.loads]] and no support "
-                                 "imposes a displacement: nothing loads it")
+                                 "displacement: nothing loads it")
             names = [lc.name for lc in self.load_cases]
             repeated = sorted({n for n in names if names.count(n) > 1})
             if repeated:

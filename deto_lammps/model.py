@@ -178,17 +178,19 @@ def _check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -
         )
 
 
-def supports_fixed(case: Case, lattice: Lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def supports_fixed(case: Case, lattice: Lattice, load_case: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The components the case's supports hold (``(N, 2)`` bool), the displacement imposed on
     them (``(N, 2)`` mm) and which support holds each (``(N, 2)`` int, -1 free; the first entry
     that holds a component owns it). Raises ``CaseError`` where two supports impose different
-    displacements on one component."""
+    displacements on one component. ``load_case``: whose support displacements (a load case may
+    impose its own)."""
     n = lattice.n_particles
+    imposed = case.support_displacements(load_case)
     index = np.full((n, 2), -1)
     prescribed = np.zeros((n, 2))
     for i, support in enumerate(case.supports):
         picked = select_particles(lattice, support, f"supports[{i}]")
-        d = support.displacement or [0.0, 0.0]
+        d = imposed[i] or [0.0, 0.0]
         for c, name in enumerate("xy"):
             if name not in support.fix:
                 continue
@@ -232,7 +234,7 @@ def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) 
     g = case.geometry
     lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
     n = lattice.n_particles
-    fixed, prescribed, support_index = supports_fixed(case, lattice)
+    fixed, prescribed, support_index = supports_fixed(case, lattice, load_case)
     force = np.zeros((n, 2))
     key = load_key(case, load_case)
     for i, load in enumerate(case.load_case_list[load_case].loads):

@@ -219,3 +219,47 @@ def test_bad_load_cases_are_refused(change, message):
     change(data)
     with pytest.raises(CaseError, match=message.replace("[", r"\[").replace("]", r"\]")):
         build_problem(case_from_dict(data))
+
+
+# --- load cases with their own support displacements ------------------------------------------
+
+def cantilever_cases(displacements, weights=None, engine="linear", **sections):
+    from test_displacement_control import cantilever
+
+    data = cantilever("force", 12, 5, solver={"engine": engine}, **quiet(optimizer={"max_iterations": 20,
+                                                                                    "damping": 0.3}), **sections).to_dict()
+    del data["loads"]
+    data["supports"].append({"select": "right-mid", "fix": "y"})
+    data["load_cases"] = [{"name": f"d{i}", "weight": (weights or [1.0] * len(displacements))[i],
+                           "displacements": [{"support": 1, "displacement": [0.0, d]}]}
+                          for i, d in enumerate(displacements)]
+    return data
+
+
+def test_load_cases_impose_their_own_support_displacements():
+    """A tip pushed down in one load case and up in the other: the small-displacement energies are
+    the same (U is quadratic in d), so two half-weight cases give the single displacement-controlled
+    design; each load case's own tip displacement is in its own dump."""
+    two = optimize(case_from_dict(cantilever_cases([-0.1, 0.1], [0.5, 0.5])))
+    for row in two.history:
+        assert row["c_d0"] == pytest.approx(row["c_d1"], rel=1e-9)
+    single_data = cantilever_cases([-0.1])
+    single = optimize(case_from_dict(single_data))
+    np.testing.assert_allclose(two.chi, single.chi, atol=1e-8)
+    assert two.c == pytest.approx(single.c, rel=1e-9)
+    problem = build_problem(case_from_dict(cantilever_cases([-0.1, 0.1])))
+    tip = problem.models[0].fixed[:, 1] & (problem.models[0].imposed[:, 1] != 0)
+    assert problem.models[0].imposed[tip, 1][0] == -0.1 and problem.models[1].imposed[tip, 1][0] == 0.1
+    assert case_from_dict(cantilever_cases([-0.1, 0.8])).load_steps == 4  # 0.8 mm in steps of 0.25 D
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda d: d["load_cases"][0]["displacements"][0].update(support=5), "load_cases[0].displacements[0].support = 5"),
+    (lambda d: d["load_cases"][1]["displacements"][0].update(displacement=[0.1, 0.0]), "does not hold x"),
+    (lambda d: d["load_cases"][1].update(displacements=[]), "d1 has no [[load_cases.loads]] and no support displacement"),
+])
+def test_bad_load_case_displacements_are_refused(change, message):
+    data = cantilever_cases([-0.1, 0.1])
+    change(data)
+    with pytest.raises(CaseError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        build_problem(case_from_dict(data))
