@@ -44,3 +44,31 @@ def test_two_ranks_match_serial(tmp_path):
         "iter_000001.dump", "iter_000005.dump", "iter_000010.dump", "iter_000015.dump"]
     assert not list((tmp_path / "mpi").glob(".*.tmp*"))
     shutil.rmtree(tmp_path / "serial")
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
+    """One LAMMPS instance per load case, all on the world communicator: a force-controlled load case
+    and one that pushes a support, on 2 ranks = serial."""
+    import tomli_w
+
+    from test_load_cases import two_load_dict
+
+    data = two_load_dict(optimizer={"max_iterations": 10, "damping": 0.3}, solver={"ftol": 1e-8},
+                         output={"pictures": False, "dump_every": 0})
+    data["supports"].append({"select": "top-right", "fix": "y"})
+    data["load_cases"][1]["displacements"] = [{"support": 2, "displacement": [0.0, -0.02]}]
+    case = tmp_path / "lc.toml"
+    case.write_text(tomli_w.dumps(data))
+    deto = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet"]
+    serial = subprocess.run(deto + ["--out", str(tmp_path / "serial")], capture_output=True, text=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    mpi = subprocess.run([str(MPIEXEC), "-n", "2"] + deto + ["--out", str(tmp_path / "mpi")],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert serial.returncode == mpi.returncode, mpi.stderr
+    for log in ("lammps.log", "lammps.case1.log"):
+        assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "mpi" / log).read_text()
+    ha, hb = (read_history(tmp_path / d / "history.csv") for d in ("mpi", "serial"))
+    for column in ("c", "c_case0", "c_case1", "reaction_2_y_case1"):
+        np.testing.assert_allclose(ha[column], hb[column], rtol=1e-6)
+    assert not np.allclose(hb["reaction_2_y_case1"], hb["reaction_2_y_case0"], rtol=1e-3)  # the push shows
