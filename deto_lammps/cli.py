@@ -208,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"deto: {curve.ended}", file=sys.stderr)
         peak = "" if s["peak_reaction"] is None else (
             f"peak {s['peak_reaction']:.6g} kN at {s['displacement_at_peak']:.6g} mm"
-            + (" (the last point: the peak lies further)" if s["peak_is_last_point"] else ""))
+            + (" (where the curve ended)" if curve.ended and s["peak_is_last_point"]
+               else " (the last point: the peak lies further)" if s["peak_is_last_point"] else ""))
         print(f"deto: curve of {args.source}: initial stiffness {s['initial_stiffness']:.6g} kN/mm, {peak}; "
               f"wrote {folder}/curve.csv, curve.json, curve.png")
         return EXIT_OK

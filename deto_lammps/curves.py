@@ -148,11 +148,12 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
                 ds /= 2
                 continue
             unit = "mm" if curve.control == "displacement" else "kN"
-            if "strained" in why:
+            if curve.control == "force":
+                what = (f"a limit point: the load cannot rise further on this path (the limit load lies between "
+                        f"{s * ref:.4g} and {s_next * ref:.4g} kN)")
+            elif "strained" in why:
                 what = (f"solid bonds strained beyond {100 * MAX_SOLID_STRAIN:.0f} %, where a bond network no longer "
                         "models the solid: ramp less far")
-            elif curve.control == "force":
-                what = "a limit point: the load cannot rise further on this path"
             else:
                 what = "a snap-back or collapse: the response jumps to another branch"
             curve.ended = (f"the curve ends at {s * ref:.4g} {unit} (the step to {s_next * ref:.4g} {unit} found no "
