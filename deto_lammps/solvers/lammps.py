@@ -22,7 +22,8 @@ import numpy as np
 
 from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
 from ..lammps_io import bond_coeff_commands, load_commands, render_input, write_data
-from ..lammps_runtime import new_lammps
+from ..lammps_runtime import new_lammps, world_rank
+from ..progress import THERMO_EVERY, MinimizerProgress
 from ..model import Model
 from . import Equilibrium, EquilibriumError
 from .path import MAX_SOLID_STRAIN, off_path, solve_on_path
@@ -106,6 +107,11 @@ class LammpsEngine:
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify, plugin=plugin,
                                   prefer_plugin=prefer_plugin)
         self.lmp.commands_string(self.input)
+        # a thermo line every THERMO_EVERY steps, flushed, for MinimizerProgress (short solves print none)
+        self.lmp.commands_string(f"thermo {THERMO_EVERY}\nthermo_modify flush yes")
+        self.report_progress = world_rank() == 0
+        self.progress_options: dict = {}
+        """Keyword arguments of progress.MinimizerProgress (after, every, out), e.g. for tests."""
         natoms = self.lmp.get_natoms()
         if natoms != model.lattice.n_particles:
             raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
@@ -145,7 +151,8 @@ class LammpsEngine:
         (solid ones within the limit) is no runaway: the minimisation then continues without it.
         """
         cmd = f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}"
-        self.lmp.command(cmd)
+        with MinimizerProgress(self.log if self.report_progress else None, self.force_tol, **self.progress_options):
+            self.lmp.command(cmd)
         if self.stop_requested(HARD):  # fix deto_stop halted it: drop this equilibrium
             raise RunInterrupted(self.stops.signum or signal.SIGTERM, immediate=True)
         fnorm = float(self.lmp.get_thermo("fnorm"))
@@ -336,7 +343,7 @@ class LammpsEngine:
                 "variable deto_sxx atom c_deto_stress[1]\n"
                 "compute deto_stress_sum all reduce sum v_deto_sxx\n"
                 "thermo_style custom step pe fnorm fmax c_deto_stress_sum\n"
-                "thermo_modify norm no\n"
+                "thermo_modify norm no flush yes\n"
                 "run 0 post no"
             )
             self._stress_defined = True

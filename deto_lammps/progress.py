@@ -1,0 +1,92 @@
+"""Progress of a long LAMMPS minimisation, read from its log while it runs.
+
+LAMMPS holds the Python thread that calls ``minimize`` until it returns, so a cold equilibrium
+of a large model (1e4-1e5 FIRE steps) would run silent. LAMMPS writes a thermo line every
+``THERMO_EVERY`` steps to its log (flushed); a watcher thread reads those lines and, once a
+minimisation has run longer than ``after`` seconds, prints its step, force norm against the
+tolerance, and an estimate of the time left from the recent decay of log |f|. Reading the log
+changes nothing in the minimisation.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+
+THERMO_EVERY = 1000  # minimiser steps between thermo lines in the log
+PROGRESS_AFTER = 10.0  # seconds of one minimisation before it reports
+PROGRESS_EVERY = 10.0  # seconds between reports
+
+
+def _thermo_rows(text: str) -> list[tuple[int, float]]:
+    """(step, fnorm) of the thermo lines in ``text`` (``step pe fnorm ...``)."""
+    rows = []
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0].isdigit():
+            try:
+                rows.append((int(parts[0]), float(parts[2])))
+            except ValueError:
+                continue
+    return rows
+
+
+class MinimizerProgress:
+    """``with MinimizerProgress(log, tolerance):`` around one ``minimize`` (tolerance in kN)."""
+
+    def __init__(self, log: Path | None, tolerance: float, label: str = "equilibrium",
+                 after: float = PROGRESS_AFTER, every: float = PROGRESS_EVERY, out=None):
+        self.log, self.tolerance, self.label = log, tolerance, label
+        self.after, self.every = after, every
+        self.out = out or sys.stderr
+        self._done = threading.Event()
+        self._thread = None
+        self.reports = 0
+
+    def __enter__(self):
+        if self.log is not None and Path(self.log).exists():
+            self._offset = Path(self.log).stat().st_size
+            self._start = time.perf_counter()
+            self._thread = threading.Thread(target=self._watch, daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join()
+        return False
+
+    def _watch(self) -> None:
+        if self._done.wait(self.after):
+            return
+        first = None  # (seconds, step, fnorm) at the first report
+        text = ""
+        while not self._done.is_set():
+            try:
+                with open(self.log, "rb") as fh:
+                    fh.seek(self._offset)
+                    text += fh.read().decode(errors="replace")
+                    self._offset = fh.tell()
+            except OSError:
+                return
+            rows = _thermo_rows(text)
+            text = text[text.rfind("\n") + 1:]  # keep a partial last line for the next read
+            if rows:
+                step, fnorm = rows[-1]
+                now = time.perf_counter() - self._start
+                estimate = ""
+                if first is None:
+                    first = (now, step, fnorm)
+                elif fnorm > self.tolerance and 0 < fnorm < first[2] and now > first[0]:
+                    rate = (math.log(first[2]) - math.log(fnorm)) / (now - first[0])
+                    left = (math.log(fnorm) - math.log(self.tolerance)) / rate
+                    estimate = f", about {left:.0f} s left at the recent rate"
+                print(f"deto: {self.label} in progress: minimiser step {step}, {now:.0f} s, |f| = {fnorm:.3g} kN "
+                      f"(tolerance {self.tolerance:.3g} kN){estimate}", file=self.out, flush=True)
+                self.reports += 1
+            if self._done.wait(self.every):
+                return
