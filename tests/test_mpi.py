@@ -65,7 +65,8 @@ def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     mpi = subprocess.run([str(MPIEXEC), "-n", "2"] + deto + ["--out", str(tmp_path / "mpi")],
                          capture_output=True, text=True, env=env, timeout=600)
-    assert serial.returncode == mpi.returncode, mpi.stderr
+    assert serial.returncode == mpi.returncode == 1, (serial.returncode, mpi.returncode, serial.stderr[-3000:],
+                                                       mpi.stderr[-3000:])  # 10 iterations: not converged
     for log in ("lammps.log", "lammps.case1.log"):
         assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "mpi" / log).read_text()
     ha, hb = (read_history(tmp_path / d / "history.csv") for d in ("mpi", "serial"))
