@@ -1,5 +1,6 @@
 """Load cases (c = sum_l w_l c_l) and passive regions (chi held at 1 or chi_min)."""
 
+import copy
 import json
 
 import numpy as np
@@ -21,9 +22,9 @@ RIGHT = {"at": [9.0, 3.5], "force": [0.5, -1.0]}
 def two_load_dict(weights=(1.0, 1.0), loads=((LEFT,), (RIGHT,)), **sections):
     data = beam_dict(12, 5, **sections)
     del data["loads"]
-    data["load_cases"] = [{"name": f"case{i}", "weight": w, "loads": list(ld)}
+    data["load_cases"] = [{"name": f"case{i}", "weight": w, "loads": copy.deepcopy(list(ld))}
                           for i, (w, ld) in enumerate(zip(weights, loads))]
-    return data
+    return data  # copies: a test that edits its case must not edit LEFT and RIGHT for the next
 
 
 def quiet(**sections):
