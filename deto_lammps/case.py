@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .laws import LAW_NAMES, BondLaw
 
+# The named points of a 2D (hex) lattice; both lattices also take the face names below.
 NAMED_SELECTORS = (
     "bottom-left",
     "bottom-middle",
@@ -28,6 +29,13 @@ NAMED_SELECTORS = (
     "right-mid",
     "center",
 )
+# Faces, edges and corners of the domain: up to one token per axis, joined by '-', each the
+# axis and min, max or mid: 'xmin' (a face), 'xmax-ymin' (an edge), 'xmax-ymin-zmid' (the
+# particles of that edge nearest the mid-plane z), 'xmid-ymax' (2D: the top particles nearest
+# x = mid). min/max: the particles within a face depth of the extreme coordinate (D/2 along x,
+# where rows start at D/2 or D; along y in fcc the offsets of the stacked layers); mid: those
+# nearest the mid-plane of the domain.
+FACE_PATTERN = r"^[xyz](min|max|mid)(-[xyz](min|max|mid)){0,2}$"
 
 
 # solver.accuracy -> relative force tolerance, fixed by benchmarks/optimization.py on the base
@@ -56,23 +64,44 @@ class _Section(BaseModel):
 
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
-Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
+# Points and vectors have one component per axis of the lattice (2 for hex, 3 for fcc); the
+# case checks that they match (Case._dimensions).
+Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=3)]
+Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=6)]
 Circle = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+Sphere = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
 Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
 
 
 class Geometry(_Section):
-    nelx: Annotated[int, Field(ge=2, description="disks in the long (even) rows")] = 135
-    nely: Annotated[int, Field(ge=1, description="number of rows")] = 45
-    D: Annotated[PositiveFloat, Field(description="disk diameter = bond rest length, mm")] = 1.0
+    lattice: Annotated[
+        Literal["hex", "fcc"],
+        Field(description="'hex': disks on the paper's hexagonal lattice (2D); 'fcc': spheres in a face-centred "
+              "cubic packing, nelz hexagonal layers stacked ABC along z (3D)"),
+    ] = "hex"
+    nelx: Annotated[int, Field(ge=2, description="particles in the long rows (along x)")] = 135
+    nely: Annotated[int, Field(ge=1, description="number of rows (along y) in a layer")] = 45
+    nelz: Annotated[int, Field(ge=1, description="number of close-packed layers along z (fcc only)")] = 1
+    D: Annotated[PositiveFloat, Field(description="particle diameter = bond rest length, mm")] = 1.0
+
+    @model_validator(mode="after")
+    def _layers(self):
+        if self.lattice == "hex" and self.nelz != 1:
+            raise ValueError(f"nelz = {self.nelz}: layers along z are for lattice = 'fcc' (3D); the hex lattice "
+                             "is one layer of disks (its thickness is material.tz)")
+        return self
+
+    @property
+    def dim(self) -> int:
+        """2 (hex) or 3 (fcc)."""
+        return 3 if self.lattice == "fcc" else 2
 
 
 class Material(_Section):
     k0: Annotated[PositiveFloat, Field(description="base bond stiffness, kN/mm")] = 100.0
     p: Annotated[float, Field(ge=1, le=10, description="penalisation exponent of Eq. 12")] = 2.0
     m: Annotated[PositiveFloat, Field(description="particle mass, mg")] = 1.0
-    tz: Annotated[PositiveFloat, Field(description="out-of-plane thickness, mm")] = 1.0
+    tz: Annotated[PositiveFloat, Field(description="out-of-plane thickness of a 2D (hex) model, mm")] = 1.0
     law: Annotated[
         Literal[LAW_NAMES],  # type: ignore[valid-type]
         Field(description="bond law U = k g(r - r0) (deto_lammps.laws): " + ", ".join(LAW_NAMES)),
@@ -96,62 +125,113 @@ class Material(_Section):
         return BondLaw(self.law, 1.0 if self.a is None else float(self.a))
 
 
-SELECTOR_KEYS = ("select", "at", "box", "circle")
+SELECTOR_KEYS = ("select", "at", "box", "circle", "sphere")
+
+
+def _face_tokens(name: str) -> list[str] | None:
+    """'xmax-ymin' -> ['xmax', 'ymin']; None when ``name`` is not a face name."""
+    if not re.fullmatch(FACE_PATTERN, name):
+        return None
+    tokens = name.split("-")
+    return tokens if len({t[0] for t in tokens}) == len(tokens) else None
 
 
 class Selector(_Section):
-    """Particles picked by name, by the particle nearest a point, by a box or by a circle (mm)."""
+    """Particles picked by name, by the particle nearest a point, by a box, a circle (2D) or a
+    sphere (3D), in mm."""
 
-    select: Literal[NAMED_SELECTORS] | None = None  # type: ignore[valid-type]
-    at: Point | None = None
-    box: Annotated[Box | None, Field(description="[xmin, xmax, ymin, ymax] in mm")] = None
-    circle: Annotated[Circle | None, Field(description="[x, y, radius] in mm: the particles whose centre lies "
+    select: Annotated[
+        str | None,
+        Field(description="a named point of the 2D lattice (" + ", ".join(NAMED_SELECTORS) + ") or a face, edge or "
+              "corner: 'xmin', 'xmax-ymin', 'xmax-ymin-zmid' (tokens axis + min|max|mid joined by '-')"),
+    ] = None
+    at: Annotated[Point | None, Field(description="[x, y] (2D) or [x, y, z] (3D) in mm: the nearest particle(s)")] = None
+    box: Annotated[Box | None, Field(description="[xmin, xmax, ymin, ymax] (2D) or [xmin, xmax, ymin, ymax, zmin, "
+                                     "zmax] (3D) in mm")] = None
+    circle: Annotated[Circle | None, Field(description="[x, y, radius] in mm (2D): the particles whose centre lies "
                                            "within radius of (x, y)")] = None
+    sphere: Annotated[Sphere | None, Field(description="[x, y, z, radius] in mm (3D): the particles whose centre "
+                                           "lies within radius of (x, y, z)")] = None
 
     @model_validator(mode="after")
     def _exactly_one(self):
         given = [k for k in SELECTOR_KEYS if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError(
-                f"give exactly one of 'select', 'at', 'box' or 'circle' (got {given or 'none'}); "
-                f"select is one of {', '.join(NAMED_SELECTORS)}"
+                f"give exactly one of 'select', 'at', 'box', 'circle' or 'sphere' (got {given or 'none'}); "
+                f"select is one of {', '.join(NAMED_SELECTORS)} or a face such as 'xmin' or 'xmax-ymin'"
             )
-        if self.box is not None and not (self.box[0] <= self.box[1] and self.box[2] <= self.box[3]):
-            raise ValueError(f"box must be [xmin, xmax, ymin, ymax] with min <= max, got {self.box}")
+        if self.select is not None and self.select not in NAMED_SELECTORS and _face_tokens(self.select) is None:
+            raise ValueError(
+                f"select = {self.select!r} is not a name: use one of {', '.join(NAMED_SELECTORS)} (2D), or a face, "
+                "edge or corner such as 'xmin', 'xmax-ymin', 'xmax-ymin-zmid' (axis x, y or z + min, max or mid, "
+                "each axis at most once, joined by '-')")
+        if self.box is not None:
+            if len(self.box) not in (4, 6):
+                raise ValueError(f"box must be [xmin, xmax, ymin, ymax] (2D) or [xmin, xmax, ymin, ymax, zmin, zmax] "
+                                 f"(3D), got {len(self.box)} numbers")
+            if not all(self.box[2 * a] <= self.box[2 * a + 1] for a in range(len(self.box) // 2)):
+                raise ValueError(f"box must be [xmin, xmax, ymin, ymax(, zmin, zmax)] with min <= max, got {self.box}")
         if self.circle is not None and not self.circle[2] > 0:
             raise ValueError(f"circle must be [x, y, radius] with radius > 0, got {self.circle}")
+        if self.sphere is not None and not self.sphere[3] > 0:
+            raise ValueError(f"sphere must be [x, y, z, radius] with radius > 0, got {self.sphere}")
         return self
+
+    def dimension_problems(self, dim: int) -> list[tuple[str, str]]:
+        """(key, message) for each part of this selector that does not fit a ``dim``-D lattice."""
+        out = []
+        lattice = "the hex lattice is 2D" if dim == 2 else "the fcc lattice is 3D"
+        if self.at is not None and len(self.at) != dim:
+            out.append(("at", f"{len(self.at)} coordinates, but {lattice}: give [{', '.join('xyz'[:dim])}]"))
+        if self.box is not None and len(self.box) != 2 * dim:
+            out.append(("box", f"{len(self.box)} numbers, but {lattice}: give [xmin, xmax, ymin, ymax"
+                        + (", zmin, zmax]" if dim == 3 else "]")))
+        if self.circle is not None and dim == 3:
+            out.append(("circle", "a circle selects in 2D; in 3D use sphere = [x, y, z, radius]"))
+        if self.sphere is not None and dim == 2:
+            out.append(("sphere", "a sphere selects in 3D; in 2D use circle = [x, y, radius]"))
+        if self.select is not None:
+            if dim == 3 and self.select in NAMED_SELECTORS:
+                out.append(("select", f"{self.select!r} names a point of the 2D lattice; in 3D use faces, edges or "
+                            "corners such as 'xmin', 'xmax-ymin' or 'xmax-ymin-zmid'"))
+            if dim == 2 and "z" in self.select and self.select not in NAMED_SELECTORS:
+                out.append(("select", f"{self.select!r} names z, but {lattice}"))
+        return out
 
 
 class Support(Selector):
     fix: Annotated[
-        Literal["x", "y", "xy"],
-        Field(description="fixed displacement components: 'y' roller on a horizontal surface, 'xy' hinge"),
+        str,
+        Field(pattern=r"^(x|y|z|xy|xz|yz|xyz)$",
+              description="fixed displacement components, in order: 'y' roller on a horizontal surface, 'xy' "
+              "hinge (2D); in 3D any of x, y, z ('xyz' clamps, 'z' holds a layer in its plane)"),
     ]
     displacement: Annotated[
         Point | None,
-        Field(description="[ux, uy] in mm imposed on the components this support holds (displacement "
-              "control); a component it does not hold must be 0"),
+        Field(description="[ux, uy] (2D) or [ux, uy, uz] (3D) in mm imposed on the components this support "
+              "holds (displacement control); a component it does not hold must be 0"),
     ] = None
 
     @model_validator(mode="after")
     def _displaced_components_are_held(self):
         if self.displacement is not None:
-            for c, value in zip("xy", self.displacement):
+            for c, value in zip("xyz", self.displacement):
                 if value != 0 and c not in self.fix:
                     raise ValueError(
                         f"displacement {self.displacement}: the {c} component is {value:g} mm but fix = {self.fix!r} "
-                        f"does not hold {c}; use fix = 'xy' or set it to 0")
+                        f"does not hold {c}; add {c} to fix or set it to 0")
         return self
 
 
 class Load(Selector):
-    force: Annotated[Point, Field(description="total force [Fx, Fy] in kN, split evenly over the selected particles")]
+    force: Annotated[Point, Field(description="total force [Fx, Fy] (2D) or [Fx, Fy, Fz] (3D) in kN, split evenly "
+                                  "over the selected particles")]
 
     @model_validator(mode="after")
     def _nonzero(self):
-        if self.force[0] == 0 and self.force[1] == 0:
-            raise ValueError("force is [0, 0]: a load must have a non-zero component")
+        if not any(self.force):
+            raise ValueError(f"force is {self.force}: a load must have a non-zero component")
         return self
 
 
@@ -159,7 +239,8 @@ class ImposedDisplacement(_Section):
     """A displacement one load case imposes on a support of the case, instead of the support's own."""
 
     support: Annotated[int, Field(ge=0, description="index of the [[supports]] entry (0-based)")]
-    displacement: Annotated[Point, Field(description="[ux, uy] in mm on the components that support holds")]
+    displacement: Annotated[Point, Field(description="[ux, uy] (2D) or [ux, uy, uz] (3D) in mm on the components "
+                                         "that support holds")]
 
 
 class LoadCase(_Section):
@@ -295,7 +376,7 @@ class Case(_Section):
                 if d.support >= len(self.supports):
                     raise ValueError(f"{key}.support = {d.support}: the case has supports 0 to {len(self.supports) - 1}")
                 fix = self.supports[d.support].fix
-                for c, value in zip("xy", d.displacement):
+                for c, value in zip("xyz", d.displacement):
                     if value != 0 and c not in fix:
                         raise ValueError(f"{key}.displacement {d.displacement}: the {c} component is {value:g} mm but "
                                          f"supports[{d.support}] (fix = {fix!r}) does not hold {c}")
@@ -323,6 +404,40 @@ class Case(_Section):
                 raise ValueError(f"load_cases: names must differ; repeated: {', '.join(repeated)}")
             if not any(lc.weight > 0 for lc in self.load_cases):
                 raise ValueError("load_cases: every weight is 0; at least one load case needs weight > 0")
+        return self
+
+    @model_validator(mode="after")
+    def _dimensions(self):
+        """Every point, box, vector and held component fits the lattice's dimension."""
+        dim = self.geometry.dim
+        lattice = "the hex lattice is 2D" if dim == 2 else "the fcc lattice is 3D"
+        problems = []
+        entries = [(f"supports[{i}]", s) for i, s in enumerate(self.supports)]
+        entries += [(f"loads[{i}]", ld) for i, ld in enumerate(self.loads or [])]
+        entries += [(f"load_cases[{l}].loads[{i}]", ld) for l, lc in enumerate(self.load_cases or [])
+                    for i, ld in enumerate(lc.loads)]
+        entries += [(f"passive[{i}]", p) for i, p in enumerate(self.passive)]
+        for key, entry in entries:
+            problems += [f"{key}.{k}: {msg}" for k, msg in entry.dimension_problems(dim)]
+            for name in ("force", "displacement"):
+                v = getattr(entry, name, None)
+                if v is not None and len(v) != dim:
+                    symbol = "F" if name == "force" else "u"
+                    problems.append(f"{key}.{name} = {v}: {len(v)} components, but {lattice}: give "
+                                    f"[{', '.join(symbol + c for c in 'xyz'[:dim])}]")
+            fix = getattr(entry, "fix", "")
+            if dim == 2 and "z" in fix:
+                problems.append(f"{key}.fix = {fix!r}: {lattice}, it has no z component; use 'x', 'y' or 'xy'")
+        for l, lc in enumerate(self.load_cases or []):
+            for j, d in enumerate(lc.displacements):
+                if len(d.displacement) != dim:
+                    problems.append(f"load_cases[{l}].displacements[{j}].displacement = {d.displacement}: "
+                                    f"{len(d.displacement)} components, but {lattice}")
+        if dim == 3 and "tz" in self.material.model_fields_set:
+            problems.append("material.tz: the out-of-plane thickness of a 2D model; a 3D (fcc) model has its own "
+                            "thickness, geometry.nelz layers; remove tz")
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
 
     @property

@@ -20,8 +20,8 @@ import numpy as np
 
 from .case import CaseError
 from .case import load_case as read_case
-from .lammps_io import (TEMPLATES, atomic_write, load_commands, load_group_commands, load_groups,
-                        support_commands, write_data)
+from .lammps_io import (TEMPLATES, atomic_write, dimension_commands, load_commands, load_group_commands,
+                        load_groups, support_commands, write_data)
 from .model import build_model
 from .plots import read_dump, read_history
 from .solvers.lammps import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
@@ -114,7 +114,7 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
         needs = ("Needs: the PLUGIN package and bond_detoplugin.so built for this LAMMPS (the one here is for the "
                  "PyPI lammps wheel; PLUGIN.md says how to build it for another LAMMPS).")
         plugin_load = "plugin load     ./bond_detoplugin.so"
-    dt = _timestep(case, model, k, np.column_stack([columns["x"], columns["y"]]))
+    dt = _timestep(case, model, k, np.column_stack([columns[c] for c in model.lattice.axes]))
     atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt, chosen))
     return out
 
@@ -144,8 +144,9 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
     solver = case.solver
     vectors, _ = load_groups(model)
     work_lines, terms = [], []
-    for n, (fx, fy) in enumerate(vectors, start=1):
-        work_lines.append(f"variable        deto_w{n} atom ({float(fx)!r})*c_u[1]+({float(fy)!r})*c_u[2]")
+    for n, vector in enumerate(vectors, start=1):
+        work = "+".join(f"({float(f)!r})*c_u[{a + 1}]" for a, f in enumerate(vector))
+        work_lines.append(f"variable        deto_w{n} atom {work}")
         work_lines.append(f"compute         deto_w{n} load_{n} reduce sum v_deto_w{n}")
         terms.append(f"c_deto_w{n}")
     force_tol = solver.ftol * model.load_scale
@@ -194,6 +195,10 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
         "dt": f"{dt:.10g}",
         "solve": solve,
         "external_work": "+".join(terms) if terms else "0",
+        "u_columns": " ".join(f"c_u[{a + 1}]" for a in range(model.lattice.dim)),
+        "u_names": " ".join(f"colname c_u[{a + 1}] u{c}" for a, c in enumerate(model.lattice.axes)),
+        "u_list": " ".join(f"u{c}" for c in model.lattice.axes),
+        **dimension_commands(model.lattice.dim),
     }
     return _Template((TEMPLATES / "design.in").read_text()).substitute(fields)
 
@@ -208,10 +213,11 @@ def imposed_displacement_commands(model, steps: int) -> tuple[list[str], list[st
     vectors, which = np.unique(d[moved], axis=0, return_inverse=True)
     groups = ["# --- Imposed displacements (mm): fix setforce holds these atoms where displace_atoms puts them"]
     moves = []
-    for n, (dx, dy) in enumerate(vectors, start=1):
+    for n, vector in enumerate(vectors, start=1):
         ids = " ".join(str(i) for i in (moved[which.ravel() == n - 1] + 1).tolist())
         groups.append(f"group           imposed_{n} id {ids}")
-        moves.append(f"displace_atoms  imposed_{n} move {float(dx) / steps!r} {float(dy) / steps!r} 0.0 units box")
+        move = [repr(float(v) / steps) for v in vector] + ["0.0"] * (3 - len(vector))
+        moves.append(f"displace_atoms  imposed_{n} move {' '.join(move)} units box")
     return groups, moves
 
 
@@ -221,6 +227,6 @@ def _timestep(case, model, k: np.ndarray, positions: np.ndarray) -> float:
     if case.solver.dt != "auto":
         return float(case.solver.dt)
     bonds = model.lattice.bonds
-    delta = np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - model.lattice.diameter
+    delta = np.linalg.norm(positions[bonds[:, 1]] - positions[bonds[:, 0]], axis=1) - model.lattice.diameter
     tangent = k * np.maximum(1.0, model.law.d2g(delta))
     return fire_timestep(model.mass, float(tangent.max()))

@@ -17,7 +17,7 @@ def filter_weights(lattice: Lattice, rmin: float | None) -> sp.csr_matrix:
     if rmin is None:
         return sp.identity(n, format="csr")
     pairs = lattice.pairs_within(rmin)
-    distance = np.hypot(*(lattice.positions[pairs[:, 1]] - lattice.positions[pairs[:, 0]]).T)
+    distance = np.linalg.norm(lattice.positions[pairs[:, 1]] - lattice.positions[pairs[:, 0]], axis=1)
     w = 1.0 - distance / rmin
     keep = w > 0
     i, k, w = pairs[keep, 0], pairs[keep, 1], w[keep]

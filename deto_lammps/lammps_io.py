@@ -6,6 +6,7 @@ All writers produce files that OVITO, MDAnalysis and ase read directly. Lengths 
 from __future__ import annotations
 
 import io
+import itertools
 import os
 from pathlib import Path
 from string import Template
@@ -43,7 +44,8 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     """``atom_style bond`` data file, one bond type per bond, no fix sections.
 
     Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
-    1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D.
+    1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D (in 2D
+    z spans +-D/2 around the plane z = 0).
     With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
     (its LAMMPS route), so that the file alone defines a design's mechanics. ``atom_types``:
     instead of the model's (e.g. loaded in any of several load cases).
@@ -57,7 +59,10 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{m} bond types\n\n")
     out.write(f"{x[:, 0].min() - pad:.16g} {x[:, 0].max() + pad:.16g} xlo xhi\n")
     out.write(f"{x[:, 1].min() - pad:.16g} {x[:, 1].max() + pad:.16g} ylo yhi\n")
-    out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
+    if lat.dim == 3:
+        out.write(f"{x[:, 2].min() - pad:.16g} {x[:, 2].max() + pad:.16g} zlo zhi\n\nMasses\n\n")
+    else:
+        out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
     for t in (1, 2, 3):
         out.write(f"{t} {model.mass:.16g}\n")
     if bond_stiffness is not None:
@@ -68,7 +73,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     ids = np.arange(1, n + 1)
     np.savetxt(
         out,
-        np.column_stack([ids, np.ones(n), model.atom_types if atom_types is None else atom_types, x, np.zeros(n)]),
+        np.column_stack([ids, np.ones(n), model.atom_types if atom_types is None else atom_types, _xyz(x)]),
         fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
     )
     out.write("\nBonds\n\n")
@@ -76,6 +81,18 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
     atomic_write(path, out.getvalue())
     return path
+
+
+def _xyz(positions: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` positions for LAMMPS: z = 0 for a 2D lattice."""
+    return positions if positions.shape[1] == 3 else np.column_stack([positions, np.zeros(len(positions))])
+
+
+def dimension_commands(dim: int) -> dict[str, str]:
+    """The template fields that differ between a 2D and a 3D model."""
+    if dim == 2:
+        return {"dimension": "2", "boundary": "s s p", "plane_fix": "fix             plane all enforce2d"}
+    return {"dimension": "3", "boundary": "s s s", "plane_fix": ""}
 
 
 def _group_commands(name: str, ids: np.ndarray) -> list[str]:
@@ -88,21 +105,27 @@ def _group_commands(name: str, ids: np.ndarray) -> list[str]:
 
 
 def support_commands(model: Model) -> str:
-    """Supports as ``fix setforce``: the held components feel no force, so they stay at the
-    lattice positions."""
+    """Supports as ``fix setforce``: the held components feel no force, so they stay where they
+    are placed (the lattice, or the imposed displacement). One group per combination of held
+    components (xy, x, y in 2D; xyz, xy, xz, yz, x, y, z in 3D)."""
     lines: list[str] = []
     ids = np.arange(1, model.lattice.n_particles + 1)
-    for comps, fx, fy in (((True, True), "0.0", "0.0"), ((True, False), "0.0", "NULL"), ((False, True), "NULL", "0.0")):
-        sel = (model.fixed[:, 0] == comps[0]) & (model.fixed[:, 1] == comps[1])
-        if sel.any():
-            name = "fixed_" + "".join(c for c, on in zip("xy", comps) if on)
-            lines += _group_commands(name, ids[sel])
-            lines.append(f"fix             {name} {name} setforce {fx} {fy} 0.0")
+    axes = model.lattice.axes
+    for size in range(len(axes), 0, -1):
+        for held in itertools.combinations(range(len(axes)), size):
+            comps = np.zeros(len(axes), dtype=bool)
+            comps[list(held)] = True
+            sel = np.all(model.fixed == comps, axis=1)
+            if sel.any():
+                name = "fixed_" + "".join(axes[a] for a in held)
+                values = ["0.0" if on else "NULL" for on in comps] + ["0.0"] * (3 - len(axes))
+                lines += _group_commands(name, ids[sel])
+                lines.append(f"fix             {name} {name} setforce {' '.join(values)}")
     return "\n".join(lines)
 
 
 def load_groups(model: Model) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct load vectors ``(L, 2)`` and, per loaded particle (``np.flatnonzero`` order), which
+    """Distinct load vectors ``(L, dim)`` and, per loaded particle (``np.flatnonzero`` order), which
     one it carries. One group and one fix per distinct vector: LAMMPS allows 32 groups, and a load
     spread over a box gives every particle the same vector."""
     loaded = np.flatnonzero((model.force != 0).any(axis=1))
@@ -127,13 +150,14 @@ def load_commands(model: Model, scale: float = 1.0, scale_variable: str | None =
     command is read (``$(v_t*(F))``)."""
     vectors, _ = load_groups(model)
     lines = []
-    for n, (fx, fy) in enumerate(vectors):
+    for n, vector in enumerate(vectors):
         name = f"load_{n + 1}"
         if scale_variable:
-            gx, gy = (f"$(v_{scale_variable}*({float(f)!r}))" for f in (fx, fy))
+            g = [f"$(v_{scale_variable}*({float(f)!r}))" for f in vector]
         else:
-            gx, gy = repr(float(scale * fx)), repr(float(scale * fy))
-        lines.append(f"fix             {name} {name} addforce {gx} {gy} 0.0")
+            g = [repr(float(scale * f)) for f in vector]
+        g += ["0.0"] * (3 - len(g))
+        lines.append(f"fix             {name} {name} addforce {' '.join(g)}")
         lines.append(f"fix_modify      {name} energy yes")
     return "\n".join(lines)
 
@@ -161,6 +185,7 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
         min_style=min_style,
         dmax=f"{dmax:.16g}",
         min_modify=min_modify,
+        **dimension_commands(model.lattice.dim),
     )
 
 
@@ -195,20 +220,20 @@ def write_dump(
 ) -> Path:
     """A LAMMPS text dump (``dump custom`` layout) with ``id type x y z`` and extra per-atom
     columns, written atomically. ``step`` is the design iteration, so OVITO animates a
-    sequence of dumps over iterations. Positions ``(N, 2)`` in mm."""
+    sequence of dumps over iterations. Positions ``(N, 2)`` (z = 0) or ``(N, 3)`` in mm."""
     path = Path(path)
     n = len(positions)
     if box is None:
         lo, hi = positions.min(axis=0), positions.max(axis=0)
         pad = 0.5 * max(float((hi - lo).max()), 1.0) * 1e-3 + 1.0
-        box = np.array([[lo[0] - pad, hi[0] + pad], [lo[1] - pad, hi[1] + pad], [-0.5, 0.5]])
+        box = np.array([[lo[a] - pad, hi[a] + pad] for a in range(positions.shape[1])] + [[-0.5, 0.5]] * (3 - positions.shape[1]))
     out = io.StringIO()
     out.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ss ss pp\n")
     for lo, hi in box:
         out.write(f"{lo:.16g} {hi:.16g}\n")
     names = " ".join(columns)
     out.write(f"ITEM: ATOMS id type x y z {names}\n")
-    table = np.column_stack([np.arange(1, n + 1), atom_types, positions, np.zeros(n), *columns.values()])
+    table = np.column_stack([np.arange(1, n + 1), atom_types, _xyz(positions), *columns.values()])
     np.savetxt(out, table, fmt=["%d", "%d"] + ["%.10g"] * (3 + len(columns)))
     atomic_write(path, out.getvalue())
     return path

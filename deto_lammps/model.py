@@ -10,33 +10,38 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .case import Case, CaseError, Selector
+from .case import Case, CaseError, Selector, _face_tokens
 from .laws import BondLaw
 from .objective import bond_stiffness
-from .lattice import ROW_PITCH, Lattice, hexagonal_lattice
+from .lattice import ROW_PITCH, Lattice, make_lattice
 
 # Atom types in the LAMMPS data file and dumps, so OVITO can colour the boundary conditions.
 FREE, SUPPORTED, LOADED = 1, 2, 3
-# LAMMPS has 32 groups: "all", up to three support groups, one group per distinct load vector.
-MAX_LOAD_VECTORS = 28
+
+
+def max_load_vectors(dim: int) -> int:
+    """Distinct load vectors LAMMPS' 32 groups leave room for: the others are 'all' and one group
+    per combination of held components (3 in 2D, 7 in 3D), so 28 in 2D and 24 in 3D."""
+    return 32 - 2**dim
+
 
 
 @dataclass(frozen=True)
 class Model:
     lattice: Lattice
     fixed: np.ndarray
-    """``(N, 2)`` bool: displacement component held at zero."""
+    """``(N, dim)`` bool: displacement component held (at zero, or at the imposed displacement)."""
     force: np.ndarray
-    """``(N, 2)`` external dead load per particle, kN."""
+    """``(N, dim)`` external dead load per particle, kN."""
     k0: float
     p: float
     mass: float
     law: BondLaw = BondLaw()
     """The bond law U_ij = k_ij g(r_ij - r0) (material.law, material.a)."""
     prescribed: np.ndarray | None = None
-    """``(N, 2)`` displacement imposed on the held components, mm (None: all zero)."""
+    """``(N, dim)`` displacement imposed on the held components, mm (None: all zero)."""
     support_index: np.ndarray | None = None
-    """``(N, 2)`` int: which ``[[supports]]`` entry holds each component (the first that does), -1 free."""
+    """``(N, dim)`` int: which ``[[supports]]`` entry holds each component (the first that does), -1 free."""
     reaction_scale: float | None = None
     """Largest support reaction on one particle of the uniform design (linear estimate), kN: the
     force scale of tolerances under pure displacement control."""
@@ -47,7 +52,7 @@ class Model:
 
     @property
     def imposed(self) -> np.ndarray:
-        """``(N, 2)`` imposed displacement, mm (zeros where none)."""
+        """``(N, dim)`` imposed displacement, mm (zeros where none)."""
         return np.zeros_like(self.force) if self.prescribed is None else self.prescribed
 
     @property
@@ -101,39 +106,66 @@ def _named_points(lattice: Lattice) -> dict[str, tuple[float, float]]:
     }
 
 
+def _outside_message(lattice: Lattice, key: str, what: str) -> str:
+    x = lattice.positions
+    spans = ", ".join(f"{c} in [{x[:, a].min():g}, {x[:, a].max():g}]" for a, c in enumerate(lattice.axes))
+    return f"{key}.{what} selects no particle; the lattice spans {spans} mm"
+
+
+def _face_particles(lattice: Lattice, name: str) -> np.ndarray:
+    """The particles of a face, edge or corner name ('xmin', 'xmax-ymin', 'xmax-ymin-zmid')."""
+    x = lattice.positions
+    tol = 1e-9 * lattice.diameter
+    keep = np.ones(len(x), dtype=bool)
+    mids = []
+    for token in _face_tokens(name):
+        a, side = "xyz".index(token[0]), token[1:]
+        if side == "min":
+            keep &= x[:, a] <= x[:, a].min() + lattice.face_depth[a] + tol
+        elif side == "max":
+            keep &= x[:, a] >= x[:, a].max() - lattice.face_depth[a] - tol
+        else:
+            mids.append(a)
+    picked = np.flatnonzero(keep)
+    if mids and len(picked):
+        centre = 0.5 * (x[:, mids].min(axis=0) + x[:, mids].max(axis=0))
+        distance = np.linalg.norm(x[picked][:, mids] - centre, axis=1)
+        picked = picked[distance <= distance.min() + tol]
+    return picked
+
+
 def select_particles(lattice: Lattice, selector: Selector, key: str) -> np.ndarray:
     """Indices of the particles a selector picks. A point picks the nearest particle, or all
     particles tied for nearest (e.g. the two middle disks of an even row), so that symmetric
-    cases stay symmetric."""
+    cases stay symmetric. Raises ``CaseError`` for a selector that does not fit the lattice's
+    dimension or picks nothing."""
     x = lattice.positions
-    if selector.circle is not None:
-        cx, cy, radius = selector.circle
-        picked = np.flatnonzero(np.hypot(x[:, 0] - cx, x[:, 1] - cy) <= radius * (1 + 1e-9))
+    dim = lattice.dim
+    problems = selector.dimension_problems(dim)
+    if problems:
+        raise CaseError("; ".join(f"{key}.{k}: {msg}" for k, msg in problems))
+    if selector.circle is not None or selector.sphere is not None:
+        *centre, radius = selector.circle if selector.circle is not None else selector.sphere
+        picked = np.flatnonzero(np.linalg.norm(x - np.array(centre), axis=1) <= radius * (1 + 1e-9))
         if len(picked) == 0:
-            raise CaseError(
-                f"{key}.circle = {selector.circle} selects no particle; the lattice spans "
-                f"x in [{x[:, 0].min():g}, {x[:, 0].max():g}], y in [{x[:, 1].min():g}, {x[:, 1].max():g}] mm"
-            )
+            what = "circle" if selector.circle is not None else "sphere"
+            raise CaseError(_outside_message(lattice, key, f"{what} = {getattr(selector, what)}"))
         return picked
     if selector.box is not None:
-        xmin, xmax, ymin, ymax = selector.box
         tol = 1e-9 * lattice.diameter
-        inside = (
-            (x[:, 0] >= xmin - tol) & (x[:, 0] <= xmax + tol) & (x[:, 1] >= ymin - tol) & (x[:, 1] <= ymax + tol)
-        )
-        picked = np.flatnonzero(inside)
+        lo, hi = np.array(selector.box[0::2]), np.array(selector.box[1::2])
+        picked = np.flatnonzero(np.all((x >= lo - tol) & (x <= hi + tol), axis=1))
         if len(picked) == 0:
-            raise CaseError(
-                f"{key}.box = {selector.box} selects no particle; the lattice spans "
-                f"x in [{x[:, 0].min():g}, {x[:, 0].max():g}], y in [{x[:, 1].min():g}, {x[:, 1].max():g}] mm"
-            )
+            raise CaseError(_outside_message(lattice, key, f"box = {selector.box}"))
         return picked
+    if selector.select is not None and _face_tokens(selector.select) is not None:
+        return _face_particles(lattice, selector.select)
     if selector.select is not None:
         point = np.array(_named_points(lattice)[selector.select])
     else:
         point = np.array(selector.at, dtype=float)
     # Named points on a corner or an edge: choose among the particles of that row or column.
-    distance = np.hypot(*(x - point).T)
+    distance = np.linalg.norm(x - point, axis=1)
     if selector.select is not None and selector.select.startswith(("bottom", "top")):
         row_y = point[1]
         distance = np.where(np.isclose(x[:, 1], row_y), distance, np.inf)
@@ -145,53 +177,71 @@ def select_particles(lattice: Lattice, selector: Selector, key: str) -> np.ndarr
     return np.flatnonzero(distance <= best + 1e-9 * lattice.diameter)
 
 
-def rigid_modes_free(lattice: Lattice, fixed: np.ndarray) -> list[str]:
-    """Rigid-body modes (x, y translation, rotation) that the fixed components leave free."""
+def rigid_body_modes(lattice: Lattice) -> dict[str, np.ndarray]:
+    """The rigid-body modes of the lattice's dimension as ``(N, dim)`` displacement fields:
+    translations along each axis, then rotations (about z in 2D; about x, y, z in 3D) about the
+    centroid."""
     x = lattice.positions - lattice.positions.mean(axis=0)
+    dim = lattice.dim
+    modes = {}
+    for a, c in enumerate(lattice.axes):
+        u = np.zeros_like(x)
+        u[:, a] = 1.0
+        modes[f"{c} translation"] = u
+    for axis, (a, b) in (("x", (1, 2)), ("y", (2, 0)), ("z", (0, 1))):
+        if dim == 2 and axis != "z":
+            continue
+        u = np.zeros_like(x)
+        u[:, a], u[:, b] = -x[:, b], x[:, a]
+        modes["rotation" if dim == 2 else f"rotation about {axis}"] = u
+    return modes
+
+
+def rigid_modes_free(lattice: Lattice, fixed: np.ndarray) -> list[str]:
+    """Rigid-body modes (translations, rotations: 3 in 2D, 6 in 3D) that the fixed components leave free."""
     i, c = np.nonzero(fixed)
-    modes = {
-        "x translation": np.where(c == 0, 1.0, 0.0),
-        "y translation": np.where(c == 1, 1.0, 0.0),
-        "rotation": np.where(c == 0, -x[i, 1], x[i, 0]),
-    }
     free = []
     held = np.zeros((len(i), 0))
-    for name, column in modes.items():
-        trial = np.column_stack([held, column])
-        if len(i) and np.linalg.matrix_rank(trial, tol=1e-9 * lattice.width) > held.shape[1]:
+    for name, mode in rigid_body_modes(lattice).items():
+        trial = np.column_stack([held, mode[i, c]])
+        if len(i) and np.linalg.matrix_rank(trial, tol=1e-9 * float(lattice.extent.max())) > held.shape[1]:
             held = trial
         else:
             free.append(name)
     return free
 
 
+def harmless_translations(free: list[str], force: np.ndarray, lattice: Lattice) -> list[str]:
+    """Free translations along an axis that no load pushes along: they do no work (two rollers,
+    Fig. 13a); LAMMPS copes and the exact engines pin them."""
+    return [m for m in free if m.endswith(" translation") and not force[:, lattice.axes.index(m[0])].any()]
+
+
 def _check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -> None:
     free = rigid_modes_free(lattice, fixed)
-    # A free x translation under loads with no x component does no work; LAMMPS copes and
-    # the exact engines pin it (two rollers, Fig. 13a).
-    if free == ["x translation"] and not force[:, 0].any():
-        return
+    free = [m for m in free if m not in harmless_translations(free, force, lattice)]
     if free:
+        options = "'x', 'y' or 'xy'" if lattice.dim == 2 else "any of 'x', 'y', 'z', e.g. 'xyz'"
         raise CaseError(
             f"supports: the structure is free to move as a rigid body ({', '.join(free)}); "
-            "add supports (fix = 'x', 'y' or 'xy') that hold it"
+            f"add supports (fix = {options}) that hold it"
         )
 
 
 def supports_fixed(case: Case, lattice: Lattice, load_case: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The components the case's supports hold (``(N, 2)`` bool), the displacement imposed on
-    them (``(N, 2)`` mm) and which support holds each (``(N, 2)`` int, -1 free; the first entry
+    """The components the case's supports hold (``(N, dim)`` bool), the displacement imposed on
+    them (``(N, dim)`` mm) and which support holds each (``(N, dim)`` int, -1 free; the first entry
     that holds a component owns it). Raises ``CaseError`` where two supports impose different
     displacements on one component. ``load_case``: whose support displacements (a load case may
     impose its own)."""
-    n = lattice.n_particles
+    n, dim = lattice.n_particles, lattice.dim
     imposed = case.support_displacements(load_case)
-    index = np.full((n, 2), -1)
-    prescribed = np.zeros((n, 2))
+    index = np.full((n, dim), -1)
+    prescribed = np.zeros((n, dim))
     for i, support in enumerate(case.supports):
         picked = select_particles(lattice, support, f"supports[{i}]")
-        d = imposed[i] or [0.0, 0.0]
-        for c, name in enumerate("xy"):
+        d = imposed[i] or [0.0] * dim
+        for c, name in enumerate(lattice.axes):
             if name not in support.fix:
                 continue
             held = picked[index[picked, c] >= 0]
@@ -231,11 +281,10 @@ def load_key(case: Case, load_case: int) -> str:
 def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) -> Model:
     """Resolve the case's supports and the loads of one load case (``Case.load_case_list``, by
     index) on its lattice. Raises ``CaseError``."""
-    g = case.geometry
-    lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
+    lattice = lattice or make_lattice(case.geometry)
     n = lattice.n_particles
     fixed, prescribed, support_index = supports_fixed(case, lattice, load_case)
-    force = np.zeros((n, 2))
+    force = np.zeros((n, lattice.dim))
     key = load_key(case, load_case)
     for i, load in enumerate(case.load_case_list[load_case].loads):
         picked = select_particles(lattice, load, f"{key}[{i}]")
@@ -243,12 +292,12 @@ def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) 
     _check_rigid_modes(lattice, fixed, force)
     loaded = (force != 0).any(axis=1)
     distinct = len(np.unique(force[loaded], axis=0))
-    if distinct > MAX_LOAD_VECTORS:
+    if distinct > max_load_vectors(lattice.dim):
         raise CaseError(
             f"{key}: {distinct} different force vectors on particles; LAMMPS groups allow at most "
-            f"{MAX_LOAD_VECTORS}: merge loads that act on the same particles or spread one load over a box"
+            f"{max_load_vectors(lattice.dim)}: merge loads that act on the same particles or spread one load over a box"
         )
-    diagonal = float(np.hypot(lattice.width, lattice.height))
+    diagonal = float(np.linalg.norm(lattice.extent))
     if case.filter_radius is not None and case.filter_radius >= diagonal:
         raise CaseError(
             f"optimizer.rmin = {case.filter_radius:g} mm reaches across the whole domain (diagonal {diagonal:.4g} mm): "

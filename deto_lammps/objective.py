@@ -24,7 +24,7 @@ def bond_energy(stiffness: np.ndarray, elongation: np.ndarray, law: BondLaw = HA
 
 
 def external_work(force: np.ndarray, displacement: np.ndarray) -> float:
-    """sum_i F_i . u_i for dead loads, J; both arrays (N, 2)."""
+    """sum_i F_i . u_i for dead loads, J; both arrays (N, dim)."""
     return float(np.einsum("ij,ij->", force, displacement))
 
 

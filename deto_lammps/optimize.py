@@ -16,7 +16,7 @@ from .case import Case
 from .filters import SensitivityFilter
 from .interrupts import NoStops, RunInterrupted
 from .lammps_runtime import world_rank
-from .lattice import signed_areas
+from .lattice import signed_measures
 from .model import Model
 from .objective import complementary_energy, external_work, sensitivity
 from .oc import CYCLE_WINDOW, oc_update, period_two_cycle
@@ -75,8 +75,10 @@ class Result:
             if key.startswith("reaction_") and key.split("_")[2] == "x":
                 s, _, *name = key.split("_")[1:]
                 suffix = f"_{'_'.join(name)}" if name else ""
-                out.append({"support": int(s), "load_case": "_".join(name) or (self.problem.names[0] if self.problem else "load"),
-                            "fx": last[key], "fy": last[f"reaction_{s}_y{suffix}"]})
+                entry = {"support": int(s), "load_case": "_".join(name) or (self.problem.names[0] if self.problem else "load")}
+                for c in self.model.lattice.axes:
+                    entry[f"f{c}"] = last[f"reaction_{s}_{c}{suffix}"]
+                out.append(entry)
         return out
 
     def _load_case_summary(self) -> list[dict]:
@@ -138,10 +140,11 @@ def print_progress(row: dict) -> None:
 
 
 def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Indices of triangles with all three particles solid (chi >= 0.5) that have flipped."""
-    tri = lattice.triangles
+    """Indices of the lattice's simplices (triangles in 2D, tetrahedra in 3D) with every particle
+    solid (chi >= 0.5) that have turned inside out."""
+    tri = lattice.simplices
     solid = np.all(chi[tri] >= 0.5, axis=1)
-    return np.flatnonzero(solid & (signed_areas(positions, tri) <= 0))
+    return np.flatnonzero(solid & (signed_measures(positions, tri) <= 0))
 
 
 def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.ndarray,
@@ -152,10 +155,11 @@ def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.n
         return "non-finite objective or sensitivity"
     inverted = inverted_solid_triangles(lattice, chi, eq.positions)
     if len(inverted):
-        i, j, k = lattice.triangles[inverted[0]]
-        return (f"the load turns {len(inverted)} solid triangle(s) inside out (e.g. particles {i + 1}, {j + 1}, "
-                f"{k + 1}, atom IDs): bonds would pass through each other, which a network of central springs "
-                "cannot represent; reduce the load")
+        ids = ", ".join(str(int(i) + 1) for i in lattice.simplices[inverted[0]])
+        shape = "triangle" if lattice.dim == 2 else "tetrahedr"
+        return (f"the load turns {len(inverted)} solid {shape}{'(s)' if lattice.dim == 2 else 'a'} inside out (e.g. "
+                f"particles {ids}, atom IDs): bonds would pass through each other, which a network of central "
+                "springs cannot represent; reduce the load")
     if c < 0 and not displacement_controlled:
         # Along a stable loading path c = integral of F.u >= 0: a negative c is a folded,
         # metastable state (collapse or snap-through), where Eq. 13 no longer drives the design.
@@ -190,11 +194,11 @@ def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> li
     return out
 
 
-def reaction_column_names(names, n_supports: int) -> list[str]:
-    """History columns of the support reactions: reaction_S_x, reaction_S_y per [[supports]]
-    entry S (0-based), suffixed _NAME per load case when there are several."""
+def reaction_column_names(names, n_supports: int, axes: str = "xy") -> list[str]:
+    """History columns of the support reactions: reaction_S_x, reaction_S_y (, reaction_S_z) per
+    [[supports]] entry S (0-based), suffixed _NAME per load case when there are several."""
     suffixes = [""] if len(names) == 1 else [f"_{n}" for n in names]
-    return [f"reaction_{s}_{c}{suffix}" for suffix in suffixes for s in range(n_supports) for c in "xy"]
+    return [f"reaction_{s}_{c}{suffix}" for suffix in suffixes for s in range(n_supports) for c in axes]
 
 
 def reaction_columns(problem: Problem, chi: np.ndarray, eqs: list[Equilibrium], n_supports: int) -> dict:
@@ -204,7 +208,8 @@ def reaction_columns(problem: Problem, chi: np.ndarray, eqs: list[Equilibrium], 
         r = support_reactions(m, m.bond_stiffness(chi), eq, n_supports)
         suffix = "" if len(names) == 1 else f"_{names[l]}"
         for s in range(n_supports):
-            out[f"reaction_{s}_x{suffix}"], out[f"reaction_{s}_y{suffix}"] = float(r[s, 0]), float(r[s, 1])
+            for a, c in enumerate(m.lattice.axes):
+                out[f"reaction_{s}_{c}{suffix}"] = float(r[s, a])
     return out
 
 
@@ -264,7 +269,7 @@ def optimize(
     output = None
     lattice = model.lattice
     x0 = lattice.positions
-    volume = tributary_volume(lattice.area, case.material.tz, lattice.n_particles)
+    volume = tributary_volume(lattice, case.material.tz)
     engines = _engines_for(problem, engine)
     own_engine = not engines
     n_supports = len(case.supports)
@@ -278,7 +283,8 @@ def optimize(
             extra = stress_columns(engines[l].stress_volume(model.bond_stiffness(chi), eqs[l]), volume)
         if several and load_case is None:
             for n, eq_l in zip(names, eqs):
-                extra[f"ux_{n}"], extra[f"uy_{n}"] = (eq_l.positions - x0).T
+                for c, u in zip(lattice.axes, (eq_l.positions - x0).T):
+                    extra[f"u{c}_{n}"] = u
         output.dump(name, iteration, chi, eqs[l].positions, extra)
 
     def dumps_of_each(stem: str, iteration: int, chi: np.ndarray, eqs: list[Equilibrium]) -> None:
@@ -300,7 +306,7 @@ def optimize(
                 output = RunOutput(out, case, model, overwrite=overwrite, enabled=rank0,
                                    resume_history=state["history"] if state else None,
                                    columns=([f"c_{n}" for n in names] if several else [])
-                                   + reaction_column_names(names, n_supports),
+                                   + reaction_column_names(names, n_supports, lattice.axes),
                                    atom_types=problem.atom_types)
             except (OutputExistsError, RunLocked) as err:
                 refused = err

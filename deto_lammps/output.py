@@ -44,7 +44,7 @@ CHECKPOINT = "checkpoint.npz"
 def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, positions: np.ndarray,
                     history: list[dict], elapsed: float) -> None:
     """State after design iteration ``iteration``: the next design to evaluate, the equilibria
-    to warm-start from (``positions``: ``(L, N, 2)`` mm, one per load case), the history so far.
+    to warm-start from (``positions``: ``(L, N, dim)`` mm, one per load case), the history so far.
     Written whole (temporary file, then rename)."""
     tmp = directory / f".{CHECKPOINT}.tmp.npz"
     try:
@@ -61,7 +61,7 @@ def load_checkpoint(directory: Path) -> dict[str, Any]:
         return {
             "iteration": int(data["iteration"]),
             "next_chi": data["next_chi"].copy(),
-            # (L, N, 2); checkpoints of single-load runs before load cases existed hold (N, 2)
+            # (L, N, dim); checkpoints of single-load runs before load cases existed hold (N, 2)
             "positions": data["positions"].copy() if data["positions"].ndim == 3 else data["positions"][None].copy(),
             "elapsed": float(data["elapsed"]),
             "history": json.loads(str(data["history"])),
@@ -143,12 +143,12 @@ class RunOutput:
     def dump(
         self, name: str, iteration: int, chi: np.ndarray, positions: np.ndarray, extra: dict | None = None
     ) -> None:
-        """``DIR/name``: per-atom ``id type x y z chi ux uy`` (+ ``extra`` columns) on the deformed
-        positions (mm)."""
+        """``DIR/name``: per-atom ``id type x y z chi ux uy`` (3D: ``... ux uy uz``, + ``extra``
+        columns) on the deformed positions (mm)."""
         if not self.enabled:
             return
         u = positions - self.model.lattice.positions
-        columns = {"chi": chi, "ux": u[:, 0], "uy": u[:, 1], **(extra or {})}
+        columns = {"chi": chi, **{f"u{c}": u[:, a] for a, c in enumerate(self.model.lattice.axes)}, **(extra or {})}
         write_dump(self.dir / name, iteration, positions, self.atom_types, columns)
 
     def summary(self, summary: dict[str, Any]) -> None:

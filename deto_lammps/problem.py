@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .case import Case, CaseError
-from .lattice import Lattice, hexagonal_lattice
+from .lattice import Lattice, make_lattice
 from .model import LOADED, Model, build_model, load_key, select_particles
 from .oc import oc_update
 from .postprocess import zero_one_design
@@ -95,7 +95,7 @@ def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
     that cannot be posed: overlapping solid and void, supports or loads on void, or a volume
     fraction the passive particles alone make unreachable."""
     g = case.geometry
-    lattice = lattice or hexagonal_lattice(g.nelx, g.nely, g.D)
+    lattice = lattice or make_lattice(g)
     load_cases = case.load_case_list
     models = tuple(build_model(case, lattice, load_case=i) for i in range(len(load_cases)))
     n = lattice.n_particles

@@ -12,27 +12,27 @@ import numpy as np
 
 
 def nodal_forces(model, bond_stiffness: np.ndarray, eq) -> np.ndarray:
-    """``(N, 2)`` dU/dx_i - F_i, kN: the support reaction on held components. Bond directions on
+    """``(N, dim)`` dU/dx_i - F_i, kN: the support reaction on held components. Bond directions on
     the deformed positions, or on the lattice for a small-displacement equilibrium."""
     bonds = model.lattice.bonds
     x = model.lattice.positions if getattr(eq, "small_displacement", False) else eq.positions
     d = x[bonds[:, 1]] - x[bonds[:, 0]]
-    e = d / np.hypot(*d.T)[:, None]
+    e = d / np.linalg.norm(d, axis=1)[:, None]
     te = model.bond_tension(bond_stiffness, eq.elongation)[:, None] * e
     n = model.lattice.n_particles
     grad = np.column_stack([np.bincount(bonds[:, 0], -te[:, c], n) + np.bincount(bonds[:, 1], te[:, c], n)
-                            for c in range(2)])
+                            for c in range(d.shape[1])])
     return grad - model.force
 
 
 def support_reactions(model, bond_stiffness: np.ndarray, eq, n_supports: int | None = None) -> np.ndarray:
-    """``(S, 2)`` the resultant force of each [[supports]] entry on the structure, kN, summed
+    """``(S, dim)`` the resultant force of each [[supports]] entry on the structure, kN, summed
     over the components it holds (a component held by two entries belongs to the first; an
     entry that holds none reports 0). ``n_supports``: S, default the last entry holding one."""
     n = model.n_supports if n_supports is None else n_supports
     r = nodal_forces(model, bond_stiffness, eq)
-    out = np.zeros((n, 2))
-    for c in range(2):
+    out = np.zeros((n, r.shape[1]))
+    for c in range(r.shape[1]):
         held = model.support_index[:, c] >= 0
         out[:, c] = np.bincount(model.support_index[held, c], r[held, c], n)
     return out

@@ -1,51 +1,67 @@
-"""Per-particle stress (Eq. 17-19) and bond strain.
+"""Per-particle stress (Eq. 17-19) and bond strain, in 2D and 3D.
 
 Sign convention: **tension positive**. Eq. 17 as printed sums r_i F_ij,i + r_j F_ij,j, which
 is negative for a stretched bond (the virial); we report its negative, which is also the
 sign of LAMMPS' ``compute stress/atom``. The averaging volume is the tributary volume
-V_i = V_tot / N = (domain area) tz / N. Stress in kN/mm^2 = GPa.
+V_i = V_tot / N: (domain area) tz / N in 2D, (domain volume) / N in 3D (D^3 / sqrt(2) per sphere
+of the FCC packing, up to its boundary rows). Stress in kN/mm^2 = GPa.
+
+Components: 2D ``[xx, yy, xy]``; 3D ``[xx, yy, zz, xy, xz, yz]`` (LAMMPS' order).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+COMPONENTS = {2: ("xx", "yy", "xy"), 3: ("xx", "yy", "zz", "xy", "xz", "yz")}
+_INDEX = {"x": 0, "y": 1, "z": 2}
+
 
 def stress_volume(positions: np.ndarray, bonds: np.ndarray, tension: np.ndarray) -> np.ndarray:
-    """sum over bonds of particle i of 1/2 T_ij r_ij e_ij (x) e_ij, as ``(N, 3)`` [xx, yy, xy] in kN mm.
+    """sum over bonds of particle i of 1/2 T_ij r_ij e_ij (x) e_ij, kN mm, as ``(N, 3)`` (2D) or
+    ``(N, 6)`` (3D) in the order of ``COMPONENTS``.
 
     ``tension`` T_ij = k_ij (r_ij - r0), kN, positive when stretched. Half of each bond's
     virial goes to each of its two particles, as in Eq. 17 and LAMMPS.
     """
     d = positions[bonds[:, 1]] - positions[bonds[:, 0]]
-    r = np.hypot(*d.T)
+    r = np.linalg.norm(d, axis=1)
     scale = 0.5 * tension / r
-    per_bond = np.column_stack([scale * d[:, 0] ** 2, scale * d[:, 1] ** 2, scale * d[:, 0] * d[:, 1]])
+    per_bond = np.column_stack([scale * d[:, _INDEX[a]] * d[:, _INDEX[b]] for a, b in COMPONENTS[d.shape[1]]])
     n = len(positions)
     return np.column_stack(
-        [np.bincount(bonds[:, 0], per_bond[:, c], n) + np.bincount(bonds[:, 1], per_bond[:, c], n) for c in range(3)]
+        [np.bincount(bonds[:, 0], per_bond[:, c], n) + np.bincount(bonds[:, 1], per_bond[:, c], n)
+         for c in range(per_bond.shape[1])]
     )
 
 
-def tributary_volume(area: float, tz: float, n_particles: int) -> float:
-    """V_i = V_tot / N, mm^3."""
-    return area * tz / n_particles
+def tributary_volume(lattice, tz: float = 1.0) -> float:
+    """V_i = V_tot / N, mm^3: the domain area times ``tz`` (2D) or the domain volume (3D), over N."""
+    total = lattice.measure * (tz if lattice.dim == 2 else 1.0)
+    return total / lattice.n_particles
 
 
 def hydrostatic(s: np.ndarray) -> np.ndarray:
-    """Eq. 18: (s_xx + s_yy) / 3, from ``(N, 3)`` [xx, yy, xy]."""
-    return (s[:, 0] + s[:, 1]) / 3.0
+    """Eq. 18: (s_xx + s_yy + s_zz) / 3 (s_zz = 0 in 2D, plane stress), from stress components."""
+    return s[:, :3].sum(axis=1) / 3.0 if s.shape[1] == 6 else (s[:, 0] + s[:, 1]) / 3.0
 
 
 def von_mises(s: np.ndarray) -> np.ndarray:
-    """Eq. 19: sqrt(s_xx^2 - s_xx s_yy + s_yy^2 + 3 s_xy^2)."""
+    """Eq. 19 in 2D, sqrt(s_xx^2 - s_xx s_yy + s_yy^2 + 3 s_xy^2); in 3D
+    sqrt(((s_xx - s_yy)^2 + (s_yy - s_zz)^2 + (s_zz - s_xx)^2) / 2 + 3 (s_xy^2 + s_xz^2 + s_yz^2))."""
+    if s.shape[1] == 6:
+        xx, yy, zz, xy, xz, yz = s.T
+        return np.sqrt(0.5 * ((xx - yy) ** 2 + (yy - zz) ** 2 + (zz - xx) ** 2) + 3 * (xy**2 + xz**2 + yz**2))
     return np.sqrt(s[:, 0] ** 2 - s[:, 0] * s[:, 1] + s[:, 1] ** 2 + 3 * s[:, 2] ** 2)
 
 
 def stress_columns(s_volume: np.ndarray, volume: float) -> dict[str, np.ndarray]:
-    """Dump columns ``s_xx s_yy s_xy s_hyd s_vm`` in GPa from stress x volume (kN mm)."""
+    """Dump columns ``s_xx s_yy (s_zz) s_xy (s_xz s_yz) s_hyd s_vm`` in GPa from stress x volume (kN mm)."""
     s = s_volume / volume
-    return {"s_xx": s[:, 0], "s_yy": s[:, 1], "s_xy": s[:, 2], "s_hyd": hydrostatic(s), "s_vm": von_mises(s)}
+    names = COMPONENTS[3 if s.shape[1] == 6 else 2]
+    out = {f"s_{name}": s[:, j] for j, name in enumerate(names)}
+    out.update({"s_hyd": hydrostatic(s), "s_vm": von_mises(s)})
+    return out
 
 
 def bond_strain(elongation: np.ndarray, r0: float) -> np.ndarray:

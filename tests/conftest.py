@@ -36,3 +36,24 @@ def beam_toml(nelx=12, nely=5, force=-1.0, **sections):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20221)
+
+
+def cantilever3d_dict(nelx=8, nely=4, nelz=3, force=-1.0, **sections):
+    """A small 3D (fcc) cantilever: the x-min face clamped, a line load down along the bottom edge
+    of the x-max face."""
+    data = {
+        "name": "test_cantilever3d",
+        "geometry": {"lattice": "fcc", "nelx": nelx, "nely": nely, "nelz": nelz, "D": 1.0},
+        "supports": [{"select": "xmin", "fix": "xyz"}],
+        "loads": [{"select": "xmax-ymin", "force": [0.0, force, 0.0]}],
+    }
+    for key, value in sections.items():
+        if isinstance(value, dict):
+            data.setdefault(key, {}).update(value)
+        else:
+            data[key] = value
+    return data
+
+
+def cantilever3d_case(nelx=8, nely=4, nelz=3, force=-1.0, **sections):
+    return case_from_dict(cantilever3d_dict(nelx, nely, nelz, force, **sections))

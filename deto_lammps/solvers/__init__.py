@@ -26,7 +26,7 @@ class EquilibriumError(RuntimeError):
 @dataclass
 class Equilibrium:
     positions: np.ndarray
-    """``(N, 2)`` deformed positions, mm."""
+    """``(N, dim)`` deformed positions, mm."""
     elongation: np.ndarray
     """``(M,)`` r_ij - r0 per bond, mm."""
     iterations: int
@@ -45,17 +45,18 @@ class Engine(Protocol):
 
     def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
                          path: bool = False) -> Equilibrium:
-        """Equilibrium under ``load`` x the dead loads from positions ``start`` (``(N, 2)`` mm;
+        """Equilibrium under ``load`` x the dead loads from positions ``start`` (``(N, dim)`` mm;
         None: the engine's current state); ``path``: one step of a load path (``path.py``),
         where an engine may give up sooner."""
         ...
 
     def set_positions(self, positions: np.ndarray) -> None:
-        """Start the next solve from these positions (``(N, 2)`` mm), e.g. on resume."""
+        """Start the next solve from these positions (``(N, dim)`` mm), e.g. on resume."""
         ...
 
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
-        """Per-particle stress x volume ``(N, 3)`` [xx, yy, xy], kN mm, at the last equilibrium."""
+        """Per-particle stress x volume, kN mm, at the last equilibrium: ``(N, 3)`` [xx, yy, xy] in
+        2D, ``(N, 6)`` [xx, yy, zz, xy, xz, yz] in 3D."""
         ...
 
     def stop_requested(self, level: str = "soft") -> bool:

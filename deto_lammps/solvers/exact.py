@@ -6,8 +6,9 @@ Newton on the total potential Pi(x) = sum_b k_b g(|x_j - x_i| - r0) - F . u with
 k g'' e e^T + (k g' / r)(I - e e^T) per bond and a backtracking line search. Lengths mm,
 forces kN, stiffness kN/mm.
 
-A free x translation (two rollers, no x load) is pinned at the particle nearest the centroid;
-it does no work, so c and the elongations are unaffected.
+A free translation along an axis no load pushes along (two rollers, no x load) is pinned at the
+particle nearest the centroid; it does no work, so c and the elongations are unaffected. Both
+engines work in the lattice's dimension (2 or 3 degrees of freedom per particle).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
-from ..model import Model, rigid_modes_free
+from ..model import Model, harmless_translations, rigid_modes_free
 from ..stress import stress_volume
 from . import Equilibrium, EquilibriumError
 from .path import solve_on_path
@@ -26,10 +27,12 @@ STALL_LIMIT = 15  # Newton iterations without halving the residual: near a limit
 
 
 def _free_dofs(model: Model) -> np.ndarray:
+    lattice = model.lattice
     fixed = model.fixed.copy()
-    if "x translation" in rigid_modes_free(model.lattice, fixed):
-        x = model.lattice.positions
-        fixed[np.argmin(np.hypot(*(x - x.mean(axis=0)).T)), 0] = True
+    x = lattice.positions
+    centre = np.argmin(np.linalg.norm(x - x.mean(axis=0), axis=1))
+    for mode in harmless_translations(rigid_modes_free(lattice, fixed), model.force, lattice):
+        fixed[centre, lattice.axes.index(mode[0])] = True
     return np.flatnonzero(~fixed.ravel())
 
 
@@ -38,19 +41,20 @@ class _Assembler:
 
     def __init__(self, model: Model, free: np.ndarray):
         bonds = model.lattice.bonds
-        dof = np.stack([2 * bonds[:, 0], 2 * bonds[:, 0] + 1, 2 * bonds[:, 1], 2 * bonds[:, 1] + 1], axis=1)
-        reduced = np.full(2 * model.lattice.n_particles, -1)
+        dim = model.lattice.dim
+        dof = (dim * bonds[:, :, None] + np.arange(dim)).reshape(len(bonds), 2 * dim)  # [i_x, i_y, .., j_x, ..]
+        reduced = np.full(dim * model.lattice.n_particles, -1)
         reduced[free] = np.arange(len(free))
-        rows = reduced[np.repeat(dof, 4, axis=1).ravel()]
-        cols = reduced[np.tile(dof, (1, 4)).ravel()]
+        rows = reduced[np.repeat(dof, 2 * dim, axis=1).ravel()]
+        cols = reduced[np.tile(dof, (1, 2 * dim)).ravel()]
         self.keep = (rows >= 0) & (cols >= 0)
         self.rows, self.cols = rows[self.keep], cols[self.keep]
         self.n = len(free)
 
     def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
-        """``blocks`` (M, 2, 2) per-bond 2x2 stiffness; assembles [[B, -B], [-B, B]] on free dofs."""
+        """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs."""
         sign = np.array([[1, -1], [-1, 1]])
-        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), 16)
+        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), -1)
         return sp.csc_matrix((full.ravel()[self.keep], (self.rows, self.cols)), shape=(self.n, self.n))
 
 
@@ -73,13 +77,13 @@ class LinearEngine:
         self.model = model
         self.free = _free_dofs(model)
         vec = model.lattice.bond_vectors
-        self.direction = vec / np.hypot(*vec.T)[:, None]
+        self.direction = vec / np.linalg.norm(vec, axis=1)[:, None]
         self.f = model.force.ravel()[self.free]
         self.held = np.flatnonzero(model.fixed.ravel())
         self.u_held = model.imposed.ravel()[self.held]
         if model.displacement_controlled:
             # K_ff u_f = F_f - K_fh u_h: the whole matrix, then its free rows
-            self.assembler = _Assembler(model, np.arange(2 * model.lattice.n_particles))
+            self.assembler = _Assembler(model, np.arange(model.lattice.dim * model.lattice.n_particles))
         else:
             self.assembler = _Assembler(model, self.free)
 
@@ -91,7 +95,7 @@ class LinearEngine:
         and ``path`` mean nothing to a linear solve)."""
         e = self.direction
         blocks = bond_stiffness[:, None, None] * np.einsum("mi,mj->mij", e, e)
-        u = np.zeros(2 * self.model.lattice.n_particles)
+        u = np.zeros(self.model.lattice.dim * self.model.lattice.n_particles)
         rhs = load * self.f
         if self.model.displacement_controlled:
             full = self.assembler.matrix(blocks).tocsr()
@@ -106,7 +110,7 @@ class LinearEngine:
             raise EquilibriumError(f"linear solve failed ({err}): the stiffness matrix is singular") from None
         if not np.all(np.isfinite(u)):
             raise EquilibriumError("linear solve gave non-finite displacements: the stiffness matrix is singular")
-        u = u.reshape(-1, 2)
+        u = u.reshape(-1, self.model.lattice.dim)
         bonds = self.model.lattice.bonds
         elongation = np.einsum("mi,mi->m", e, u[bonds[:, 1]] - u[bonds[:, 0]])
         residual = float(np.linalg.norm(k @ u.ravel()[self.free] - rhs))
@@ -150,7 +154,7 @@ class NewtonEngine:
         self.rest_error = np.einsum("mi,mi->m", self.d0, self.d0) - model.lattice.diameter**2
 
     def _state(self, u: np.ndarray, k: np.ndarray, load: float = 1.0):
-        """Energy, gradient and bond geometry at displacements ``u`` (N, 2).
+        """Energy, gradient and bond geometry at displacements ``u`` (N, dim).
 
         Elongations come from displacement differences, r - r0 = (2 d0.du + |du|^2) / (r + r0),
         so they keep full relative precision at tiny loads, where |x_j - x_i| - r0 would not.
@@ -159,7 +163,7 @@ class NewtonEngine:
         r0 = self.model.lattice.diameter
         du = u[bonds[:, 1]] - u[bonds[:, 0]]
         d = self.d0 + du
-        r = np.hypot(*d.T)
+        r = np.linalg.norm(d, axis=1)
         if np.any(r < 1e-9 * r0):
             raise EquilibriumError("two bonded particles coincide: the load inverts a bond")
         elong = (2 * np.einsum("mi,mi->m", self.d0, du) + np.einsum("mi,mi->m", du, du) + self.rest_error) / (r + r0)
@@ -168,7 +172,7 @@ class NewtonEngine:
         with np.errstate(over="ignore", invalid="ignore"):  # a trial state beyond range: caught below
             te = self.model.bond_tension(k, elong)[:, None] * e
             g = np.column_stack(
-                [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(2)]
+                [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(u.shape[1])]
             )
         grad = (g - load * self.model.force).ravel()
         with np.errstate(over="ignore", invalid="ignore"):
@@ -184,13 +188,13 @@ class NewtonEngine:
         axial = k * self.model.law.d2g(elong)
         if geometric:
             blocks = axial[:, None, None] * ee
-            blocks = blocks + (self.model.bond_tension(k, elong) / r)[:, None, None] * (np.eye(2) - ee)
+            blocks = blocks + (self.model.bond_tension(k, elong) / r)[:, None, None] * (np.eye(e.shape[1]) - ee)
         else:
             blocks = np.maximum(axial, 1e-12 * k)[:, None, None] * ee
         return self.assembler.matrix(blocks)
 
     def set_positions(self, positions: np.ndarray) -> None:
-        """Start the next solve from these positions (``(N, 2)`` mm)."""
+        """Start the next solve from these positions (``(N, dim)`` mm)."""
         self.u = positions - self.model.lattice.positions
         self._solved = True
 
@@ -261,7 +265,7 @@ class NewtonEngine:
             while True:
                 trial = u.ravel().copy()
                 trial[free] += t * step
-                trial = trial.reshape(-1, 2)
+                trial = trial.reshape(u.shape)
                 try:
                     state = self._state(trial, k, load)
                 except EquilibriumError:

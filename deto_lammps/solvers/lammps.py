@@ -140,7 +140,7 @@ class LammpsEngine:
     def _positions(self) -> np.ndarray:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
         x = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
-        return x[:, :2].copy()
+        return x[:, : self.model.lattice.dim].copy()
 
     def _minimize(self) -> float:
         """One ``minimize`` on the absolute force norm; returns the final force norm (kN).
@@ -201,14 +201,14 @@ class LammpsEngine:
         self.bonds_sent += len(changed)
 
     def set_positions(self, positions: np.ndarray) -> None:
-        """Start the next solve from these positions (``(N, 2)`` mm, by particle index), e.g. on resume."""
+        """Start the next solve from these positions (``(N, dim)`` mm, by particle index), e.g. on resume."""
         self._place(positions)
         self._solved = True
         self._imposed_scale = 1.0  # positions of a full-load equilibrium
 
     def _place(self, positions: np.ndarray) -> None:
         x = np.zeros((self.model.lattice.n_particles, 3))
-        x[:, :2] = positions
+        x[:, : positions.shape[1]] = positions
         self.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
         self._elongation = self._elongations(positions)
 
@@ -247,7 +247,7 @@ class LammpsEngine:
 
     def _elongations(self, positions: np.ndarray) -> np.ndarray:
         bonds = self.model.lattice.bonds
-        return np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - self.r0
+        return np.linalg.norm(positions[bonds[:, 1]] - positions[bonds[:, 0]], axis=1) - self.r0
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         """Equilibrium of one design at the full load: from the previous equilibrium (warm start),
@@ -329,7 +329,8 @@ class LammpsEngine:
 
     def stress_volume(self, bond_stiffness=None, eq=None) -> np.ndarray:
         """Bond part of LAMMPS' ``compute stress/atom`` at the current equilibrium, ``(N, 3)``
-        [xx, yy, xy] in kN mm (stress x volume, tension positive), ordered by atom ID. The
+        [xx, yy, xy] (2D) or ``(N, 6)`` [xx, yy, zz, xy, xz, yz] (3D) in kN mm (stress x volume,
+        tension positive), ordered by atom ID. The
         arguments are ignored: LAMMPS holds the last equilibrium and its bond coefficients.
 
         Built on first use: from then on thermo output references the compute, so LAMMPS
@@ -349,7 +350,7 @@ class LammpsEngine:
             self._stress_defined = True
             self._log_offset = self.log.stat().st_size if self.log and self.log.exists() else 0  # our own warnings
         s = np.ctypeslib.as_array(lmp.gather("c_deto_stress", 1, 6)).reshape(-1, 6)
-        return s[:, [0, 1, 3]].copy()
+        return (s[:, [0, 1, 3]] if self.model.lattice.dim == 2 else s).copy()
 
     def close(self) -> None:
         if self.lmp is not None:

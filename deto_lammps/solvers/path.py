@@ -59,7 +59,7 @@ def off_path(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> str | None:
 
 
 def _jump(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.max(np.hypot(*(a - b).T)))
+    return float(np.max(np.linalg.norm(a - b, axis=1)))
 
 
 def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int,
@@ -113,7 +113,7 @@ def limit_load_bracket(engine, model, bond_stiffness: np.ndarray, steps: int = 1
 
 def total_load(model) -> float:
     """Magnitude of the resultant dead load, kN."""
-    return float(np.hypot(*model.force.sum(axis=0)))
+    return float(np.linalg.norm(model.force.sum(axis=0)))
 
 
 def limit_load_message(model, lo: float, hi: float, why: str) -> str:
