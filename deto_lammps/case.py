@@ -458,8 +458,12 @@ class Case(_Section):
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        """Every parameter, defaults included, ready for JSON or TOML (no None values)."""
-        return self.model_dump(mode="json", exclude_none=True)
+        """Every parameter, defaults included, ready for JSON or TOML (no None values); a 3D case
+        without material.tz, which only a 2D model has (so the dict validates again)."""
+        data = self.model_dump(mode="json", exclude_none=True)
+        if self.geometry.dim == 3:
+            data["material"].pop("tz", None)
+        return data
 
     @property
     def filter_radius(self) -> float | None:

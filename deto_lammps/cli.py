@@ -256,7 +256,9 @@ def main(argv: list[str] | None = None) -> int:
         if (~problem.design).any():
             extra += (f", passive: {int(problem.passive_solid.sum())} solid, {int(problem.passive_void.sum())} void; "
                       f"design particles hold mean chi {problem.design_volume_fraction():.4g}")
-        print(f"# {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds{extra}", file=sys.stderr)
+        lat = model.lattice
+        shape = f"{lat.kind} {lat.dim}D, " + " x ".join(f"{v:.4g}" for v in lat.extent) + " mm"
+        print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
         return EXIT_OK
 
     from .lammps_plugin import PluginBuildError
@@ -269,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     quiet = args.quiet or not case.output.progress or not rank0
     if not quiet:
         print(
-            f"deto: {case.name}: {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds, "
+            f"deto: {case.name}: {model.lattice.n_particles} particles, {model.lattice.n_bonds} bonds "
+            f"({model.lattice.kind} {model.lattice.dim}D), "
             f"engine {case.solver.engine}, output {out}",
             flush=True,
         )

@@ -1,6 +1,11 @@
 """Pictures of a run with matplotlib (Agg, no display needed): design, convergence, stress.
 
-Axes in mm, equal aspect; disks drawn at their true diameter on the deformed positions.
+Axes in mm, equal aspect; disks drawn at their true diameter on the deformed positions. A 3D
+design (a dump with a ``uz`` column) is drawn as its solid part (chi >= 0.5) seen from three
+viewpoints, and chi on the three mid-planes (the particles of the lattice plane nearest each):
+matplotlib's 3D axes render without a display and need nothing beyond matplotlib, where a
+ray-tracing renderer (PyVista/VTK, OVITO's module) would add a large binary dependency and an
+off-screen GL context on headless cluster nodes, for pictures whose job is a glance at the design.
 """
 
 from __future__ import annotations
@@ -59,8 +64,81 @@ def _figure(x, y):
     return plt.subplots(figsize=(w, max(2.5, min(w, 0.85 * w * height / width + 1.2))), dpi=120)
 
 
+def is_3d(columns: dict) -> bool:
+    """Whether a dump holds a 3D model (it has the displacement column uz)."""
+    return "uz" in columns
+
+
+def mid_plane(columns: dict, axis: str, diameter: float) -> np.ndarray:
+    """Indices of the particles on the lattice plane normal to ``axis`` nearest the middle of the
+    undeformed model (the plane's coordinate taken on the undeformed positions)."""
+    x0 = columns[axis] - columns[f"u{axis}"]
+    levels = np.round(x0 / (1e-6 * diameter)).astype(np.int64)
+    middle = 0.5 * (x0.min() + x0.max()) / (1e-6 * diameter)
+    distinct = np.unique(levels)
+    nearest = distinct[np.argmin(np.abs(distinct - middle))]
+    return np.flatnonzero(levels == nearest)
+
+
+# (name, elevation, azimuth) of the 3D views; matplotlib's vertical axis shows the model's y.
+VIEWS = (("front", 18, -62), ("back, from below", -22, 118), ("elevation along z", 0, -90))
+
+
+def _solid_views(fig, axes_slots, d: dict, diameter: float, values: np.ndarray | None = None) -> None:
+    """The solid part (chi >= 0.5) of a 3D dump, as spheres seen from ``VIEWS``, coloured by the
+    height y (or by ``values``)."""
+    solid = d["chi"] >= 0.5
+    # display axes (X, Y, Z) = model (x, z, y): matplotlib draws Z upwards
+    pts = np.column_stack([d["x"], d["z"], d["y"]])
+    lo, hi = pts.min(axis=0) - diameter, pts.max(axis=0) + diameter
+    span = float((hi - lo).max())
+    for slot, (name, elev, azim) in zip(axes_slots, VIEWS):
+        ax = fig.add_subplot(slot, projection="3d") if not isinstance(slot, tuple) else fig.add_subplot(*slot, projection="3d")
+        ax.set_box_aspect(hi - lo)
+        width_pt = 72 * fig.get_figwidth() * ax.get_position().width
+        size = (0.8 * width_pt * diameter / span) ** 2  # marker area in pt^2 for a sphere of diameter D
+        p = pts[solid]
+        colour = p[:, 2] if values is None else values[solid]
+        ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=colour, cmap="viridis", s=size, depthshade=True, linewidths=0)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("x (mm)", fontsize=7)
+        ax.set_ylabel("z (mm)", fontsize=7)
+        ax.set_zlabel("y (mm)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.set_title(f"solid (chi >= 0.5), {name}", fontsize=8)
+
+
+def _plane_panels(fig, axes, d: dict, values: np.ndarray, diameter: float, cmap, vmin, vmax, label) -> None:
+    for ax, (normal, (a, b)) in zip(axes, (("z", ("x", "y")), ("y", ("x", "z")), ("x", ("z", "y")))):
+        on = mid_plane(d, normal, diameter)
+        _disks(ax, d[a][on], d[b][on], values[on], diameter, cmap, vmin, vmax, label)
+        ax.set_xlabel(f"{a} (mm)")
+        ax.set_ylabel(f"{b} (mm)")
+        ax.set_title(f"mid-plane {normal} = {float(np.mean(d[normal][on] - d['u' + normal][on])):.3g} mm", fontsize=9)
+
+
+def plot_design_3d(dump: str | Path, png: str | Path, diameter: float = 1.0, title: str = "") -> Path:
+    """A 3D design at a glance: the solid part from three viewpoints (coloured by height y), and chi
+    on the mid-planes z, y and x."""
+    step, d = read_dump(dump)
+    fig = plt.figure(figsize=(15, 9.5), dpi=110)
+    grid = fig.add_gridspec(2, 3, height_ratios=[1.25, 1])
+    _solid_views(fig, [grid[0, i] for i in range(3)], d, diameter)
+    _plane_panels(fig, [fig.add_subplot(grid[1, i]) for i in range(3)], d, d["chi"], diameter, "Greys", 0.0, 1.0, "chi")
+    fig.suptitle(title or f"design, iteration {step}")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
 def plot_design(dump: str | Path, png: str | Path, diameter: float = 1.0, title: str = "") -> Path:
     step, d = read_dump(dump)
+    if is_3d(d):
+        return plot_design_3d(dump, png, diameter, title)
     fig, ax = _figure(d["x"], d["y"])
     _disks(ax, d["x"], d["y"], d["chi"], diameter, "Greys", 0.0, 1.0, "chi")
     ax.set_title(title or f"design, iteration {step}")
@@ -71,9 +149,23 @@ def plot_design(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
 
 
 def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title: str = "") -> Path:
-    """Hydrostatic stress (diverging, tension positive) and von Mises, on solid particles."""
+    """Hydrostatic stress (diverging, tension positive) and von Mises, on solid particles (3D: on
+    the solid particles of the mid-planes)."""
     step, d = read_dump(dump)
     solid = d["chi"] >= 0.5
+    if is_3d(d):
+        hyd, vm = np.where(solid, d["s_hyd"] * 1e3, np.nan), np.where(solid, d["s_vm"] * 1e3, np.nan)
+        fig, axes = plt.subplots(2, 3, figsize=(15, 7.5), dpi=110)
+        lim = float(np.nanpercentile(np.abs(hyd), 99)) if solid.any() else 1.0
+        _plane_panels(fig, axes[0], d, hyd, diameter, "RdBu_r", -(lim or 1.0), lim or 1.0,
+                      "hydrostatic stress (MPa), tension > 0")
+        _plane_panels(fig, axes[1], d, vm, diameter, "viridis", 0.0,
+                      (float(np.nanpercentile(vm, 99)) if solid.any() else 1.0) or 1.0, "von Mises stress (MPa)")
+        fig.suptitle(title or f"stress on particles with chi >= 0.5 (blank: void), mid-planes, iteration {step}")
+        fig.tight_layout()
+        fig.savefig(png)
+        plt.close(fig)
+        return Path(png)
     x, y = d["x"][solid], d["y"][solid]
     hyd, vm = d["s_hyd"][solid] * 1e3, d["s_vm"][solid] * 1e3  # GPa -> MPa
     fig, axes = plt.subplots(2, 1, figsize=(10, 2 * max(2.5, 7.5 * (np.ptp(y) + 1) / (np.ptp(x) + 1) + 1.2)), dpi=120)
@@ -97,6 +189,8 @@ def plot_deformed(dump: str | Path, png: str | Path, diameter: float = 1.0, titl
     per load case, displacements magnified by one factor so that the largest is 5 % of the span."""
     step, d = read_dump(dump)
     names = load_case_names(d)
+    if is_3d(d):
+        return _plot_deformed_3d(d, names, png, diameter, title)
     x0, y0 = d["x"] - d["ux"], d["y"] - d["uy"]
     largest = max(float(np.hypot(d[f"ux_{n}"], d[f"uy_{n}"]).max()) for n in names)
     span = max(float(np.ptp(x0)), float(np.ptp(y0)), diameter)
@@ -107,6 +201,26 @@ def plot_deformed(dump: str | Path, png: str | Path, diameter: float = 1.0, titl
     for ax, n in zip(axes[:, 0], names):
         _disks(ax, x0 + scale * d[f"ux_{n}"], y0 + scale * d[f"uy_{n}"], d["chi"], diameter, "Greys", 0.0, 1.0, "chi")
         ax.set_title(f"load case {n}: displacements x {scale:.3g}", fontsize=10)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
+def _plot_deformed_3d(d: dict, names: list[str], png, diameter: float, title: str) -> Path:
+    x0 = np.column_stack([d[c] - d[f"u{c}"] for c in "xyz"])
+    largest = max(float(np.linalg.norm(np.column_stack([d[f"u{c}_{n}"] for c in "xyz"]), axis=1).max()) for n in names)
+    span = max(float(np.ptp(x0, axis=0).max()), diameter)
+    scale = 0.05 * span / largest if largest > 0 else 1.0
+    fig = plt.figure(figsize=(6 * len(names), 5), dpi=110)
+    for j, n in enumerate(names):
+        view = dict(d)
+        for a, c in enumerate("xyz"):
+            view[c] = x0[:, a] + scale * d[f"u{c}_{n}"]
+        _solid_views(fig, [(1, len(names), j + 1)], view, diameter)
+        fig.axes[-1].set_title(f"load case {n}: displacements x {scale:.3g}", fontsize=9)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -202,6 +316,9 @@ def plot_sweep(sweep, rows: list[dict], out: str | Path) -> list[Path]:
         fig, axes = plt.subplots(len(dumps), 1, figsize=(8, 3.2 * len(dumps)), dpi=100, squeeze=False)
         for ax, (r, dump) in zip(axes[:, 0], dumps):
             _, d = read_dump(dump)
+            if is_3d(d):  # the z mid-plane of a 3D design
+                on = mid_plane(d, "z", 1.0)
+                d = {k: v[on] for k, v in d.items()}
             summary = Path(dump).parent / "summary.json"
             import json
 
