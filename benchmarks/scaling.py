@@ -1,8 +1,9 @@
 """Scaling with the number of particles N: setup, per-iteration work outside LAMMPS, LAMMPS
 cost per FIRE step, and peak memory, serial and on 2 MPI ranks.
 
-    python benchmarks/scaling.py                     # N ~ 1e3 .. 1e6 (about 15 minutes)
+    python benchmarks/scaling.py                     # 2D, N ~ 1e3 .. 1e6 (about 15 minutes)
     python benchmarks/scaling.py --nelx 55 173 --ranks 1
+    python benchmarks/scaling.py --lattice fcc       # 3D cantilevers 3:1:1, N ~ 1e3 .. 2e5 (results/scaling_fcc)
 
 Each size runs in its own process (peak memory per process, as the OS reports it). A design
 iteration costs ``fire_step_seconds * FIRE steps + outside_seconds``; the FIRE step count of a
@@ -31,24 +32,38 @@ sys.path.insert(0, str(ROOT))
 FIRE_STEPS = 200
 
 
-def one_point(nelx: int) -> dict:
+def _case(nelx: int, lattice: str):
     from deto_lammps.case import case_from_dict
+
+    if lattice == "fcc":  # a 3:1:1 cantilever: clamped x-min face, line load on the bottom edge at x-max
+        nely, nelz = max(2, round(nelx / (3 * 0.866))), max(2, round(nelx / (3 * 0.8165)))
+        return case_from_dict({
+            "geometry": {"lattice": "fcc", "nelx": nelx, "nely": nely, "nelz": nelz},
+            "supports": [{"select": "xmin", "fix": "xyz"}],
+            "loads": [{"select": "xmax-ymin", "force": [0.0, -0.1, 0.0]}],
+        }), nely, nelz
+    nely = max(3, nelx // 3) | 1
+    return case_from_dict({
+        "geometry": {"nelx": nelx, "nely": nely},
+        "supports": [{"select": "bottom-left", "fix": "xy"}, {"select": "bottom-right", "fix": "y"}],
+        "loads": [{"select": "top-middle", "force": [0.0, -1.0]}],
+    }), nely, 1
+
+
+def one_point(nelx: int, lattice: str = "hex") -> dict:
     from deto_lammps.filters import SensitivityFilter
     from deto_lammps.lammps_runtime import world_rank
     from deto_lammps.model import build_model
     from deto_lammps.objective import bond_energy, complementary_energy, sensitivity
     from deto_lammps.oc import oc_update
+    from deto_lammps.optimize import inverted_solid_triangles
     from deto_lammps.solvers.lammps import LammpsEngine
 
-    nely = max(3, nelx // 3) | 1
-    case = case_from_dict({
-        "geometry": {"nelx": nelx, "nely": nely},
-        "supports": [{"select": "bottom-left", "fix": "xy"}, {"select": "bottom-right", "fix": "y"}],
-        "loads": [{"select": "top-middle", "force": [0.0, -1.0]}],
-    })
+    case, nely, nelz = _case(nelx, lattice)
     t0 = time.perf_counter()
     model = build_model(case)
     filt = SensitivityFilter(model.lattice, case.filter_radius)
+    model.lattice.simplices  # the inside-out check's triangles or tetrahedra, built once
     t1 = time.perf_counter()
     engine = LammpsEngine(model, ftol=1e-30, max_iterations=FIRE_STEPS)  # runs exactly FIRE_STEPS
     t2 = time.perf_counter()
@@ -69,15 +84,17 @@ def one_point(nelx: int) -> dict:
     # the loop's own numpy work on this state
     t4 = time.perf_counter()
     bonds = model.lattice.bonds
-    elong = np.hypot(*(positions[bonds[:, 1]] - positions[bonds[:, 0]]).T) - model.lattice.diameter
+    elong = np.linalg.norm(positions[bonds[:, 1]] - positions[bonds[:, 0]], axis=1) - model.lattice.diameter
     energy = bond_energy(k, elong)
     complementary_energy(model.force, positions - model.lattice.positions, energy)
     dc = filt(chi, sensitivity(chi, bonds, energy, model.p))
     oc_update(chi, dc, 0.6, 1e-3, 0.2, 0.5)
+    inverted_solid_triangles(model.lattice, chi, positions)
     numpy_loop = time.perf_counter() - t4
     engine.close()
     return {
-        "rank": world_rank(), "nelx": nelx, "nely": nely, "n_particles": model.lattice.n_particles,
+        "rank": world_rank(), "lattice": lattice, "nelx": nelx, "nely": nely, "nelz": nelz,
+        "n_particles": model.lattice.n_particles,
         "n_bonds": model.lattice.n_bonds,
         "setup_model_filter_s": t1 - t0, "setup_lammps_s": t2 - t1,
         "fire_steps_timed": steps, "fire_step_s": fire, "bond_coeff_s": send, "gather_s": gather, "numpy_loop_s": numpy_loop,
@@ -96,14 +113,19 @@ def fit(n, t):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--nelx", type=int, nargs="*", default=[55, 100, 173, 316, 548, 1000, 1732])
+    p.add_argument("--lattice", choices=["hex", "fcc"], default="hex")
+    p.add_argument("--nelx", type=int, nargs="*", help="sizes (default: N ~ 1e3 .. 1e6 in 2D, 1e3 .. 2e5 in 3D)")
     p.add_argument("--ranks", type=int, nargs="*", default=[1, 2])
-    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scaling")
+    p.add_argument("--out", type=Path, help="default benchmarks/results/scaling (fcc: scaling_fcc)")
     p.add_argument("--point", type=int, help=argparse.SUPPRESS)
     p.add_argument("--result", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.nelx is None:
+        args.nelx = [55, 100, 173, 316, 548, 1000, 1732] if args.lattice == "hex" else [19, 28, 41, 60, 88, 110]
+    if args.out is None:
+        args.out = ROOT / "benchmarks" / "results" / ("scaling" if args.lattice == "hex" else "scaling_fcc")
     if args.point:
-        result = one_point(args.point)
+        result = one_point(args.point, args.lattice)
         (args.result.parent / f"{args.result.name}.rank{result['rank']}.json").write_text(json.dumps(result))
         return
     args.out.mkdir(parents=True, exist_ok=True)
@@ -116,7 +138,7 @@ def main():
             stem = points / f"ranks{ranks}_nelx{nelx}"
             t = time.perf_counter()
             if not Path(f"{stem}.rank0.json").exists():  # finished points are kept: re-runs resume
-                cmd = [sys.executable, __file__, "--point", str(nelx), "--result", str(stem)]
+                cmd = [sys.executable, __file__, "--point", str(nelx), "--result", str(stem), "--lattice", args.lattice]
                 if ranks > 1:
                     cmd = [str(mpiexec), "-n", str(ranks)] + cmd
                 proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -156,7 +178,7 @@ def main():
     ax.set_xlabel("particles N")
     ax.set_ylabel("seconds")
     ax.legend(fontsize=7)
-    ax.set_title("scaling with N (fitted exponents for N >= 5e3)")
+    ax.set_title(f"scaling with N, {'2D hex' if args.lattice == 'hex' else '3D fcc'} (fitted exponents for N >= 5e3)")
     fig.tight_layout()
     fig.savefig(args.out / "scaling.png")
     for ranks in sorted(set(r["ranks"] for r in rows)):

@@ -166,3 +166,31 @@ def test_export_under_displacement_control_imposes_the_displacement(tmp_path, la
     _, final = read_dump(run / "final.dump")
     tip = np.argmin(final["uy"])
     assert ours["uy"][tip] == pytest.approx(-0.2, abs=1e-12)
+
+
+@needs_lmp
+@pytest.mark.parametrize("law", ["harmonic", "tanh"])
+def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
+    """A 3D (fcc) design exported runs in plain LAMMPS (dimension 3, no enforce2d) to the run's c,
+    and its data file and dump carry z and uz."""
+    import tomli_w
+
+    from conftest import cantilever3d_dict
+
+    data = cantilever3d_dict(8, 4, 3, force=-0.5, name="e3d", material={"law": law, "a": 10.0}, **COMMON)
+    case = tmp_path / "e3d.toml"
+    case.write_text(tomli_w.dumps(data))
+    run = tmp_path / "e3d"
+    main(["run", str(case), "--out", str(run), "--quiet"])
+    summary = json.loads((run / "summary.json").read_text())
+    assert main(["export", str(run)]) == 0
+    text = (run / "lammps" / "in.design").read_text()
+    assert "dimension       3" in text and "enforce2d" not in text
+    c, u = lmp_c(run / "lammps")
+    assert c == pytest.approx(summary["c"], rel=1e-6)
+    _, ours = read_dump(run / "lammps" / "equilibrium.dump")
+    _, final = read_dump(run / "final.dump")
+    assert list(ours) == list(final) and "uz" in ours
+    solid = final["chi"] > 0.5
+    for col in ("x", "y", "z", "ux", "uy", "uz"):
+        np.testing.assert_allclose(ours[col][solid], final[col][solid], atol=1e-6)

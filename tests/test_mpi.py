@@ -73,3 +73,31 @@ def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
     for column in ("c", "c_case0", "c_case1", "reaction_2_y_case1"):
         np.testing.assert_allclose(ha[column], hb[column], rtol=1e-6)
     assert not np.allclose(hb["reaction_2_y_case1"], hb["reaction_2_y_case0"], rtol=1e-3)  # the push shows
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_two_ranks_match_serial_in_3d(tmp_path):
+    """A 3D (fcc) cantilever on 2 ranks (LAMMPS decomposes the box in 3D) = serial."""
+    import tomli_w
+
+    from conftest import cantilever3d_dict
+
+    data = cantilever3d_dict(12, 4, 3, force=-0.5, name="mpi3d", optimizer={"max_iterations": 10, "damping": 0.3},
+                             solver={"ftol": 1e-8}, output={"dump_every": 0, "stress": True, "pictures": False})
+    case = tmp_path / "mpi3d.toml"
+    case.write_text(tomli_w.dumps(data))
+    deto = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet"]
+    serial = subprocess.run(deto + ["--out", str(tmp_path / "serial")], capture_output=True, text=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    mpi = subprocess.run([str(MPIEXEC), "-n", "2"] + deto + ["--out", str(tmp_path / "mpi")],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert serial.returncode == mpi.returncode == 1, (serial.stderr[-2000:], mpi.stderr[-2000:])
+    assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "mpi" / "lammps.log").read_text()
+    a, b = (read_dump(tmp_path / d / "final.dump")[1] for d in ("mpi", "serial"))
+    np.testing.assert_allclose(a["chi"], b["chi"], atol=1e-6)
+    solid = b["chi"] > 0.5
+    for col in ("x", "y", "z", "s_zz", "s_yz"):
+        np.testing.assert_allclose(a[col][solid], b[col][solid], rtol=1e-5, atol=1e-6)
+    ha, hb = (read_history(tmp_path / d / "history.csv") for d in ("mpi", "serial"))
+    np.testing.assert_allclose(ha["c"], hb["c"], rtol=1e-7)
+    np.testing.assert_allclose(ha["reaction_0_z"], hb["reaction_0_z"], atol=1e-6)
