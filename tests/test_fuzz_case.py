@@ -8,7 +8,7 @@ from deto_lammps.case import CaseError, load_case
 from deto_lammps.model import build_model
 
 SECTIONS = {
-    "geometry": ["nelx", "nely", "D"],
+    "geometry": ["lattice", "nelx", "nely", "nelz", "D"],
     "material": ["k0", "p", "m", "tz"],
     "optimizer": ["f", "rmin", "chi_min", "move", "damping", "tol", "max_iterations"],
     "solver": ["engine", "min_style", "accuracy", "ftol", "max_iterations", "dt", "dmax", "warm_start"],
@@ -16,16 +16,19 @@ SECTIONS = {
 }
 scalars = st.one_of(
     st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
-    st.sampled_from(["off", "auto", "fire", "cg", "lammps", "newton", "bottom-left", "top-middle", "x", "xy", ""]),
+    st.sampled_from(["off", "auto", "fire", "cg", "lammps", "newton", "bottom-left", "top-middle", "x", "xy", "",
+                     "hex", "fcc", "xmin", "xmax-ymin", "zmid", "xyz"]),
     st.text(max_size=8),
 )
 values = st.one_of(scalars, st.lists(scalars, max_size=5))
 selector = st.fixed_dictionaries({}, optional={
-    "select": st.one_of(st.sampled_from(["bottom-left", "bottom-right", "top-middle", "center", "left-mid"]), scalars),
-    "at": st.lists(st.floats(-50, 200), min_size=0, max_size=3),
-    "box": st.lists(st.floats(-50, 200), min_size=0, max_size=5),
-    "fix": st.sampled_from(["x", "y", "xy", "z", 1]),
-    "force": st.lists(st.floats(-10, 10), min_size=0, max_size=3),
+    "select": st.one_of(st.sampled_from(["bottom-left", "bottom-right", "top-middle", "center", "left-mid", "xmin",
+                                         "xmax-ymin", "xmid-ymax-zmid", "zmax", "xmin-xmax"]), scalars),
+    "at": st.lists(st.floats(-50, 200), min_size=0, max_size=4),
+    "box": st.lists(st.floats(-50, 200), min_size=0, max_size=7),
+    "sphere": st.lists(st.floats(-50, 200), min_size=0, max_size=5),
+    "fix": st.sampled_from(["x", "y", "xy", "z", "xyz", "yz", "zx", 1]),
+    "force": st.lists(st.floats(-10, 10), min_size=0, max_size=4),
 })
 case_dicts = st.fixed_dictionaries(
     {"supports": st.lists(selector, max_size=3), "loads": st.lists(selector, max_size=2)},
@@ -44,7 +47,7 @@ REACHED = {"valid": 0}
 def _no_traceback(path):
     try:
         case = load_case(path)
-        if case.geometry.nelx * case.geometry.nely <= 20000:
+        if case.geometry.nelx * case.geometry.nely * case.geometry.nelz <= 20000:
             build_model(case)
             REACHED["valid"] += 1
     except CaseError as err:

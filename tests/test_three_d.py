@@ -431,3 +431,34 @@ def test_3d_data_file_reads_in_ase_and_mdanalysis(tmp_path):
     assert len(u.bonds) == model.lattice.n_bonds
     atoms = read(tmp_path / "m.data", format="lammps-data", style="bond", units="metal")
     np.testing.assert_allclose(atoms.positions, model.lattice.positions, atol=1e-9)
+
+
+def test_3d_displacement_control_reactions_and_curve(rng):
+    """The tip line of a 3D cantilever pushed down: LAMMPS and Newton give the same support
+    reactions, which balance (sum over supports = 0 with no dead load), and the curve's initial
+    slope is the linear engine's stiffness."""
+    from deto_lammps.curves import initial_stiffness, trace
+    from deto_lammps.reactions import support_reactions
+
+    data = cantilever3d_dict(9, 4, 3, supports=[{"select": "xmin", "fix": "xyz"},
+                                                {"select": "xmax-ymin", "fix": "y", "displacement": [0, -0.02, 0]}])
+    data.pop("loads")
+    model = build_model(case_from_dict(data))
+    assert model.displacement_controlled and model.force.shape == (model.lattice.n_particles, 3)
+    chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
+    k = model.bond_stiffness(chi)
+    eq_n = NewtonEngine(model).solve(k)
+    engine = LammpsEngine(model, ftol=1e-8)
+    try:
+        eq_l = engine.solve(k)
+    finally:
+        engine.close()
+    r_n, r_l = support_reactions(model, k, eq_n), support_reactions(model, k, eq_l)
+    np.testing.assert_allclose(r_l, r_n, atol=1e-6 * np.abs(r_n).max())
+    np.testing.assert_allclose(r_n.sum(axis=0), 0.0, atol=1e-8 * np.abs(r_n).max())
+    assert r_n[1, 1] < 0  # the support pushes the tip line down against the structure's resistance
+    curve = trace(NewtonEngine(model), model, chi, to=1.0, steps=4)
+    first, second = curve.rows[0], curve.rows[1]
+    slope = (second["reaction"] - first["reaction"]) / (second["displacement"] - first["displacement"])
+    assert slope == pytest.approx(initial_stiffness(model, k), rel=2e-2)
+    assert curve.initial_stiffness == pytest.approx(initial_stiffness(model, k), rel=1e-12)
