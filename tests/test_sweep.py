@@ -92,3 +92,21 @@ def test_four_cases_on_a_local_dask_cluster(tmp_path):
     assert time.perf_counter() - t < 5
     assert [r["c"] for r in again] == [r["c"] for r in rows]
     assert "4 of 4 cases already finished" in messages[-1]
+
+
+def test_sweep_of_a_3d_case(tmp_path):
+    """A sweep over a 3D (fcc) case: each point a 3D run, designs.png from their z mid-planes."""
+    import tomli_w
+
+    from conftest import cantilever3d_dict
+
+    (tmp_path / "base.toml").write_text(tomli_w.dumps(cantilever3d_dict(
+        8, 4, 3, force=-0.1, optimizer={"max_iterations": 6}, solver={"engine": "newton"},
+        output={"dump_every": 0, "pictures": False})))
+    path = tmp_path / "s.toml"
+    path.write_text('case = "base.toml"\n[grid]\n"optimizer.f" = [0.4, 0.6]\n')
+    out = tmp_path / "out"
+    rows = run_sweep(load_sweep(path), out, progress=None, scheduler="sequential")
+    assert [r["name"] for r in rows] == ["f-0.4", "f-0.6"] and all(r["c"] > 0 for r in rows)
+    assert rows[0]["c"] > rows[1]["c"]  # less material, more compliant
+    assert (out / "designs.png").stat().st_size > 5_000
