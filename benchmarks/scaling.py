@@ -77,6 +77,21 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
     steps = int(engine.lmp.get_thermo("step"))  # FIRE_STEPS, times 3 with the engine's dt-halving retries
     fire = engine.timings["minimize"] / steps
     send = engine.timings["bond_coeff"]
+    # the same at 5x the steps, one minimize each: the slope is the cost of a step, the rest the
+    # setup of one minimize (neighbour and bond lists, and an init over every bond type on every rank)
+    engine.dt = engine.last_dt  # a fixed time step: no dt-halving retries
+    timed = []
+    for n_steps in (FIRE_STEPS, 5 * FIRE_STEPS):
+        engine.max_iterations = n_steps
+        before, step_before = engine.timings["minimize"], int(engine.lmp.get_thermo("step"))
+        try:
+            engine.equilibrium_from(None, k, 1.0)
+        except Exception:
+            pass
+        timed.append((int(engine.lmp.get_thermo("step")) - step_before, engine.timings["minimize"] - before))
+    (s1, t1_), (s2, t2_) = timed
+    fire_slope = (t2_ - t1_) / (s2 - s1)
+    minimize_setup = t1_ - fire_slope * s1
     positions = engine._positions()
     t3 = time.perf_counter()
     positions = engine._positions()
@@ -97,7 +112,8 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
         "n_particles": model.lattice.n_particles,
         "n_bonds": model.lattice.n_bonds,
         "setup_model_filter_s": t1 - t0, "setup_lammps_s": t2 - t1,
-        "fire_steps_timed": steps, "fire_step_s": fire, "bond_coeff_s": send, "gather_s": gather, "numpy_loop_s": numpy_loop,
+        "fire_steps_timed": steps, "fire_step_s": fire, "fire_step_slope_s": fire_slope,
+        "minimize_setup_s": minimize_setup, "bond_coeff_s": send, "gather_s": gather, "numpy_loop_s": numpy_loop,
         "outside_s": send + gather + numpy_loop,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -153,7 +169,9 @@ def main():
             r["peak_rss_mb_all_ranks"] = sum(x["peak_rss_mb"] for x in results)
             r["wall_s"] = r.get("wall_s", time.perf_counter() - t)
             rows.append(r)
-            print(f"ranks {ranks} N {r['n_particles']:8d}: FIRE step {1e3 * r['fire_step_s']:8.3f} ms, outside "
+            print(f"ranks {ranks} N {r['n_particles']:8d}: FIRE step {1e3 * r['fire_step_s']:8.3f} ms (slope "
+                  f"{1e3 * r.get('fire_step_slope_s', float('nan')):.3f} ms, minimize setup "
+                  f"{r.get('minimize_setup_s', float('nan')):.3f} s), outside "
                   f"{1e3 * r['outside_s']:8.1f} ms/iteration, setup {r['setup_model_filter_s'] + r['setup_lammps_s']:6.2f}"
                   f" s, peak {r['peak_rss_mb_all_ranks']:7.0f} MB", flush=True)
     with open(args.out / "scaling.csv", "w", newline="") as fh:

@@ -89,14 +89,17 @@ def main():
         names = args.only or names
         with ThreadPoolExecutor(args.workers) as pool:  # each run is its own process
             list(pool.map(run, names))
+        (OUT / "meta.json").write_text(json.dumps({"workers": args.workers}))
+    meta = json.loads((OUT / "meta.json").read_text()) if (OUT / "meta.json").exists() else {"workers": args.workers}
     rows = {name: row(name) for name in RUNS if (OUT / name / "summary.json").exists()}
     for name in ("cantilever3d", "beam3d", "slab"):
         for png in ("design", "design_01"):
             shutil.copy(OUT / name / f"{png}.png", FIGURES / f"three_d_{name}{'_01' if png == 'design_01' else ''}.png")
 
     lines = ["# Three dimensions: the shipped 3D cases", "",
-             f"Measured by `python benchmarks/three_d.py --workers {args.workers}` on this machine (2 cores, one core per run,",
-             "default preset: LAMMPS FIRE, `solver.accuracy = \"balanced\"`).", "",
+             f"Measured by `python benchmarks/three_d.py --workers {meta['workers']}` on this machine (2 cores, one core per run,",
+             "default preset: LAMMPS FIRE, `solver.accuracy = \"balanced\"`)." + (f" {meta['note']}" if "note" in meta else ""),
+             "",
              "| case | spheres | bonds | status | iterations | wall (s) | FIRE steps | c (J) | c 0-1 (J) | peak memory (MB) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for name in ("cantilever3d", "beam3d", "slab", "quick", "cantilever3d_21k"):
@@ -130,10 +133,11 @@ def main():
     sizes = [rows[n] for n in CANTILEVERS if n in rows and rows[n]["status"] == "converged"]
     lines += ["", "## FIRE steps per design iteration against N", "",
               "The cantilevers of `cantilever3d.toml`'s proportions at three resolutions (default preset, converged):", "",
-              "| spheres | iterations | FIRE steps, total | per design iteration | wall (s) | wall per iteration (s) |",
-              "|---|---|---|---|---|---|"]
+              "| spheres | load (kN) | iterations | FIRE steps, total | per design iteration | wall (s) | wall per iteration (s) |",
+              "|---|---|---|---|---|---|---|"]
     for r in sizes:
-        lines.append(f"| {r['n_particles']} | {r['iterations']} | {r['minimizer_iterations']} | "
+        load = abs(r["resolved_case"]["loads"][0]["force"][1])
+        lines.append(f"| {r['n_particles']} | {load:g} | {r['iterations']} | {r['minimizer_iterations']} | "
                      f"{r['minimizer_iterations'] / r['iterations']:.0f} | {r['wall_seconds']:.0f} | "
                      f"{r['wall_seconds'] / r['iterations']:.2f} |")
     if len(sizes) >= 2:

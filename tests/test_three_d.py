@@ -429,7 +429,7 @@ def test_3d_data_file_reads_in_ase_and_mdanalysis(tmp_path):
     u = mda.Universe(str(tmp_path / "m.data"), format="DATA", atom_style="id resid type x y z")
     np.testing.assert_allclose(u.atoms.positions, model.lattice.positions, atol=1e-4)
     assert len(u.bonds) == model.lattice.n_bonds
-    atoms = read(tmp_path / "m.data", format="lammps-data", style="bond", units="metal")
+    atoms = read(tmp_path / "m.data", format="lammps-data", atom_style="bond", units="metal")
     np.testing.assert_allclose(atoms.positions, model.lattice.positions, atol=1e-9)
 
 
