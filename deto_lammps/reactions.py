@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .lattice import lengths
+
 
 def nodal_forces(model, bond_stiffness: np.ndarray, eq) -> np.ndarray:
     """``(N, dim)`` dU/dx_i - F_i, kN: the support reaction on held components. Bond directions on
@@ -17,7 +19,7 @@ def nodal_forces(model, bond_stiffness: np.ndarray, eq) -> np.ndarray:
     bonds = model.lattice.bonds
     x = model.lattice.positions if getattr(eq, "small_displacement", False) else eq.positions
     d = x[bonds[:, 1]] - x[bonds[:, 0]]
-    e = d / np.linalg.norm(d, axis=1)[:, None]
+    e = d / lengths(d)[:, None]
     te = model.bond_tension(bond_stiffness, eq.elongation)[:, None] * e
     n = model.lattice.n_particles
     grad = np.column_stack([np.bincount(bonds[:, 0], -te[:, c], n) + np.bincount(bonds[:, 1], te[:, c], n)

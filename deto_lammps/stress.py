@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .lattice import lengths
+
 COMPONENTS = {2: ("xx", "yy", "xy"), 3: ("xx", "yy", "zz", "xy", "xz", "yz")}
 _INDEX = {"x": 0, "y": 1, "z": 2}
 
@@ -25,7 +27,7 @@ def stress_volume(positions: np.ndarray, bonds: np.ndarray, tension: np.ndarray)
     virial goes to each of its two particles, as in Eq. 17 and LAMMPS.
     """
     d = positions[bonds[:, 1]] - positions[bonds[:, 0]]
-    r = np.linalg.norm(d, axis=1)
+    r = lengths(d)
     scale = 0.5 * tension / r
     per_bond = np.column_stack([scale * d[:, _INDEX[a]] * d[:, _INDEX[b]] for a, b in COMPONENTS[d.shape[1]]])
     n = len(positions)

@@ -212,3 +212,28 @@ def test_a_load_spread_over_many_particles(rng):
     finally:
         lmp.close()
     np.testing.assert_allclose(eq.positions, NewtonEngine(model).solve(k).positions, atol=1e-7)
+
+
+def test_newton_chord_steps_reach_the_same_equilibrium_with_fewer_factorisations(monkeypatch):
+    """Warm-started design iterations reuse the last factorised tangent while it contracts the
+    residual 10x a step: the equilibria are those of full Newton (both to 1e-10 of the load)."""
+    import deto_lammps.solvers.exact as exact
+    from conftest import beam_case
+    from deto_lammps.model import build_model
+
+    model = build_model(beam_case(20, 7, force=-1.0))
+    rng = np.random.default_rng(3)
+    designs = [np.clip(0.6 + 0.02 * np.cumsum(rng.normal(size=(5, model.lattice.n_particles)), axis=0)[i], 0.05, 1)
+               for i in range(5)]
+
+    def run():
+        engine = exact.NewtonEngine(model)
+        out = [engine.solve(model.bond_stiffness(chi)).positions for chi in designs]
+        return out, engine.factorizations
+
+    chord, n_chord = run()
+    monkeypatch.setattr(exact, "CHORD_CONTRACTION", 0.0)  # no chord step ever qualifies: full Newton
+    full, n_full = run()
+    assert n_chord < n_full
+    for a, b in zip(chord, full):
+        np.testing.assert_allclose(a, b, atol=1e-9)

@@ -18,6 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
+from ..lattice import lengths
 from ..model import Model, harmless_translations, rigid_modes_free
 from ..stress import stress_volume
 from . import Equilibrium, EquilibriumError
@@ -50,18 +51,33 @@ class _Assembler:
         self.keep = (rows >= 0) & (cols >= 0)
         self.rows, self.cols = rows[self.keep], cols[self.keep]
         self.n = len(free)
+        # the CSC pattern once: where each entry lands in its (sorted, duplicate-summed) data array
+        keys = self.cols.astype(np.int64) * self.n + self.rows
+        unique, self.slot = np.unique(keys, return_inverse=True)
+        self.indices = (unique % self.n).astype(np.int32)
+        self.indptr = np.searchsorted(unique // self.n, np.arange(self.n + 1)).astype(np.int32)
 
     def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
         """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs."""
         sign = np.array([[1, -1], [-1, 1]])
         full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), -1)
-        return sp.csc_matrix((full.ravel()[self.keep], (self.rows, self.cols)), shape=(self.n, self.n))
+        data = np.bincount(self.slot, full.ravel()[self.keep], len(self.indices))
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
+def _factorize(matrix: sp.csc_matrix):
+    """Sparse LU in symmetric mode with a symmetric fill-reducing ordering (~1.7x SuperLU's default here)."""
+    return spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
 
 def _solve_spd(matrix: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
-    """Sparse LU in symmetric mode with a symmetric fill-reducing ordering (~1.7x SuperLU's default here)."""
-    lu = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    return lu.solve(rhs)
+    return _factorize(matrix).solve(rhs)
+
+
+# A Newton step reuses the last factorised tangent (a chord step: one triangular solve instead of
+# a factorisation) while each such step shrinks the residual at least this much; otherwise the
+# next step factorises the current tangent. Convergence is still judged on the true residual.
+CHORD_CONTRACTION = 0.1
 
 
 class LinearEngine:
@@ -150,6 +166,9 @@ class NewtonEngine:
         self.max_iterations = max_iterations
         self.warm_start = warm_start
         self.u = np.zeros_like(model.lattice.positions)
+        self._lu = None  # the last factorised tangent, for chord steps
+        self._chord = None
+        self.factorizations = 0
         self.d0 = model.lattice.bond_vectors
         self.rest_error = np.einsum("mi,mi->m", self.d0, self.d0) - model.lattice.diameter**2
 
@@ -163,7 +182,7 @@ class NewtonEngine:
         r0 = self.model.lattice.diameter
         du = u[bonds[:, 1]] - u[bonds[:, 0]]
         d = self.d0 + du
-        r = np.linalg.norm(d, axis=1)
+        r = lengths(d)
         if np.any(r < 1e-9 * r0):
             raise EquilibriumError("two bonded particles coincide: the load inverts a bond")
         elong = (2 * np.einsum("mi,mi->m", self.d0, du) + np.einsum("mi,mi->m", du, du) + self.rest_error) / (r + r0)
@@ -249,18 +268,21 @@ class NewtonEngine:
                     f"in {stall_limit}): no equilibrium near this state")
             if it == self.max_iterations:
                 break
+            if self._lu is not None and self._chord_step(u, k, load, energy, grad, residual) is not None:
+                u, (energy, grad, r, e, elong) = self._chord
+                continue
             step = None
             for geometric in (True, False):
                 try:
-                    dx = _solve_spd(self._tangent(k, r, e, elong, geometric), -grad[free])
+                    lu = _factorize(self._tangent(k, r, e, elong, geometric))
+                    self.factorizations += 1
+                    dx = lu.solve(-grad[free])
                 except RuntimeError:
                     continue
                 # under compression the tangent can be indefinite: fall back to its PSD part
                 if np.all(np.isfinite(dx)) and dx @ grad[free] < 0:
-                    step = dx
+                    step, self._lu = dx, lu
                     break
-            if step is None:
-                raise EquilibriumError("Newton found no descent direction: the structure is unstable under this load")
             t = 1.0
             while True:
                 trial = u.ravel().copy()
@@ -280,6 +302,28 @@ class NewtonEngine:
         raise EquilibriumError(
             f"Newton did not reach |f| <= {tol:.3g} kN in {self.max_iterations} iterations (|f| = {residual:.3g} kN)"
         )
+
+    def _chord_step(self, u, k, load, energy, grad, residual):
+        """A full step on the last factorised tangent (possibly of an earlier state or design),
+        kept only if it lowers the energy and shrinks the residual by CHORD_CONTRACTION; else the
+        factorisation is dropped and None returned (the caller factorises at the same state)."""
+        free = self.free
+        dx = self._lu.solve(-grad[free])
+        self._chord = None
+        if np.all(np.isfinite(dx)) and dx @ grad[free] < 0:
+            trial = u.ravel().copy()
+            trial[free] += dx
+            trial = trial.reshape(u.shape)
+            try:
+                state = self._state(trial, k, load)
+            except EquilibriumError:
+                state = None
+            if (state is not None and state[0] <= energy + 1e-4 * (dx @ grad[free]) + 1e-14 * abs(energy)
+                    and float(np.linalg.norm(state[1][free])) <= CHORD_CONTRACTION * residual):
+                self._chord = (trial, state)
+                return self._chord
+        self._lu = None
+        return None
 
     def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
         """Virial on the deformed geometry (Eq. 17 with the law's bond force, tension positive), kN mm."""

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
+from ..lattice import lengths
 from ..lammps_io import bond_coeff_commands, load_commands, render_input, write_data
 from ..lammps_runtime import new_lammps, world_rank
 from ..progress import THERMO_EVERY, MinimizerProgress
@@ -247,7 +248,7 @@ class LammpsEngine:
 
     def _elongations(self, positions: np.ndarray) -> np.ndarray:
         bonds = self.model.lattice.bonds
-        return np.linalg.norm(positions[bonds[:, 1]] - positions[bonds[:, 0]], axis=1) - self.r0
+        return lengths(positions[bonds[:, 1]] - positions[bonds[:, 0]]) - self.r0
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         """Equilibrium of one design at the full load: from the previous equilibrium (warm start),
