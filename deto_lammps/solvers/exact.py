@@ -283,6 +283,8 @@ class NewtonEngine:
                 if np.all(np.isfinite(dx)) and dx @ grad[free] < 0:
                     step, self._lu = dx, lu
                     break
+            if step is None:
+                raise EquilibriumError("Newton found no descent direction: the structure is unstable under this load")
             t = 1.0
             while True:
                 trial = u.ravel().copy()
