@@ -27,7 +27,7 @@ def _parser() -> argparse.ArgumentParser:
 
     def case_args(sp, optional=False):
         sp.add_argument("case", type=Path, nargs="?" if optional else None,
-                        help="case file (TOML), e.g. cases/quick.toml")
+                        help="case file (TOML), e.g. cases/quick.toml (2D) or cases/cantilever3d.toml (3D)")
         sp.add_argument(
             "--set",
             dest="overrides",
