@@ -303,6 +303,12 @@ class Solver(_Section):
     ] = "auto"
     dmax: Annotated[PositiveFloat, Field(description="largest move of a particle per minimiser step, mm")] = 0.01
     warm_start: Annotated[bool, Field(description="start each equilibrium from the previous one")] = True
+    bond_coefficients: Annotated[
+        Literal["auto", "memory", "text"],
+        Field(description="how bond stiffness reaches LAMMPS each iteration: 'memory' (copied from the "
+              "array by the package's bond_style deto plugin, exact), 'text' (bond_coeff lines through "
+              "an include file), 'auto' (memory where the plugin builds, else text)"),
+    ] = "auto"
     load_steps: Annotated[
         Union[Literal["auto"], Annotated[int, Field(ge=1)]],
         Field(description="reach the load of a cold-started equilibrium (the first one) in N equal increments, "

@@ -181,7 +181,7 @@ def test_plugin_reproduces_lammps_own_styles(rng, name):
     k = model.bond_stiffness(rng.uniform(0.5, 1.0, model.lattice.n_particles))
     results = []
     for prefer_plugin in (False, True):
-        engine = lammps_engine(model, prefer_plugin=prefer_plugin)
+        engine = lammps_engine(model, prefer_plugin=prefer_plugin, coefficients="memory" if prefer_plugin else "text")
         try:
             assert engine.route.plugin == prefer_plugin
             results.append(engine.solve(k))

@@ -75,7 +75,7 @@ def test_lammps_stress_on_an_affine_patch():
     case = beam_case(9, 7)
     model = build_model(case)
     lat = model.lattice
-    engine = LammpsEngine(model)
+    engine = LammpsEngine(model, coefficients="text")  # LAMMPS' own bond_style harmonic: K = k / 2
     try:
         engine.lmp.commands_string(
             "\n".join(f"bond_coeff {b + 1} {0.5 * 70.0} {lat.diameter}" for b in range(lat.n_bonds))

@@ -3,6 +3,11 @@
 //   bond_style deto LAW A      LAW: harmonic tanh exp-tension-soft exp-compression-soft sinh morse
 //                              A:   nonlinearity parameter a (1/length), ignored by harmonic
 //   bond_coeff N K R0          K: small-strain bond stiffness (force/length), R0: rest length
+//   bond_coeff I*J memory ADDRESS COUNT R0
+//                              K of types I..J copied from COUNT = J - I + 1 doubles at ADDRESS in
+//                              this process (deto_lammps passes a numpy array's data pointer: the
+//                              stiffness of every bond in one memcpy, exactly, with no text to
+//                              format or parse; each MPI rank passes its own array)
 //
 // Every g has g(0) = g'(0) = 0 and g''(0) = 1, so K is the small-strain stiffness of each law
 // (note: LAMMPS' own harmonic is E = K (r - r0)^2; here E = K (r - r0)^2 / 2). The formulas
@@ -21,6 +26,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <string>
 
@@ -170,7 +176,11 @@ class BondDeto : public Bond {
 
   void coeff(int narg, char **arg) override
   {
-    if (narg != 3) error->all(FLERR, "Incorrect args for bond coefficients: expected N K R0");
+    if (narg == 5 && strcmp(arg[1], "memory") == 0) {
+      coeff_from_memory(arg);
+      return;
+    }
+    if (narg != 3) error->all(FLERR, "Incorrect args for bond coefficients: expected N K R0 or N memory ADDRESS COUNT R0");
     if (!allocated) allocate();
     int ilo, ihi;
     utils::bounds(FLERR, arg[0], 1, atom->nbondtypes, ilo, ihi, error);
@@ -220,6 +230,24 @@ class BondDeto : public Bond {
   }
 
  private:
+  void coeff_from_memory(char **arg)
+  {
+    if (!allocated) allocate();
+    int ilo, ihi;
+    utils::bounds(FLERR, arg[0], 1, atom->nbondtypes, ilo, ihi, error);
+    const unsigned long long address = std::strtoull(arg[2], nullptr, 0);
+    const bigint count = utils::bnumeric(FLERR, arg[3], false, lmp);
+    const double r0_one = utils::numeric(FLERR, arg[4], false, lmp);
+    if (address == 0 || count != ihi - ilo + 1)
+      error->one(FLERR, "bond_coeff memory: expected a non-null ADDRESS and COUNT = the number of bond types given");
+    const double *source = reinterpret_cast<const double *>(address);
+    std::memcpy(k + ilo, source, sizeof(double) * count);
+    for (int i = ilo; i <= ihi; i++) {
+      r0[i] = r0_one;
+      setflag[i] = 1;
+    }
+  }
+
   int law;
   double a;
   double *k, *r0;

@@ -89,6 +89,7 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
             warm_start=s.warm_start,
             load_steps=case.load_steps,
             stops=stops,
+            coefficients=s.bond_coefficients,
         )
     from .exact import LinearEngine, NewtonEngine
 

@@ -54,6 +54,42 @@ def _stop_commands(stops) -> str:
     return "\n".join(lines)
 
 
+COEFFICIENT_ROUTES = ("auto", "memory", "text")
+
+
+def _coefficient_route(asked: str) -> str:
+    """``memory`` or ``text``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
+
+    ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
+    ``$DETO_LAMMPS_PLUGIN`` is set), else ``text``, with one line on stderr saying why.
+    """
+    if asked not in COEFFICIENT_ROUTES:
+        raise ValueError(f"bond coefficients route {asked!r}: expected one of {', '.join(COEFFICIENT_ROUTES)}")
+    if asked != "auto":
+        return asked
+    from ..lammps_plugin import PluginBuildError, resolve_plugin
+
+    try:
+        resolve_plugin()
+    except PluginBuildError as err:
+        _warn_text_route(str(err))
+        return "text"
+    return "memory"
+
+
+_warned_text_route = False
+
+
+def _warn_text_route(why: str) -> None:
+    global _warned_text_route
+    if not _warned_text_route and world_rank() == 0:
+        import sys
+
+        print(f"deto_lammps: bond stiffness goes to LAMMPS as text (slower; solver.bond_coefficients = 'text'): "
+              f"{why.splitlines()[0]}", file=sys.stderr)
+    _warned_text_route = True
+
+
 def fire_timestep(mass: float, k_max: float) -> float:
     """FIRE's initial time step (us) so that dtmax = tmax * dt stays stable for k_max (kN/mm)."""
     return FIRE_SAFETY * 0.5 * np.sqrt(mass / k_max) / FIRE_TMAX
@@ -76,10 +112,13 @@ class LammpsEngine:
         load_steps: int = 1,
         prefer_plugin: bool = False,
         stops=None,
+        coefficients: str = "auto",
     ):
         self.model = model
         self.stops = stops or NoStops()
         self.load_steps = load_steps
+        self.coefficients = _coefficient_route(coefficients)
+        prefer_plugin = prefer_plugin or self.coefficients == "memory"
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
         if self.route.plugin:
@@ -187,17 +226,23 @@ class LammpsEngine:
         return found
 
     def _send_bond_coefficients(self, k: np.ndarray) -> None:
-        """Rewrite the coefficients of the bonds whose stiffness changed since the last call.
+        """Hand LAMMPS the bond stiffness (kN/mm per bond) where it changed since the last call.
 
-        Bonds between two particles held at a bound of chi (chi_min or 1) keep exactly the same
-        stiffness, so late in a run most of the 17,800 lines need not be formatted or parsed.
-        An include file parses about twice as fast as ``commands_string``.
+        ``memory`` (bond_style deto): one ``bond_coeff * memory ADDRESS COUNT R0`` copies the
+        whole array from this process's memory, exactly and without text. ``text``: the changed
+        bonds' lines through one include file (about twice as fast to parse as
+        ``commands_string``); bonds between two particles held at a bound of chi keep exactly the
+        same stiffness, so late in a run most lines need not be formatted or parsed.
         """
         changed = np.flatnonzero(k != self._k_sent)
         if len(changed) == 0:
             return
-        self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1, self.route))
-        self.lmp.command(f"include {self._coeff_file}")
+        if self.coefficients == "memory":
+            values = np.ascontiguousarray(self.route.coefficient(k), dtype=np.float64)
+            self.lmp.command(f"bond_coeff * memory {values.ctypes.data} {len(values)} {self.r0!r}")
+        else:
+            self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1, self.route))
+            self.lmp.command(f"include {self._coeff_file}")
         self._k_sent = k.copy()
         self.bonds_sent += len(changed)
 

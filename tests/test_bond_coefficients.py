@@ -1,0 +1,93 @@
+"""How bond stiffness reaches LAMMPS: copied from memory by bond_style deto, or as text.
+
+The memory route must hand LAMMPS exactly the same numbers as the text route (repr() of each
+double round-trips): the same design then gives the same FIRE trajectory, step for step.
+"""
+
+import numpy as np
+import pytest
+
+from deto_lammps.model import build_model
+from deto_lammps.solvers.lammps import LammpsEngine, _coefficient_route
+
+from conftest import beam_case
+
+
+@pytest.mark.parametrize("law", ["harmonic", "tanh"])
+def test_memory_and_text_routes_give_the_same_equilibria(rng, law):
+    model = build_model(beam_case(10, 5, force=-0.4, material={"law": law, "a": 40.0}))
+    chis = [rng.uniform(0.3, 1.0, model.lattice.n_particles) for _ in range(3)]
+    runs = {}
+    for route in ("text", "memory"):
+        # prefer_plugin: the text route on bond_style deto too, so both evaluate the same force code
+        engine = LammpsEngine(model, ftol=1e-9, coefficients=route, prefer_plugin=True)
+        try:
+            assert engine.coefficients == route and engine.route.plugin
+            runs[route] = [engine.solve(model.bond_stiffness(chi)) for chi in chis]
+            sent = engine.bonds_sent
+        finally:
+            engine.close()
+        assert sent > 2 * model.lattice.n_bonds  # every design changed every bond
+    for text, memory in zip(runs["text"], runs["memory"]):
+        assert text.iterations == memory.iterations > 0
+        np.testing.assert_array_equal(text.positions, memory.positions)
+
+
+def test_memory_route_matches_lammps_own_harmonic(rng):
+    """bond_style deto from memory (E = k delta^2 / 2) against LAMMPS' bond_style harmonic from
+    text (E = K delta^2, K = k / 2): independent force code, the same equilibrium."""
+    model = build_model(beam_case(10, 5, force=-0.4))
+    k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
+    results = []
+    for route in ("text", "memory"):
+        engine = LammpsEngine(model, ftol=1e-10, coefficients=route)
+        try:
+            assert engine.route.plugin == (route == "memory")
+            results.append(engine.solve(k).positions)
+        finally:
+            engine.close()
+    np.testing.assert_allclose(results[0], results[1], atol=1e-9)
+
+
+def test_memory_route_copies_every_bond_exactly(rng):
+    """The stiffness LAMMPS holds after a memory copy, read back from its data file."""
+    model = build_model(beam_case(6, 4))
+    k = model.bond_stiffness(rng.uniform(1e-3, 1.0, model.lattice.n_particles)) * np.pi
+    engine = LammpsEngine(model, coefficients="memory")
+    try:
+        engine._send_bond_coefficients(k)
+        path = engine.workdir / "written.data"
+        engine.lmp.command(f"write_data {path}")
+        section = path.read_text().split("Bond Coeffs")[1].split("\n\n")[1]  # after '# deto' and a blank line
+        lines = section.strip().splitlines()
+    finally:
+        engine.close()
+    assert len(lines) == model.lattice.n_bonds
+    held = np.array([float(line.split()[1]) for line in lines])
+    np.testing.assert_array_equal(held, k)
+
+
+def test_memory_route_refuses_a_wrong_count():
+    model = build_model(beam_case(6, 4))
+    engine = LammpsEngine(model, coefficients="memory")
+    values = np.ones(3)
+    try:
+        with pytest.raises(Exception, match="COUNT"):
+            engine.lmp.command(f"bond_coeff * memory {values.ctypes.data} 3 1.0")
+    finally:
+        engine.close()
+
+
+def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys):
+    from deto_lammps import lammps_plugin, solvers
+
+    def no_plugin():
+        raise lammps_plugin.PluginBuildError("no C++ compiler was found (tried $CXX, c++, g++, clang++)")
+
+    monkeypatch.setattr(lammps_plugin, "resolve_plugin", no_plugin)
+    monkeypatch.setattr(solvers.lammps, "_warned_text_route", False)
+    assert _coefficient_route("auto") == "text"
+    assert "no C++ compiler" in capsys.readouterr().err
+    assert _coefficient_route("text") == "text"
+    with pytest.raises(ValueError, match="expected one of auto, memory, text"):
+        _coefficient_route("binary")
