@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -54,6 +55,12 @@ class Model:
     def imposed(self) -> np.ndarray:
         """``(N, dim)`` imposed displacement, mm (zeros where none)."""
         return np.zeros_like(self.force) if self.prescribed is None else self.prescribed
+
+    @cached_property
+    def support_bonds(self) -> np.ndarray:
+        """Indices of the bonds with at least one supported particle (those that carry reactions)."""
+        held = self.fixed.any(axis=1)
+        return np.flatnonzero(held[self.lattice.bonds].any(axis=1))
 
     @property
     def n_supports(self) -> int:

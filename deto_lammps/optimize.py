@@ -143,8 +143,8 @@ def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) ->
     """Indices of the lattice's simplices (triangles in 2D, tetrahedra in 3D) with every particle
     solid (chi >= 0.5) that have turned inside out."""
     tri = lattice.simplices
-    solid = np.all(chi[tri] >= 0.5, axis=1)
-    return np.flatnonzero(solid & (signed_measures(positions, tri) <= 0))
+    solid = np.flatnonzero(np.all(chi[tri] >= 0.5, axis=1))
+    return solid[signed_measures(positions, tri[solid]) <= 0]
 
 
 def design_problem(lattice, chi: np.ndarray, eq: Equilibrium, c: float, dc: np.ndarray,

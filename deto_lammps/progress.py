@@ -55,9 +55,9 @@ class MinimizerProgress:
         return self
 
     def __exit__(self, *exc):
+        # no join: waking the watcher and waiting for it cost ~1 ms per minimisation (most
+        # design iterations take ~50 ms); it sees the event and ends without another report
         self._done.set()
-        if self._thread is not None:
-            self._thread.join()
         return False
 
     def _watch(self) -> None:
@@ -85,6 +85,8 @@ class MinimizerProgress:
                     rate = (math.log(first[2]) - math.log(fnorm)) / (now - first[0])
                     left = (math.log(fnorm) - math.log(self.tolerance)) / rate
                     estimate = f", about {left:.0f} s left at the recent rate"
+                if self._done.is_set():
+                    return
                 print(f"deto: {self.label} in progress: minimiser step {step}, {now:.0f} s, |f| = {fnorm:.3g} kN "
                       f"(tolerance {self.tolerance:.3g} kN){estimate}", file=self.out, flush=True)
                 self.reports += 1

@@ -13,14 +13,17 @@ import numpy as np
 from .lattice import lengths
 
 
-def nodal_forces(model, bond_stiffness: np.ndarray, eq) -> np.ndarray:
+def nodal_forces(model, bond_stiffness: np.ndarray, eq, held_only: bool = False) -> np.ndarray:
     """``(N, dim)`` dU/dx_i - F_i, kN: the support reaction on held components. Bond directions on
-    the deformed positions, or on the lattice for a small-displacement equilibrium."""
-    bonds = model.lattice.bonds
+    the deformed positions, or on the lattice for a small-displacement equilibrium.
+    ``held_only``: sum only the bonds of supported particles (exact there, partial elsewhere),
+    which is all a reaction needs and a few % of the work."""
+    which = model.support_bonds if held_only else slice(None)
+    bonds = model.lattice.bonds[which]
     x = model.lattice.positions if getattr(eq, "small_displacement", False) else eq.positions
     d = x[bonds[:, 1]] - x[bonds[:, 0]]
     e = d / lengths(d)[:, None]
-    te = model.bond_tension(bond_stiffness, eq.elongation)[:, None] * e
+    te = model.bond_tension(bond_stiffness[which], eq.elongation[which])[:, None] * e
     n = model.lattice.n_particles
     grad = np.column_stack([np.bincount(bonds[:, 0], -te[:, c], n) + np.bincount(bonds[:, 1], te[:, c], n)
                             for c in range(d.shape[1])])
@@ -32,7 +35,7 @@ def support_reactions(model, bond_stiffness: np.ndarray, eq, n_supports: int | N
     over the components it holds (a component held by two entries belongs to the first; an
     entry that holds none reports 0). ``n_supports``: S, default the last entry holding one."""
     n = model.n_supports if n_supports is None else n_supports
-    r = nodal_forces(model, bond_stiffness, eq)
+    r = nodal_forces(model, bond_stiffness, eq, held_only=True)
     out = np.zeros((n, r.shape[1]))
     for c in range(r.shape[1]):
         held = model.support_index[:, c] >= 0
@@ -47,5 +50,5 @@ def reaction_work_rate(model, bond_stiffness: np.ndarray, eq) -> float:
     scale = float(np.abs(d).max())
     if scale == 0:
         return 0.0
-    r = nodal_forces(model, bond_stiffness, eq)
+    r = nodal_forces(model, bond_stiffness, eq, held_only=True)
     return float(np.sum(r[model.fixed] * d[model.fixed]) / scale)
