@@ -303,6 +303,11 @@ class Solver(_Section):
     ] = "auto"
     dmax: Annotated[PositiveFloat, Field(description="largest move of a particle per minimiser step, mm")] = 0.01
     warm_start: Annotated[bool, Field(description="start each equilibrium from the previous one")] = True
+    predictor: Annotated[
+        bool,
+        Field(description="harmonic law on LAMMPS: start an equilibrium whose force residual exceeds 0.1 x the "
+              "largest load from one sparse linear solve (the cold start, the early design iterations)"),
+    ] = True
     bond_coefficients: Annotated[
         Literal["auto", "memory", "text"],
         Field(description="how bond stiffness reaches LAMMPS each iteration: 'memory' (copied from the "

@@ -90,6 +90,7 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
             load_steps=case.load_steps,
             stops=stops,
             coefficients=s.bond_coefficients,
+            predictor=s.predictor,
         )
     from .exact import LinearEngine, NewtonEngine
 

@@ -40,6 +40,12 @@ FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m
 
 STOP_CHECK_EVERY = 50  # minimiser steps between checks for a stop request (fix halt)
 
+# Start from the linear predictor (solvers/predictor.py) when the force residual at the start
+# exceeds this fraction of the largest load on a particle: the cold start (ratio 1) and designs
+# that moved far (the early iterations), where FIRE would need thousands of steps. The decision
+# depends only on the start and the design, so a resumed run makes the same ones.
+PREDICT_RESIDUAL = 0.1
+
 
 def _stop_commands(stops) -> str:
     """A stop request of any rank, seen by LAMMPS: is_file() on this rank's flag files,
@@ -113,6 +119,7 @@ class LammpsEngine:
         prefer_plugin: bool = False,
         stops=None,
         coefficients: str = "auto",
+        predictor: bool = True,
     ):
         self.model = model
         self.stops = stops or NoStops()
@@ -172,6 +179,13 @@ class LammpsEngine:
         self.lmp.commands_string("variable deto_any internal 0\nvariable deto_any_a atom v_deto_any\n"
                                  "compute deto_any all reduce max v_deto_any_a")
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
+        self._direction = model.lattice.bond_vectors / model.lattice.diameter  # unit bond vectors there
+        self.predictor = None
+        if predictor and model.law.is_linear:
+            from .predictor import LinearPredictor
+
+            self.predictor = LinearPredictor(model)
+        self.predictions = 0
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
         self.timings: dict[str, float] = defaultdict(float)
@@ -292,8 +306,33 @@ class LammpsEngine:
             self._load_scale = scale
 
     def _elongations(self, positions: np.ndarray) -> np.ndarray:
+        """Bond elongations (mm) at ``positions``; keeps the unit bond vectors for ``_residual``."""
         bonds = self.model.lattice.bonds
-        return lengths(positions[bonds[:, 1]] - positions[bonds[:, 0]]) - self.r0
+        d = positions[bonds[:, 1]] - positions[bonds[:, 0]]
+        r = lengths(d)
+        self._direction = d / r[:, None]
+        return r - self.r0
+
+    def _residual(self, bond_stiffness: np.ndarray, load: float) -> float:
+        """|dPi/dx| over the free components at the current atom positions, kN (harmonic bonds)."""
+        bonds = self.model.lattice.bonds
+        te = (bond_stiffness * self._elongation)[:, None] * self._direction
+        n = self.model.lattice.n_particles
+        grad = np.column_stack([np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n)
+                                for c in range(te.shape[1])]) - load * self.model.force
+        return float(np.linalg.norm(grad[~self.model.fixed]))
+
+    def _predict(self, bond_stiffness: np.ndarray, load: float) -> None:
+        """Move the atoms to the linear predictor's start when the current one is far from equilibrium."""
+        if self.predictor is None:
+            return
+        if self._residual(bond_stiffness, load) <= PREDICT_RESIDUAL * self.model.load_scale * max(load, 1e-300):
+            return
+        # to within a few force tolerances: FIRE then only settles what the steps left
+        start = self.predictor.predict(self._positions(), bond_stiffness, load, 3 * self.force_tol * max(load, 1e-300))
+        if start is not None:
+            self._place(start)
+            self.predictions += 1
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         """Equilibrium of one design at the full load: from the previous equilibrium (warm start),
@@ -325,6 +364,9 @@ class LammpsEngine:
         elif start is not None:
             self._place(start)
         self._set_load_scale(load)
+        tp = time.perf_counter()
+        self._predict(bond_stiffness, load)
+        self.timings["predict"] += time.perf_counter() - tp
         # the stiffest bond at the start, by its tangent k g'' for laws that stiffen with strain
         tangent = bond_stiffness if self.model.law.is_linear else (
             bond_stiffness * np.maximum(1.0, self.model.law.d2g(self._elongation)))

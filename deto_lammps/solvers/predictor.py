@@ -1,0 +1,89 @@
+"""A start for FIRE from one sparse linear solve: the predictor of long equilibria.
+
+FIRE moves information across the lattice about one bond per few steps, so an equilibrium far
+from its start (the first, cold one: 1e4-1e5 steps on a large model; the early design
+iterations, where every chi moves by the move limit) costs steps in proportion to the model's
+size. One Newton step, K du = F_load - F_int(x) with K the tangent stiffness at the current
+positions, puts the atoms next to the equilibrium of a
+harmonic network (exactly on it for small displacements); with the geometric term of the
+tangent, (k delta / r)(I - e e^T), it is a full Newton step and FIRE only removes what is left,
+second order in the nonlinearity. It costs one sparse factorisation (~1/4 of a second per 1e4 particles
+in 2D), which is what a few hundred FIRE steps cost at every size, so the LAMMPS engine asks for
+it only when the previous equilibrium took many more steps than that. Lengths mm, forces kN.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..lattice import lengths
+from ..model import Model
+from .exact import _Assembler, _factorize, _free_dofs
+
+
+PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
+
+
+class LinearPredictor:
+    """``predict(x, k, load)``: positions one linear step from ``x`` (N, dim) towards equilibrium
+    under ``load`` x the dead loads, or None when the step would not lower the total potential."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.free = _free_dofs(model)
+        self.assembler = _Assembler(model, self.free)
+        self.solves = 0
+
+    def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
+        """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
+        model = self.model
+        bonds = model.lattice.bonds
+        d = x[bonds[:, 1]] - x[bonds[:, 0]]
+        r = lengths(d)
+        elongation = r - model.lattice.diameter
+        e = d / r[:, None]
+        te = model.bond_tension(k, elongation)[:, None] * e
+        n = model.lattice.n_particles
+        grad = np.column_stack([np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n)
+                                for c in range(x.shape[1])]) - load * model.force
+        u = x - model.lattice.positions
+        energy = float(np.sum(model.bond_energy(k, elongation))) - load * float(np.sum(model.force * u))
+        return energy, grad, e, r, elongation
+
+    def predict(self, x: np.ndarray, k: np.ndarray, load: float, target: float = 0.0,
+                max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
+        """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target`` (kN)."""
+        best = None
+        energy, grad, e, r, elongation = self._potential(x, k, load)
+        for _ in range(max_steps):
+            ee = np.einsum("mi,mj->mij", e, e)
+            axial = k[:, None, None] * ee
+            # the tangent (its miss is quadratic in the nonlinearity), or where that is not
+            # positive definite (bonds in compression) its axial part alone
+            tangent = axial + (k * elongation / r)[:, None, None] * (np.eye(x.shape[1]) - ee)
+            for blocks in (tangent, axial):
+                trial = self._step(x, grad, blocks, k, load, energy)
+                if trial is not None:
+                    break
+            if trial is None:
+                break
+            x, best = trial, trial
+            energy, grad, e, r, elongation = self._potential(x, k, load)
+            if float(np.linalg.norm(grad.ravel()[self.free])) <= target:
+                break
+        return best
+
+    def _step(self, x, grad, blocks, k, load, energy) -> np.ndarray | None:
+        try:
+            du = _factorize(self.assembler.matrix(blocks)).solve(-grad.ravel()[self.free])
+        except RuntimeError:
+            return None  # singular: a mechanism the minimiser may still hold by geometry
+        self.solves += 1
+        if not (np.all(np.isfinite(du)) and du @ grad.ravel()[self.free] < 0):
+            return None
+        trial = x.ravel().copy()
+        trial[self.free] += du
+        trial = trial.reshape(x.shape)
+        with np.errstate(all="ignore"):
+            better = self._potential(trial, k, load)[0] < energy
+        return trial if better else None

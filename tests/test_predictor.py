@@ -1,0 +1,90 @@
+"""The linear predictor that starts long FIRE equilibria (solvers/predictor.py)."""
+
+import numpy as np
+import pytest
+
+from deto_lammps.model import build_model
+from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
+from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.predictor import LinearPredictor
+
+from conftest import beam_case
+
+
+def test_predictor_from_the_lattice_is_the_linear_solution(rng):
+    """From rest, one predictor step is K u = F on the undeformed bond directions: the linear engine."""
+    model = build_model(beam_case(12, 5, force=-0.5))
+    k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
+    predicted = LinearPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=1)
+    linear = LinearEngine(model).solve(k)
+    scale = np.abs(linear.positions - model.lattice.positions).max()
+    np.testing.assert_allclose(predicted, linear.positions, rtol=0, atol=1e-10 * scale)
+
+
+def test_predictor_error_is_the_geometric_nonlinearity():
+    """From the equilibrium of one design, a step for a changed design lands near the new
+    equilibrium (the exact one, by Newton); what it misses is the geometric nonlinearity, so the
+    miss relative to the distance shrinks in proportion to the load (a linear step is exact
+    for small displacements: the test fails for a predictor with any other error)."""
+    misses = []
+    for force in (0.2, 0.05):
+        rng = np.random.default_rng(7)
+        model = build_model(beam_case(12, 5, force=-force))
+        chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
+        newton = NewtonEngine(model)
+        old = newton.solve(model.bond_stiffness(chi)).positions
+        k = model.bond_stiffness(np.clip(chi + rng.uniform(-0.2, 0.2, chi.shape), 0.1, 1.0))
+        new = newton.solve(k).positions
+        predicted = LinearPredictor(model).predict(old, k, 1.0, max_steps=1)
+        misses.append(np.abs(predicted - new).max() / np.abs(old - new).max())
+    assert misses[0] < 0.2
+    assert 0.15 < misses[1] / misses[0] < 0.35  # 1/4 for a quarter of the load
+
+
+def test_predictor_steps_converge_like_newton(rng):
+    """Three steps from rest reach the exact nonlinear equilibrium: the first is the linear
+    solution, the next two converge quadratically."""
+    model = build_model(beam_case(12, 5, force=-0.5))
+    k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
+    exact = NewtonEngine(model).solve(k).positions
+    one, three = (LinearPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=n) for n in (1, 3))
+    scale = np.abs(exact - model.lattice.positions).max()
+    miss_one, miss_three = np.abs(one - exact).max(), np.abs(three - exact).max()
+    assert miss_one > 1e-3 * scale
+    assert miss_three < 1e-6 * scale and miss_three < 1e-3 * miss_one  # quadratic: ~miss_one^2 / scale
+
+
+@pytest.mark.parametrize("fixes", [("xy", "y"), ("xy", "xy")])
+def test_lammps_with_the_predictor_reaches_the_same_equilibrium_in_fewer_steps(rng, fixes):
+    """At the default tolerance: FIRE only removes the geometric nonlinearity the step left."""
+    model = build_model(beam_case(20, 7, force=-0.2, fixes=fixes))
+    k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
+    exact = NewtonEngine(model).solve(k)
+    runs = {}
+    for predictor in (True, False):
+        engine = LammpsEngine(model, ftol=3e-4, predictor=predictor)
+        try:
+            runs[predictor] = engine.solve(k)
+            assert engine.predictions == int(predictor)
+        finally:
+            engine.close()
+    for eq in runs.values():
+        np.testing.assert_allclose(eq.positions, exact.positions, atol=5e-3 * np.abs(exact.positions - model.lattice.positions).max())
+    assert runs[True].iterations < 0.5 * runs[False].iterations
+
+
+def test_no_prediction_near_equilibrium_or_for_nonlinear_laws(rng):
+    model = build_model(beam_case(12, 5, force=-0.5))
+    k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
+    engine = LammpsEngine(model, ftol=1e-8)
+    try:
+        engine.solve(k)
+        engine.solve(k * (1 + 1e-3))  # the residual at the start is ~1e-3 of the load: FIRE alone
+        assert engine.predictions == 1
+    finally:
+        engine.close()
+    tanh = LammpsEngine(build_model(beam_case(12, 5, force=-0.5, material={"law": "tanh", "a": 40.0})))
+    try:
+        assert tanh.predictor is None
+    finally:
+        tanh.close()
