@@ -9,7 +9,7 @@ top middle) at nelx x nelx/3 particles, with the filter radius scaled with the b
 same topology and the FIRE steps
 per equilibrium measure the cost of the method, not of a finer design. Each size is one
 ``deto run`` (under ``mpiexec -n RANKS``): its history gives the FIRE steps of every
-equilibrium, the time inside ``minimize`` and the whole iteration. Finished sizes are kept
+equilibrium, the time in the engine (predictor, coefficients, ``minimize``) and the whole iteration. Finished sizes are kept
 (re-runs resume). Writes large_2d.csv, large_2d.json and large_2d.png in --out with the fitted
 exponents of FIRE steps per equilibrium and design iterations against N.
 """
@@ -70,8 +70,9 @@ def measure(folder: Path, nelx: int, ranks: int) -> dict:
         "warm_steps_mean": float(steps[1:].mean()) if len(steps) > 1 else float("nan"),
         "warm_steps_median": float(np.median(steps[1:])) if len(steps) > 1 else float("nan"),
         "iterations_s": float(whole.sum()), "minimize_s": float(inside.sum()),
-        "outside_share": float(1 - inside.sum() / whole.sum()),
-        "warm_step_ms": float(1e3 * inside[1:].sum() / max(steps[1:].sum(), 1)),
+        "outside_engine_share": float(1 - inside.sum() / whole.sum()),
+        "engine_s_per_iteration": float(inside.mean()),
+        "loop_s_per_iteration": float(whole.mean()),
     }
 
 
@@ -99,7 +100,7 @@ def main():
         rows.append(r)
         print(f"N {r['n_particles']:7d}: {r['iterations']} iterations ({r['status']}), c = {r['c']:.7g} J, "
               f"{r['wall_s']:.0f} s, cold {r['cold_steps']} FIRE steps, warm mean {r['warm_steps_mean']:.0f}, "
-              f"{r['warm_step_ms']:.3f} ms per step, outside minimize {100 * r['outside_share']:.1f} %", flush=True)
+              f"{r['loop_s_per_iteration']:.3f} s per iteration, outside the engine {100 * r['outside_engine_share']:.1f} %", flush=True)
     if not rows:
         return
     with open(args.out / "large_2d.csv", "w", newline="") as fh:
@@ -120,16 +121,17 @@ def main():
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for key, label in (("warm_steps_mean", "warm equilibrium (mean)"), ("cold_steps", "first (cold) equilibrium")):
-        ax[0].loglog(n, [r[key] for r in rows], "o-", label=f"{label}, N^{fit(n, [r[key] for r in rows]):.2f}")
+    for key, label, mark in (("warm_steps_mean", "FIRE steps per equilibrium (mean)", "o-"),
+                             ("iterations", "design iterations", "s-")):
+        ax[0].loglog(n, [r[key] for r in rows], mark, label=f"{label}, N^{fit(n, [r[key] for r in rows]):.2f}")
     ax[0].set_xlabel("particles N")
-    ax[0].set_ylabel("FIRE steps")
     ax[0].legend()
-    ax[1].loglog(n, [r["wall_s"] for r in rows], "o-", label=f"wall, N^{fits['wall_vs_N']:.2f}")
-    ax[1].loglog(n, [r["iterations"] for r in rows], "s-", label=f"design iterations, N^{fits['iterations_vs_N']:.2f}")
+    ax[1].loglog(n, [r["wall_s"] for r in rows], "o-", label=f"wall time (s), N^{fits['wall_vs_N']:.2f}")
+    ax[1].loglog(n, [r["loop_s_per_iteration"] for r in rows], "s-",
+                 label=f"s per design iteration, N^{fit(n, [r['loop_s_per_iteration'] for r in rows]):.2f}")
     ax[1].set_xlabel("particles N")
     ax[1].legend()
-    ax[1].set_title(f"{args.ranks} MPI rank(s)")
+    ax[1].set_title(f"base case scaled, {args.ranks} MPI rank(s)")
     fig.tight_layout()
     fig.savefig(args.out / "large_2d.png", dpi=120)
 

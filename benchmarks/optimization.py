@@ -1,6 +1,7 @@
 """Whole optimisations on one case for several solver settings: c, design, iterations, time.
 
     python benchmarks/optimization.py                       # base case (135 x 45), all settings
+    python benchmarks/optimization.py --jobs 2 --only linear fire-1e-3 fire-3e-4 fire-3e-4-text   # the README table
     python benchmarks/optimization.py --case cases/quick.toml --out /tmp/bench-quick
 
 Each setting runs as its own ``deto run`` process (its own LAMMPS), ``--jobs`` at a time. The
@@ -38,6 +39,9 @@ SETTINGS = {
     "fire-3e-3": ["solver.ftol=3e-3"],
     "fire-1e-3": ["solver.ftol=1e-3"],
     "fire-3e-4": ["solver.ftol=3e-4"],
+    # the default with one lever of issue 12 taken away each: the bond stiffness as text, no predictor
+    "fire-3e-4-text": ["solver.ftol=3e-4", "solver.bond_coefficients=text"],
+    "fire-3e-4-no-predictor": ["solver.ftol=3e-4", "solver.predictor=false"],
     "fire-1e-4": ["solver.ftol=1e-4"],
     "fire-1e-5": ["solver.ftol=1e-5"],
     "fire-1e-6": ["solver.ftol=1e-6"],
@@ -110,6 +114,7 @@ def main():
             "wall_seconds": s["wall_seconds"],
             "seconds_per_iteration": s["wall_seconds"] / s["iterations"],
             "equilibrium_share": minimizer / loop,
+            "fire_steps": sum(int(r["minimizer_iterations"]) for r in hist) if s["engine"] == "lammps" else "",
             "speed_vs_newton": ref["wall_seconds"] / s["wall_seconds"],
         })
     with open(args.out / "optimization.csv", "w", newline="") as fh:
