@@ -1,4 +1,4 @@
-"""The linear predictor that starts long FIRE equilibria (solvers/predictor.py)."""
+"""The Newton predictor that starts far-from-equilibrium FIRE solves (solvers/predictor.py)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from deto_lammps.model import build_model
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps import LammpsEngine
-from deto_lammps.solvers.predictor import LinearPredictor
+from deto_lammps.solvers.predictor import NewtonPredictor
 
 from conftest import beam_case
 
@@ -15,7 +15,7 @@ def test_predictor_from_the_lattice_is_the_linear_solution(rng):
     """From rest, one predictor step is K u = F on the undeformed bond directions: the linear engine."""
     model = build_model(beam_case(12, 5, force=-0.5))
     k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
-    predicted = LinearPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=1)
+    predicted = NewtonPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=1)
     linear = LinearEngine(model).solve(k)
     scale = np.abs(linear.positions - model.lattice.positions).max()
     np.testing.assert_allclose(predicted, linear.positions, rtol=0, atol=1e-10 * scale)
@@ -35,7 +35,7 @@ def test_predictor_error_is_the_geometric_nonlinearity():
         old = newton.solve(model.bond_stiffness(chi)).positions
         k = model.bond_stiffness(np.clip(chi + rng.uniform(-0.2, 0.2, chi.shape), 0.1, 1.0))
         new = newton.solve(k).positions
-        predicted = LinearPredictor(model).predict(old, k, 1.0, max_steps=1)
+        predicted = NewtonPredictor(model).predict(old, k, 1.0, max_steps=1)
         misses.append(np.abs(predicted - new).max() / np.abs(old - new).max())
     assert misses[0] < 0.2
     assert 0.15 < misses[1] / misses[0] < 0.35  # 1/4 for a quarter of the load
@@ -47,7 +47,7 @@ def test_predictor_steps_converge_like_newton(rng):
     model = build_model(beam_case(12, 5, force=-0.5))
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     exact = NewtonEngine(model).solve(k).positions
-    one, three = (LinearPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=n) for n in (1, 3))
+    one, three = (NewtonPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=n) for n in (1, 3))
     scale = np.abs(exact - model.lattice.positions).max()
     miss_one, miss_three = np.abs(one - exact).max(), np.abs(three - exact).max()
     assert miss_one > 1e-3 * scale

@@ -40,7 +40,7 @@ FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m
 
 STOP_CHECK_EVERY = 50  # minimiser steps between checks for a stop request (fix halt)
 
-# Start from the linear predictor (solvers/predictor.py) when the force residual at the start
+# Start from the Newton predictor (solvers/predictor.py) when the force residual at the start
 # exceeds this fraction of the largest load on a particle: the cold start (ratio 1) and designs
 # that moved far (the early iterations), where FIRE would need thousands of steps. The decision
 # depends only on the start and the design, so a resumed run makes the same ones.
@@ -182,9 +182,9 @@ class LammpsEngine:
         self._direction = model.lattice.bond_vectors / model.lattice.diameter  # unit bond vectors there
         self.predictor = None
         if predictor and model.law.is_linear:
-            from .predictor import LinearPredictor
+            from .predictor import NewtonPredictor
 
-            self.predictor = LinearPredictor(model)
+            self.predictor = NewtonPredictor(model)
         self.predictions = 0
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
@@ -323,7 +323,7 @@ class LammpsEngine:
         return float(np.linalg.norm(grad[~self.model.fixed]))
 
     def _predict(self, bond_stiffness: np.ndarray, load: float) -> None:
-        """Move the atoms to the linear predictor's start when the current one is far from equilibrium."""
+        """Move the atoms to the Newton predictor's start when the current one is far from equilibrium."""
         if self.predictor is None:
             return
         if self._residual(bond_stiffness, load) <= PREDICT_RESIDUAL * self.model.load_scale * max(load, 1e-300):

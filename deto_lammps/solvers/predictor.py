@@ -1,15 +1,16 @@
-"""A start for FIRE from one sparse linear solve: the predictor of long equilibria.
+"""A start for FIRE from Newton steps: the predictor of far-from-equilibrium solves.
 
-FIRE moves information across the lattice about one bond per few steps, so an equilibrium far
-from its start (the first, cold one: 1e4-1e5 steps on a large model; the early design
-iterations, where every chi moves by the move limit) costs steps in proportion to the model's
-size. One Newton step, K du = F_load - F_int(x) with K the tangent stiffness at the current
-positions, puts the atoms next to the equilibrium of a
-harmonic network (exactly on it for small displacements); with the geometric term of the
-tangent, (k delta / r)(I - e e^T), it is a full Newton step and FIRE only removes what is left,
-second order in the nonlinearity. It costs one sparse factorisation (~1/4 of a second per 1e4 particles
-in 2D), which is what a few hundred FIRE steps cost at every size, so the LAMMPS engine asks for
-it only when the previous equilibrium took many more steps than that. Lengths mm, forces kN.
+FIRE carries a disturbance across the lattice at about one bond per few steps, so an
+equilibrium far from its start (the first, cold one: 1e4-1e5 steps on a large model; the
+early design iterations, where every chi moves by the move limit) costs steps in proportion to
+the model's size. A Newton step, K du = -dPi/dx with K the tangent stiffness of the harmonic
+network at the current positions (k e e^T + (k delta / r)(I - e e^T) per bond, or its axial
+part alone where the whole is not positive definite), lands on the equilibrium up to the
+geometric nonlinearity; from rest the first step is exactly the linear solution, and the next
+ones converge quadratically. The LAMMPS engine takes up to PREDICTOR_STEPS of them, until the
+residual is within a few force tolerances, and FIRE settles the rest. Each step is one sparse
+factorisation (SuperLU), replicated on every MPI rank: its cost against FIRE's is measured in
+benchmarks/large_2d.py and the README. Lengths mm, forces kN, stiffness kN/mm.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from .exact import _Assembler, _factorize, _free_dofs
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
 
 
-class LinearPredictor:
+class NewtonPredictor:
     """``predict(x, k, load)``: positions one linear step from ``x`` (N, dim) towards equilibrium
     under ``load`` x the dead loads, or None when the step would not lower the total potential."""
 
