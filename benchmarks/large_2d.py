@@ -31,12 +31,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 BASE_NELX, BASE_RMIN = 135, 1.5
+ENDED = ("converged", "max_iterations")
 
 
 def run_size(nelx: int, ranks: int, out: Path, extra: list[str]) -> Path:
     folder = out / f"nelx{nelx}_ranks{ranks}"
-    if (folder / "summary.json").exists() and json.loads((folder / "summary.json").read_text())["status"] == "finished":
-        return folder
+    if (folder / "summary.json").exists() and json.loads((folder / "summary.json").read_text())["status"] in ENDED:
+        return folder  # a run that ended (converged or at the cap) is kept: never overwrite hours of work
     nely = round(nelx / 3)
     sets = [f"geometry.nelx={nelx}", f"geometry.nely={nely}", f"optimizer.rmin={max(BASE_RMIN, BASE_RMIN * nelx / BASE_NELX)!r}",
             "optimizer.max_iterations=3000", "output.dump_every=0", *extra]
@@ -88,8 +89,12 @@ def main():
     p.add_argument("--ranks", type=int, default=2)
     p.add_argument("--set", dest="overrides", action="append", default=[], help="more case overrides, e.g. solver.ftol=1e-4")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "large_2d")
+    p.add_argument("--plot-only", action="store_true", help="redraw large_2d.png from large_2d.json in --out")
     args = p.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.plot_only:
+        plot(json.loads((args.out / "large_2d.json").read_text())["rows"], args.out, args.ranks)
+        return
     rows = []
     for nelx in args.nelx:
         folder = run_size(nelx, args.ranks, args.out, args.overrides)
@@ -115,25 +120,30 @@ def main():
             "wall_vs_N": fit(n, [r["wall_s"] for r in rows])}
     (args.out / "large_2d.json").write_text(json.dumps({"rows": rows, "exponents": fits}, indent=1))
     print("exponents against N: " + ", ".join(f"{k} {v:.2f}" for k, v in fits.items()))
+    plot(rows, args.out, args.ranks)
+
+
+def plot(rows: list[dict], out: Path, ranks: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    n = [r["n_particles"] for r in rows]
+    per_iteration = [r["iterations_s"] / r["iterations"] for r in rows]
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for key, label, mark in (("warm_steps_mean", "FIRE steps per equilibrium (mean)", "o-"),
                              ("iterations", "design iterations", "s-")):
         ax[0].loglog(n, [r[key] for r in rows], mark, label=f"{label}, N^{fit(n, [r[key] for r in rows]):.2f}")
     ax[0].set_xlabel("particles N")
     ax[0].legend()
-    ax[1].loglog(n, [r["wall_s"] for r in rows], "o-", label=f"wall time (s), N^{fits['wall_vs_N']:.2f}")
-    ax[1].loglog(n, [r["loop_s_per_iteration"] for r in rows], "s-",
-                 label=f"s per design iteration, N^{fit(n, [r['loop_s_per_iteration'] for r in rows]):.2f}")
+    ax[1].loglog(n, [r["wall_s"] for r in rows], "o-", label=f"wall time (s), N^{fit(n, [r['wall_s'] for r in rows]):.2f}")
+    ax[1].loglog(n, per_iteration, "s-", label=f"s per design iteration, N^{fit(n, per_iteration):.2f}")
     ax[1].set_xlabel("particles N")
     ax[1].legend()
-    ax[1].set_title(f"base case scaled, {args.ranks} MPI rank(s)")
+    ax[1].set_title(f"base case scaled, {ranks} MPI rank(s)")
     fig.tight_layout()
-    fig.savefig(args.out / "large_2d.png", dpi=120)
+    fig.savefig(out / "large_2d.png", dpi=120)
 
 
 if __name__ == "__main__":
