@@ -143,7 +143,7 @@ def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) ->
     """Indices of the lattice's simplices (triangles in 2D, tetrahedra in 3D) with every particle
     solid (chi >= 0.5) that have turned inside out."""
     tri = lattice.simplices
-    solid = np.flatnonzero(np.all(chi[tri] >= 0.5, axis=1))
+    solid = np.flatnonzero((chi >= 0.5)[tri].all(axis=1))
     return solid[signed_measures(positions, tri[solid]) <= 0]
 
 

@@ -160,8 +160,9 @@ def test_readme_commands_are_what_ci_runs():
 
 
 @pytest.mark.parametrize("overrides,message", [
-    (["solver.dt=0.1", "solver.max_iterations=3000"], "solver.dt = 'auto'"),
-    (["solver.max_iterations=40"], "time step halved twice"),
+    # without the predictor, whose Newton steps would leave FIRE nothing to fail at
+    (["solver.dt=0.1", "solver.max_iterations=3000", "solver.predictor=false"], "solver.dt = 'auto'"),
+    (["solver.max_iterations=40", "solver.predictor=false"], "time step halved twice"),
 ])
 def test_minimiser_failure_stops_with_the_setting_to_change(small_case, tmp_path, capsys, overrides, message):
     args = ["run", str(small_case), "--out", str(tmp_path / "r"), "--quiet"]

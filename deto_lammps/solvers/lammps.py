@@ -19,6 +19,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
 from ..lattice import lengths
@@ -186,10 +187,12 @@ class LammpsEngine:
 
             self.predictor = NewtonPredictor(model)
         self.predictions = 0
+        self._incidence = None
+        self._free_mask = ~model.fixed
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
         self.timings: dict[str, float] = defaultdict(float)
-        """Seconds spent per phase, summed over calls: bond_coeff, minimize, gather."""
+        """Seconds spent per phase, summed over calls: bond_coeff, predict (Newton steps), minimize, gather, other."""
 
     def _positions(self) -> np.ndarray:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
@@ -315,12 +318,15 @@ class LammpsEngine:
 
     def _residual(self, bond_stiffness: np.ndarray, load: float) -> float:
         """|dPi/dx| over the free components at the current atom positions, kN (harmonic bonds)."""
-        bonds = self.model.lattice.bonds
+        if self._incidence is None:  # (N, M): +1 at each bond's second particle, -1 at its first
+            bonds = self.model.lattice.bonds
+            m = len(bonds)
+            self._incidence = sp.csr_matrix(
+                (np.repeat([1.0, -1.0], m), (np.concatenate([bonds[:, 1], bonds[:, 0]]), np.tile(np.arange(m), 2))),
+                shape=(self.model.lattice.n_particles, m))
         te = (bond_stiffness * self._elongation)[:, None] * self._direction
-        n = self.model.lattice.n_particles
-        grad = np.column_stack([np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n)
-                                for c in range(te.shape[1])]) - load * self.model.force
-        return float(np.linalg.norm(grad[~self.model.fixed]))
+        grad = self._incidence @ te - load * self.model.force
+        return float(np.linalg.norm(grad[self._free_mask]))
 
     def _predict(self, bond_stiffness: np.ndarray, load: float) -> None:
         """Move the atoms to the Newton predictor's start when the current one is far from equilibrium."""
@@ -329,10 +335,12 @@ class LammpsEngine:
         if self._residual(bond_stiffness, load) <= PREDICT_RESIDUAL * self.model.load_scale * max(load, 1e-300):
             return
         # to within a few force tolerances: FIRE then only settles what the steps left
+        t0 = time.perf_counter()
         start = self.predictor.predict(self._positions(), bond_stiffness, load, 3 * self.force_tol * max(load, 1e-300))
         if start is not None:
             self._place(start)
             self.predictions += 1
+        self.timings["predict"] += time.perf_counter() - t0
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         """Equilibrium of one design at the full load: from the previous equilibrium (warm start),
@@ -364,9 +372,8 @@ class LammpsEngine:
         elif start is not None:
             self._place(start)
         self._set_load_scale(load)
-        tp = time.perf_counter()
+        predicted_before = self.timings["predict"]
         self._predict(bond_stiffness, load)
-        self.timings["predict"] += time.perf_counter() - tp
         # the stiffest bond at the start, by its tangent k g'' for laws that stiffen with strain
         tangent = bond_stiffness if self.model.law.is_linear else (
             bond_stiffness * np.maximum(1.0, self.model.law.d2g(self._elongation)))
@@ -395,7 +402,7 @@ class LammpsEngine:
         self.timings["bond_coeff"] += t1 - t0
         self.timings["minimize"] += t3 - t2
         self.timings["gather"] += t4 - t3
-        self.timings["other"] += t2 - t1
+        self.timings["other"] += t2 - t1 - (self.timings["predict"] - predicted_before)
         if lmp.get_natoms() != self.model.lattice.n_particles:
             raise EquilibriumError(
                 f"LAMMPS lost atoms ({lmp.get_natoms()} of {self.model.lattice.n_particles} left): the minimiser "
