@@ -78,16 +78,20 @@ def test_memory_route_refuses_a_wrong_count():
         engine.close()
 
 
-def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys):
+@pytest.mark.parametrize("why", ["no C++ compiler was found (tried $CXX, c++, g++, clang++)",
+                                 "[Errno 30] Read-only file system: '/home/u/.cache/deto_lammps'"])
+def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys, why):
     from deto_lammps import lammps_plugin, solvers
 
     def no_plugin():
-        raise lammps_plugin.PluginBuildError("no C++ compiler was found (tried $CXX, c++, g++, clang++)")
+        if "compiler" in why:
+            raise lammps_plugin.PluginBuildError(why)
+        raise OSError(why)
 
     monkeypatch.setattr(lammps_plugin, "resolve_plugin", no_plugin)
     monkeypatch.setattr(solvers.lammps, "_warned_text_route", False)
     assert _coefficient_route("auto") == "text"
-    assert "no C++ compiler" in capsys.readouterr().err
+    assert why in capsys.readouterr().err
     assert _coefficient_route("text") == "text"
     with pytest.raises(ValueError, match="expected one of auto, memory, text"):
         _coefficient_route("binary")

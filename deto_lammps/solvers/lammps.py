@@ -78,7 +78,7 @@ def _coefficient_route(asked: str) -> str:
 
     try:
         resolve_plugin()
-    except PluginBuildError as err:
+    except (PluginBuildError, OSError) as err:  # no compiler, or no writable cache folder
         _warn_text_route(str(err))
         return "text"
     return "memory"
