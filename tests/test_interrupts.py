@@ -18,7 +18,9 @@ from deto_lammps.plots import read_dump, read_history
 DETO = [sys.executable, "-m", "deto_lammps.cli"]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 # slow enough to be interrupted mid-run (~30 ms an iteration), short enough for CI
-CASE = beam_toml(36, 12, force=-1.0, name="sig", optimizer={"max_iterations": 40}, solver={"ftol": 1e-6},
+# slow on purpose (a tight tolerance, FIRE alone): the signals must arrive while it runs
+CASE = beam_toml(36, 12, force=-1.0, name="sig", optimizer={"max_iterations": 40},
+                 solver={"ftol": 1e-6, "predictor": False},
                  output={"pictures": False, "checkpoint_every": 1000, "dump_every": 0})
 
 

@@ -15,7 +15,7 @@ def test_thermo_lines_are_parsed_and_other_lines_ignored():
 
 def test_a_long_cold_equilibrium_reports_progress(tmp_path):
     model = build_model(beam_case(40, 15, force=-1.0))
-    engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log")
+    engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log", predictor=False)  # FIRE from rest: long
     out = io.StringIO()
     try:
         engine.lmp.command("thermo 100")  # the test's solve is short: thermo lines more often than THERMO_EVERY

@@ -73,3 +73,18 @@ def test_resume_with_the_exact_engines(tmp_path):
         assert main(["run", str(QUICK), "--out", str(out), *args, "--set", "optimizer.max_iterations=12"]) == 1
         assert main(["run", "--resume", str(out), "--quiet", "--set", "optimizer.max_iterations=15"]) == 1
         assert json.loads((out / "summary.json").read_text())["iterations"] == 15
+
+
+def test_resume_makes_the_same_predictor_decisions(tmp_path):
+    """The predictor decides from the start and the design alone: a run stopped at its cap in the
+    early iterations (where it predicts) and resumed gives the uninterrupted run bit for bit."""
+    args = [*ARGS, "--set", "output.checkpoint_every=1"]
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert main(["run", str(QUICK), "--out", str(full), *args, "--set", "optimizer.max_iterations=8"]) == 1
+    assert main(["run", str(QUICK), "--out", str(cut), *args, "--set", "optimizer.max_iterations=3"]) == 1
+    assert main(["run", "--resume", str(cut), "--quiet", "--set", "optimizer.max_iterations=8"]) == 1
+    ha, hb = read_history(cut / "history.csv"), read_history(full / "history.csv")
+    np.testing.assert_array_equal(ha["c"], hb["c"])
+    np.testing.assert_array_equal(ha["minimizer_iterations"], hb["minimizer_iterations"])
+    # the predictor acted after the resume: FIRE alone needs 400-900 steps per iteration here
+    assert np.all(ha["minimizer_iterations"][3:] <= 2)

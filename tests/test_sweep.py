@@ -73,9 +73,9 @@ def test_four_cases_on_a_local_dask_cluster(tmp_path):
 
     (tmp_path / "base.toml").write_text(BASE)
     path = tmp_path / "s.toml"
-    # the LAMMPS point with a 5-step minimiser cap must fail cleanly and alone
+    # the LAMMPS point with a 5-step minimiser cap (and no Newton predictor) must fail cleanly and alone
     path.write_text('case = "base.toml"\n[grid]\n"loads.0.force" = [[0.0, -0.05], [0.0, -0.1], [0.0, -0.2]]\n'
-                    '[[points]]\n"solver.engine" = "lammps"\n"solver.max_iterations" = 5\n')
+                    '[[points]]\n"solver.engine" = "lammps"\n"solver.max_iterations" = 5\n"solver.predictor" = false\n')
     messages = []
     rows = deto_lammps.sweep(path, out=tmp_path / "out", workers=2, progress=messages.append)
     assert len(rows) == 4
