@@ -3,8 +3,17 @@ driven by LAMMPS. Units: mm, mg, us, kN (energy J, stress GPa)."""
 
 __version__ = "0.1.0"
 
-from .case import Case, CaseError, load_case  # noqa: E402
-from .optimize import Result, optimize  # noqa: E402
-from .sweeps import sweep  # noqa: E402
-
 __all__ = ["Case", "CaseError", "Result", "load_case", "optimize", "sweep", "__version__"]
+
+# Imported on first use (PEP 562): ``deto`` starts without pulling in LAMMPS, scipy and Dask,
+# so that it listens for a batch system's signals within milliseconds (early_signals.py).
+_EXPORTS = {"Case": "case", "CaseError": "case", "load_case": "case", "Result": "optimize",
+            "optimize": "optimize", "sweep": "sweeps"}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module 'deto_lammps' has no attribute {name!r}")

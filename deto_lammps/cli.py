@@ -3,13 +3,21 @@
 
 from __future__ import annotations
 
-import argparse
-import json
+import os
 import signal
 import sys
+import threading
+
+if __name__ == "__main__":  # python -m deto_lammps.cli: hold a batch system's signals before the imports
+    from deto_lammps import early_signals
+
+    early_signals.hold()
+
+import argparse
+import json
 from pathlib import Path
 
-from . import __version__
+from . import __version__, early_signals
 from .case import CaseError, load_case
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -143,8 +151,27 @@ def _continue(args) -> int | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if threading.current_thread() is not threading.main_thread():
+        return _main(argv)
+    handlers = {signum: signal.getsignal(signum) for signum in early_signals.SIGNALS}
+    try:
+        return _main(argv)
+    finally:  # called in-process (tests, scripts): leave the caller's handlers as they were
+        early_signals.release()
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    if args.command == "run":
+        held_signals = early_signals.hold()
+    else:  # only a run turns signals into stop requests: give the others their default action back
+        pending = list(early_signals.held)
+        early_signals.release()
+        for signum in pending:
+            os.kill(os.getpid(), signum)
     if args.command == "run":
         if (args.case is None) == (args.resume is None):
             parser.error("run: give a CASE file, or --resume DIR (not both)")
@@ -281,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         with StopRequests() as stops:
+            for signum in held_signals:
+                stops.request(signum)
             result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
                               resume=getattr(args, "resume", None) is not None, stops=stops)
     except (OutputExistsError, RunLocked) as err:
@@ -321,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> int:
-    """The console script: ``main`` without a traceback for a Ctrl-C outside a run's iterations."""
+    """The console script (via ``console.entry``): ``main`` without a traceback for a Ctrl-C
+    outside a run's iterations."""
     try:
         return main()
     except KeyboardInterrupt:

@@ -190,3 +190,20 @@ def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
     assert again.returncode in (0, 1), again.stderr
     rows = (out / "results.csv").read_text().splitlines()
     assert len(rows) == 4 and not any(",interrupted," in r or ",running," in r for r in rows)
+
+
+def test_a_warning_signal_before_the_run_listens_is_kept(tmp_path):
+    """SIGUSR1 while Python still imports LAMMPS and builds the model (a batch system's early
+    warning) must not kill the process: the run starts, stops after its first design iteration
+    and leaves a resumable folder."""
+    (tmp_path / "sig.toml").write_text(CASE)
+    folder = tmp_path / "run"
+    proc = start(["run", str(tmp_path / "sig.toml"), "--out", str(folder), "--quiet"])
+    time.sleep(0.3)  # inside the imports: the run's own signal handling is not set up yet
+    assert not folder.exists()
+    proc.send_signal(signal.SIGUSR1)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGUSR1, err
+    assert "stopped by SIGUSR1 at the end of a design iteration" in err
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["iterations"] <= 1

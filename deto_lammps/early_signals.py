@@ -1,0 +1,38 @@
+"""SIGTERM and SIGUSR1 held from the first moment of a ``deto`` process.
+
+A batch system may send its warning (``--signal=B:USR1@N``) or a quick ``scancel`` before the
+run listens for signals (``interrupts.StopRequests``, set up once LAMMPS is imported and the
+model built); their default action would kill the process with nothing written. ``hold()``
+records them instead, and the run replays them as stop requests when it starts listening.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+held: list[int] = []
+_installed = False
+
+
+def hold() -> list[int]:
+    """Record SIGTERM/SIGUSR1 in ``held`` from now on (main thread only; ignored signals stay ignored)."""
+    global _installed
+    if not _installed and threading.current_thread() is threading.main_thread():
+        for signum in SIGNALS:
+            if signal.getsignal(signum) is not signal.SIG_IGN:
+                signal.signal(signum, lambda s, _frame: held.append(s))
+        _installed = True
+    return held
+
+
+def release() -> None:
+    """Back to the default actions (for in-process callers of ``cli.main``), forgetting what was held."""
+    global _installed
+    if _installed and threading.current_thread() is threading.main_thread():
+        for signum in SIGNALS:
+            if signal.getsignal(signum) is not signal.SIG_IGN:
+                signal.signal(signum, signal.SIG_DFL)
+    held.clear()
+    _installed = False
