@@ -149,6 +149,11 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
         work_lines.append(f"variable        deto_w{n} atom {work}")
         work_lines.append(f"compute         deto_w{n} load_{n} reduce sum v_deto_w{n}")
         terms.append(f"c_deto_w{n}")
+    # a load on a held component is not applied (lammps_io.load_groups) but does work on an imposed
+    # displacement, the same whatever the design: one constant, so that c is the run's F.u - U
+    held_work = float(np.sum((model.force * model.imposed)[model.fixed]))
+    if held_work != 0.0:
+        terms.append(f"({held_work!r})")
     force_tol = solver.ftol * model.load_scale
     minimize = f"minimize        0.0 {force_tol:.10g} {solver.max_iterations} {10 * solver.max_iterations}"
     steps = case.load_steps

@@ -127,15 +127,18 @@ def support_commands(model: Model) -> str:
 def load_groups(model: Model) -> tuple[np.ndarray, np.ndarray]:
     """Distinct load vectors ``(L, dim)`` and, per loaded particle (``np.flatnonzero`` order), which
     one it carries. One group and one fix per distinct vector: LAMMPS allows 32 groups, and a load
-    spread over a box gives every particle the same vector."""
-    loaded = np.flatnonzero((model.force != 0).any(axis=1))
-    vectors, which = np.unique(model.force[loaded], axis=0, return_inverse=True)
+    spread over a box gives every particle the same vector. Only the load on free components
+    (``Model.applied_force``): a held component keeps its place whatever acts on it, and its load
+    goes into the reaction, so no ``fix addforce`` may reach it (see ``boundary_conditions``)."""
+    force = model.applied_force
+    loaded = np.flatnonzero((force != 0).any(axis=1))
+    vectors, which = np.unique(force[loaded], axis=0, return_inverse=True)
     return vectors, which.ravel()
 
 
 def load_group_commands(model: Model) -> str:
     ids = np.arange(1, model.lattice.n_particles + 1)
-    loaded = np.flatnonzero((model.force != 0).any(axis=1))
+    loaded = np.flatnonzero((model.applied_force != 0).any(axis=1))
     vectors, which = load_groups(model)
     lines: list[str] = []
     for n in range(len(vectors)):
@@ -163,7 +166,24 @@ def load_commands(model: Model, scale: float = 1.0, scale_variable: str | None =
 
 
 def boundary_conditions(model: Model) -> str:
-    """Supports, load groups and loads at full scale."""
+    """Supports, load groups and loads at full scale.
+
+    The order LAMMPS applies forces in: every fix that changes forces acts in its
+    ``post_force`` / ``min_post_force`` in the order the fixes were defined (a fix defined again
+    under the same ID keeps its place), after the bond forces. The engine and ``deto export``
+    define, in this order:
+
+    1. ``fixed_*`` ``setforce`` (supports): zero the held components' force, so they stay where
+       they were placed (the lattice, or the imposed displacement of displacement control);
+    2. ``load_*`` ``addforce`` (loads, redefined at each load step): the dead load on *free*
+       components only (``load_groups``). Were a held component loaded here, the addforce after
+       the setforce would hand it its load back and the support would let go (issue 26);
+    3. ``plane`` ``enforce2d`` (2D): zero the z force;
+    4. ``deto_halt`` and ``deto_stop`` ``halt`` (runaway and stop checks): no forces.
+
+    So whatever the order, nothing but a bond acts on a held component, and the load on it goes
+    into the support's reaction (``reactions.nodal_forces`` subtracts ``Model.force``, held loads
+    included)."""
     return "\n".join(part for part in (support_commands(model), load_group_commands(model), load_commands(model)) if part)
 
 

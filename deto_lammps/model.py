@@ -33,7 +33,7 @@ class Model:
     fixed: np.ndarray
     """``(N, dim)`` bool: displacement component held (at zero, or at the imposed displacement)."""
     force: np.ndarray
-    """``(N, dim)`` external dead load per particle, kN."""
+    """``(N, dim)`` external dead load per particle, kN, as the case gives it (held components included)."""
     k0: float
     p: float
     mass: float
@@ -62,6 +62,13 @@ class Model:
         held = self.fixed.any(axis=1)
         return np.flatnonzero(held[self.lattice.bonds].any(axis=1))
 
+    @cached_property
+    def applied_force(self) -> np.ndarray:
+        """``(N, dim)`` the dead load on the free components, kN: what moves the structure. A load
+        on a held component does no work (the component does not move, or moves as imposed
+        whatever the load) and goes into that support's reaction, so engines apply only this."""
+        return np.where(self.fixed, 0.0, self.force)
+
     @property
     def n_supports(self) -> int:
         return 0 if self.support_index is None else int(self.support_index.max()) + 1
@@ -75,9 +82,9 @@ class Model:
 
     @property
     def load_scale(self) -> float:
-        """Largest dead load on one particle, kN, or without dead loads the reaction scale: the
+        """Largest dead load on a free component, kN, or without such loads the reaction scale: the
         scale of force tolerances."""
-        largest = float(np.abs(self.force).max())
+        largest = float(np.abs(self.applied_force).max())
         if largest == 0 and self.reaction_scale:
             return self.reaction_scale
         return largest
@@ -297,8 +304,13 @@ def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) 
         picked = select_particles(lattice, load, f"{key}[{i}]")
         force[picked] += np.asarray(load.force) / len(picked)
     _check_rigid_modes(lattice, fixed, force)
-    loaded = (force != 0).any(axis=1)
-    distinct = len(np.unique(force[loaded], axis=0))
+    applied = np.where(fixed, 0.0, force)  # what LAMMPS applies: Model.applied_force
+    if np.any(force) and not np.any(applied) and not np.any(prescribed):
+        raise CaseError(
+            f"{key}: every load acts on components that supports hold, where it does no work (it goes into the "
+            "reactions): nothing loads the structure; move a load off the supports or impose a support displacement")
+    loaded = (applied != 0).any(axis=1)
+    distinct = len(np.unique(applied[loaded], axis=0))
     if distinct > max_load_vectors(lattice.dim):
         raise CaseError(
             f"{key}: {distinct} different force vectors on particles; LAMMPS groups allow at most "
