@@ -23,19 +23,18 @@ import sys
 import time
 from pathlib import Path
 
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import load_case  # noqa: E402
-from deto_lammps.model import build_model  # noqa: E402
-from deto_lammps.optimize import evaluate  # noqa: E402
-from deto_lammps.plots import read_dump  # noqa: E402
-from deto_lammps.postprocess import fraction_differing, zero_one_design  # noqa: E402
-from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
+from deto_lammps.apps.plots import read_dump  # noqa: E402
+from deto_lammps.apps.sweeps import load_sweep, sweep  # noqa: E402
+from deto_lammps.optim.run import evaluate  # noqa: E402
+from deto_lammps.optim.zero_one import fraction_differing, zero_one_design  # noqa: E402
+from deto_lammps.setup.case import load_case  # noqa: E402
+from deto_lammps.setup.model import build_model  # noqa: E402
 from deto_lammps.solvers import EquilibriumError  # noqa: E402
+from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
 from deto_lammps.solvers.path import LimitLoadError, total_load  # noqa: E402
-from deto_lammps.sweeps import load_sweep, sweep  # noqa: E402
 
 SWEEP = ROOT / "sweeps" / "bond_laws.toml"
 TINY = "loads.0.force=[0.0, -1e-4]"

@@ -26,12 +26,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import load_case  # noqa: E402
-from deto_lammps.model import build_model  # noqa: E402
-from deto_lammps.optimize import evaluate, optimize  # noqa: E402
+from deto_lammps.optim.run import evaluate, optimize  # noqa: E402
+from deto_lammps.setup.case import load_case  # noqa: E402
+from deto_lammps.setup.model import build_model  # noqa: E402
 from deto_lammps.solvers import EquilibriumError  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
-from deto_lammps.solvers.lammps import LammpsEngine  # noqa: E402
+from deto_lammps.solvers.lammps.engine import LammpsEngine  # noqa: E402
 
 FTOLS = [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
 

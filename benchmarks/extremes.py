@@ -18,9 +18,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import CaseError, load_case  # noqa: E402
-from deto_lammps.model import build_model  # noqa: E402
-from deto_lammps.optimize import optimize  # noqa: E402
+from deto_lammps.optim.run import optimize  # noqa: E402
+from deto_lammps.setup.case import CaseError, load_case  # noqa: E402
+from deto_lammps.setup.model import build_model  # noqa: E402
 
 
 def main():

@@ -24,10 +24,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import load_case  # noqa: E402
-from deto_lammps.laws import LAW_NAMES  # noqa: E402
-from deto_lammps.model import build_model  # noqa: E402
-from deto_lammps.solvers.lammps import LammpsEngine  # noqa: E402
+from deto_lammps.mechanics.laws import LAW_NAMES  # noqa: E402
+from deto_lammps.setup.case import load_case  # noqa: E402
+from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.solvers.lammps.engine import LammpsEngine  # noqa: E402
 
 
 def time_route(case_path, law, a, load, steps, repeat, prefer_plugin):

@@ -34,14 +34,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import case_from_dict  # noqa: E402
-from deto_lammps.lammps_io import load_commands, load_group_commands  # noqa: E402
-from deto_lammps.optimize import evaluate, evaluate_all, optimize  # noqa: E402
-from deto_lammps.plots import read_dump  # noqa: E402
-from deto_lammps.postprocess import fraction_differing  # noqa: E402
-from deto_lammps.problem import build_problem  # noqa: E402
+from deto_lammps.apps.plots import read_dump  # noqa: E402
+from deto_lammps.optim.run import evaluate, evaluate_all, optimize  # noqa: E402
+from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
+from deto_lammps.setup.case import case_from_dict  # noqa: E402
+from deto_lammps.setup.problem import build_problem  # noqa: E402
 from deto_lammps.solvers import make_engine  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
+from deto_lammps.solvers.lammps.inputs import load_commands, load_group_commands  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "load_cases"
 QUIET = {"progress": False, "dump_every": 0, "checkpoint_every": 50}

@@ -26,12 +26,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import load_case  # noqa: E402
-from deto_lammps.model import build_model  # noqa: E402
-from deto_lammps.optimize import evaluate  # noqa: E402
-from deto_lammps.plots import read_dump  # noqa: E402
+from deto_lammps.apps.plots import read_dump  # noqa: E402
+from deto_lammps.optim.run import evaluate  # noqa: E402
+from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
+from deto_lammps.setup.case import load_case  # noqa: E402
+from deto_lammps.setup.model import build_model  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
-from deto_lammps.postprocess import fraction_differing  # noqa: E402
 
 SETTINGS = {
     "newton": ["solver.engine=newton"],

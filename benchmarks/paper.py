@@ -18,11 +18,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.case import load_case  # noqa: E402
-from deto_lammps.optimize import optimize  # noqa: E402
-from deto_lammps.plots import read_dump  # noqa: E402
-from deto_lammps.postprocess import fraction_differing  # noqa: E402
-from deto_lammps.sweeps import sweep  # noqa: E402
+from deto_lammps.apps.plots import read_dump  # noqa: E402
+from deto_lammps.apps.sweeps import sweep  # noqa: E402
+from deto_lammps.optim.run import optimize  # noqa: E402
+from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
+from deto_lammps.setup.case import load_case  # noqa: E402
 
 RUNS = {
     "fig4a": ("simply_supported.toml", ["output.stress=true"]),

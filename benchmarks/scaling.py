@@ -33,7 +33,7 @@ FIRE_STEPS = 200
 
 
 def _case(nelx: int, lattice: str):
-    from deto_lammps.case import case_from_dict
+    from deto_lammps.setup.case import case_from_dict
 
     if lattice == "fcc":  # a 3:1:1 cantilever: clamped x-min face, line load on the bottom edge at x-max
         nely, nelz = max(2, round(nelx / (3 * 0.866))), max(2, round(nelx / (3 * 0.8165)))
@@ -51,13 +51,13 @@ def _case(nelx: int, lattice: str):
 
 
 def one_point(nelx: int, lattice: str = "hex") -> dict:
-    from deto_lammps.filters import SensitivityFilter
-    from deto_lammps.lammps_runtime import world_rank
-    from deto_lammps.model import build_model
-    from deto_lammps.objective import bond_energy, complementary_energy, sensitivity
-    from deto_lammps.oc import oc_update
-    from deto_lammps.optimize import inverted_solid_triangles
-    from deto_lammps.solvers.lammps import LammpsEngine
+    from deto_lammps.optim.filters import SensitivityFilter
+    from deto_lammps.optim.objective import bond_energy, complementary_energy, sensitivity
+    from deto_lammps.optim.oc import oc_update
+    from deto_lammps.optim.run import inverted_solid_triangles
+    from deto_lammps.setup.model import build_model
+    from deto_lammps.solvers.lammps.engine import LammpsEngine
+    from deto_lammps.solvers.lammps.runtime import world_rank
 
     case, nely, nelz = _case(nelx, lattice)
     t0 = time.perf_counter()

@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.plots import read_dump, read_history  # noqa: E402
+from deto_lammps.apps.plots import read_dump, read_history  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "three_d"
 FIGURES = ROOT / "docs" / "figures"

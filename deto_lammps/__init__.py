@@ -7,8 +7,8 @@ __all__ = ["Case", "CaseError", "Result", "load_case", "optimize", "sweep", "__v
 
 # Imported on first use (PEP 562): ``deto`` starts without pulling in LAMMPS, scipy and Dask,
 # so that it listens for a batch system's signals within milliseconds (early_signals.py).
-_EXPORTS = {"Case": "case", "CaseError": "case", "load_case": "case", "Result": "optimize",
-            "optimize": "optimize", "sweep": "sweeps"}
+_EXPORTS = {"Case": "setup.case", "CaseError": "setup.case", "load_case": "setup.case", "Result": "optim.result",
+            "optimize": "optim.run", "sweep": "apps.sweeps"}
 
 
 def __getattr__(name: str):

@@ -2,9 +2,9 @@
 
 
 def entry() -> int:
-    from . import early_signals
+    from deto_lammps.runtime import early_signals
 
     early_signals.hold()
-    from .cli import entry as cli_entry
+    from deto_lammps.cli import entry as cli_entry
 
     return cli_entry()

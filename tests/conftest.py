@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import tomli_w
 
-from deto_lammps.case import case_from_dict
+from deto_lammps.setup.case import case_from_dict
 
 
 def beam_dict(nelx=12, nely=5, force=-1.0, fixes=("xy", "y"), **sections):

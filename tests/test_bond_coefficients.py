@@ -6,11 +6,10 @@ double round-trips): the same design then gives the same FIRE trajectory, step f
 
 import numpy as np
 import pytest
-
-from deto_lammps.model import build_model
-from deto_lammps.solvers.lammps import LammpsEngine, _coefficient_route
-
 from conftest import beam_case
+
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.lammps.engine import LammpsEngine, _coefficient_route
 
 
 @pytest.mark.parametrize("law", ["harmonic", "tanh"])
@@ -81,7 +80,8 @@ def test_memory_route_refuses_a_wrong_count():
 @pytest.mark.parametrize("why", ["no C++ compiler was found (tried $CXX, c++, g++, clang++)",
                                  "[Errno 30] Read-only file system: '/home/u/.cache/deto_lammps'"])
 def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys, why):
-    from deto_lammps import lammps_plugin, solvers
+    from deto_lammps.solvers.lammps import engine as lammps_engine
+    from deto_lammps.solvers.lammps import plugin as lammps_plugin
 
     def no_plugin():
         if "compiler" in why:
@@ -89,7 +89,7 @@ def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys, why):
         raise OSError(why)
 
     monkeypatch.setattr(lammps_plugin, "resolve_plugin", no_plugin)
-    monkeypatch.setattr(solvers.lammps, "_warned_text_route", False)
+    monkeypatch.setattr(lammps_engine, "_warned_text_route", False)
     assert _coefficient_route("auto") == "text"
     assert why in capsys.readouterr().err
     assert _coefficient_route("text") == "text"

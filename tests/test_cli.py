@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -11,9 +12,8 @@ import ase.io
 import MDAnalysis as mda
 import numpy as np
 import pytest
-import tomllib
-
 from conftest import beam_toml
+
 from deto_lammps.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,7 +133,7 @@ def test_shipped_cases_are_valid(name):
 
 
 def test_readme_documents_every_case_key():
-    from deto_lammps.case import SELECTOR_KEYS, Case, Load, LoadCase, Passive, Selector, Support
+    from deto_lammps.setup.case import SELECTOR_KEYS, Case, Load, LoadCase, Passive, Selector, Support
 
     readme = (ROOT / "README.md").read_text()
     lists = {"supports": Support, "loads": Load, "load_cases": LoadCase, "passive": Passive}

@@ -5,13 +5,13 @@ import json
 import numpy as np
 import pytest
 import tomli_w
-
-from deto_lammps.case import case_from_dict
-from deto_lammps.cli import main
-from deto_lammps.curves import initial_stiffness, trace
-from deto_lammps.model import build_model
-from deto_lammps.solvers.exact import NewtonEngine
 from test_displacement_control import cantilever
+
+from deto_lammps.apps.curves import initial_stiffness, trace
+from deto_lammps.cli import main
+from deto_lammps.setup.case import case_from_dict
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.exact import NewtonEngine
 
 
 def chain(n, law, a, control, to=1.0):

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from deto_lammps.case import CaseError, case_from_dict
-from deto_lammps.laws import LAW_NAMES
-from deto_lammps.model import build_model
-from deto_lammps.objective import complementary_energy, sensitivity
-from deto_lammps.optimize import optimize
-from deto_lammps.reactions import nodal_forces, support_reactions
+from deto_lammps.mechanics.laws import LAW_NAMES
+from deto_lammps.mechanics.reactions import nodal_forces, support_reactions
+from deto_lammps.optim.objective import complementary_energy, sensitivity
+from deto_lammps.optim.run import optimize
+from deto_lammps.setup.case import CaseError, case_from_dict
+from deto_lammps.setup.model import build_model
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 TIP = {"select": "right-mid", "fix": "y"}
 

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
-
 from conftest import beam_case
-from deto_lammps.case import case_from_dict
-from deto_lammps.model import build_model
-from deto_lammps.objective import bond_energy, complementary_energy
+
+from deto_lammps.optim.objective import bond_energy, complementary_energy
+from deto_lammps.setup.case import case_from_dict
+from deto_lammps.setup.model import build_model
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
 def c_of(model, k, eq):
@@ -158,8 +158,8 @@ def test_only_changed_bond_coefficients_are_resent(rng):
 def test_uniformly_stretched_patch(engine):
     """Closed form: load the boundary of a patch with exactly the forces a uniform strain
     needs (interior particles need none); every engine must return that affine state."""
-    from deto_lammps.lattice import hexagonal_lattice
-    from deto_lammps.model import Model
+    from deto_lammps.mechanics.lattice import hexagonal_lattice
+    from deto_lammps.setup.model import Model
 
     lat = hexagonal_lattice(11, 9)
     x0 = lat.positions
@@ -201,7 +201,7 @@ def test_a_load_spread_over_many_particles(rng):
     case = beam_case(14, 5)
     data = case.to_dict()
     data["loads"] = [{"box": [0.0, 14.0, 3.5, 4.0], "force": [0.0, -1.0]}]  # the top row
-    from deto_lammps.case import case_from_dict
+    from deto_lammps.setup.case import case_from_dict
 
     model = build_model(case_from_dict(data))
     assert (model.force != 0).any(axis=1).sum() == 14
@@ -217,9 +217,10 @@ def test_a_load_spread_over_many_particles(rng):
 def test_newton_chord_steps_reach_the_same_equilibrium_with_fewer_factorisations(monkeypatch):
     """Warm-started design iterations reuse the last factorised tangent while it contracts the
     residual 10x a step: the equilibria are those of full Newton (both to 1e-10 of the load)."""
-    import deto_lammps.solvers.exact as exact
     from conftest import beam_case
-    from deto_lammps.model import build_model
+
+    import deto_lammps.solvers.exact as exact
+    from deto_lammps.setup.model import build_model
 
     model = build_model(beam_case(20, 7, force=-1.0))
     rng = np.random.default_rng(3)

@@ -12,10 +12,10 @@ import ase.io
 import MDAnalysis as mda
 import numpy as np
 import pytest
-
 from conftest import beam_toml
+
+from deto_lammps.apps.plots import read_dump
 from deto_lammps.cli import main
-from deto_lammps.plots import read_dump
 
 BIN = Path(sys.executable).parent
 LMP, MPIEXEC = BIN / "lmp", BIN / "mpiexec"
@@ -123,7 +123,6 @@ def test_exported_data_file_round_trips(tmp_path):
 @needs_lmp
 def test_export_of_one_load_case_reproduces_its_c(tmp_path):
     import tomli_w
-
     from test_load_cases import two_load_dict
 
     data = two_load_dict(optimizer={"max_iterations": 8, "damping": 0.3}, solver={"ftol": 1e-7},
@@ -147,7 +146,6 @@ def test_export_under_displacement_control_imposes_the_displacement(tmp_path, la
     """The exported input moves the displaced atoms (displace_atoms, ramped with the load steps of
     a nonlinear law) and finds the run's c = -U_tot."""
     import tomli_w
-
     from test_displacement_control import cantilever
 
     data = cantilever("displacement", 12, 5, d=-0.2, law=law, a=10.0, optimizer={"max_iterations": 8},
@@ -174,7 +172,6 @@ def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
     """A 3D (fcc) design exported runs in plain LAMMPS (dimension 3, no enforce2d) to the run's c,
     and its data file and dump carry z and uz."""
     import tomli_w
-
     from conftest import cantilever3d_dict
 
     data = cantilever3d_dict(8, 4, 3, force=-0.5, name="e3d", material={"law": law, "a": 10.0}, **COMMON)

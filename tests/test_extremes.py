@@ -6,15 +6,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import beam_case
-from deto_lammps.case import case_from_dict, load_case
-from deto_lammps.lattice import signed_areas
-from deto_lammps.model import build_model
-from deto_lammps.optimize import inverted_solid_triangles, optimize
-from deto_lammps.postprocess import fraction_differing
+
+from deto_lammps.mechanics.lattice import signed_areas
+from deto_lammps.optim.run import inverted_solid_triangles, optimize
+from deto_lammps.optim.zero_one import fraction_differing
+from deto_lammps.setup.case import case_from_dict, load_case
+from deto_lammps.setup.model import build_model
 from deto_lammps.solvers.exact import NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 ROOT = Path(__file__).resolve().parents[1]
 MATRIX = tomllib.loads((ROOT / "benchmarks" / "extremes_matrix.toml").read_text())["cells"]
@@ -46,7 +46,7 @@ def test_extreme_cell(cell):
 
 
 def test_filter_wider_than_the_domain_is_refused():
-    from deto_lammps.case import CaseError
+    from deto_lammps.setup.case import CaseError
 
     with pytest.raises(CaseError, match="optimizer.rmin = 100 mm reaches across the whole domain"):
         build_model(load_case(ROOT / "cases" / "quick.toml", SMALL + MATRIX["rmin 100 D (beyond the domain)"]))
@@ -118,7 +118,7 @@ def test_inverted_triangles_are_detected():
 
 
 def test_triangles_follow_euler():
-    from deto_lammps.lattice import hexagonal_lattice
+    from deto_lammps.mechanics.lattice import hexagonal_lattice
 
     for nelx, nely in ((3, 2), (7, 4), (30, 11)):
         lat = hexagonal_lattice(nelx, nely)

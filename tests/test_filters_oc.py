@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from deto_lammps.filters import SensitivityFilter
-from deto_lammps.lattice import hexagonal_lattice
-from deto_lammps.oc import oc_update
+from deto_lammps.mechanics.lattice import hexagonal_lattice
+from deto_lammps.optim.filters import SensitivityFilter
+from deto_lammps.optim.oc import oc_update
 
 
 def brute_force_filter(positions, chi, dc, rmin):
@@ -87,7 +87,7 @@ def test_oc_moves_material_towards_high_sensitivity():
 
 
 def test_period_two_cycle_is_told_from_a_damped_oscillation():
-    from deto_lammps.oc import period_two_cycle
+    from deto_lammps.optim.oc import period_two_cycle
 
     n = np.arange(30)
     cycling = list(1.0 + 0.01 * (-1.0) ** n)
@@ -103,8 +103,8 @@ def test_period_two_cycle_is_told_from_a_damped_oscillation():
 def test_cantilever_cycle_is_reported_and_smaller_damping_converges():
     """DESIGN.md 3b: with p = 2 and damping 0.5 a cantilever falls into a period-2 cycle at the
     move limit; damping 0.3 converges to a lower c."""
-    from deto_lammps.case import case_from_dict
-    from deto_lammps.optimize import optimize
+    from deto_lammps.optim.run import optimize
+    from deto_lammps.setup.case import case_from_dict
 
     def cantilever(damping):
         return case_from_dict({

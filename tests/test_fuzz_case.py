@@ -4,8 +4,8 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from deto_lammps.case import CaseError, load_case
-from deto_lammps.model import build_model
+from deto_lammps.setup.case import CaseError, load_case
+from deto_lammps.setup.model import build_model
 
 SECTIONS = {
     "geometry": ["lattice", "nelx", "nely", "nelz", "D"],

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import beam_toml
-from deto_lammps.output import load_checkpoint
-from deto_lammps.plots import read_dump, read_history
+
+from deto_lammps.apps.plots import read_dump, read_history
+from deto_lammps.io.rundir import load_checkpoint
 
 DETO = [sys.executable, "-m", "deto_lammps.cli"]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"

@@ -5,10 +5,10 @@ import warnings
 import ase.io
 import MDAnalysis as mda
 import numpy as np
-
 from conftest import beam_case
-from deto_lammps.lammps_io import bond_coeff_commands, write_data, write_dump
-from deto_lammps.model import LOADED, SUPPORTED, build_model
+
+from deto_lammps.setup.model import LOADED, SUPPORTED, build_model
+from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, write_data, write_dump
 
 
 def _bonds_from_ase(atoms):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from deto_lammps.lattice import hexagonal_lattice, particle_count
+from deto_lammps.mechanics.lattice import hexagonal_lattice, particle_count
 
 
 @pytest.mark.parametrize("nelx,nely", [(2, 1), (3, 2), (7, 4), (12, 5), (30, 10), (31, 11), (135, 45)])

@@ -5,17 +5,17 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import beam_case
-from deto_lammps.case import CaseError, case_from_dict
-from deto_lammps.laws import LAW_NAMES, BondLaw
-from deto_lammps.model import build_model
-from deto_lammps.objective import complementary_energy, sensitivity
-from deto_lammps.optimize import optimize
+
+from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw
+from deto_lammps.mechanics.stress import stress_volume
+from deto_lammps.optim.objective import complementary_energy, sensitivity
+from deto_lammps.optim.run import optimize
+from deto_lammps.setup.case import CaseError, case_from_dict
+from deto_lammps.setup.model import build_model
 from deto_lammps.solvers.exact import NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 from deto_lammps.solvers.path import LimitLoadError
-from deto_lammps.stress import stress_volume
 
 NONLINEAR = [name for name in LAW_NAMES if name != "harmonic"]
 
@@ -266,8 +266,9 @@ def test_tiny_load_reproduces_the_harmonic_optimum():
 def test_saturating_design_beyond_its_limit_stops_with_a_clear_message(tmp_path):
     """tanh, a = 40 at 1 kN on the quick beam: the uniform start saturates near 0.6^4 100/40 kN
     per bond. The run must stop on the first design, name the law, a, the load and the limit."""
-    from deto_lammps.case import load_case
     from pathlib import Path
+
+    from deto_lammps.setup.case import load_case
 
     root = Path(__file__).resolve().parents[1]
     for engine in ("lammps", "newton"):

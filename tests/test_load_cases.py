@@ -5,14 +5,14 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import beam_dict
-from deto_lammps.case import CaseError, case_from_dict
+
+from deto_lammps.apps.plots import read_dump, read_history
 from deto_lammps.cli import main
-from deto_lammps.objective import sensitivity
-from deto_lammps.optimize import evaluate, optimize
-from deto_lammps.plots import read_dump, read_history
-from deto_lammps.problem import build_problem
+from deto_lammps.optim.objective import sensitivity
+from deto_lammps.optim.run import evaluate, optimize
+from deto_lammps.setup.case import CaseError, case_from_dict
+from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers.exact import NewtonEngine
 
 LEFT = {"at": [4.0, 3.5], "force": [0.0, -1.0]}

@@ -10,15 +10,15 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import beam_dict, cantilever3d_dict
-from deto_lammps.case import CaseError, case_from_dict
+
 from deto_lammps.cli import main
-from deto_lammps.optimize import evaluate, optimize
-from deto_lammps.problem import build_problem
-from deto_lammps.reactions import support_reactions
+from deto_lammps.mechanics.reactions import support_reactions
+from deto_lammps.optim.run import evaluate, optimize
+from deto_lammps.setup.case import CaseError, case_from_dict
+from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers.exact import NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 TOP = {"select": "top-middle", "force": [0.0, -1.0]}
 FTOL = 1e-9  # of the load: LAMMPS' equilibrium close enough to compare positions to 1e-6 mm
@@ -131,7 +131,6 @@ def test_export_of_a_run_with_a_loaded_displaced_support_reproduces_c(tmp_path):
     """The exported input applies only the free components' loads and adds the held load's work on
     the imposed displacement (a constant), so plain LAMMPS prints the run's c."""
     import tomli_w
-
     from test_export import LMP, lmp_c
 
     if not LMP.exists():

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import beam_toml
-from deto_lammps.plots import read_dump, read_history
+
+from deto_lammps.apps.plots import read_dump, read_history
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 CASE = beam_toml(20, 7, force=-0.5, name="mpi", optimizer={"max_iterations": 15}, solver={"ftol": 1e-8},
@@ -51,7 +51,6 @@ def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
     """One LAMMPS instance per load case, all on the world communicator: a force-controlled load case
     and one that pushes a support, on 2 ranks = serial."""
     import tomli_w
-
     from test_load_cases import two_load_dict
 
     data = two_load_dict(optimizer={"max_iterations": 10, "damping": 0.3}, solver={"ftol": 1e-8},
@@ -79,7 +78,6 @@ def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
 def test_two_ranks_match_serial_in_3d(tmp_path):
     """A 3D (fcc) cantilever on 2 ranks (LAMMPS decomposes the box in 3D) = serial."""
     import tomli_w
-
     from conftest import cantilever3d_dict
 
     data = cantilever3d_dict(12, 4, 3, force=-0.5, name="mpi3d", optimizer={"max_iterations": 10, "damping": 0.3},

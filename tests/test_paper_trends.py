@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from deto_lammps.case import load_case
-from deto_lammps.optimize import optimize
-from deto_lammps.postprocess import fraction_differing
+from deto_lammps.optim.run import optimize
+from deto_lammps.optim.zero_one import fraction_differing
+from deto_lammps.setup.case import load_case
 
 CASES = Path(__file__).resolve().parents[1] / "cases"
 QUIET = ["output.progress=false", "output.pictures=false"]

@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-
-from deto_lammps.model import build_model
-from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
-from deto_lammps.solvers.predictor import NewtonPredictor
-
 from conftest import beam_case
+
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
+from deto_lammps.solvers.predictor import NewtonPredictor
 
 
 def test_predictor_from_the_lattice_is_the_linear_solution(rng):

@@ -3,9 +3,10 @@
 import io
 
 from conftest import beam_case
-from deto_lammps.model import build_model
-from deto_lammps.progress import MinimizerProgress, _thermo_rows
-from deto_lammps.solvers.lammps import LammpsEngine
+
+from deto_lammps.runtime.progress import MinimizerProgress, _thermo_rows
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
 def test_thermo_lines_are_parsed_and_other_lines_ignored():

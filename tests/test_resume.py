@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from deto_lammps.apps.plots import read_dump, read_history
 from deto_lammps.cli import main
-from deto_lammps.plots import read_dump, read_history
 
 QUICK = Path(__file__).resolve().parents[1] / "cases" / "quick.toml"
 ARGS = ["--quiet", "--set", "output.pictures=false", "--set", "output.checkpoint_every=5"]

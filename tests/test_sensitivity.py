@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-
 from conftest import beam_case
-from deto_lammps.model import build_model
-from deto_lammps.objective import bond_energy, complementary_energy, sensitivity
+
+from deto_lammps.optim.objective import bond_energy, complementary_energy, sensitivity
+from deto_lammps.setup.model import build_model
 from deto_lammps.solvers.exact import NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
 def objective(model, engine, chi):

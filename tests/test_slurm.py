@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import beam_toml
-from deto_lammps.output import load_checkpoint
-from deto_lammps.plots import read_history
+
+from deto_lammps.apps.plots import read_history
+from deto_lammps.io.rundir import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.executable).parent

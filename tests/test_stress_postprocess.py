@@ -5,14 +5,14 @@ import struct
 
 import numpy as np
 import pytest
-
 from conftest import beam_case
-from deto_lammps.lattice import hexagonal_lattice
-from deto_lammps.model import build_model
-from deto_lammps.optimize import optimize
-from deto_lammps.postprocess import fraction_differing, zero_one_design
-from deto_lammps.solvers.lammps import LammpsEngine
-from deto_lammps.stress import hydrostatic, stress_volume, von_mises
+
+from deto_lammps.mechanics.lattice import hexagonal_lattice
+from deto_lammps.mechanics.stress import hydrostatic, stress_volume, von_mises
+from deto_lammps.optim.run import optimize
+from deto_lammps.optim.zero_one import fraction_differing, zero_one_design
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
 def affine(lattice, strain):

@@ -4,11 +4,11 @@ import csv
 from pathlib import Path
 
 import pytest
-
 from conftest import beam_toml
-from deto_lammps.case import CaseError
+
+from deto_lammps.apps.sweeps import load_sweep, run_sweep
 from deto_lammps.cli import main
-from deto_lammps.sweeps import load_sweep, run_sweep
+from deto_lammps.setup.case import CaseError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,7 +97,6 @@ def test_four_cases_on_a_local_dask_cluster(tmp_path):
 def test_sweep_of_a_3d_case(tmp_path):
     """A sweep over a 3D (fcc) case: each point a 3D run, designs.png from their z mid-planes."""
     import tomli_w
-
     from conftest import cantilever3d_dict
 
     (tmp_path / "base.toml").write_text(tomli_w.dumps(cantilever3d_dict(

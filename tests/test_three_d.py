@@ -6,17 +6,16 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import beam_dict, cantilever3d_case, cantilever3d_dict
-from deto_lammps.case import CaseError, case_from_dict
-from deto_lammps.filters import SensitivityFilter
-from deto_lammps.lattice import LAYER_PITCH, fcc_lattice, hexagonal_lattice, particle_count, signed_measures
-from deto_lammps.model import build_model, rigid_modes_free, select_particles
-from deto_lammps.objective import complementary_energy, sensitivity
-from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
-from deto_lammps.solvers.lammps import LammpsEngine
-from deto_lammps.stress import tributary_volume
 
+from deto_lammps.mechanics.lattice import LAYER_PITCH, fcc_lattice, hexagonal_lattice, particle_count, signed_measures
+from deto_lammps.mechanics.stress import tributary_volume
+from deto_lammps.optim.filters import SensitivityFilter
+from deto_lammps.optim.objective import complementary_energy, sensitivity
+from deto_lammps.setup.case import CaseError, case_from_dict
+from deto_lammps.setup.model import build_model, rigid_modes_free, select_particles
+from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
+from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 # --- the lattice -------------------------------------------------------------------------------
 
@@ -369,7 +368,7 @@ def test_slab_one_layer_thick_reproduces_the_2d_beam(tmp_path):
     """A single FCC layer with z held everywhere is the 2D lattice in 3D: the same design
     sequence, c and final design as the 2D run, through the whole 3D path (lattice, selectors,
     LAMMPS without enforce2d, 3D dumps)."""
-    from deto_lammps.optimize import optimize
+    from deto_lammps.optim.run import optimize
 
     common = {"optimizer": {"max_iterations": 40}, "output": {"pictures": False, "dump_every": 0}}
     two = case_from_dict(beam_dict(12, 5, **common, solver={"ftol": 1e-7}))
@@ -392,8 +391,8 @@ def test_slab_one_layer_thick_reproduces_the_2d_beam(tmp_path):
 
 
 def test_3d_run_writes_3d_dumps_pictures_and_resumes_bit_for_bit(tmp_path):
-    from deto_lammps.optimize import optimize
-    from deto_lammps.plots import read_dump
+    from deto_lammps.apps.plots import read_dump
+    from deto_lammps.optim.run import optimize
 
     data = cantilever3d_dict(10, 4, 3, optimizer={"max_iterations": 12, "damping": 0.3},
                              output={"dump_every": 5, "checkpoint_every": 4, "stress": True})
@@ -422,7 +421,7 @@ def test_3d_data_file_reads_in_ase_and_mdanalysis(tmp_path):
     import MDAnalysis as mda
     from ase.io import read
 
-    from deto_lammps.lammps_io import write_data
+    from deto_lammps.solvers.lammps.inputs import write_data
 
     model = build_model(cantilever3d_case(6, 4, 3))
     write_data(tmp_path / "m.data", model)
@@ -437,8 +436,8 @@ def test_3d_displacement_control_reactions_and_curve(rng):
     """The tip line of a 3D cantilever pushed down: LAMMPS and Newton give the same support
     reactions, which balance (sum over supports = 0 with no dead load), and the curve's initial
     slope is the linear engine's stiffness."""
-    from deto_lammps.curves import initial_stiffness, trace
-    from deto_lammps.reactions import support_reactions
+    from deto_lammps.apps.curves import initial_stiffness, trace
+    from deto_lammps.mechanics.reactions import support_reactions
 
     data = cantilever3d_dict(9, 4, 3, supports=[{"select": "xmin", "fix": "xyz"},
                                                 {"select": "xmax-ymin", "fix": "y", "displacement": [0, -0.02, 0]}])

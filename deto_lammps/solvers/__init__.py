@@ -76,7 +76,7 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
     the run's ``interrupts.StopRequests``."""
     s = case.solver
     if s.engine == "lammps":
-        from .lammps import LammpsEngine
+        from deto_lammps.solvers.lammps.engine import LammpsEngine
 
         return LammpsEngine(
             model,
@@ -92,7 +92,7 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
             coefficients=s.bond_coefficients,
             predictor=s.predictor,
         )
-    from .exact import LinearEngine, NewtonEngine
+    from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 
     if s.engine == "linear":
         return LinearEngine(model, stops=stops)

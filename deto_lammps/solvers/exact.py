@@ -17,12 +17,12 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
-from ..lattice import lengths
-from ..model import Model, harmless_translations, rigid_modes_free
-from ..stress import stress_volume
-from . import Equilibrium, EquilibriumError
-from .path import solve_on_path
+from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.mechanics.stress import stress_volume
+from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
+from deto_lammps.setup.model import Model, harmless_translations, rigid_modes_free
+from deto_lammps.solvers import Equilibrium, EquilibriumError
+from deto_lammps.solvers.path import solve_on_path
 
 STALL_LIMIT = 15  # Newton iterations without halving the residual: near a limit point it creeps
 

@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..lattice import lengths
-from ..model import Model
-from .exact import _Assembler, _factorize, _free_dofs
-
+from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.setup.model import Model
+from deto_lammps.solvers.exact import _Assembler, _factorize, _free_dofs
 
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
 

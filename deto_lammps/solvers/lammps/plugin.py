@@ -17,7 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-SOURCE = Path(__file__).parent / "plugin" / "bond_deto.cpp"
+SOURCE = Path(__file__).parent / "bond_deto.cpp"
 LIBRARY_NAME = "bond_detoplugin.so"
 
 

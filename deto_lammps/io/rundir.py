@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from .case import Case
-from .lammps_io import atomic_write, write_data, write_dump
-from .locks import LOCK, RunLock
-from .model import Model
+from deto_lammps.io.locks import LOCK, RunLock
+from deto_lammps.setup.case import Case
+from deto_lammps.setup.model import Model
+from deto_lammps.solvers.lammps.inputs import atomic_write, write_data, write_dump
 
 HISTORY_COLUMNS = (
     "iteration",

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from .case import CaseError, load_case
+from deto_lammps.setup.case import CaseError, load_case
 
 CLUSTER_KINDS = ("local", "slurm", "pbs")
 
@@ -158,7 +158,7 @@ def _die_with_parent() -> None:
 def point_state(out_dir: Path) -> tuple[str, dict[str, Any] | None]:
     """'finished' (with its summary), 'running' (another live process holds the folder),
     'resumable' (interrupted, or cut off with a checkpoint) or 'new'."""
-    from .locks import holder
+    from deto_lammps.io.locks import holder
 
     summary_file = out_dir / "summary.json"
     summary = json.loads(summary_file.read_text()) if summary_file.exists() else None
@@ -175,7 +175,7 @@ def run_point(case_path: str, set_args: list[str], out: str) -> dict[str, Any]:
     """Run one case into ``out`` in a fresh ``deto run`` process (its own LAMMPS; a crash of
     one case cannot take the others down); return its summary. A finished case is not rerun, an
     interrupted one is resumed, one that another process is running is reported as running."""
-    from .locks import describe, holder
+    from deto_lammps.io.locks import describe, holder
 
     out_dir = Path(out)
     summary_file = out_dir / "summary.json"
@@ -299,7 +299,7 @@ def run_sweep(sweep: Sweep, out: str | Path, progress: Callable[[str], None] | N
             f"sweep {sweep.name} interrupted: {finished} of {total} cases finished; the running ones were stopped "
             f"and keep checkpoints; the same command continues the sweep") from None
     rows = results_table(sweep, summaries, out / "results.csv")
-    from .plots import plot_sweep
+    from deto_lammps.apps.plots import plot_sweep
 
     plot_sweep(sweep, rows, out)
     return rows

@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from ..interrupts import HARD, SOFT, NoStops, RunInterrupted
-from ..lattice import lengths
-from ..lammps_io import bond_coeff_commands, load_commands, render_input, write_data
-from ..lammps_runtime import new_lammps, world_rank
-from ..progress import THERMO_EVERY, MinimizerProgress
-from ..model import Model
-from . import Equilibrium, EquilibriumError
-from .path import MAX_SOLID_STRAIN, off_path, solve_on_path
+from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
+from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress
+from deto_lammps.setup.model import Model
+from deto_lammps.solvers import Equilibrium, EquilibriumError
+from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, load_commands, render_input, write_data
+from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
+from deto_lammps.solvers.path import MAX_SOLID_STRAIN, off_path, solve_on_path
 
 # FIRE starts every minimisation at dt and may grow it to tmax * dt. With warm starts most
 # equilibria need only tens to hundreds of steps, so growing dt from dtmax/10 (LAMMPS' default
@@ -74,7 +74,7 @@ def _coefficient_route(asked: str) -> str:
         raise ValueError(f"bond coefficients route {asked!r}: expected one of {', '.join(COEFFICIENT_ROUTES)}")
     if asked != "auto":
         return asked
-    from ..lammps_plugin import PluginBuildError, resolve_plugin
+    from deto_lammps.solvers.lammps.plugin import PluginBuildError, resolve_plugin
 
     try:
         resolve_plugin()
@@ -130,7 +130,7 @@ class LammpsEngine:
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
         if self.route.plugin:
-            from ..lammps_plugin import resolve_plugin
+            from deto_lammps.solvers.lammps.plugin import resolve_plugin
 
             plugin = resolve_plugin()
         self.min_style = min_style
@@ -183,7 +183,7 @@ class LammpsEngine:
         self._direction = model.lattice.bond_vectors / model.lattice.diameter  # unit bond vectors there
         self.predictor = None
         if predictor and model.law.is_linear:
-            from .predictor import NewtonPredictor
+            from deto_lammps.solvers.predictor import NewtonPredictor
 
             self.predictor = NewtonPredictor(model)
         self.predictions = 0

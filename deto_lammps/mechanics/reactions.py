@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lattice import lengths
+from deto_lammps.mechanics.lattice import lengths
 
 
 def nodal_forces(model, bond_stiffness: np.ndarray, eq, held_only: bool = False) -> np.ndarray:

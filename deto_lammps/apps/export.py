@@ -18,13 +18,21 @@ from string import Template
 
 import numpy as np
 
-from .case import CaseError
-from .case import load_case as read_case
-from .lammps_io import (TEMPLATES, atomic_write, dimension_commands, load_commands, load_group_commands,
-                        load_groups, support_commands, write_data)
-from .model import build_model
-from .plots import read_dump, read_history
-from .solvers.lammps import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
+from deto_lammps.apps.plots import read_dump, read_history
+from deto_lammps.setup.case import CaseError
+from deto_lammps.setup.case import load_case as read_case
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.lammps.engine import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
+from deto_lammps.solvers.lammps.inputs import (
+    TEMPLATES,
+    atomic_write,
+    dimension_commands,
+    load_commands,
+    load_group_commands,
+    load_groups,
+    support_commands,
+    write_data,
+)
 
 
 class ExportError(ValueError):
@@ -106,7 +114,7 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
     needs = "Needs: the MOLECULE package (bond_style " + route.bond_style.split()[0] + ")."
     plugin_load = ""
     if route.plugin:
-        from .lammps_plugin import SOURCE, resolve_plugin
+        from deto_lammps.solvers.lammps.plugin import SOURCE, resolve_plugin
 
         shutil.copy(resolve_plugin(), out / "bond_detoplugin.so")
         shutil.copy(SOURCE, out / "bond_deto.cpp")

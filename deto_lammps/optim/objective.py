@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .laws import BondLaw
+from deto_lammps.mechanics.laws import BondLaw
 
 HARMONIC = BondLaw()
 

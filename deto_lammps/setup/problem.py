@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .case import Case, CaseError
-from .lattice import Lattice, make_lattice
-from .model import LOADED, Model, build_model, load_key, select_particles
-from .oc import oc_update
-from .postprocess import zero_one_design
+from deto_lammps.mechanics.lattice import Lattice, make_lattice
+from deto_lammps.optim.oc import oc_update
+from deto_lammps.optim.zero_one import zero_one_design
+from deto_lammps.setup.case import Case, CaseError
+from deto_lammps.setup.model import LOADED, Model, build_model, load_key, select_particles
 
 
 @dataclass(frozen=True)

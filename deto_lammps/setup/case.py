@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .laws import LAW_NAMES, BondLaw
+from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw
 
 # The named points of a 2D (hex) lattice; both lattices also take the face names below.
 NAMED_SELECTORS = (

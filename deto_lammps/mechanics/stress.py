@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lattice import lengths
+from deto_lammps.mechanics.lattice import lengths
 
 COMPONENTS = {2: ("xx", "yy", "xy"), 3: ("xx", "yy", "zz", "xy", "xz", "yz")}
 _INDEX = {"x": 0, "y": 1, "z": 2}

@@ -11,10 +11,10 @@ from functools import cached_property
 
 import numpy as np
 
-from .case import Case, CaseError, Selector, _face_tokens
-from .laws import BondLaw
-from .objective import bond_stiffness
-from .lattice import ROW_PITCH, Lattice, make_lattice
+from deto_lammps.mechanics.lattice import ROW_PITCH, Lattice, make_lattice
+from deto_lammps.mechanics.laws import BondLaw
+from deto_lammps.optim.objective import bond_stiffness
+from deto_lammps.setup.case import Case, CaseError, Selector, _face_tokens
 
 # Atom types in the LAMMPS data file and dumps, so OVITO can colour the boundary conditions.
 FREE, SUPPORTED, LOADED = 1, 2, 3
@@ -274,8 +274,8 @@ def supports_fixed(case: Case, lattice: Lattice, load_case: int = 0) -> tuple[np
 def _reaction_scale(model: Model, f: float) -> float:
     """The largest per-particle support reaction of the uniform design chi = f under the imposed
     displacements, small-displacement estimate, kN."""
-    from .reactions import nodal_forces
-    from .solvers.exact import LinearEngine
+    from deto_lammps.mechanics.reactions import nodal_forces
+    from deto_lammps.solvers.exact import LinearEngine
 
     k = model.bond_stiffness(np.full(model.lattice.n_particles, f))
     linear = dataclasses.replace(model, law=BondLaw())

@@ -13,12 +13,12 @@ from string import Template
 
 import numpy as np
 
-from .model import Model
+from deto_lammps.setup.model import Model
 
 # ``templates/`` ships inside the wheel as deto_lammps/templates; in a source checkout it is
 # the top-level folder.
-_PACKAGED = Path(__file__).parent / "templates"
-TEMPLATES = _PACKAGED if _PACKAGED.is_dir() else Path(__file__).parent.parent / "templates"
+_PACKAGE = Path(__file__).parents[2]
+TEMPLATES = _PACKAGE / "templates" if (_PACKAGE / "templates").is_dir() else _PACKAGE.parent / "templates"
 
 
 class _LammpsTemplate(Template):
@@ -219,7 +219,7 @@ def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | No
 
     ``types`` (1-based bond types) selects which bonds ``stiffness`` belongs to; default all."""
     if route is None:
-        from .laws import BondLaw
+        from deto_lammps.mechanics.laws import BondLaw
 
         route = BondLaw().lammps_route(r0)
     if types is None:

@@ -11,21 +11,21 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__
-from .case import Case
-from .filters import SensitivityFilter
-from .interrupts import NoStops, RunInterrupted
-from .lammps_runtime import world_rank
-from .lattice import signed_measures
-from .model import Model
-from .objective import complementary_energy, external_work, sensitivity
-from .oc import CYCLE_WINDOW, oc_update, period_two_cycle
-from .locks import RunLocked
-from .output import CHECKPOINT, OutputExistsError, RunOutput, load_checkpoint
-from .problem import Problem, build_problem
-from .reactions import support_reactions
-from .solvers import Engine, Equilibrium, EquilibriumError, make_engine
-from .stress import bond_strain, stress_columns, tributary_volume
+from deto_lammps import __version__
+from deto_lammps.io.locks import RunLocked
+from deto_lammps.io.rundir import CHECKPOINT, OutputExistsError, RunOutput, load_checkpoint
+from deto_lammps.mechanics.lattice import signed_measures
+from deto_lammps.mechanics.reactions import support_reactions
+from deto_lammps.mechanics.stress import bond_strain, stress_columns, tributary_volume
+from deto_lammps.optim.filters import SensitivityFilter
+from deto_lammps.optim.objective import complementary_energy, external_work, sensitivity
+from deto_lammps.optim.oc import CYCLE_WINDOW, period_two_cycle
+from deto_lammps.runtime.interrupts import NoStops, RunInterrupted
+from deto_lammps.setup.case import Case
+from deto_lammps.setup.model import Model
+from deto_lammps.setup.problem import Problem, build_problem
+from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError, make_engine
+from deto_lammps.solvers.lammps.runtime import world_rank
 
 
 @dataclass
@@ -447,7 +447,7 @@ def optimize(
         if output:
             output.summary(result.summary())
             if case.output.pictures and history:
-                from .plots import plot_run
+                from deto_lammps.apps.plots import plot_run
 
                 plot_run(output.dir, lattice.diameter, case.name)
         return result

@@ -25,14 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .lammps_io import atomic_write
-from .model import Model
-from .laws import BondLaw
-from .objective import complementary_energy
-from .reactions import reaction_work_rate
-from .solvers import EquilibriumError
-from .solvers.exact import LinearEngine
-from .solvers.path import MAX_SOLID_STRAIN, REFINEMENTS, SNAP_MIN_JUMP, SNAP_RATE, _jump, off_path, total_load
+from deto_lammps.mechanics.laws import BondLaw
+from deto_lammps.mechanics.reactions import reaction_work_rate
+from deto_lammps.optim.objective import complementary_energy
+from deto_lammps.setup.model import Model
+from deto_lammps.solvers import EquilibriumError
+from deto_lammps.solvers.exact import LinearEngine
+from deto_lammps.solvers.lammps.inputs import atomic_write
+from deto_lammps.solvers.path import (
+    MAX_SOLID_STRAIN,
+    REFINEMENTS,
+    SNAP_MIN_JUMP,
+    SNAP_RATE,
+    _jump,
+    off_path,
+    total_load,
+)
 
 CURVE_COLUMNS = ("step", "scale", "displacement", "reaction", "strain_energy", "c", "minimizer_iterations")
 
@@ -192,7 +200,7 @@ def write_curve(curve: Curve, out: Path, title: str, extra: dict | None = None) 
 
 
 def plot_curve(curve: Curve, png: Path, title: str) -> Path:
-    from .plots import plt
+    from deto_lammps.apps.plots import plt
 
     x = np.array([r["displacement"] for r in curve.rows])
     y = np.array([r["reaction"] for r in curve.rows])
@@ -230,11 +238,12 @@ def curve_of(source: Path, design: str = "final", overrides: list[str] | None = 
 
     ``to``: the end of the ramp in the control's unit (mm imposed, or kN of load); default the
     case's own displacement or load. Returns the curve and the folder written."""
-    from .case import CaseError, load_case as read_case
-    from .model import build_model
-    from .plots import read_dump
-    from .problem import build_problem
-    from .solvers import make_engine
+    from deto_lammps.apps.plots import read_dump
+    from deto_lammps.setup.case import CaseError
+    from deto_lammps.setup.case import load_case as read_case
+    from deto_lammps.setup.model import build_model
+    from deto_lammps.setup.problem import build_problem
+    from deto_lammps.solvers import make_engine
 
     source = Path(source)
     run = source.is_dir()

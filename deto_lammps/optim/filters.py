@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .lattice import Lattice
+from deto_lammps.mechanics.lattice import Lattice
 
 
 def filter_weights(lattice: Lattice, rmin: float | None) -> sp.csr_matrix:

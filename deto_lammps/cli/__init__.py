@@ -3,27 +3,23 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import signal
 import sys
 import threading
-
-if __name__ == "__main__":  # python -m deto_lammps.cli: hold a batch system's signals before the imports
-    from deto_lammps import early_signals
-
-    early_signals.hold()
-
-import argparse
-import json
 from pathlib import Path
 
-from . import __version__, early_signals
-from .case import CaseError, load_case
+from deto_lammps import __version__
+from deto_lammps.runtime import early_signals
+from deto_lammps.setup.case import CaseError, load_case
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``deto`` argument parser (also read by the docs to generate the CLI reference)."""
     p = argparse.ArgumentParser(
         prog="deto",
         description="Discrete Element Topology Optimisation driven by LAMMPS. Units: mm, mg, us, kN (energy J).",
@@ -117,7 +113,7 @@ RESUMABLE_OVERRIDES = ("optimizer.max_iterations", "solver.max_iterations", "out
 def _continue(args) -> int | None:
     """``deto run CASE --out DIR --continue``: turn the arguments into a resume when DIR holds a
     run that was cut off; return an exit status when there is nothing to run."""
-    from .sweeps import point_state
+    from deto_lammps.apps.sweeps import point_state
 
     try:
         case = load_case(args.case, args.overrides)
@@ -127,7 +123,7 @@ def _continue(args) -> int | None:
     out = args.out or Path(case.name)
     state, summary = point_state(out)
     if state == "running":
-        from .locks import describe, holder
+        from deto_lammps.io.locks import describe, holder
 
         print(f"deto: error: {out} is in use by {describe(holder(out) or {})}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -163,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = _parser()
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "run":
         held_signals = early_signals.hold()
@@ -187,7 +183,7 @@ def _main(argv: list[str] | None) -> int:
                 print(f"deto: error: --resume keeps the case of the run; --set may only change "
                       f"{', '.join(RESUMABLE_OVERRIDES)}*, not {', '.join(bad)}", file=sys.stderr)
                 return EXIT_BAD_INPUT
-            from .locks import describe, holder
+            from deto_lammps.io.locks import describe, holder
 
             if holder(args.resume) is not None:
                 print(f"deto: error: {args.resume} is in use by {describe(holder(args.resume))}; wait for it to "
@@ -202,13 +198,13 @@ def _main(argv: list[str] | None) -> int:
         if not (args.dir / "final.dump").exists() or not (args.dir / "summary.json").exists():
             print(f"deto: error: {args.dir} holds no finished run (final.dump and summary.json)", file=sys.stderr)
             return EXIT_BAD_INPUT
-        from .plots import plot_run
+        from deto_lammps.apps.plots import plot_run
 
         for png in plot_run(args.dir):
             print(png)
         return EXIT_OK
     if args.command == "export":
-        from .export import ExportError, export_design
+        from deto_lammps.apps.export import ExportError, export_design
 
         try:
             folder = export_design(args.dir, args.design, args.out, args.ftol, args.load_case)
@@ -218,7 +214,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"deto: wrote {folder}: run it with  cd {folder} && lmp -in in.design")
         return EXIT_OK
     if args.command == "curve":
-        from .curves import CurveError, curve_of
+        from deto_lammps.apps.curves import CurveError, curve_of
 
         def step_line(row):
             print(f"step {row['step']:4d}  displacement = {row['displacement']:.6g} mm  reaction = "
@@ -241,7 +237,7 @@ def _main(argv: list[str] | None) -> int:
               f"wrote {folder}/curve.csv, curve.json, curve.png")
         return EXIT_OK
     if args.command == "sweep":
-        from .sweeps import load_sweep, run_sweep
+        from deto_lammps.apps.sweeps import load_sweep, run_sweep
 
         try:
             sweep = load_sweep(args.sweep, args.overrides)
@@ -250,7 +246,7 @@ def _main(argv: list[str] | None) -> int:
             return EXIT_BAD_INPUT
         out = args.out or Path(sweep.name)
         print(f"deto: sweep {sweep.name}: {len(sweep.points)} cases from {sweep.case}, output {out}", flush=True)
-        from .sweeps import SweepInterrupted
+        from deto_lammps.apps.sweeps import SweepInterrupted
 
         def stop(signum, frame):
             raise KeyboardInterrupt
@@ -267,7 +263,7 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_OK if not failed else EXIT_FAILED
     try:
         case = load_case(args.case, args.overrides)
-        from .problem import build_problem
+        from deto_lammps.setup.problem import build_problem
 
         problem = build_problem(case)
         model = problem.model
@@ -288,10 +284,10 @@ def _main(argv: list[str] | None) -> int:
         print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
         return EXIT_OK
 
-    from .lammps_plugin import PluginBuildError
-    from .lammps_runtime import world_rank
-    from .optimize import optimize, print_progress
-    from .output import OutputExistsError
+    from deto_lammps.io.rundir import OutputExistsError
+    from deto_lammps.optim.run import optimize, print_progress
+    from deto_lammps.solvers.lammps.plugin import PluginBuildError
+    from deto_lammps.solvers.lammps.runtime import world_rank
 
     out = args.out or Path(case.name)
     rank0 = world_rank() == 0
@@ -303,8 +299,8 @@ def _main(argv: list[str] | None) -> int:
             f"engine {case.solver.engine}, output {out}",
             flush=True,
         )
-    from .interrupts import StopRequests
-    from .locks import RunLocked
+    from deto_lammps.io.locks import RunLocked
+    from deto_lammps.runtime.interrupts import StopRequests
 
     try:
         with StopRequests() as stops:
@@ -358,6 +354,3 @@ def entry() -> int:
         print("deto: interrupted (SIGINT) before a design iteration finished; nothing to resume", file=sys.stderr)
         return 128 + signal.SIGINT
 
-
-if __name__ == "__main__":
-    sys.exit(entry())

@@ -1,0 +1,1 @@
+"""What users run on top of the loop: load-displacement curves, export to LAMMPS, sweeps, pictures."""

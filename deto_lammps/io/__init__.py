@@ -1,0 +1,1 @@
+"""Files: atomic writes, dumps, history, checkpoints, the run folder and its lock."""

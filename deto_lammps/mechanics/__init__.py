@@ -1,0 +1,1 @@
+"""The mechanics of a bond network: lattices, bond laws, network kernels, stress, reactions."""

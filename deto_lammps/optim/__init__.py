@@ -1,0 +1,1 @@
+"""The optimisation: objective and sensitivity, filter, optimality criteria, the loop and the run around it."""
