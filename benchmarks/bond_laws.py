@@ -26,9 +26,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.apps.plots import read_dump  # noqa: E402
 from deto_lammps.apps.sweeps import load_sweep, sweep  # noqa: E402
-from deto_lammps.optim.run import evaluate  # noqa: E402
+from deto_lammps.io.dumps import read_dump  # noqa: E402
+from deto_lammps.optim.loop import evaluate  # noqa: E402
 from deto_lammps.optim.zero_one import fraction_differing, zero_one_design  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
 from deto_lammps.setup.model import build_model  # noqa: E402

@@ -26,7 +26,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.optim.run import evaluate, optimize  # noqa: E402
+from deto_lammps.optim.loop import evaluate
+from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
 from deto_lammps.setup.model import build_model  # noqa: E402
 from deto_lammps.solvers import EquilibriumError  # noqa: E402

@@ -34,8 +34,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.apps.plots import read_dump  # noqa: E402
-from deto_lammps.optim.run import evaluate, evaluate_all, optimize  # noqa: E402
+from deto_lammps.io.dumps import read_dump  # noqa: E402
+from deto_lammps.optim.loop import evaluate, evaluate_all
+from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
 from deto_lammps.setup.case import case_from_dict  # noqa: E402
 from deto_lammps.setup.problem import build_problem  # noqa: E402
@@ -110,7 +111,7 @@ def cross_evaluate() -> dict:
         problem = build_problem(case_from_dict(data))
         for design, chi in designs.items():
             engines = [NewtonEngine(m) for m in problem.models]
-            cs = [c for _, _, c in evaluate_all(problem, engines, chi)]
+            cs = list(evaluate_all(problem, engines, chi).c_cases)
             table[f"{design} under {objective}"] = {"c": float(np.dot(problem.weights, cs)), "c_cases": cs}
     table["fraction_differing"] = fraction_differing(*designs.values())
     return table
@@ -162,7 +163,8 @@ def timing(iterations: int = 100) -> dict:
     for layout in ("instance per load case", "one instance, swapped"):
         if layout == "instance per load case":
             engines = [make_engine(case, m) for m in problem.models]
-            solve, close = (lambda chi: evaluate_all(problem, engines, chi)), (lambda: [e.close() for e in engines])
+            solve = lambda chi: list(zip(*(lambda e: (e.equilibria, e.energies, e.c_cases))(evaluate_all(problem, engines, chi))))  # noqa: E731
+            close = lambda: [e.close() for e in engines]  # noqa: E731
             lammps = engines
         else:
             swapper = SwappingLammps(case, problem)

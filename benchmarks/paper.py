@@ -18,8 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.apps.plots import read_dump  # noqa: E402
 from deto_lammps.apps.sweeps import sweep  # noqa: E402
+from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402

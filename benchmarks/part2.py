@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from deto_lammps.apps.curves import trace  # noqa: E402
-from deto_lammps.apps.plots import read_dump  # noqa: E402
+from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import case_from_dict  # noqa: E402
 from deto_lammps.setup.model import build_model  # noqa: E402

@@ -54,7 +54,7 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
     from deto_lammps.optim.filters import SensitivityFilter
     from deto_lammps.optim.objective import bond_energy, complementary_energy, sensitivity
     from deto_lammps.optim.oc import oc_update
-    from deto_lammps.optim.run import inverted_solid_triangles
+    from deto_lammps.optim.loop import inverted_solid_triangles
     from deto_lammps.setup.model import build_model
     from deto_lammps.solvers.lammps.engine import LammpsEngine
     from deto_lammps.solvers.lammps.runtime import world_rank

@@ -34,7 +34,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deto_lammps.apps.plots import read_dump, read_history  # noqa: E402
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.io.history import read_history  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "three_d"
 FIGURES = ROOT / "docs" / "figures"

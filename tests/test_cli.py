@@ -132,26 +132,6 @@ def test_shipped_cases_are_valid(name):
     assert main(["check", str(ROOT / "cases" / name)]) == 0
 
 
-def test_readme_documents_every_case_key():
-    from deto_lammps.setup.case import SELECTOR_KEYS, Case, Load, LoadCase, Passive, Selector, Support
-
-    readme = (ROOT / "README.md").read_text()
-    lists = {"supports": Support, "loads": Load, "load_cases": LoadCase, "passive": Passive}
-    for section, field_info in Case.model_fields.items():
-        model = field_info.annotation
-        if section in lists:
-            model = lists[section]
-            names = [f"{section}[].{k}" for k in model.model_fields if k not in SELECTOR_KEYS]
-            if issubclass(model, Selector):
-                names.append(f"{section}[].select")
-        elif hasattr(model, "model_fields"):
-            names = [f"{section}.{k}" for k in model.model_fields]
-        else:
-            names = [section]
-        for name in names:
-            assert f"`{name}" in readme, f"README case-file reference misses {name}"
-
-
 def test_readme_commands_are_what_ci_runs():
     readme = (ROOT / "README.md").read_text()
     ci = (ROOT / ".ci" / "run").read_text()

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from conftest import beam_toml
 
-from deto_lammps.apps.plots import read_dump
 from deto_lammps.cli import main
+from deto_lammps.io.dumps import read_dump
 
 BIN = Path(sys.executable).parent
 LMP, MPIEXEC = BIN / "lmp", BIN / "mpiexec"

@@ -9,7 +9,8 @@ import pytest
 from conftest import beam_case
 
 from deto_lammps.mechanics.lattice import signed_areas
-from deto_lammps.optim.run import inverted_solid_triangles, optimize
+from deto_lammps.optim.loop import inverted_solid_triangles
+from deto_lammps.optim.run import optimize
 from deto_lammps.optim.zero_one import fraction_differing
 from deto_lammps.setup.case import case_from_dict, load_case
 from deto_lammps.setup.model import build_model

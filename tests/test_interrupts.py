@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from conftest import beam_toml
 
-from deto_lammps.apps.plots import read_dump, read_history
-from deto_lammps.io.rundir import load_checkpoint
+from deto_lammps.io.checkpoints import load_checkpoint
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.io.history import read_history
 
 DETO = [sys.executable, "-m", "deto_lammps.cli"]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"

@@ -7,8 +7,9 @@ import MDAnalysis as mda
 import numpy as np
 from conftest import beam_case
 
-from deto_lammps.setup.model import LOADED, SUPPORTED, build_model
-from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, write_data, write_dump
+from deto_lammps.io.dumps import LOADED, SUPPORTED, atom_types, write_dump
+from deto_lammps.setup.model import build_model
+from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, write_data
 
 
 def _bonds_from_ase(atoms):
@@ -41,7 +42,7 @@ def test_data_file_round_trip(tmp_path):
     np.testing.assert_allclose(atoms.positions[:, :2], lat.positions, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(_bonds_from_ase(atoms), lat.bonds)
     types = atoms.get_array("type")
-    np.testing.assert_array_equal(types, model.atom_types)
+    np.testing.assert_array_equal(types, atom_types(model.fixed, model.force))
     assert (types == SUPPORTED).sum() == 2 and (types == LOADED).sum() == 1
 
 
@@ -49,7 +50,7 @@ def test_dump_round_trip(tmp_path, rng):
     model = build_model(beam_case(8, 4))
     x = model.lattice.positions + rng.normal(0, 0.01, model.lattice.positions.shape)
     chi = rng.uniform(0, 1, len(x))
-    path = write_dump(tmp_path / "a.dump", 7, x, model.atom_types, {"chi": chi})
+    path = write_dump(tmp_path / "a.dump", 7, x, atom_types(model.fixed, model.force), {"chi": chi})
     atoms = ase.io.read(path, format="lammps-dump-text")
     np.testing.assert_allclose(atoms.positions[:, :2], x, atol=1e-8)
     lines = path.read_text().splitlines()

@@ -218,7 +218,7 @@ def test_lammps_matches_newton_and_the_law_matters(rng, name):
     engine = lammps_engine(model)
     try:
         c_l, _, eq_l = _c(model, engine, chi)
-        s_lammps = engine.stress_volume()
+        s_lammps = engine.lammps_stress_volume()
     finally:
         engine.close()
     assert c_l == pytest.approx(c_n, rel=1e-8)

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 from conftest import beam_dict
 
-from deto_lammps.apps.plots import read_dump, read_history
 from deto_lammps.cli import main
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.io.history import read_history
 from deto_lammps.optim.objective import sensitivity
-from deto_lammps.optim.run import evaluate, optimize
+from deto_lammps.optim.loop import evaluate
+from deto_lammps.optim.run import optimize
 from deto_lammps.setup.case import CaseError, case_from_dict
 from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers.exact import NewtonEngine

@@ -14,7 +14,8 @@ from conftest import beam_dict, cantilever3d_dict
 
 from deto_lammps.cli import main
 from deto_lammps.mechanics.reactions import support_reactions
-from deto_lammps.optim.run import evaluate, optimize
+from deto_lammps.optim.loop import evaluate
+from deto_lammps.optim.run import optimize
 from deto_lammps.setup.case import CaseError, case_from_dict
 from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers.exact import NewtonEngine

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from conftest import beam_toml
 
-from deto_lammps.apps.plots import read_dump, read_history
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.io.history import read_history
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 CASE = beam_toml(20, 7, force=-0.5, name="mpi", optimizer={"max_iterations": 15}, solver={"ftol": 1e-8},

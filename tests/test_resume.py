@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from deto_lammps.apps.plots import read_dump, read_history
 from deto_lammps.cli import main
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.io.history import read_history
 
 QUICK = Path(__file__).resolve().parents[1] / "cases" / "quick.toml"
 ARGS = ["--quiet", "--set", "output.pictures=false", "--set", "output.checkpoint_every=5"]

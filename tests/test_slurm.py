@@ -1,4 +1,4 @@
-"""On a real (single-node) SLURM: the README's batch recipe, scancel, a time limit, a sweep.
+"""On a real (single-node) SLURM: the documented batch recipe (docs/guides/mpi-and-clusters.md), scancel, a time limit, a sweep.
 
 Needs a running SLURM (``bash .ci/slurm.sh`` starts one as root on Debian; CI does); skipped,
 with the reason, where ``sinfo`` does not answer.
@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from conftest import beam_toml
 
-from deto_lammps.apps.plots import read_history
-from deto_lammps.io.rundir import load_checkpoint
+from deto_lammps.io.checkpoints import load_checkpoint
+from deto_lammps.io.history import read_history
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.executable).parent
@@ -39,8 +39,8 @@ SLOW = beam_toml(36, 12, force=-1.0, name="job", optimizer={"max_iterations": 30
 
 
 def readme_recipe(case: Path, out: Path, ntasks: int = 2, extra: str = "") -> str:
-    """The README's batch script, with this venv, this case and folder, and ``extra`` directives."""
-    text = (ROOT / "README.md").read_text()
+    """The batch script of the MPI and clusters guide, with this venv, this case and folder, and ``extra`` directives."""
+    text = (ROOT / "docs" / "guides" / "mpi-and-clusters.md").read_text()
     script = text.split("SLURM, one MPI case (`sbatch case.sh`):\n\n```bash\n")[1].split("```")[0]
     script = script.replace("$HOME/deto_lammps/.venv/bin/activate", str(VENV / "activate"))
     script = script.replace("cases/simply_supported.toml", str(case)).replace("runs/ss", str(out))

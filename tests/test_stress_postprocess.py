@@ -53,10 +53,10 @@ def test_lammps_stress_matches_numpy_eq17(rng):
     engine = LammpsEngine(model, ftol=1e-8)
     try:
         eq = engine.solve(k)
-        s_lammps = engine.stress_volume()
+        s_lammps = engine.lammps_stress_volume()
         # a second equilibrium: the compute must follow the new state, not return the old one
         eq2 = engine.solve(2 * k)
-        s_lammps2 = engine.stress_volume()
+        s_lammps2 = engine.lammps_stress_volume()
     finally:
         engine.close()
     s = stress_volume(eq.positions, model.lattice.bonds, k * eq.elongation)
@@ -83,7 +83,7 @@ def test_lammps_stress_on_an_affine_patch():
         x = np.zeros((lat.n_particles, 3))
         x[:, :2] = affine(lat, [[1e-6, 0], [0, 0]])
         engine.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
-        s = engine.stress_volume()
+        s = engine.lammps_stress_volume()
     finally:
         engine.close()
     interior = np.bincount(lat.bonds.ravel(), minlength=lat.n_particles) == 6

@@ -9,7 +9,7 @@ import pytest
 from conftest import beam_dict, cantilever3d_case, cantilever3d_dict
 
 from deto_lammps.mechanics.lattice import LAYER_PITCH, fcc_lattice, hexagonal_lattice, particle_count, signed_measures
-from deto_lammps.mechanics.stress import tributary_volume
+from deto_lammps.mechanics.stress import equilibrium_stress_volume, tributary_volume
 from deto_lammps.optim.filters import SensitivityFilter
 from deto_lammps.optim.objective import complementary_energy, sensitivity
 from deto_lammps.setup.case import CaseError, case_from_dict
@@ -241,7 +241,7 @@ def test_uniaxial_patch_test_gives_the_derived_modulus_and_poisson_ratios(axis, 
         eq = solver.solve(k)
         u = eq.positions - x0
         np.testing.assert_allclose(u[~boundary], affine[~boundary], rtol=0, atol=1e-5 * strain * D)
-        s = solver.stress_volume(k, eq)[~boundary] / (D**3 / np.sqrt(2))  # [xx, yy, zz, xy, xz, yz], GPa
+        s = equilibrium_stress_volume(model, k, eq)[~boundary] / (D**3 / np.sqrt(2))  # [xx, yy, zz, xy, xz, yz], GPa
         expected = np.zeros(6)
         expected[a] = E * strain
         np.testing.assert_allclose(s, np.broadcast_to(expected, s.shape), rtol=0, atol=1e-5 * E * strain)
@@ -265,7 +265,7 @@ def test_2d_network_modulus_is_two_over_root_three_k0_over_tz():
                                 support_index=np.where(fixed, 0, -1), reaction_scale=1e-4)
     k = np.full(lat.n_bonds, 100.0)
     eq = LinearEngine(model).solve(k)
-    s = LinearEngine(model).stress_volume(k, eq)[~boundary] / (np.sqrt(3) / 2)  # area per disk, tz = 1
+    s = equilibrium_stress_volume(model, k, eq)[~boundary] / (np.sqrt(3) / 2)  # area per disk, tz = 1
     np.testing.assert_allclose(s[:, 0], 2 / np.sqrt(3) * 100.0 * 1e-6, rtol=1e-6)
     np.testing.assert_allclose(s[:, 1:], 0.0, atol=1e-6 * 100.0 * 1e-6)
 
@@ -353,10 +353,10 @@ def test_3d_stress_lammps_equals_eq17_and_tributary_volume():
     engine = LammpsEngine(model, ftol=1e-10, min_style="cg")
     try:
         eq = engine.solve(k)
-        s_lmp = engine.stress_volume()
+        s_lmp = engine.lammps_stress_volume()
     finally:
         engine.close()
-    s_ours = NewtonEngine(model).stress_volume(k, eq)
+    s_ours = equilibrium_stress_volume(model, k, eq)
     assert s_lmp.shape == (model.lattice.n_particles, 6)
     np.testing.assert_allclose(s_lmp, s_ours, atol=1e-9 * np.abs(s_ours).max())
     assert tributary_volume(model.lattice) == pytest.approx(model.lattice.measure / model.lattice.n_particles)
@@ -391,7 +391,7 @@ def test_slab_one_layer_thick_reproduces_the_2d_beam(tmp_path):
 
 
 def test_3d_run_writes_3d_dumps_pictures_and_resumes_bit_for_bit(tmp_path):
-    from deto_lammps.apps.plots import read_dump
+    from deto_lammps.io.dumps import read_dump
     from deto_lammps.optim.run import optimize
 
     data = cantilever3d_dict(10, 4, 3, optimizer={"max_iterations": 12, "damping": 0.3},

@@ -25,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from deto_lammps.io.files import atomic_write
 from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.reactions import reaction_work_rate
 from deto_lammps.optim.objective import complementary_energy
 from deto_lammps.setup.model import Model
 from deto_lammps.solvers import EquilibriumError
 from deto_lammps.solvers.exact import LinearEngine
-from deto_lammps.solvers.lammps.inputs import atomic_write
 from deto_lammps.solvers.path import (
     MAX_SOLID_STRAIN,
     REFINEMENTS,
@@ -238,7 +238,7 @@ def curve_of(source: Path, design: str = "final", overrides: list[str] | None = 
 
     ``to``: the end of the ramp in the control's unit (mm imposed, or kN of load); default the
     case's own displacement or load. Returns the curve and the folder written."""
-    from deto_lammps.apps.plots import read_dump
+    from deto_lammps.io.dumps import read_dump
     from deto_lammps.setup.case import CaseError
     from deto_lammps.setup.case import load_case as read_case
     from deto_lammps.setup.model import build_model

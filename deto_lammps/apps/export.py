@@ -14,22 +14,23 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from string import Template
 
 import numpy as np
 
-from deto_lammps.apps.plots import read_dump, read_history
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.io.files import atomic_write
+from deto_lammps.io.history import read_history
+from deto_lammps.mechanics.network import bond_vectors, lengths
 from deto_lammps.setup.case import CaseError
 from deto_lammps.setup.case import load_case as read_case
 from deto_lammps.setup.model import build_model
 from deto_lammps.solvers.lammps.engine import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
 from deto_lammps.solvers.lammps.inputs import (
-    TEMPLATES,
-    atomic_write,
     dimension_commands,
     load_commands,
     load_group_commands,
     load_groups,
+    render_template,
     support_commands,
     write_data,
 )
@@ -37,10 +38,6 @@ from deto_lammps.solvers.lammps.inputs import (
 
 class ExportError(ValueError):
     """A design that cannot be exported; the message says which and why."""
-
-
-class _Template(Template):
-    delimiter = "@"
 
 
 def design_file(run: Path, design: str, load_case: str | None = None) -> tuple[Path, float | None]:
@@ -213,7 +210,7 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
         "u_list": " ".join(f"u{c}" for c in model.lattice.axes),
         **dimension_commands(model.lattice.dim),
     }
-    return _Template((TEMPLATES / "design.in").read_text()).substitute(fields)
+    return render_template("design.in", fields)
 
 
 def imposed_displacement_commands(model, steps: int) -> tuple[list[str], list[str]]:
@@ -240,6 +237,6 @@ def _timestep(case, model, k: np.ndarray, positions: np.ndarray) -> float:
     if case.solver.dt != "auto":
         return float(case.solver.dt)
     bonds = model.lattice.bonds
-    delta = np.linalg.norm(positions[bonds[:, 1]] - positions[bonds[:, 0]], axis=1) - model.lattice.diameter
+    delta = lengths(bond_vectors(positions, bonds)) - model.lattice.diameter
     tangent = k * np.maximum(1.0, model.law.d2g(delta))
     return fire_timestep(model.mass, float(tangent.max()))

@@ -10,7 +10,6 @@ off-screen GL context on headless cluster nodes, for pictures whose job is a gla
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import matplotlib
@@ -20,22 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import EllipseCollection  # noqa: E402
 
-
-def read_dump(path: str | Path) -> tuple[int, dict[str, np.ndarray]]:
-    """A single-frame LAMMPS text dump -> (timestep, {column: values}), sorted by id."""
-    lines = Path(path).read_text().splitlines()
-    step = int(lines[lines.index("ITEM: TIMESTEP") + 1])
-    header = next(i for i, s in enumerate(lines) if s.startswith("ITEM: ATOMS"))
-    names = lines[header].split()[2:]
-    table = np.loadtxt(lines[header + 1 :], ndmin=2)
-    table = table[np.argsort(table[:, names.index("id")])]
-    return step, {name: table[:, j] for j, name in enumerate(names)}
-
-
-def read_history(path: str | Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    return {k: np.array([float(r[k]) for r in rows]) for k in (rows[0] if rows else {})}
+from deto_lammps.io.dumps import read_dump  # noqa: E402
+from deto_lammps.io.history import read_history  # noqa: E402
 
 
 def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):

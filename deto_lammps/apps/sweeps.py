@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from deto_lammps.io.files import replacing
 from deto_lammps.setup.case import CaseError, load_case
 
 CLUSTER_KINDS = ("local", "slurm", "pbs")
@@ -224,12 +225,10 @@ def results_table(sweep: Sweep, summaries: dict[str, dict[str, Any]], path: Path
         s = summaries.get(p.name, {"status": "not run"})
         rows.append({"name": p.name, **p.overrides, **{k: s.get(k) for k in SUMMARY_COLUMNS}})
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
+    with replacing(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
-    tmp.replace(path)
     return rows
 
 

@@ -5,9 +5,7 @@ rename), so a reader never sees half a file; history.csv grows a complete row pe
 
 from __future__ import annotations
 
-import csv
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -15,57 +13,19 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from deto_lammps.io.checkpoints import CHECKPOINT, save_checkpoint
+from deto_lammps.io.dumps import atom_types as types_of
+from deto_lammps.io.dumps import write_dump
+from deto_lammps.io.files import atomic_write
+from deto_lammps.io.history import HISTORY_COLUMNS, HistoryWriter
 from deto_lammps.io.locks import LOCK, RunLock
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.model import Model
-from deto_lammps.solvers.lammps.inputs import atomic_write, write_data, write_dump
-
-HISTORY_COLUMNS = (
-    "iteration",
-    "c",
-    "strain_energy",
-    "external_work",
-    "volume_fraction",
-    "max_change",
-    "minimizer_iterations",
-    "residual",
-    "minimizer_seconds",
-    "seconds",
-)
+from deto_lammps.solvers.lammps.inputs import write_data
 
 
 class OutputExistsError(FileExistsError):
     pass
-
-
-CHECKPOINT = "checkpoint.npz"
-
-
-def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, positions: np.ndarray,
-                    history: list[dict], elapsed: float) -> None:
-    """State after design iteration ``iteration``: the next design to evaluate, the equilibria
-    to warm-start from (``positions``: ``(L, N, dim)`` mm, one per load case), the history so far.
-    Written whole (temporary file, then rename)."""
-    tmp = directory / f".{CHECKPOINT}.tmp.npz"
-    try:
-        np.savez(tmp, iteration=iteration, next_chi=next_chi, positions=positions, elapsed=elapsed,
-                 history=json.dumps(history))
-        os.replace(tmp, directory / CHECKPOINT)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise OSError(err.errno, err.strerror, str(directory / CHECKPOINT)) from err
-
-
-def load_checkpoint(directory: Path) -> dict[str, Any]:
-    with np.load(directory / CHECKPOINT) as data:
-        return {
-            "iteration": int(data["iteration"]),
-            "next_chi": data["next_chi"].copy(),
-            # (L, N, dim); checkpoints of single-load runs before load cases existed hold (N, 2)
-            "positions": data["positions"].copy() if data["positions"].ndim == 3 else data["positions"][None].copy(),
-            "elapsed": float(data["elapsed"]),
-            "history": json.loads(str(data["history"])),
-        }
 
 
 class RunOutput:
@@ -79,7 +39,7 @@ class RunOutput:
                  resume_history: list[dict] | None = None, columns: list[str] | None = None,
                  atom_types: np.ndarray | None = None):
         self.dir = Path(directory)
-        self.atom_types = model.atom_types if atom_types is None else atom_types
+        self.atom_types = types_of(model.fixed, model.force) if atom_types is None else atom_types
         self.columns = HISTORY_COLUMNS + tuple(columns or ())
         self.case = case
         self.model = model
@@ -122,12 +82,7 @@ class RunOutput:
         self._open_history([])
 
     def _open_history(self, rows: list[dict]) -> None:
-        self._history_file = open(self.dir / "history.csv", "w", newline="")
-        self._history = csv.DictWriter(self._history_file, fieldnames=self.columns)
-        self._history.writeheader()
-        for row in rows:
-            self._history.writerow({k: _fmt(row[k]) for k in self.columns})
-        self._history_file.flush()
+        self._history = HistoryWriter(self.dir / "history.csv", self.columns, rows)
 
     def checkpoint(self, iteration: int, next_chi: np.ndarray, positions: np.ndarray, history: list[dict],
                    elapsed: float) -> None:
@@ -137,8 +92,7 @@ class RunOutput:
     def history_row(self, row: dict[str, Any]) -> None:
         if self._history is None:
             return
-        self._history.writerow({k: _fmt(row[k]) for k in self.columns})
-        self._history_file.flush()
+        self._history.write(row)
 
     def dump(
         self, name: str, iteration: int, chi: np.ndarray, positions: np.ndarray, extra: dict | None = None
@@ -158,16 +112,7 @@ class RunOutput:
 
     def close(self) -> None:
         if self._history is not None:
-            self._history_file.close()
+            self._history.close()
             self._history = None
         if self.lock is not None:
             self.lock.release()
-
-
-def _fmt(value):
-    if isinstance(value, float):
-        return f"{value:.10g}"
-    return value
-
-
-

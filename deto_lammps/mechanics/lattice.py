@@ -199,11 +199,6 @@ def _cliques(bonds: np.ndarray, n: int, size: int, chunk: int = 200_000) -> np.n
     return sets
 
 
-def lengths(vectors: np.ndarray) -> np.ndarray:
-    """Euclidean length of each row of ``(M, dim)`` (about 4x faster than np.linalg.norm here)."""
-    return np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-
-
 def signed_measures(positions: np.ndarray, simplices: np.ndarray) -> np.ndarray:
     """Signed areas (2D, mm^2) of triangles ``(T, 3)`` or signed volumes (3D, mm^3) of tetrahedra
     ``(T, 4)``; negative once a simplex has turned inside out."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
 
 
 def nodal_forces(model, bond_stiffness: np.ndarray, eq, held_only: bool = False) -> np.ndarray:
@@ -21,13 +21,10 @@ def nodal_forces(model, bond_stiffness: np.ndarray, eq, held_only: bool = False)
     which = model.support_bonds if held_only else slice(None)
     bonds = model.lattice.bonds[which]
     x = model.lattice.positions if getattr(eq, "small_displacement", False) else eq.positions
-    d = x[bonds[:, 1]] - x[bonds[:, 0]]
+    d = bond_vectors(x, bonds)
     e = d / lengths(d)[:, None]
     te = model.bond_tension(bond_stiffness[which], eq.elongation[which])[:, None] * e
-    n = model.lattice.n_particles
-    grad = np.column_stack([np.bincount(bonds[:, 0], -te[:, c], n) + np.bincount(bonds[:, 1], te[:, c], n)
-                            for c in range(d.shape[1])])
-    return grad - model.force
+    return gradient(bonds, te, model.lattice.n_particles) - model.force
 
 
 def support_reactions(model, bond_stiffness: np.ndarray, eq, n_supports: int | None = None) -> np.ndarray:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.mechanics.network import bond_vectors, lengths, to_both_ends
 
 COMPONENTS = {2: ("xx", "yy", "xy"), 3: ("xx", "yy", "zz", "xy", "xz", "yz")}
 _INDEX = {"x": 0, "y": 1, "z": 2}
@@ -26,15 +26,11 @@ def stress_volume(positions: np.ndarray, bonds: np.ndarray, tension: np.ndarray)
     ``tension`` T_ij = k_ij (r_ij - r0), kN, positive when stretched. Half of each bond's
     virial goes to each of its two particles, as in Eq. 17 and LAMMPS.
     """
-    d = positions[bonds[:, 1]] - positions[bonds[:, 0]]
+    d = bond_vectors(positions, bonds)
     r = lengths(d)
     scale = 0.5 * tension / r
     per_bond = np.column_stack([scale * d[:, _INDEX[a]] * d[:, _INDEX[b]] for a, b in COMPONENTS[d.shape[1]]])
-    n = len(positions)
-    return np.column_stack(
-        [np.bincount(bonds[:, 0], per_bond[:, c], n) + np.bincount(bonds[:, 1], per_bond[:, c], n)
-         for c in range(per_bond.shape[1])]
-    )
+    return to_both_ends(bonds, per_bond, len(positions))
 
 
 def tributary_volume(lattice, tz: float = 1.0) -> float:
@@ -69,3 +65,13 @@ def stress_columns(s_volume: np.ndarray, volume: float) -> dict[str, np.ndarray]
 def bond_strain(elongation: np.ndarray, r0: float) -> np.ndarray:
     """(r - r0) / r0 per bond."""
     return elongation / r0
+
+
+def equilibrium_stress_volume(model, bond_stiffness: np.ndarray, eq) -> np.ndarray:
+    """Per-particle stress x volume (kN mm) of the equilibrium ``eq`` of any engine: the virial
+    of the law's bond tensions on the deformed positions, or for a small-displacement
+    equilibrium (the linear engine) of k (r - r0) on the undeformed ones."""
+    bonds = model.lattice.bonds
+    if eq.small_displacement:
+        return stress_volume(model.lattice.positions, bonds, bond_stiffness * eq.elongation)
+    return stress_volume(eq.positions, bonds, model.bond_tension(bond_stiffness, eq.elongation))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from deto_lammps.mechanics.laws import BondLaw
+from deto_lammps.mechanics.network import to_both_ends
 
 HARMONIC = BondLaw()
 
@@ -40,5 +41,4 @@ def sensitivity(chi: np.ndarray, bonds: np.ndarray, energy: np.ndarray, p: float
     Exact for dead loads at exact equilibrium (envelope theorem), geometric nonlinearity and
     any bond law included: every U_ij is linear in k_ij = chi_i^p chi_j^p k0.
     """
-    per_particle = np.bincount(bonds[:, 0], energy, len(chi)) + np.bincount(bonds[:, 1], energy, len(chi))
-    return -p * per_particle / chi
+    return -p * to_both_ends(bonds, energy, len(chi)) / chi

@@ -17,7 +17,6 @@ from deto_lammps.optim.objective import bond_stiffness
 from deto_lammps.setup.case import Case, CaseError, Selector, _face_tokens
 
 # Atom types in the LAMMPS data file and dumps, so OVITO can colour the boundary conditions.
-FREE, SUPPORTED, LOADED = 1, 2, 3
 
 
 def max_load_vectors(dim: int) -> int:
@@ -72,13 +71,6 @@ class Model:
     @property
     def n_supports(self) -> int:
         return 0 if self.support_index is None else int(self.support_index.max()) + 1
-
-    @property
-    def atom_types(self) -> np.ndarray:
-        types = np.full(self.lattice.n_particles, FREE, dtype=np.int64)
-        types[self.fixed.any(axis=1)] = SUPPORTED
-        types[(self.force != 0).any(axis=1)] = LOADED
-        return types
 
     @property
     def load_scale(self) -> float:

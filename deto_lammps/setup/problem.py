@@ -14,11 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from deto_lammps.io.dumps import atom_types
 from deto_lammps.mechanics.lattice import Lattice, make_lattice
 from deto_lammps.optim.oc import oc_update
 from deto_lammps.optim.zero_one import zero_one_design
 from deto_lammps.setup.case import Case, CaseError
-from deto_lammps.setup.model import LOADED, Model, build_model, load_key, select_particles
+from deto_lammps.setup.model import Model, build_model, load_key, select_particles
 
 
 @dataclass(frozen=True)
@@ -56,11 +57,8 @@ class Problem:
 
     @property
     def atom_types(self) -> np.ndarray:
-        """Atom types for the data file and dumps (model.FREE, SUPPORTED, LOADED), loaded in any load case."""
-        types = self.models[0].atom_types
-        for m in self.models[1:]:
-            types[(m.force != 0).any(axis=1)] = LOADED
-        return types
+        """Atom types for the data file and dumps (io.dumps.FREE, SUPPORTED, LOADED), loaded in any load case."""
+        return atom_types(self.models[0].fixed, *(m.force for m in self.models))
 
     def design_volume_fraction(self) -> float:
         """The mean chi the design particles must hold so that sum chi = f N."""

@@ -14,7 +14,6 @@ projection of the relative displacement on the undeformed bond).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
@@ -38,37 +37,59 @@ class Equilibrium:
     undeformed bond directions."""
 
 
-class Engine(Protocol):
-    name: str
+class Engine:
+    """What every engine is: built once for a model, asked every design iteration for the
+    equilibrium of a design, closed at the end (``with engine: ...`` closes it too).
 
-    def solve(self, bond_stiffness: np.ndarray) -> Equilibrium: ...
+    ``capabilities`` declares what an engine offers beyond that, instead of callers probing
+    for methods: ``"log"`` (a LAMMPS log it writes: ``set_log``, ``new_warnings``),
+    ``"collective"`` (its answers to ``any_rank`` and ``stop_requested`` are agreed over MPI
+    ranks). Stress and reactions are not the engine's: they follow from an ``Equilibrium``
+    (``mechanics.stress``, ``mechanics.reactions``).
+    """
+
+    name: str = "engine"
+    capabilities: frozenset[str] = frozenset()
+
+    def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
+        """Equilibrium of one design (``bond_stiffness``: kN/mm per bond) at the full load."""
+        raise NotImplementedError
 
     def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
                          path: bool = False) -> Equilibrium:
         """Equilibrium under ``load`` x the dead loads from positions ``start`` (``(N, dim)`` mm;
         None: the engine's current state); ``path``: one step of a load path (``path.py``),
         where an engine may give up sooner."""
-        ...
+        raise NotImplementedError
 
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, dim)`` mm), e.g. on resume."""
-        ...
-
-    def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
-        """Per-particle stress x volume, kN mm, at the last equilibrium: ``(N, 3)`` [xx, yy, xy] in
-        2D, ``(N, 6)`` [xx, yy, zz, xy, xz, yz] in 3D."""
-        ...
 
     def stop_requested(self, level: str = "soft") -> bool:
-        """Whether a signal asked the run to stop (``interrupts``); under MPI the same answer on
-        every rank, so call it on every rank at the same point."""
-        ...
+        """Whether a signal asked the run to stop (``runtime.interrupts``); under MPI the same
+        answer on every rank, so call it on every rank at the same point."""
+        return self.stops.requested(level)
 
     def any_rank(self, flag: bool) -> bool:
         """Whether ``flag`` holds on any MPI rank (collective; ``flag`` itself on one process)."""
-        ...
+        return flag
 
-    def close(self) -> None: ...
+    def set_log(self, path) -> None:
+        """Continue the engine's log in ``path`` (engines with the ``"log"`` capability)."""
+        raise NotImplementedError(f"the {self.name} engine writes no log")
+
+    def new_warnings(self) -> list[str]:
+        """Warnings the engine's program wrote since the last call (none without a log)."""
+        return []
+
+    def close(self) -> None:
+        """Release what the engine holds (a LAMMPS instance, temporary files)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def make_engine(case, model, log=None, stops=None) -> Engine:

@@ -17,11 +17,10 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from deto_lammps.mechanics.lattice import lengths
-from deto_lammps.mechanics.stress import stress_volume
-from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
+from deto_lammps.mechanics.network import gradient, lengths
+from deto_lammps.runtime.interrupts import HARD, NoStops, RunInterrupted
 from deto_lammps.setup.model import Model, harmless_translations, rigid_modes_free
-from deto_lammps.solvers import Equilibrium, EquilibriumError
+from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.path import solve_on_path
 
 STALL_LIMIT = 15  # Newton iterations without halving the residual: near a limit point it creeps
@@ -80,7 +79,7 @@ def _solve_spd(matrix: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
 CHORD_CONTRACTION = 0.1
 
 
-class LinearEngine:
+class LinearEngine(Engine):
     name = "linear"
 
     def __init__(self, model: Model, stops=None):
@@ -135,21 +134,9 @@ class LinearEngine:
     def set_positions(self, positions: np.ndarray) -> None:
         """A linear solve has no starting point: nothing to do."""
 
-    def stop_requested(self, level: str = SOFT) -> bool:
-        return self.stops.requested(level)
-
-    def any_rank(self, flag: bool) -> bool:
-        return flag  # the exact engines do not communicate: each process decides for itself
-
-    def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
-        """Small-displacement virial: bond tensions on the undeformed geometry, kN mm."""
-        return stress_volume(self.model.lattice.positions, self.model.lattice.bonds, bond_stiffness * eq.elongation)
-
-    def close(self) -> None:
-        pass
 
 
-class NewtonEngine:
+class NewtonEngine(Engine):
     """Geometrically nonlinear equilibrium; converges when |residual| <= ftol * max|F|."""
 
     name = "newton"
@@ -190,9 +177,7 @@ class NewtonEngine:
         n = len(u)
         with np.errstate(over="ignore", invalid="ignore"):  # a trial state beyond range: caught below
             te = self.model.bond_tension(k, elong)[:, None] * e
-            g = np.column_stack(
-                [np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n) for c in range(u.shape[1])]
-            )
+            g = gradient(bonds, te, n)
         grad = (g - load * self.model.force).ravel()
         with np.errstate(over="ignore", invalid="ignore"):
             energy = float(np.sum(self.model.bond_energy(k, elong))) - load * float(np.sum(self.model.force * u))
@@ -216,12 +201,6 @@ class NewtonEngine:
         """Start the next solve from these positions (``(N, dim)`` mm)."""
         self.u = positions - self.model.lattice.positions
         self._solved = True
-
-    def stop_requested(self, level: str = SOFT) -> bool:
-        return self.stops.requested(level)
-
-    def any_rank(self, flag: bool) -> bool:
-        return flag  # the exact engines do not communicate: each process decides for itself
 
     def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
                          path: bool = False) -> Equilibrium:
@@ -327,10 +306,3 @@ class NewtonEngine:
         self._lu = None
         return None
 
-    def stress_volume(self, bond_stiffness: np.ndarray, eq: Equilibrium) -> np.ndarray:
-        """Virial on the deformed geometry (Eq. 17 with the law's bond force, tension positive), kN mm."""
-        tension = self.model.bond_tension(bond_stiffness, eq.elongation)
-        return stress_volume(eq.positions, self.model.lattice.bonds, tension)
-
-    def close(self) -> None:
-        pass

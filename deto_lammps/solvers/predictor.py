@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
 from deto_lammps.setup.model import Model
 from deto_lammps.solvers.exact import _Assembler, _factorize, _free_dofs
 
@@ -38,14 +38,13 @@ class NewtonPredictor:
         """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
         model = self.model
         bonds = model.lattice.bonds
-        d = x[bonds[:, 1]] - x[bonds[:, 0]]
+        d = bond_vectors(x, bonds)
         r = lengths(d)
         elongation = r - model.lattice.diameter
         e = d / r[:, None]
         te = model.bond_tension(k, elongation)[:, None] * e
         n = model.lattice.n_particles
-        grad = np.column_stack([np.bincount(bonds[:, 1], te[:, c], n) - np.bincount(bonds[:, 0], te[:, c], n)
-                                for c in range(x.shape[1])]) - load * model.force
+        grad = gradient(bonds, te, n) - load * model.force
         u = x - model.lattice.positions
         energy = float(np.sum(model.bond_energy(k, elongation))) - load * float(np.sum(model.force * u))
         return energy, grad, e, r, elongation

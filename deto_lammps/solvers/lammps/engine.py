@@ -19,13 +19,12 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 
-from deto_lammps.mechanics.lattice import lengths
+from deto_lammps.mechanics.network import bond_vectors, incidence, lengths
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress
 from deto_lammps.setup.model import Model
-from deto_lammps.solvers import Equilibrium, EquilibriumError
+from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, load_commands, render_input, write_data
 from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, off_path, solve_on_path
@@ -102,8 +101,9 @@ def fire_timestep(mass: float, k_max: float) -> float:
     return FIRE_SAFETY * 0.5 * np.sqrt(mass / k_max) / FIRE_TMAX
 
 
-class LammpsEngine:
+class LammpsEngine(Engine):
     name = "lammps"
+    capabilities = frozenset({"log", "collective"})
 
     def __init__(
         self,
@@ -311,19 +311,15 @@ class LammpsEngine:
     def _elongations(self, positions: np.ndarray) -> np.ndarray:
         """Bond elongations (mm) at ``positions``; keeps the unit bond vectors for ``_residual``."""
         bonds = self.model.lattice.bonds
-        d = positions[bonds[:, 1]] - positions[bonds[:, 0]]
+        d = bond_vectors(positions, bonds)
         r = lengths(d)
         self._direction = d / r[:, None]
         return r - self.r0
 
     def _residual(self, bond_stiffness: np.ndarray, load: float) -> float:
         """|dPi/dx| over the free components at the current atom positions, kN (harmonic bonds)."""
-        if self._incidence is None:  # (N, M): +1 at each bond's second particle, -1 at its first
-            bonds = self.model.lattice.bonds
-            m = len(bonds)
-            self._incidence = sp.csr_matrix(
-                (np.repeat([1.0, -1.0], m), (np.concatenate([bonds[:, 1], bonds[:, 0]]), np.tile(np.arange(m), 2))),
-                shape=(self.model.lattice.n_particles, m))
+        if self._incidence is None:
+            self._incidence = incidence(self.model.lattice.bonds, self.model.lattice.n_particles)
         te = (bond_stiffness * self._elongation)[:, None] * self._direction
         grad = self._incidence @ te - load * self.model.force
         return float(np.linalg.norm(grad[self._free_mask]))
@@ -422,11 +418,11 @@ class LammpsEngine:
             )
         return Equilibrium(positions, self._elongation.copy(), iterations, residual)
 
-    def stress_volume(self, bond_stiffness=None, eq=None) -> np.ndarray:
-        """Bond part of LAMMPS' ``compute stress/atom`` at the current equilibrium, ``(N, 3)``
+    def lammps_stress_volume(self) -> np.ndarray:
+        """LAMMPS' own ``compute stress/atom`` (bond part) at its current state, ``(N, 3)``
         [xx, yy, xy] (2D) or ``(N, 6)`` [xx, yy, zz, xy, xz, yz] (3D) in kN mm (stress x volume,
-        tension positive), ordered by atom ID. The
-        arguments are ignored: LAMMPS holds the last equilibrium and its bond coefficients.
+        tension positive), ordered by atom ID: an independent check of
+        ``mechanics.stress.equilibrium_stress_volume``, which is what runs write.
 
         Built on first use: from then on thermo output references the compute, so LAMMPS
         tallies the per-atom virial on the last step of every minimisation (a case that never

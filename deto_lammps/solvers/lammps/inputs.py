@@ -1,4 +1,4 @@
-"""LAMMPS formats in one place: the data file, the input built from ``templates/``, text dumps.
+"""LAMMPS inputs: the data file and the input built from ``templates/`` (dumps: io/dumps.py).
 
 All writers produce files that OVITO, MDAnalysis and ase read directly. Lengths in mm.
 """
@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import io
 import itertools
-import os
 from pathlib import Path
 from string import Template
 
 import numpy as np
 
+from deto_lammps.io.dumps import atom_types as types_of
+from deto_lammps.io.dumps import xyz
+from deto_lammps.io.files import atomic_write
 from deto_lammps.setup.model import Model
 
 # ``templates/`` ships inside the wheel as deto_lammps/templates; in a source checkout it is
@@ -25,18 +27,9 @@ class _LammpsTemplate(Template):
     delimiter = "@"  # LAMMPS itself uses $ for variables
 
 
-def atomic_write(path: Path, text: str) -> None:
-    """Write ``path`` whole or not at all (a temporary file, then rename). A write that fails
-    (disk full, read-only folder) raises OSError naming ``path`` and leaves the old file as it was."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise OSError(err.errno, err.strerror, str(path)) from err
-
-
+def render_template(name: str, fields: dict[str, str]) -> str:
+    """``templates/NAME`` with its ``@{field}`` placeholders filled (every one must be given)."""
+    return _LammpsTemplate((TEMPLATES / name).read_text()).substitute(fields)
 
 
 def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
@@ -73,7 +66,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     ids = np.arange(1, n + 1)
     np.savetxt(
         out,
-        np.column_stack([ids, np.ones(n), model.atom_types if atom_types is None else atom_types, _xyz(x)]),
+        np.column_stack([ids, np.ones(n), types_of(model.fixed, model.force) if atom_types is None else atom_types, xyz(x)]),
         fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
     )
     out.write("\nBonds\n\n")
@@ -81,11 +74,6 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
     atomic_write(path, out.getvalue())
     return path
-
-
-def _xyz(positions: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` positions for LAMMPS: z = 0 for a 2D lattice."""
-    return positions if positions.shape[1] == 3 else np.column_stack([positions, np.zeros(len(positions))])
 
 
 def dimension_commands(dim: int) -> dict[str, str]:
@@ -191,10 +179,9 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
                  plugin: str | Path | None = None, prefer_plugin: bool = False) -> str:
     """The model's LAMMPS input from ``templates/model.in``; ``plugin``: the bond-style plugin
     to load when the law's route needs it (``laws.LammpsRoute.plugin``)."""
-    template = _LammpsTemplate((TEMPLATES / "model.in").read_text())
     d = model.lattice.diameter
     route = model.law.lammps_route(d, prefer_plugin=prefer_plugin)
-    return template.substitute(
+    return render_template("model.in", dict(
         comm_cutoff=f"{2.5 * d:.16g}",
         data_file=str(data_file),
         plugin_load=f"plugin load {plugin}" if route.plugin else "",
@@ -206,7 +193,7 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
         dmax=f"{dmax:.16g}",
         min_modify=min_modify,
         **dimension_commands(model.lattice.dim),
-    )
+    ))
 
 
 def _tail(route) -> str:
@@ -228,32 +215,3 @@ def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | No
     # formats 17,800 lines in ~11 ms, np.savetxt needs ~25 ms.
     tail = f" {_tail(route)}\n"
     return "".join([f"bond_coeff {t} {k!r}{tail}" for t, k in zip(types.tolist(), route.coefficient(stiffness).tolist())])
-
-
-def write_dump(
-    path: str | Path,
-    step: int,
-    positions: np.ndarray,
-    atom_types: np.ndarray,
-    columns: dict[str, np.ndarray],
-    box: np.ndarray | None = None,
-) -> Path:
-    """A LAMMPS text dump (``dump custom`` layout) with ``id type x y z`` and extra per-atom
-    columns, written atomically. ``step`` is the design iteration, so OVITO animates a
-    sequence of dumps over iterations. Positions ``(N, 2)`` (z = 0) or ``(N, 3)`` in mm."""
-    path = Path(path)
-    n = len(positions)
-    if box is None:
-        lo, hi = positions.min(axis=0), positions.max(axis=0)
-        pad = 0.5 * max(float((hi - lo).max()), 1.0) * 1e-3 + 1.0
-        box = np.array([[lo[a] - pad, hi[a] + pad] for a in range(positions.shape[1])] + [[-0.5, 0.5]] * (3 - positions.shape[1]))
-    out = io.StringIO()
-    out.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ss ss pp\n")
-    for lo, hi in box:
-        out.write(f"{lo:.16g} {hi:.16g}\n")
-    names = " ".join(columns)
-    out.write(f"ITEM: ATOMS id type x y z {names}\n")
-    table = np.column_stack([np.arange(1, n + 1), atom_types, _xyz(positions), *columns.values()])
-    np.savetxt(out, table, fmt=["%d", "%d"] + ["%.10g"] * (3 + len(columns)))
-    atomic_write(path, out.getvalue())
-    return path

@@ -1,0 +1,46 @@
+"""What the commands share: exit statuses, the one way a command fails, the case arguments.
+Imports nothing heavy: ``python -m deto_lammps.cli`` loads it before it holds signals."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from deto_lammps.setup.case import Case
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class CommandError(Exception):
+    """A command that cannot go on: ``deto`` prints ``deto: error: MESSAGE`` on stderr and exits
+    with ``code`` (2: bad input or a folder in use; 1: ran and failed)."""
+
+    def __init__(self, message: str, code: int = EXIT_BAD_INPUT):
+        super().__init__(message)
+        self.code = code
+
+
+def add_case_arguments(sp: argparse.ArgumentParser, optional: bool = False) -> None:
+    sp.add_argument("case", type=Path, nargs="?" if optional else None,
+                    help="case file (TOML), e.g. cases/quick.toml (2D) or cases/cantilever3d.toml (3D)")
+    sp.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a case value, e.g. --set optimizer.f=0.5 --set geometry.nelx=45 "
+        "--set optimizer.rmin=off --set loads.0.force=[0,-2] (repeatable; values are TOML)",
+    )
+
+
+def read_case(path: Path, overrides: list[str]) -> Case:
+    """The case file with its overrides, or a CommandError that says what is wrong in it."""
+    from deto_lammps.setup.case import CaseError, load_case
+
+    try:
+        return load_case(path, overrides)
+    except CaseError as err:
+        raise CommandError(str(err)) from None

@@ -1,0 +1,152 @@
+"""``deto run CASE`` (or ``--resume DIR``, ``--continue``): one optimisation."""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+from deto_lammps.cli.common import EXIT_FAILED, EXIT_OK, CommandError, add_case_arguments, read_case
+from deto_lammps.setup.case import CaseError
+
+RESUMABLE_OVERRIDES = ("optimizer.max_iterations", "solver.max_iterations", "output.")
+
+
+def add_parser(sub) -> None:
+    run = sub.add_parser("run", help="run the optimisation of a case", description="Run DETO on a case file.")
+    add_case_arguments(run, optional=True)
+    run.add_argument("--out", type=Path, help="output folder (default: ./<case name>)")
+    run.add_argument("--resume", type=Path, metavar="DIR",
+                     help="continue the run in DIR from its last checkpoint (no CASE; --set may only change "
+                     "iteration caps and output settings)")
+    run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
+    run.add_argument("--continue", dest="continue_", action="store_true",
+                     help="resume the run in --out if it was cut off (checkpoint, not finished), report it if it "
+                     "finished, start it otherwise: one command for a batch script that is simply resubmitted")
+    run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+
+
+def print_progress(row: dict) -> None:
+    print(
+        f"it {row['iteration']:5d}  c = {row['c']:.6e} J  V = {row['volume_fraction']:.4f}  "
+        f"max|dchi| = {row['max_change']:.4f}  min_it = {row['minimizer_iterations']:6d}  "
+        f"{row['seconds']:.2f} s",
+        flush=True,
+    )
+
+
+def _continue(args) -> int | None:
+    """``deto run CASE --out DIR --continue``: turn the arguments into a resume when DIR holds a
+    run that was cut off; return an exit status when there is nothing to run."""
+    from deto_lammps.apps.sweeps import point_state
+    from deto_lammps.io.locks import describe, holder
+
+    case = read_case(args.case, args.overrides)
+    out = args.out or Path(case.name)
+    state, summary = point_state(out)
+    if state == "running":
+        raise CommandError(f"{out} is in use by {describe(holder(out) or {})}")
+    if state == "finished":
+        print(f"deto: {out} holds a finished run ({summary.get('status')}, {summary.get('iterations')} iterations); "
+              "nothing to continue", file=sys.stderr)
+        return EXIT_OK if summary.get("converged") else EXIT_FAILED
+    if state == "resumable":
+        started = read_case(out / "case.toml", []).to_dict()
+        given = case.to_dict()
+        differ = [k for k in given if k not in ("output", "name") and given[k] != started.get(k)]
+        if differ:
+            raise CommandError(f"{out} was started from another case ({', '.join(differ)} differ); "
+                               "--overwrite without --continue starts it anew")
+        args.resume, args.case, args.out = out, out / "case.toml", out
+        args.overrides = [o for o in args.overrides if o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
+    elif state == "new":
+        args.overwrite = True  # whatever is there has no checkpoint: nothing to keep
+    return None
+
+
+def _check_resume(args) -> None:
+    from deto_lammps.io.locks import describe, holder
+
+    bad = [o for o in args.overrides if not o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
+    if bad:
+        raise CommandError(f"--resume keeps the case of the run; --set may only change "
+                           f"{', '.join(RESUMABLE_OVERRIDES)}*, not {', '.join(bad)}")
+    if holder(args.resume) is not None:
+        raise CommandError(f"{args.resume} is in use by {describe(holder(args.resume))}; wait for it to "
+                           "finish or stop it")
+    if not (args.resume / "checkpoint.npz").exists() or not (args.resume / "case.toml").exists():
+        raise CommandError(f"{args.resume} holds no checkpoint to resume (checkpoint.npz and case.toml)")
+
+
+def main(args, parser, held_signals=()) -> int:
+    if (args.case is None) == (args.resume is None):
+        parser.error("run: give a CASE file, or --resume DIR (not both)")
+    if args.continue_:
+        if args.resume is not None:
+            parser.error("run: --continue goes with a CASE file (and --out), not with --resume")
+        code = _continue(args)
+        if code is not None:
+            return code
+    if args.resume is not None:
+        _check_resume(args)
+        args.case, args.out = args.resume / "case.toml", args.resume
+    case = read_case(args.case, args.overrides)
+    from deto_lammps.setup.problem import build_problem
+
+    try:
+        model = build_problem(case).model
+    except CaseError as err:
+        raise CommandError(str(err)) from None
+
+    from deto_lammps.io.locks import RunLocked
+    from deto_lammps.io.rundir import OutputExistsError
+    from deto_lammps.optim.run import optimize
+    from deto_lammps.runtime.interrupts import StopRequests
+    from deto_lammps.solvers.lammps.plugin import PluginBuildError
+    from deto_lammps.solvers.lammps.runtime import world_rank
+
+    out = args.out or Path(case.name)
+    rank0 = world_rank() == 0
+    quiet = args.quiet or not case.output.progress or not rank0
+    if not quiet:
+        lat = model.lattice
+        print(f"deto: {case.name}: {lat.n_particles} particles, {lat.n_bonds} bonds ({lat.kind} {lat.dim}D), "
+              f"engine {case.solver.engine}, output {out}", flush=True)
+    try:
+        with StopRequests() as stops:
+            for signum in held_signals:
+                stops.request(signum)
+            result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
+                              resume=args.resume is not None, stops=stops)
+    except (OutputExistsError, RunLocked) as err:
+        raise CommandError(str(err)) from None
+    except OSError as err:  # a file that cannot be written: the checkpoint and summary stay whole
+        if err.filename is None:
+            raise
+        raise CommandError(f"cannot write {err.filename}: {err.strerror or err}; the files written before "
+                           f"(checkpoint.npz, history.csv) are whole: fix the cause and continue with "
+                           f"deto run --resume {out}", EXIT_FAILED) from None
+    except PluginBuildError as err:
+        raise CommandError(str(err), EXIT_FAILED) from None
+    if result.interrupted:
+        stop = result.interrupted
+        if rank0:
+            last = result.iterations
+            saved = (f"checkpoint.npz holds design iteration {last} (the last row of history.csv)" if last
+                     else "no design iteration had finished (checkpoint.npz restarts from the first)")
+            how = "at once" if stop.immediate else "at the end of a design iteration"
+            print(f"deto: {case.name} stopped by {signal.Signals(stop.signum).name} {how}; {saved}; "
+                  f"continue with: deto run --resume {out}", file=sys.stderr, flush=True)
+        return stop.exit_code
+    if not rank0:
+        return EXIT_OK if result.converged else EXIT_FAILED
+    status = "converged" if result.converged else "did NOT converge"
+    c_text = f"c = {result.c:.6e} J" if result.iterations else "no design evaluated"
+    print(f"deto: {case.name} {status} after {result.iterations} iterations, {c_text}, "
+          f"V = {result.chi.mean():.4f}, {result.wall_seconds:.1f} s; results in {out}",
+          file=sys.stderr if not result.converged else sys.stdout)
+    if result.error:
+        print(f"deto: error: {result.error}", file=sys.stderr)
+    return EXIT_OK if result.converged else EXIT_FAILED
+
+

@@ -1,0 +1,119 @@
+"""What a run returns (``optimize``) and what its summary.json holds. Units: c in J, positions
+in mm, reactions in kN, seconds of wall time."""
+
+from __future__ import annotations
+
+import signal
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deto_lammps import __version__
+from deto_lammps.runtime.interrupts import RunInterrupted
+from deto_lammps.setup.case import Case
+from deto_lammps.setup.model import Model
+from deto_lammps.setup.problem import Problem
+
+
+@dataclass(kw_only=True)
+class Result:
+    """A finished (or stopped) run: built once, at its end."""
+
+    case: Case
+    model: Model
+    chi: np.ndarray
+    """Final design: chi per particle (the last design evaluated)."""
+    positions: np.ndarray
+    """Its equilibrium positions, mm."""
+    c: float
+    """Its complementary energy, J."""
+    converged: bool
+    iterations: int
+    wall_seconds: float
+    history: list[dict] = field(default_factory=list)
+    error: str | None = None
+    chi_01: np.ndarray | None = None
+    """The 0-1 design (output.zero_one), and its c in J."""
+    c_01: float | None = None
+    error_01: str | None = None
+    """Why the 0-1 design could not be solved (e.g. its solid part is not connected to the supports)."""
+    max_bond_strain: float | None = None
+    """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
+    interrupted: RunInterrupted | None = None
+    """The signal that stopped the run (its folder then resumes from checkpoint.npz)."""
+    cycle_since: int | None = None
+    """First design iteration at which the design was seen alternating between two states."""
+    problem: Problem | None = None
+    """The load cases and passive regions the run solved."""
+    c_cases: list[float] | None = None
+    """c_l of each load case (``problem.names``) for the final design, J; c = sum_l w_l c_l."""
+    c_01_cases: list[float] | None = None
+
+    @property
+    def status(self) -> str:
+        if self.converged:
+            return "converged"
+        if self.interrupted:
+            return "interrupted"
+        return "failed" if self.error else "max_iterations"
+
+    def _reaction_summary(self, last: dict) -> list[dict]:
+        """The reaction of each [[supports]] entry (and load case) on the final design, kN."""
+        out = []
+        for key in last:
+            if key.startswith("reaction_") and key.split("_")[2] == "x":
+                s, _, *name = key.split("_")[1:]
+                suffix = f"_{'_'.join(name)}" if name else ""
+                entry = {"support": int(s), "load_case": "_".join(name) or (self.problem.names[0] if self.problem else "load")}
+                for c in self.model.lattice.axes:
+                    entry[f"f{c}"] = last[f"reaction_{s}_{c}{suffix}"]
+                out.append(entry)
+        return out
+
+    def _load_case_summary(self) -> list[dict]:
+        if self.problem is None:
+            return []
+        cases = []
+        for l, (name, weight) in enumerate(zip(self.problem.names, self.problem.weights)):
+            c = None if self.c_cases is None else self.c_cases[l]
+            c_01 = None if self.c_01_cases is None else self.c_01_cases[l]
+            cases.append({"name": name, "weight": float(weight),
+                          "c": c if c is not None and np.isfinite(c) else None,
+                          "c_01": c_01 if c_01 is not None and np.isfinite(c_01) else None})
+        return cases
+
+    def summary(self) -> dict:
+        """Everything summary.json holds; non-finite numbers become null (valid JSON, no NaN)."""
+        last = self.history[-1] if self.history else {}
+        summary = {
+            "case": self.case.name,
+            "status": self.status,
+            "interrupted_by": self.interrupted and signal.Signals(self.interrupted.signum).name,
+            "converged": self.converged,
+            "error": self.error,
+            "n_particles": self.model.lattice.n_particles,
+            "n_bonds": self.model.lattice.n_bonds,
+            "iterations": self.iterations,
+            "c": self.c,
+            "c_01": self.c_01,
+            "error_01": self.error_01,
+            "strain_energy": last.get("strain_energy"),
+            "external_work": last.get("external_work"),
+            "volume_fraction": float(self.chi.mean()),
+            "volume_fraction_01": None if self.chi_01 is None else float(np.mean(self.chi_01 == 1.0)),
+            "volume_fraction_design": (None if self.problem is None
+                                       else float(self.chi[self.problem.design].mean())),
+            "n_passive_solid": 0 if self.problem is None else int(self.problem.passive_solid.sum()),
+            "n_passive_void": 0 if self.problem is None else int(self.problem.passive_void.sum()),
+            "load_cases": self._load_case_summary(),
+            "reactions": self._reaction_summary(last),
+            "max_change": last.get("max_change"),
+            "cycle_since_iteration": self.cycle_since,
+            "max_bond_strain": self.max_bond_strain,
+            "minimizer_iterations": int(sum(r["minimizer_iterations"] for r in self.history)),
+            "wall_seconds": self.wall_seconds,
+            "engine": self.case.solver.engine,
+            "deto_lammps_version": __version__,
+            "resolved_case": self.case.to_dict(),
+        }
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in summary.items()}

@@ -1,0 +1,31 @@
+"""The design histories of the quick case and of the base case's first 50 iterations, against
+numbers recorded before the redesign of the package (tests/data/history_reference.json, by
+tests/data/record_history_reference.py): a restructuring must not change what a run computes.
+FIRE step counts must match exactly and c to rounding; a change meant to alter them re-records
+the file and says why."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).parent / "data"
+REFERENCE = json.loads((DATA / "history_reference.json").read_text())
+
+
+def _recorder():
+    spec = importlib.util.spec_from_file_location("record_history_reference", DATA / "record_history_reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_history_is_the_recorded_one(name):
+    recorder = _recorder()
+    got = recorder.record(*recorder.RUNS[name])
+    want = REFERENCE[name]
+    assert got["steps"] == want["steps"]
+    assert [float(c) for c in got["c"]] == pytest.approx([float(c) for c in want["c"]], rel=1e-12, abs=0)
+    assert float(got["final_c"]) == pytest.approx(float(want["final_c"]), rel=1e-12, abs=0)
