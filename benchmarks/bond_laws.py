@@ -31,7 +31,7 @@ from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.optim.loop import evaluate  # noqa: E402
 from deto_lammps.optim.zero_one import fraction_differing, zero_one_design  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 from deto_lammps.solvers import EquilibriumError  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
 from deto_lammps.solvers.path import LimitLoadError, total_load  # noqa: E402
@@ -55,7 +55,7 @@ def cross_evaluate(rows, out, extra):
     table = {}
     for r in rows:
         law = [f"material.law={r['material.law']}", f"material.a={r['material.a']}"]
-        model = build_model(load_case(spec.case, spec.common_args + law))
+        model = resolve_model(load_case(spec.case, spec.common_args + law))
         for name, chi in designs.items():
             try:
                 _, _, c = evaluate(model, NewtonEngine(model, warm_start=False, load_steps=10), chi)

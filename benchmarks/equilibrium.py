@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from deto_lammps.optim.loop import evaluate
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 from deto_lammps.solvers import EquilibriumError  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
 from deto_lammps.solvers.lammps.engine import LammpsEngine  # noqa: E402
@@ -83,7 +83,7 @@ def main():
         return
     args.out.mkdir(parents=True, exist_ok=True)
     case = load_case(args.case, ["solver.engine=newton", "output.zero_one=false"])
-    model = build_model(case)
+    model = resolve_model(case)
 
     cache = args.out / "designs.npz"
     if cache.exists():

@@ -20,7 +20,7 @@ sys.path.insert(0, str(ROOT))
 
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import CaseError, load_case  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 
 
 def main():
@@ -37,7 +37,7 @@ def main():
         t = time.perf_counter()
         try:
             case = load_case(args.case, ["output.progress=false", *base, *overrides])
-            build_model(case)
+            resolve_model(case)
         except CaseError as err:
             rows.append({"cell": name, "overrides": " ".join(overrides), "outcome": f"refused (exit 2): {err}",
                          "iterations": 0, "c": "", "c_01": "", "volume_fraction": "", "seconds": "0.0"})

@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 from deto_lammps.solvers import make_engine  # noqa: E402
 
 
@@ -35,7 +35,7 @@ def main():
     args = p.parse_args()
     case = load_case(args.case, [f"optimizer.max_iterations={args.iterations}", "output.pictures=false",
                                  "output.zero_one=false", *args.overrides])
-    model = build_model(case)
+    model = resolve_model(case)
     engine = make_engine(case, model)
     loop = {"seconds": 0.0}
 

@@ -26,13 +26,13 @@ sys.path.insert(0, str(ROOT))
 
 from deto_lammps.mechanics.laws import LAW_NAMES  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 from deto_lammps.solvers.lammps.engine import LammpsEngine  # noqa: E402
 
 
 def time_route(case_path, law, a, load, steps, repeat, prefer_plugin):
     case = load_case(case_path, [f"material.law={law}", f"material.a={a}", f"loads.0.force=[0,{-load}]"])
-    model = build_model(case)
+    model = resolve_model(case)
     engine = LammpsEngine(model, ftol=1e-12, max_iterations=steps, prefer_plugin=prefer_plugin)
     try:
         k = model.bond_stiffness(np.full(model.lattice.n_particles, case.optimizer.f))

@@ -30,7 +30,7 @@ from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.optim.loop import evaluate  # noqa: E402
 from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
 
 SETTINGS = {
@@ -82,7 +82,7 @@ def main():
     ref = json.loads((args.out / "newton" / "summary.json").read_text())
     ref_chi01 = read_dump(args.out / "newton" / "final_01.dump")[1]["chi"]
     ref_chi = read_dump(args.out / "newton" / "final.dump")[1]["chi"]
-    model = build_model(load_case(args.case))
+    model = resolve_model(load_case(args.case))
     rows = []
     for name in names:
         folder = args.out / name

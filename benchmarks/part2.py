@@ -38,7 +38,7 @@ from deto_lammps.apps.curves import trace  # noqa: E402
 from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import case_from_dict  # noqa: E402
-from deto_lammps.setup.model import build_model  # noqa: E402
+from deto_lammps.setup.problem import resolve_model  # noqa: E402
 from deto_lammps.solvers.exact import NewtonEngine  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "part2"
@@ -93,7 +93,7 @@ def curve_one(item):
     if folder.exists():
         return
     chi = read_dump(OUT / f"{structure}_{design}" / "final.dump")[1]["chi"]
-    model = build_model(case_from_dict(case_dict(structure, law)))
+    model = resolve_model(case_from_dict(case_dict(structure, law)))
     d = STRUCTURES[structure]["displacement"]
     t0 = time.perf_counter()
     curve = trace(NewtonEngine(model), model, chi, CURVE_REACH * d, CURVE_STEPS)

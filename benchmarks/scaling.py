@@ -52,16 +52,16 @@ def _case(nelx: int, lattice: str):
 
 def one_point(nelx: int, lattice: str = "hex") -> dict:
     from deto_lammps.optim.filters import SensitivityFilter
+    from deto_lammps.optim.loop import inverted_solid_triangles
     from deto_lammps.optim.objective import bond_energy, complementary_energy, sensitivity
     from deto_lammps.optim.oc import oc_update
-    from deto_lammps.optim.loop import inverted_solid_triangles
-    from deto_lammps.setup.model import build_model
+    from deto_lammps.setup.problem import resolve_model
     from deto_lammps.solvers.lammps.engine import LammpsEngine
     from deto_lammps.solvers.lammps.runtime import world_rank
 
     case, nely, nelz = _case(nelx, lattice)
     t0 = time.perf_counter()
-    model = build_model(case)
+    model = resolve_model(case)
     filt = SensitivityFilter(model.lattice, case.filter_radius)
     model.lattice.simplices  # the inside-out check's triangles or tetrahedra, built once
     t1 = time.perf_counter()

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from conftest import beam_case
 
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine, _coefficient_route
 
 
 @pytest.mark.parametrize("law", ["harmonic", "tanh"])
 def test_memory_and_text_routes_give_the_same_equilibria(rng, law):
-    model = build_model(beam_case(10, 5, force=-0.4, material={"law": law, "a": 40.0}))
+    model = resolve_model(beam_case(10, 5, force=-0.4, material={"law": law, "a": 40.0}))
     chis = [rng.uniform(0.3, 1.0, model.lattice.n_particles) for _ in range(3)]
     runs = {}
     for route in ("text", "memory"):
@@ -35,7 +35,7 @@ def test_memory_and_text_routes_give_the_same_equilibria(rng, law):
 def test_memory_route_matches_lammps_own_harmonic(rng):
     """bond_style deto from memory (E = k delta^2 / 2) against LAMMPS' bond_style harmonic from
     text (E = K delta^2, K = k / 2): independent force code, the same equilibrium."""
-    model = build_model(beam_case(10, 5, force=-0.4))
+    model = resolve_model(beam_case(10, 5, force=-0.4))
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     results = []
     for route in ("text", "memory"):
@@ -50,7 +50,7 @@ def test_memory_route_matches_lammps_own_harmonic(rng):
 
 def test_memory_route_copies_every_bond_exactly(rng):
     """The stiffness LAMMPS holds after a memory copy, read back from its data file."""
-    model = build_model(beam_case(6, 4))
+    model = resolve_model(beam_case(6, 4))
     k = model.bond_stiffness(rng.uniform(1e-3, 1.0, model.lattice.n_particles)) * np.pi
     engine = LammpsEngine(model, coefficients="memory")
     try:
@@ -67,7 +67,7 @@ def test_memory_route_copies_every_bond_exactly(rng):
 
 
 def test_memory_route_refuses_a_wrong_count():
-    model = build_model(beam_case(6, 4))
+    model = resolve_model(beam_case(6, 4))
     engine = LammpsEngine(model, coefficients="memory")
     values = np.ones(3)
     try:

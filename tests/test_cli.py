@@ -31,7 +31,7 @@ def small_case(tmp_path):
 def test_short_run_writes_every_output(small_case, tmp_path, capsys):
     out = tmp_path / "run"
     status = main(["run", str(small_case), "--out", str(out)])
-    assert status in (0, 1)
+    assert status == 1  # 25 iterations do not converge this beam: the run ends at its cap
     progress = capsys.readouterr().out
     assert progress.count("\nit ") >= 10
 
@@ -43,11 +43,11 @@ def test_short_run_writes_every_output(small_case, tmp_path, capsys):
     c = np.array([float(r["c"]) for r in rows])
     assert np.all(np.diff(c[:8]) < 0), c[:8]  # the first designs improve monotonically
     np.testing.assert_allclose([float(r["volume_fraction"]) for r in rows], 0.6, atol=1e-9)
-    # c = W - U, and W = 2U to first order (Clapeyron) at this small load
     w, u = (np.array([float(r[k]) for r in rows]) for k in ("external_work", "strain_energy"))
-    np.testing.assert_allclose(c, w - u, rtol=1e-8)
+    np.testing.assert_allclose(c, w - u, rtol=1e-8)  # the columns are consistent (c = W - U by definition)
 
     summary = json.loads((out / "summary.json").read_text())
+    assert (summary["status"], summary["converged"], summary["error"]) == ("max_iterations", False, None)
     for key in ("case", "n_particles", "n_bonds", "iterations", "converged", "c", "volume_fraction", "wall_seconds"):
         assert key in summary
     assert summary["n_particles"] == 16 * 3 + 15 * 3
@@ -69,6 +69,24 @@ def test_short_run_writes_every_output(small_case, tmp_path, capsys):
     assert len(u.bonds) == summary["n_bonds"]
 
 
+def test_history_obeys_clapeyron_up_to_geometric_nonlinearity(tmp_path):
+    """W = 2U at the equilibrium of a linear structure (Clapeyron). Geometric nonlinearity makes
+    W / 2U - 1 grow linearly with the load: measured 2.7e-4 at 0.01 kN and 2.8e-2 at 1 kN on this
+    beam, so below 1e-3 at 0.01 kN and, at 100x the load, 30x to 300x larger."""
+    deviation = {}
+    for force in (-0.01, -1.0):
+        case = tmp_path / f"c{force}.toml"
+        case.write_text(beam_toml(16, 6, force=force, name="clapeyron", optimizer={"max_iterations": 5},
+                                  output={"pictures": False, "dump_every": 0}))
+        main(["run", str(case), "--out", str(tmp_path / f"r{force}"), "--quiet"])
+        with open(tmp_path / f"r{force}" / "history.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        w, u = (np.array([float(r[k]) for r in rows]) for k in ("external_work", "strain_energy"))
+        deviation[force] = float(np.abs(w / (2 * u) - 1).max())
+    assert deviation[-0.01] < 1e-3, deviation
+    assert 30 < deviation[-1.0] / deviation[-0.01] < 300, deviation
+
+
 def test_set_overrides_and_refuses_to_overwrite(small_case, tmp_path):
     out = tmp_path / "o"
     args = ["run", str(small_case), "--out", str(out), "--quiet", "--set", "optimizer.f=0.5",
@@ -79,7 +97,8 @@ def test_set_overrides_and_refuses_to_overwrite(small_case, tmp_path):
     assert summary["resolved_case"]["loads"][0]["force"] == [0.0, -0.5]
     assert summary["iterations"] == 3
     assert main(args) == 2
-    assert main(args + ["--overwrite"]) in (0, 1)
+    assert main(args + ["--overwrite"]) == 1  # replaced by a run of 3 iterations, again at its cap
+    assert json.loads((out / "summary.json").read_text())["iterations"] == 3
 
 
 BAD = [
@@ -166,3 +185,20 @@ def test_plot_command_redraws_the_pictures(small_case, tmp_path, capsys):
     for name in ("design.png", "convergence.png", "design_01.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and name in printed
     assert main(["plot", str(tmp_path / "nothing")]) == 2
+
+
+def test_lammps_group_limit_is_the_lammps_engines_alone(tmp_path, capsys):
+    """29 distinct load vectors need more than LAMMPS' 32 groups in 2D (28 left for loads): the
+    LAMMPS engine refuses the case naming the limit, the Newton engine runs it."""
+    import tomli_w
+
+    from conftest import beam_dict
+
+    data = beam_dict(40, 6, name="many", optimizer={"max_iterations": 1}, output={"pictures": False})
+    data["loads"] = [{"at": [1.0 + i, 4.33], "force": [0.0, -0.01 * (i + 1)]} for i in range(29)]
+    case = tmp_path / "many.toml"
+    case.write_text(tomli_w.dumps(data))
+    assert main(["run", str(case), "--out", str(tmp_path / "l"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "29 different force vectors" in err and "at most 28" in err and "solver.engine = 'newton'" in err
+    assert main(["run", str(case), "--out", str(tmp_path / "n"), "--quiet", "--set", "solver.engine='newton'"]) == 1

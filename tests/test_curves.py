@@ -10,7 +10,7 @@ from test_displacement_control import cantilever
 from deto_lammps.apps.curves import initial_stiffness, trace
 from deto_lammps.cli import main
 from deto_lammps.setup.case import case_from_dict
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import NewtonEngine
 
 
@@ -24,7 +24,7 @@ def chain(n, law, a, control, to=1.0):
         data["loads"] = [dict(right, force=[to, 0.0])]
     else:
         supports.insert(1, dict(right, fix="xy", displacement=[to, 0.0]))
-    return build_model(case_from_dict(data))
+    return resolve_model(case_from_dict(data))
 
 
 @pytest.mark.parametrize("law", ["harmonic", "tanh", "exp-tension-soft"])
@@ -32,7 +32,7 @@ def chain(n, law, a, control, to=1.0):
 def test_area_under_the_curve_is_the_stored_energy(rng, control, law):
     """Work done along the path = U_tot at its end (conservative bonds): the abscissa and ordinate
     are work-conjugate in both control modes."""
-    model = build_model(cantilever(control, 10, 5, d=-0.6, force=-0.3, law=law, a=10.0))
+    model = resolve_model(cantilever(control, 10, 5, d=-0.6, force=-0.3, law=law, a=10.0))
     chi = rng.uniform(0.5, 1.0, model.lattice.n_particles)
     to = 0.6 if control == "displacement" else 0.3
     curve = trace(NewtonEngine(model), model, chi, to, 60)
@@ -45,7 +45,7 @@ def test_area_under_the_curve_is_the_stored_energy(rng, control, law):
 
 
 def test_initial_stiffness_is_the_slope_at_zero(rng):
-    model = build_model(cantilever("displacement", 10, 5, d=-0.1, law="tanh", a=10.0))
+    model = resolve_model(cantilever("displacement", 10, 5, d=-0.1, law="tanh", a=10.0))
     chi = rng.uniform(0.5, 1.0, model.lattice.n_particles)
     tiny = trace(NewtonEngine(model), model, chi, 1e-5, 1)
     secant = tiny.rows[1]["reaction"] / tiny.rows[1]["displacement"]

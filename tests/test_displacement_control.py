@@ -8,7 +8,7 @@ from deto_lammps.mechanics.reactions import nodal_forces, support_reactions
 from deto_lammps.optim.objective import complementary_energy, sensitivity
 from deto_lammps.optim.run import optimize
 from deto_lammps.setup.case import CaseError, case_from_dict
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -45,7 +45,7 @@ def test_sensitivity_matches_finite_difference_newton(rng, control, law):
     """dc/dchi_i = -(p/chi_i) sum_j U_ij holds for every control mode (envelope theorem: the imposed
     displacements do not depend on chi) and every law, against central differences of the exact
     geometrically nonlinear equilibrium, at strains where the laws are nonlinear (a delta ~ 0.3)."""
-    model = build_model(cantilever(control, law=law, d=-0.12, force=-0.3))
+    model = resolve_model(cantilever(control, law=law, d=-0.12, force=-0.3))
     engine = NewtonEngine(model, warm_start=False)
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     c, energy = objective(model, engine, chi)
@@ -63,7 +63,7 @@ def test_sensitivity_matches_finite_difference_newton(rng, control, law):
 @pytest.mark.parametrize("law,control", [(law, "displacement") for law in LAW_NAMES]
                          + [("harmonic", "mixed"), ("tanh", "mixed"), ("exp-compression-soft", "mixed")])
 def test_sensitivity_matches_finite_difference_lammps(rng, law, control):
-    model = build_model(cantilever(control, law=law, d=-0.12, force=-0.3))
+    model = resolve_model(cantilever(control, law=law, d=-0.12, force=-0.3))
     engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
     try:
         chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
@@ -81,7 +81,7 @@ def test_sensitivity_matches_finite_difference_lammps(rng, law, control):
 
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_lammps_matches_newton_under_displacement_control(rng, law):
-    model = build_model(cantilever("displacement", law=law, d=-0.12))
+    model = resolve_model(cantilever("displacement", law=law, d=-0.12))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     exact = NewtonEngine(model).solve(k)
@@ -102,7 +102,7 @@ def test_linear_engine_under_displacement_control_is_clapeyron_and_the_small_str
     chi = None
     energies = {}
     for d in (-1e-2, -1e-5):
-        model = build_model(cantilever("displacement", d=d))
+        model = resolve_model(cantilever("displacement", d=d))
         chi = rng.uniform(0.4, 1.0, model.lattice.n_particles) if chi is None else chi
         k = model.bond_stiffness(chi)
         lin = LinearEngine(model).solve(k)
@@ -119,7 +119,7 @@ def test_linear_engine_under_displacement_control_is_clapeyron_and_the_small_str
 @pytest.mark.parametrize("engine", ["newton", "lammps"])
 def test_reactions_balance_the_dead_loads(rng, engine):
     """Statics: the support reactions and the dead loads sum to zero (force and moment)."""
-    model = build_model(cantilever("mixed", d=-0.05, force=-1.0))
+    model = resolve_model(cantilever("mixed", d=-0.05, force=-1.0))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     e = NewtonEngine(model) if engine == "newton" else LammpsEngine(model, min_style="cg", ftol=1e-10)
@@ -139,7 +139,7 @@ def test_reactions_match_lammps_fix_setforce(rng):
     """Our reaction of each support = minus the force LAMMPS' fix setforce removes from its group."""
     from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_VECTOR
 
-    model = build_model(cantilever("mixed", d=-0.05, force=-1.0))
+    model = resolve_model(cantilever("mixed", d=-0.05, force=-1.0))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
@@ -177,7 +177,7 @@ def test_optimisation_under_displacement_control_on_lammps_and_newton():
 def test_bad_displacements_are_refused(support, message):
     data = {"geometry": {"nelx": 8, "nely": 5}, "supports": [{"box": [0, 0.6, 0, 20], "fix": "xy"}, support]}
     with pytest.raises(CaseError, match=message.replace("[", r"\[").replace("]", r"\]")):
-        build_model(case_from_dict(data))
+        resolve_model(case_from_dict(data))
 
 
 def test_two_supports_imposing_different_displacements_on_one_particle_are_refused():
@@ -186,7 +186,7 @@ def test_two_supports_imposing_different_displacements_on_one_particle_are_refus
                          {"select": "right-mid", "fix": "y", "displacement": [0.0, -0.1]},
                          {"select": "right-mid", "fix": "xy", "displacement": [0.0, -0.2]}]}
     with pytest.raises(CaseError, match=r"supports\[2\] and supports\[1\] both hold the y component"):
-        build_model(case_from_dict(data))
+        resolve_model(case_from_dict(data))
 
 
 def test_no_loads_and_no_displacement_is_refused():

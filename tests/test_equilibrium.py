@@ -7,7 +7,7 @@ from conftest import beam_case
 
 from deto_lammps.optim.objective import bond_energy, complementary_energy
 from deto_lammps.setup.case import case_from_dict
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -31,7 +31,7 @@ def chain_case(n, force):
 @pytest.mark.parametrize("engine", [LinearEngine, NewtonEngine])
 @pytest.mark.parametrize("n", [2, 6])
 def test_chain_in_series(rng, engine, n):
-    model = build_model(chain_case(n, 0.7))
+    model = resolve_model(chain_case(n, 0.7))
     k = rng.uniform(5, 100, n - 1)
     eq = engine(model).solve(k)
     # springs in series: every bond carries F, elongations F / k, the end moves F sum(1/k)
@@ -54,7 +54,7 @@ def _stiffness_bound(model, k, eq, geometric):
 def test_lammps_matches_newton_at_large_load(rng, min_style):
     """12 x 5 beam at 1 kN: geometric nonlinearity changes c by ~7 %; LAMMPS must match the
     exact nonlinear equilibrium within the error its own force residual allows."""
-    model = build_model(beam_case(12, 5, force=-1.0))
+    model = resolve_model(beam_case(12, 5, force=-1.0))
     chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     exact = NewtonEngine(model).solve(k)
@@ -75,7 +75,7 @@ def test_lammps_matches_newton_at_large_load(rng, min_style):
 
 def test_lammps_matches_linear_at_tiny_load(rng):
     force = -1e-5
-    model = build_model(beam_case(12, 5, force=force))
+    model = resolve_model(beam_case(12, 5, force=force))
     chi = rng.uniform(0.2, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     linear = LinearEngine(model).solve(k)
@@ -94,7 +94,7 @@ def test_lammps_matches_linear_at_tiny_load(rng):
 
 def test_bond_coefficient_is_half_the_stiffness():
     """A single bond pulled by F stretches F / k: catches a missing 1/2 in K = k/2."""
-    model = build_model(chain_case(2, 0.5))
+    model = resolve_model(chain_case(2, 0.5))
     lmp = LammpsEngine(model, ftol=1e-10)
     try:
         eq = lmp.solve(np.array([40.0]))
@@ -104,7 +104,7 @@ def test_bond_coefficient_is_half_the_stiffness():
 
 
 def test_warm_start_reaches_the_same_equilibrium(rng):
-    model = build_model(beam_case(10, 4, force=-0.5))
+    model = resolve_model(beam_case(10, 4, force=-0.5))
     chi1 = rng.uniform(0.3, 1.0, model.lattice.n_particles)
     chi2 = np.clip(chi1 + rng.normal(0, 0.1, chi1.shape), 0.2, 1)
     warm, cold = LammpsEngine(model, ftol=1e-9), LammpsEngine(model, ftol=1e-9, warm_start=False)
@@ -120,7 +120,7 @@ def test_warm_start_reaches_the_same_equilibrium(rng):
 
 
 def test_newton_solution_is_an_equilibrium(rng):
-    model = build_model(beam_case(9, 4, force=-2.0))
+    model = resolve_model(beam_case(9, 4, force=-2.0))
     k = model.bond_stiffness(rng.uniform(0.5, 1, model.lattice.n_particles))
     eq = NewtonEngine(model).solve(k)
     # independent force balance: bond forces plus loads vanish at every free component
@@ -135,7 +135,7 @@ def test_newton_solution_is_an_equilibrium(rng):
 
 
 def test_only_changed_bond_coefficients_are_resent(rng):
-    model = build_model(beam_case(10, 5, force=-1.0))
+    model = resolve_model(beam_case(10, 5, force=-1.0))
     k1 = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     k2 = k1.copy()
     changed = rng.choice(model.lattice.n_bonds, 20, replace=False)
@@ -159,7 +159,7 @@ def test_uniformly_stretched_patch(engine):
     """Closed form: load the boundary of a patch with exactly the forces a uniform strain
     needs (interior particles need none); every engine must return that affine state."""
     from deto_lammps.mechanics.lattice import hexagonal_lattice
-    from deto_lammps.setup.model import Model
+    from deto_lammps.mechanics.model import Model
 
     lat = hexagonal_lattice(11, 9)
     x0 = lat.positions
@@ -203,7 +203,7 @@ def test_a_load_spread_over_many_particles(rng):
     data["loads"] = [{"box": [0.0, 14.0, 3.5, 4.0], "force": [0.0, -1.0]}]  # the top row
     from deto_lammps.setup.case import case_from_dict
 
-    model = build_model(case_from_dict(data))
+    model = resolve_model(case_from_dict(data))
     assert (model.force != 0).any(axis=1).sum() == 14
     k = model.bond_stiffness(rng.uniform(0.4, 1, model.lattice.n_particles))
     lmp = LammpsEngine(model, ftol=1e-9)
@@ -220,9 +220,9 @@ def test_newton_chord_steps_reach_the_same_equilibrium_with_fewer_factorisations
     from conftest import beam_case
 
     import deto_lammps.solvers.exact as exact
-    from deto_lammps.setup.model import build_model
+    from deto_lammps.setup.problem import resolve_model
 
-    model = build_model(beam_case(20, 7, force=-1.0))
+    model = resolve_model(beam_case(20, 7, force=-1.0))
     rng = np.random.default_rng(3)
     designs = [np.clip(0.6 + 0.02 * np.cumsum(rng.normal(size=(5, model.lattice.n_particles)), axis=0)[i], 0.05, 1)
                for i in range(5)]

@@ -13,7 +13,7 @@ from deto_lammps.optim.loop import inverted_solid_triangles
 from deto_lammps.optim.run import optimize
 from deto_lammps.optim.zero_one import fraction_differing
 from deto_lammps.setup.case import case_from_dict, load_case
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -50,7 +50,7 @@ def test_filter_wider_than_the_domain_is_refused():
     from deto_lammps.setup.case import CaseError
 
     with pytest.raises(CaseError, match="optimizer.rmin = 100 mm reaches across the whole domain"):
-        build_model(load_case(ROOT / "cases" / "quick.toml", SMALL + MATRIX["rmin 100 D (beyond the domain)"]))
+        resolve_model(load_case(ROOT / "cases" / "quick.toml", SMALL + MATRIX["rmin 100 D (beyond the domain)"]))
 
 
 def test_consistent_rescaling_of_units_leaves_the_design_unchanged():
@@ -67,7 +67,7 @@ def test_tiny_load_keeps_relative_precision():
     """At 1e-6 kN displacements are ~1e-8 of the positions; c must still match the exact
     solution (it scales as F^2) to well within the minimiser tolerance."""
     case = beam_case(16, 6, force=-1e-6, solver={"ftol": 1e-6})
-    model = build_model(case)
+    model = resolve_model(case)
     chi = np.full(model.lattice.n_particles, 0.6)
     k = model.bond_stiffness(chi)
     exact = NewtonEngine(model).solve(k)
@@ -84,7 +84,7 @@ def test_tiny_load_keeps_relative_precision():
 def test_island_cut_off_from_the_supports_floats_without_harm(rng):
     """An unloaded solid island inside void (held only by chi_min^2p k0 bonds) must not stop
     either engine, and both must agree on the loaded structure."""
-    model = build_model(beam_case(20, 8, force=-0.5))
+    model = resolve_model(beam_case(20, 8, force=-0.5))
     x = model.lattice.positions
     chi = np.full(model.lattice.n_particles, 1.0)
     ring = (np.hypot(x[:, 0] - 5, x[:, 1] - 4.3) > 1.2) & (np.hypot(x[:, 0] - 5, x[:, 1] - 4.3) < 2.6)
@@ -105,7 +105,7 @@ def test_island_cut_off_from_the_supports_floats_without_harm(rng):
 
 
 def test_inverted_triangles_are_detected():
-    model = build_model(beam_case(6, 3))
+    model = resolve_model(beam_case(6, 3))
     lat = model.lattice
     chi = np.ones(lat.n_particles)
     assert len(inverted_solid_triangles(lat, chi, lat.positions)) == 0

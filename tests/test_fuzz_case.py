@@ -5,7 +5,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from deto_lammps.setup.case import CaseError, load_case
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 
 SECTIONS = {
     "geometry": ["lattice", "nelx", "nely", "nelz", "D"],
@@ -48,7 +48,7 @@ def _no_traceback(path):
     try:
         case = load_case(path)
         if case.geometry.nelx * case.geometry.nely * case.geometry.nelz <= 20000:
-            build_model(case)
+            resolve_model(case)
             REACHED["valid"] += 1
     except CaseError as err:
         assert str(err)

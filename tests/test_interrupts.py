@@ -48,7 +48,9 @@ def reference(tmp_path_factory):
     (root / "sig.toml").write_text(CASE)
     done = subprocess.run(DETO + ["run", str(root / "sig.toml"), "--out", str(root / "run"), "--quiet"],
                           capture_output=True, text=True)
-    assert done.returncode in (0, 1), done.stderr
+    # 40 iterations do not converge this 36 x 12 beam: the run ends at its cap, exit 1, no error
+    summary = json.loads((root / "run" / "summary.json").read_text())
+    assert (done.returncode, summary["status"], summary["error"]) == (1, "max_iterations", None), done.stderr
     return root / "run", done.returncode
 
 
@@ -119,8 +121,9 @@ def test_second_process_on_a_folder_is_refused_and_a_stale_lock_taken_over(tmp_p
     crash.communicate()
     assert json.loads((folder / ".deto.lock").read_text())["pid"] == crash.pid
     done = subprocess.run(DETO + ["run", "--resume", str(folder), "--quiet"], capture_output=True, text=True)
-    assert done.returncode in (0, 1), done.stderr
-    assert json.loads((folder / "summary.json").read_text())["status"] in ("converged", "max_iterations")
+    assert done.returncode == 0, done.stderr  # with a cap of 400 iterations this beam converges
+    summary = json.loads((folder / "summary.json").read_text())
+    assert (summary["status"], summary["error"]) == ("converged", None) and summary["iterations"] < 400
     assert f"took over the lock of PID {crash.pid}" in done.stderr
     assert not (folder / ".deto.lock").exists()
 
@@ -164,8 +167,9 @@ def test_signal_to_mpiexec_stops_every_rank(tmp_path, signum):
     assert checkpoint["iteration"] == int(read_history(folder / "history.csv")["iteration"][-1])
     done = subprocess.run([str(MPIEXEC), "-n", "2"] + DETO + ["run", "--resume", str(folder), "--quiet"],
                           capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    assert done.returncode in (0, 1), done.stderr
-    assert json.loads((folder / "summary.json").read_text())["iterations"] == 40 or done.returncode == 0
+    assert done.returncode == 1, done.stderr  # resumed to the cap of 40 iterations, as the serial reference
+    summary = json.loads((folder / "summary.json").read_text())
+    assert (summary["status"], summary["iterations"], summary["error"]) == ("max_iterations", 40, None)
 
 
 def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
@@ -188,9 +192,9 @@ def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
     assert not list(out.glob("*/.deto.lock"))
     again = subprocess.run(DETO + ["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "2"],
                            capture_output=True, text=True, timeout=600)
-    assert again.returncode in (0, 1), again.stderr
+    assert again.returncode == 1, again.stderr  # every point ends at its cap of 40 iterations
     rows = (out / "results.csv").read_text().splitlines()
-    assert len(rows) == 4 and not any(",interrupted," in r or ",running," in r for r in rows)
+    assert len(rows) == 4 and all(",max_iterations," in r for r in rows[1:]), rows
 
 
 def test_a_warning_signal_before_the_run_listens_is_kept(tmp_path):

@@ -8,8 +8,8 @@ import numpy as np
 from conftest import beam_case
 
 from deto_lammps.io.dumps import LOADED, SUPPORTED, atom_types, write_dump
-from deto_lammps.setup.model import build_model
-from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, write_data
+from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
+from deto_lammps.setup.problem import resolve_model
 
 
 def _bonds_from_ase(atoms):
@@ -24,7 +24,7 @@ def _bonds_from_ase(atoms):
 
 
 def test_data_file_round_trip(tmp_path):
-    model = build_model(beam_case(9, 5))
+    model = resolve_model(beam_case(9, 5))
     path = write_data(tmp_path / "model.data", model)
     lat = model.lattice
     with warnings.catch_warnings():
@@ -47,7 +47,7 @@ def test_data_file_round_trip(tmp_path):
 
 
 def test_dump_round_trip(tmp_path, rng):
-    model = build_model(beam_case(8, 4))
+    model = resolve_model(beam_case(8, 4))
     x = model.lattice.positions + rng.normal(0, 0.01, model.lattice.positions.shape)
     chi = rng.uniform(0, 1, len(x))
     path = write_dump(tmp_path / "a.dump", 7, x, atom_types(model.fixed, model.force), {"chi": chi})

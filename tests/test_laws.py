@@ -12,7 +12,7 @@ from deto_lammps.mechanics.stress import stress_volume
 from deto_lammps.optim.objective import complementary_energy, sensitivity
 from deto_lammps.optim.run import optimize
 from deto_lammps.setup.case import CaseError, case_from_dict
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 from deto_lammps.solvers.path import LimitLoadError
@@ -112,7 +112,7 @@ def chain_model(n, force, law):
         "supports": [{"select": "bottom-left", "fix": "xy"}, {"box": [0, n, 0, 1], "fix": "y"}],
         "loads": [{"select": "bottom-right", "force": [force, 0.0]}],
     })
-    return build_model(case)
+    return resolve_model(case)
 
 
 def chain_elongation(law: BondLaw, k: np.ndarray, force: float) -> np.ndarray:
@@ -177,7 +177,7 @@ def test_chain_beyond_its_strength_reports_the_exact_limit_load(rng, engine):
 def test_plugin_reproduces_lammps_own_styles(rng, name):
     """bond_style deto and LAMMPS' harmonic / morse give the same equilibrium: the plugin is
     checked against code it shares nothing with."""
-    model = build_model(beam_case(8, 4, force=-0.3, material={"law": name, "a": 40.0}))
+    model = resolve_model(beam_case(8, 4, force=-0.3, material={"law": name, "a": 40.0}))
     k = model.bond_stiffness(rng.uniform(0.5, 1.0, model.lattice.n_particles))
     results = []
     for prefer_plugin in (False, True):
@@ -196,7 +196,7 @@ NONLINEAR_LOADS = {"harmonic": 1.0, "tanh": 0.8, "exp-tension-soft": 0.8, "exp-c
 
 
 def _beam(name, rng):
-    model = build_model(beam_case(8, 4, force=-NONLINEAR_LOADS[name], material={"law": name, "a": 40.0}))
+    model = resolve_model(beam_case(8, 4, force=-NONLINEAR_LOADS[name], material={"law": name, "a": 40.0}))
     chi = np.random.default_rng(20221).uniform(0.5, 1.0, model.lattice.n_particles)
     return model, chi
 
@@ -211,7 +211,7 @@ def _c(model, engine, chi):
 @pytest.mark.parametrize("name", NONLINEAR)
 def test_lammps_matches_newton_and_the_law_matters(rng, name):
     model, chi = _beam(name, rng)
-    harmonic = build_model(beam_case(8, 4, force=-NONLINEAR_LOADS[name]))
+    harmonic = resolve_model(beam_case(8, 4, force=-NONLINEAR_LOADS[name]))
     c_h = _c(harmonic, NewtonEngine(harmonic), chi)[0]
     c_n, _, eq_n = _c(model, NewtonEngine(model), chi)
     assert abs(c_n / c_h - 1) > 0.05
@@ -284,7 +284,7 @@ def test_saturating_design_beyond_its_limit_stops_with_a_clear_message(tmp_path)
 def test_lammps_bond_energy_and_forces_match_numpy(rng, name):
     """Energy and forces of every route at a random strained state (|a delta| up to ~2)
     against laws.py: the plugin's formulas are written independently of numpy's."""
-    model = build_model(beam_case(6, 3, force=-0.1, material={"law": name, "a": 40.0}))
+    model = resolve_model(beam_case(6, 3, force=-0.1, material={"law": name, "a": 40.0}))
     k = rng.uniform(10, 100, model.lattice.n_bonds)
     x = model.lattice.positions + rng.uniform(-0.02, 0.02, model.lattice.positions.shape)
     engine = lammps_engine(model)

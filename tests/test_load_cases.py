@@ -10,8 +10,8 @@ from conftest import beam_dict
 from deto_lammps.cli import main
 from deto_lammps.io.dumps import read_dump
 from deto_lammps.io.history import read_history
-from deto_lammps.optim.objective import sensitivity
 from deto_lammps.optim.loop import evaluate
+from deto_lammps.optim.objective import sensitivity
 from deto_lammps.optim.run import optimize
 from deto_lammps.setup.case import CaseError, case_from_dict
 from deto_lammps.setup.problem import build_problem
@@ -107,8 +107,9 @@ def test_run_folder_of_two_load_cases(tmp_path):
     case_file = tmp_path / "two.toml"
     case_file.write_text(tomli_w.dumps(data))
     out = tmp_path / "run"
-    assert main(["run", str(case_file), "--out", str(out), "--quiet"]) in (0, 1)
+    assert main(["run", str(case_file), "--out", str(out), "--quiet"]) == 0  # converges within its 15 iterations
     summary = json.loads((out / "summary.json").read_text())
+    assert (summary["status"], summary["error"]) == ("converged", None) and summary["iterations"] < 15
     cases = summary["load_cases"]
     assert [c["name"] for c in cases] == ["case0", "case1"]
     assert summary["c"] == pytest.approx(sum(c["weight"] * c["c"] for c in cases), rel=1e-12)
@@ -136,11 +137,14 @@ def test_resume_with_two_load_cases_continues_each_equilibrium(tmp_path):
     case_file.write_text(tomli_w.dumps(two_load_dict(optimizer={"damping": 0.3},
                                                      output={"pictures": False, "checkpoint_every": 5})))
     full, cut = tmp_path / "full", tmp_path / "cut"
-    assert main(["run", str(case_file), "--out", str(full), "--quiet", "--set", "optimizer.max_iterations=20"]) in (0, 1)
+    # the full run converges before its cap of 20; the cut one stops at 12 and its resume converges where it did
+    assert main(["run", str(case_file), "--out", str(full), "--quiet", "--set", "optimizer.max_iterations=20"]) == 0
     assert main(["run", str(case_file), "--out", str(cut), "--quiet", "--set", "optimizer.max_iterations=12"]) == 1
     with np.load(cut / "checkpoint.npz") as data:
         assert data["positions"].shape[0] == 2
-    assert main(["run", "--resume", str(cut), "--quiet", "--set", "optimizer.max_iterations=20"]) in (0, 1)
+    assert main(["run", "--resume", str(cut), "--quiet", "--set", "optimizer.max_iterations=20"]) == 0
+    assert (json.loads((cut / "summary.json").read_text())["iterations"]
+            == json.loads((full / "summary.json").read_text())["iterations"])
     ha, hb = read_history(cut / "history.csv"), read_history(full / "history.csv")
     np.testing.assert_array_equal(ha["c_case1"], hb["c_case1"])
     np.testing.assert_array_equal(ha["c"], hb["c"])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import beam_case
 
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 from deto_lammps.solvers.predictor import NewtonPredictor
@@ -12,7 +12,7 @@ from deto_lammps.solvers.predictor import NewtonPredictor
 
 def test_predictor_from_the_lattice_is_the_linear_solution(rng):
     """From rest, one predictor step is K u = F on the undeformed bond directions: the linear engine."""
-    model = build_model(beam_case(12, 5, force=-0.5))
+    model = resolve_model(beam_case(12, 5, force=-0.5))
     k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
     predicted = NewtonPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=1)
     linear = LinearEngine(model).solve(k)
@@ -28,7 +28,7 @@ def test_predictor_error_is_the_geometric_nonlinearity():
     misses = []
     for force in (0.2, 0.05):
         rng = np.random.default_rng(7)
-        model = build_model(beam_case(12, 5, force=-force))
+        model = resolve_model(beam_case(12, 5, force=-force))
         chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
         newton = NewtonEngine(model)
         old = newton.solve(model.bond_stiffness(chi)).positions
@@ -43,7 +43,7 @@ def test_predictor_error_is_the_geometric_nonlinearity():
 def test_predictor_steps_converge_like_newton(rng):
     """Three steps from rest reach the exact nonlinear equilibrium: the first is the linear
     solution, the next two converge quadratically."""
-    model = build_model(beam_case(12, 5, force=-0.5))
+    model = resolve_model(beam_case(12, 5, force=-0.5))
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     exact = NewtonEngine(model).solve(k).positions
     one, three = (NewtonPredictor(model).predict(model.lattice.positions, k, 1.0, max_steps=n) for n in (1, 3))
@@ -56,7 +56,7 @@ def test_predictor_steps_converge_like_newton(rng):
 @pytest.mark.parametrize("fixes", [("xy", "y"), ("xy", "xy")])
 def test_lammps_with_the_predictor_reaches_the_same_equilibrium_in_fewer_steps(rng, fixes):
     """At the default tolerance: FIRE only removes the geometric nonlinearity the step left."""
-    model = build_model(beam_case(20, 7, force=-0.2, fixes=fixes))
+    model = resolve_model(beam_case(20, 7, force=-0.2, fixes=fixes))
     k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
     exact = NewtonEngine(model).solve(k)
     runs = {}
@@ -73,7 +73,7 @@ def test_lammps_with_the_predictor_reaches_the_same_equilibrium_in_fewer_steps(r
 
 
 def test_no_prediction_near_equilibrium_or_for_nonlinear_laws(rng):
-    model = build_model(beam_case(12, 5, force=-0.5))
+    model = resolve_model(beam_case(12, 5, force=-0.5))
     k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
     engine = LammpsEngine(model, ftol=1e-8)
     try:
@@ -82,7 +82,7 @@ def test_no_prediction_near_equilibrium_or_for_nonlinear_laws(rng):
         assert engine.predictions == 1
     finally:
         engine.close()
-    tanh = LammpsEngine(build_model(beam_case(12, 5, force=-0.5, material={"law": "tanh", "a": 40.0})))
+    tanh = LammpsEngine(resolve_model(beam_case(12, 5, force=-0.5, material={"law": "tanh", "a": 40.0})))
     try:
         assert tanh.predictor is None
     finally:

@@ -5,7 +5,7 @@ import io
 from conftest import beam_case
 
 from deto_lammps.runtime.progress import MinimizerProgress, _thermo_rows
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
@@ -15,7 +15,7 @@ def test_thermo_lines_are_parsed_and_other_lines_ignored():
 
 
 def test_a_long_cold_equilibrium_reports_progress(tmp_path):
-    model = build_model(beam_case(40, 15, force=-1.0))
+    model = resolve_model(beam_case(40, 15, force=-1.0))
     engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log", predictor=False)  # FIRE from rest: long
     out = io.StringIO()
     try:

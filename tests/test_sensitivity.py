@@ -5,7 +5,7 @@ import pytest
 from conftest import beam_case
 
 from deto_lammps.optim.objective import bond_energy, complementary_energy, sensitivity
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.exact import NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -20,7 +20,7 @@ def objective(model, engine, chi):
 @pytest.mark.parametrize("force,p", [(-0.01, 2.0), (-1.0, 2.0), (-1.0, 3.0)])
 def test_sensitivity_matches_finite_difference_newton(rng, force, p):
     case = beam_case(7, 4, force=force, material={"p": p})
-    model = build_model(case)
+    model = resolve_model(case)
     engine = NewtonEngine(model, warm_start=False)
     chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
     _, energy = objective(model, engine, chi)
@@ -36,7 +36,7 @@ def test_sensitivity_matches_finite_difference_newton(rng, force, p):
 
 def test_sensitivity_matches_finite_difference_lammps(rng):
     """Same check through LAMMPS at a tight tolerance, at a load where c is 11 % nonlinear."""
-    model = build_model(beam_case(7, 4, force=-1.0))
+    model = resolve_model(beam_case(7, 4, force=-1.0))
     engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
     try:
         chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)

@@ -141,6 +141,6 @@ def test_sweep_on_slurm_workers(tmp_path):
     done = subprocess.run([sys.executable, "-m", "deto_lammps.cli", "sweep", str(tmp_path / "s.toml"), "--out",
                            str(tmp_path / "out")], capture_output=True, text=True, timeout=600, cwd=tmp_path,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
-    assert done.returncode in (0, 1), done.stderr[-3000:]
+    assert done.returncode == 1, done.stderr[-3000:]  # 20 iterations converge neither point: exit 1
     rows = (tmp_path / "out" / "results.csv").read_text().splitlines()
-    assert len(rows) == 3 and all(",max_iterations," in r or ",converged," in r for r in rows[1:]), rows
+    assert len(rows) == 3 and all(",max_iterations," in r for r in rows[1:]), rows

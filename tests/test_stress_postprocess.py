@@ -11,7 +11,7 @@ from deto_lammps.mechanics.lattice import hexagonal_lattice
 from deto_lammps.mechanics.stress import hydrostatic, stress_volume, von_mises
 from deto_lammps.optim.run import optimize
 from deto_lammps.optim.zero_one import fraction_differing, zero_one_design
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
@@ -47,7 +47,7 @@ def test_stress_invariants():
 
 
 def test_lammps_stress_matches_numpy_eq17(rng):
-    model = build_model(beam_case(10, 5, force=-1.0))
+    model = resolve_model(beam_case(10, 5, force=-1.0))
     chi = rng.uniform(0.3, 1, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     engine = LammpsEngine(model, ftol=1e-8)
@@ -73,7 +73,7 @@ def test_lammps_stress_matches_numpy_eq17(rng):
 def test_lammps_stress_on_an_affine_patch():
     """LAMMPS' compute stress/atom on a uniformly strained patch gives the closed form."""
     case = beam_case(9, 7)
-    model = build_model(case)
+    model = resolve_model(case)
     lat = model.lattice
     engine = LammpsEngine(model, coefficients="text")  # LAMMPS' own bond_style harmonic: K = k / 2
     try:

@@ -9,11 +9,13 @@ import pytest
 from conftest import beam_dict, cantilever3d_case, cantilever3d_dict
 
 from deto_lammps.mechanics.lattice import LAYER_PITCH, fcc_lattice, hexagonal_lattice, particle_count, signed_measures
+from deto_lammps.mechanics.rigid_modes import rigid_modes_free
 from deto_lammps.mechanics.stress import equilibrium_stress_volume, tributary_volume
 from deto_lammps.optim.filters import SensitivityFilter
 from deto_lammps.optim.objective import complementary_energy, sensitivity
 from deto_lammps.setup.case import CaseError, case_from_dict
-from deto_lammps.setup.model import build_model, rigid_modes_free, select_particles
+from deto_lammps.setup.problem import resolve_model
+from deto_lammps.setup.selectors import select_particles
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -75,7 +77,7 @@ def test_fcc_tetrahedra_are_regular_and_positive():
 
 def test_faces_edges_and_corners():
     case = cantilever3d_case(9, 6, 4)
-    lat = build_model(case).lattice
+    lat = resolve_model(case).lattice
     x = lat.positions
 
     def pick(name):
@@ -102,7 +104,7 @@ def test_at_box_and_sphere_in_3d():
     case = case_from_dict(cantilever3d_dict(8, 5, 4, loads=[{"at": [4.0, 2.0, 1.5], "force": [0, 0, 1.0]}],
                                             passive=[{"box": [0, 3, 0, 10, 0, 10], "value": "solid"},
                                                      {"sphere": [6.0, 2.0, 1.5, 1.2], "value": "void"}]))
-    lat = build_model(case).lattice
+    lat = resolve_model(case).lattice
     x = lat.positions
     at = select_particles(lat, case.loads[0], "loads[0]")
     d = np.linalg.norm(x - [4.0, 2.0, 1.5], axis=1)
@@ -148,7 +150,7 @@ def test_2d_cases_refuse_3d_keys(edit, words):
 def test_faces_work_in_2d_too():
     case = case_from_dict(beam_dict(9, 5, supports=[{"select": "xmin", "fix": "xy"}],
                                     loads=[{"select": "xmax-ymid", "force": [0, -1.0]}]))
-    m = build_model(case)
+    m = resolve_model(case)
     x = m.lattice.positions
     held = np.flatnonzero(m.fixed.all(axis=1))
     np.testing.assert_array_equal(held, np.flatnonzero(x[:, 0] <= 1.0 + 1e-9))
@@ -165,7 +167,7 @@ def test_rigid_body_modes_in_3d():
     fixed[lat.positions[:, 0] < 0.6] = True  # a clamped face: nothing remains
     assert rigid_modes_free(lat, fixed) == []
     with pytest.raises(CaseError, match="rotation about"):
-        build_model(case_from_dict(cantilever3d_dict(supports=[{"select": "xmin-ymin-zmin", "fix": "xyz"}])))
+        resolve_model(case_from_dict(cantilever3d_dict(supports=[{"select": "xmin-ymin-zmin", "fix": "xyz"}])))
 
 
 # --- material: the FCC network's elastic constants ------------------------------------------------
@@ -211,7 +213,7 @@ def test_uniaxial_patch_test_gives_the_derived_modulus_and_poisson_ratios(axis, 
     E or nu leaves a lateral stress of order (nu error) E eps, far above the tolerance."""
     k0, D = 3.0, 1.3
     case = case_from_dict(cantilever3d_dict(7, 7, 7, material={"k0": k0}, geometry={"D": D}))
-    model = build_model(case)
+    model = resolve_model(case)
     lat = model.lattice
     a = "xyz".index(axis)
     E = (E_NORMAL if axis == "z" else E_IN_PLANE) * k0 / D
@@ -257,7 +259,7 @@ def test_2d_network_modulus_is_two_over_root_three_k0_over_tz():
     x0 = lat.positions
     eps = np.array([1e-6, -1e-6 / 3])
     case = case_from_dict(beam_dict(9, 9))
-    model = build_model(case, lat)
+    model = resolve_model(case, lat)
     boundary = np.bincount(lat.bonds.ravel(), minlength=lat.n_particles) < 6
     fixed = np.repeat(boundary[:, None], 2, axis=1)
     affine = (x0 - x0.mean(axis=0)) * eps
@@ -280,12 +282,12 @@ def _c(model, engine, chi):
 
 
 def test_3d_engines_agree_and_linear_is_the_small_load_limit(rng):
-    small = build_model(cantilever3d_case(8, 4, 3, force=-1e-4))
+    small = resolve_model(cantilever3d_case(8, 4, 3, force=-1e-4))
     chi = rng.uniform(0.3, 1.0, small.lattice.n_particles)
     c_lin, _, _ = _c(small, LinearEngine(small), chi)
     c_small, _, _ = _c(small, NewtonEngine(small), chi)
     assert c_small == pytest.approx(c_lin, rel=1e-3)  # small load: geometric nonlinearity ~ 1e-4
-    model = build_model(cantilever3d_case(8, 4, 3, force=-1.0))
+    model = resolve_model(cantilever3d_case(8, 4, 3, force=-1.0))
     c_newton, _, eq_n = _c(model, NewtonEngine(model), chi)
     assert c_newton / c_small == pytest.approx(1e8, rel=0.05)  # c ~ F^2 ...
     assert abs(c_newton / c_small / 1e8 - 1) > 1e-4  # ... but no longer exactly: geometric nonlinearity
@@ -303,7 +305,7 @@ def test_3d_engines_agree_and_linear_is_the_small_load_limit(rng):
                                    ("exp-tension-soft", 20.0), ("exp-compression-soft", 20.0)])
 def test_every_law_in_3d_lammps_equals_newton(law, a, rng):
     material = {"law": law} if a is None else {"law": law, "a": a}
-    model = build_model(cantilever3d_case(7, 4, 3, force=-1.0, material=material))
+    model = resolve_model(cantilever3d_case(7, 4, 3, force=-1.0, material=material))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     c_newton, _, eq_n = _c(model, NewtonEngine(model, load_steps=5), chi)
     engine = LammpsEngine(model, ftol=1e-9, load_steps=5)
@@ -318,7 +320,7 @@ def test_every_law_in_3d_lammps_equals_newton(law, a, rng):
 @pytest.mark.parametrize("law,a,force", [("harmonic", None, -3.0), ("tanh", 20.0, -1.0)])
 def test_3d_sensitivity_matches_finite_difference(law, a, force, rng):
     material = {"law": law} if a is None else {"law": law, "a": a}
-    model = build_model(cantilever3d_case(5, 3, 3, force=force, material=material))
+    model = resolve_model(cantilever3d_case(5, 3, 3, force=force, material=material))
     engine = NewtonEngine(model, warm_start=False, load_steps=1 if a is None else 5)
     chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
     c, energy, eq = _c(model, engine, chi)
@@ -348,7 +350,7 @@ def test_3d_filter_matches_the_definition(rng):
 
 
 def test_3d_stress_lammps_equals_eq17_and_tributary_volume():
-    model = build_model(cantilever3d_case(7, 4, 3, force=-1.0))
+    model = resolve_model(cantilever3d_case(7, 4, 3, force=-1.0))
     k = model.bond_stiffness(np.full(model.lattice.n_particles, 0.7))
     engine = LammpsEngine(model, ftol=1e-10, min_style="cg")
     try:
@@ -421,9 +423,9 @@ def test_3d_data_file_reads_in_ase_and_mdanalysis(tmp_path):
     import MDAnalysis as mda
     from ase.io import read
 
-    from deto_lammps.solvers.lammps.inputs import write_data
+    from deto_lammps.io.lammps_data import write_data
 
-    model = build_model(cantilever3d_case(6, 4, 3))
+    model = resolve_model(cantilever3d_case(6, 4, 3))
     write_data(tmp_path / "m.data", model)
     u = mda.Universe(str(tmp_path / "m.data"), format="DATA", atom_style="id resid type x y z")
     np.testing.assert_allclose(u.atoms.positions, model.lattice.positions, atol=1e-4)
@@ -442,7 +444,7 @@ def test_3d_displacement_control_reactions_and_curve(rng):
     data = cantilever3d_dict(9, 4, 3, supports=[{"select": "xmin", "fix": "xyz"},
                                                 {"select": "xmax-ymin", "fix": "y", "displacement": [0, -0.02, 0]}])
     data.pop("loads")
-    model = build_model(case_from_dict(data))
+    model = resolve_model(case_from_dict(data))
     assert model.displacement_controlled and model.force.shape == (model.lattice.n_particles, 3)
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)

@@ -27,9 +27,9 @@ import numpy as np
 
 from deto_lammps.io.files import atomic_write
 from deto_lammps.mechanics.laws import BondLaw
+from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.reactions import reaction_work_rate
 from deto_lammps.optim.objective import complementary_energy
-from deto_lammps.setup.model import Model
 from deto_lammps.solvers import EquilibriumError
 from deto_lammps.solvers.exact import LinearEngine
 from deto_lammps.solvers.path import (
@@ -200,7 +200,7 @@ def write_curve(curve: Curve, out: Path, title: str, extra: dict | None = None) 
 
 
 def plot_curve(curve: Curve, png: Path, title: str) -> Path:
-    from deto_lammps.apps.plots import plt
+    from deto_lammps.io.pictures import plt
 
     x = np.array([r["displacement"] for r in curve.rows])
     y = np.array([r["reaction"] for r in curve.rows])
@@ -241,8 +241,7 @@ def curve_of(source: Path, design: str = "final", overrides: list[str] | None = 
     from deto_lammps.io.dumps import read_dump
     from deto_lammps.setup.case import CaseError
     from deto_lammps.setup.case import load_case as read_case
-    from deto_lammps.setup.model import build_model
-    from deto_lammps.setup.problem import build_problem
+    from deto_lammps.setup.problem import build_problem, resolve_model
     from deto_lammps.solvers import make_engine
 
     source = Path(source)
@@ -260,7 +259,7 @@ def curve_of(source: Path, design: str = "final", overrides: list[str] | None = 
         if load_case is not None and load_case not in names:
             raise CurveError(f"--load-case {load_case!r}: the case's load cases are {', '.join(names)}")
         index = 0 if load_case is None else names.index(load_case)
-        model = build_model(case, load_case=index)
+        model = resolve_model(case, load_case=index)
         problem = build_problem(case)
     except CaseError as err:
         raise CurveError(str(err)) from None

@@ -20,19 +20,20 @@ import numpy as np
 from deto_lammps.io.dumps import read_dump
 from deto_lammps.io.files import atomic_write
 from deto_lammps.io.history import read_history
+from deto_lammps.io.lammps_data import write_data
 from deto_lammps.mechanics.network import bond_vectors, lengths
 from deto_lammps.setup.case import CaseError
 from deto_lammps.setup.case import load_case as read_case
-from deto_lammps.setup.model import build_model
+from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
 from deto_lammps.solvers.lammps.inputs import (
     dimension_commands,
     load_commands,
     load_group_commands,
+    check_group_limit,
     load_groups,
     render_template,
     support_commands,
-    write_data,
 )
 
 
@@ -87,7 +88,8 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
         if load_case is not None and load_case not in names:
             raise ExportError(f"--load-case {load_case!r}: the run's load cases are {', '.join(names)}")
         index = 0 if load_case is None else names.index(load_case)
-        model = build_model(case, load_case=index)
+        model = resolve_model(case, load_case=index)
+        check_group_limit(model)
     except CaseError as err:
         raise ExportError(f"{run}/case.toml: {err}") from None
     chosen = names[index] if len(names) > 1 else None

@@ -298,7 +298,7 @@ def run_sweep(sweep: Sweep, out: str | Path, progress: Callable[[str], None] | N
             f"sweep {sweep.name} interrupted: {finished} of {total} cases finished; the running ones were stopped "
             f"and keep checkpoints; the same command continues the sweep") from None
     rows = results_table(sweep, summaries, out / "results.csv")
-    from deto_lammps.apps.plots import plot_sweep
+    from deto_lammps.io.pictures import plot_sweep
 
     plot_sweep(sweep, rows, out)
     return rows

@@ -16,7 +16,7 @@ def add_parser(sub) -> None:
 def main(args, parser) -> int:
     if not (args.dir / "final.dump").exists() or not (args.dir / "summary.json").exists():
         raise CommandError(f"{args.dir} holds no finished run (final.dump and summary.json)")
-    from deto_lammps.apps.plots import plot_run
+    from deto_lammps.io.pictures import plot_run
 
     for png in plot_run(args.dir):
         print(png)

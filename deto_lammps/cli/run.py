@@ -118,7 +118,7 @@ def main(args, parser, held_signals=()) -> int:
                 stops.request(signum)
             result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
                               resume=args.resume is not None, stops=stops)
-    except (OutputExistsError, RunLocked) as err:
+    except (OutputExistsError, RunLocked, CaseError) as err:  # CaseError: what an engine cannot run
         raise CommandError(str(err)) from None
     except OSError as err:  # a file that cannot be written: the checkpoint and summary stay whole
         if err.filename is None:

@@ -18,10 +18,9 @@ from deto_lammps.io.dumps import atom_types as types_of
 from deto_lammps.io.dumps import write_dump
 from deto_lammps.io.files import atomic_write
 from deto_lammps.io.history import HISTORY_COLUMNS, HistoryWriter
+from deto_lammps.io.lammps_data import write_data
 from deto_lammps.io.locks import LOCK, RunLock
-from deto_lammps.setup.case import Case
-from deto_lammps.setup.model import Model
-from deto_lammps.solvers.lammps.inputs import write_data
+from deto_lammps.mechanics.model import Model
 
 
 class OutputExistsError(FileExistsError):
@@ -33,9 +32,10 @@ class RunOutput:
 
     ``resume=True`` keeps the folder and rewrites history.csv with the checkpointed rows, so rows
     a killed run wrote after its last checkpoint do not appear twice. ``columns``: history
-    columns after the standard ones (c_NAME per load case); ``atom_types``: instead of the model's."""
+    columns after the standard ones (c_NAME per load case); ``atom_types``: instead of the model's.
+    ``case``: the resolved case (``setup.case.Case``), whose ``to_dict()`` becomes case.toml."""
 
-    def __init__(self, directory: str | Path, case: Case, model: Model, overwrite: bool = False, enabled: bool = True,
+    def __init__(self, directory: str | Path, case, model: Model, overwrite: bool = False, enabled: bool = True,
                  resume_history: list[dict] | None = None, columns: list[str] | None = None,
                  atom_types: np.ndarray | None = None):
         self.dir = Path(directory)
@@ -57,7 +57,7 @@ class RunOutput:
             self.lock.release()
             raise
 
-    def _prepare(self, case: Case, model: Model, overwrite: bool, resume_history: list[dict] | None) -> None:
+    def _prepare(self, case, model: Model, overwrite: bool, resume_history: list[dict] | None) -> None:
         if resume_history is not None:
             self.dumps = self.dir / "dumps"
             self._open_history(resume_history)

@@ -2,7 +2,7 @@
 
     evaluation = evaluate_all(problem, engines, chi)      equilibrium of each load case, c (Eq. 9)
     dc = filter_(chi, sum_l w_l dc_l/dchi)                 sensitivity (Eq. 13), filter (Eq. 20)
-    chi_next = problem.update(chi, dc, move, damping)      optimality criteria (Eq. 5)
+    chi_next = oc_step(problem, chi, dc, move, damping)    optimality criteria (Eq. 5)
     change = max |chi_next - chi|                          converged when <= optimizer.tol
 
 Everything around it (the run folder, checkpoints, signals, MPI agreement, pictures) is
@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from deto_lammps.mechanics.lattice import signed_measures
+from deto_lammps.mechanics.model import Model
 from deto_lammps.optim.objective import complementary_energy, sensitivity
-from deto_lammps.setup.model import Model
+from deto_lammps.optim.oc import oc_step
 from deto_lammps.setup.problem import Problem
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
 
@@ -98,7 +99,7 @@ def design_iteration(problem: Problem, engines: list[Engine], filter_, chi: np.n
         why = design_problem(problem.lattice, chi, eq, c, dc, model.displacement_controlled)
         if why:
             raise DesignError(f"load case {name!r}: {why}" if several else why)
-    chi_next = problem.update(chi, dc, move, damping)
+    chi_next = oc_step(problem, chi, dc, move, damping)
     return DesignStep(evaluation, dc, chi_next, float(np.abs(chi_next - chi).max()))
 
 

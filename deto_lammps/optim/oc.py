@@ -72,3 +72,12 @@ def period_two_cycle(c: list[float], change: list[float], move: float, window: i
     returning = float(np.max(np.abs(recent[2:] - recent[:-2]))) <= 1e-2 * float(np.max(np.abs(recent)))
     at_limit = float(np.min(change[-window:])) >= 0.5 * move
     return alternating and returning and at_limit
+
+
+def oc_step(problem, chi: np.ndarray, dc: np.ndarray, move: float, damping: float) -> np.ndarray:
+    """The OC step (Eq. 5) on a problem's design particles (``Problem.design``); the passive ones
+    keep their value, and the design ones share the volume the passive ones leave."""
+    design = problem.design
+    out = chi.copy()
+    out[design] = oc_update(chi[design], dc[design], problem.design_volume_fraction(), problem.chi_min, move, damping)
+    return out

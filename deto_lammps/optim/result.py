@@ -9,9 +9,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deto_lammps import __version__
+from deto_lammps.mechanics.model import Model
 from deto_lammps.runtime.interrupts import RunInterrupted
 from deto_lammps.setup.case import Case
-from deto_lammps.setup.model import Model
 from deto_lammps.setup.problem import Problem
 
 

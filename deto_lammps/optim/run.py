@@ -27,6 +27,7 @@ from deto_lammps.optim.loop import DesignError, DesignStep, design_iteration, ev
 from deto_lammps.optim.objective import external_work
 from deto_lammps.optim.oc import CYCLE_WINDOW, period_two_cycle
 from deto_lammps.optim.result import Result
+from deto_lammps.optim.zero_one import zero_one_of
 from deto_lammps.runtime.interrupts import NoStops, RunInterrupted
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem, build_problem
@@ -251,14 +252,14 @@ class Run:
         if self.output:
             self.output.summary(result.summary())
             if not self.interrupted and self.case.output.pictures and history:
-                from deto_lammps.apps.plots import plot_run
+                from deto_lammps.io.pictures import plot_run
 
                 plot_run(self.output.dir, lattice.diameter, self.case.name)
         return result
 
     def _zero_one(self, chi: np.ndarray) -> dict:
         """The 0-1 design (``Problem.zero_one``), its c per load case and its dumps."""
-        chi_01 = self.problem.zero_one(chi)
+        chi_01 = zero_one_of(self.problem, chi)
         out = {"chi_01": chi_01}
         try:
             evaluation = evaluate_all(self.problem, self.engines, chi_01)

@@ -21,3 +21,12 @@ def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float) -> 
 def fraction_differing(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
     """Share of particles whose solid/void state (chi >= threshold) differs between two designs."""
     return float(np.mean((a >= threshold) != (b >= threshold)))
+
+
+def zero_one_of(problem, chi: np.ndarray) -> np.ndarray:
+    """A problem's 0-1 design with round(f N) solid particles, the passive solid among them and
+    the passive void not."""
+    ranked = np.where(problem.passive_solid, 2.0, np.where(problem.passive_void, -1.0, chi))
+    out = zero_one_design(ranked, problem.volume_fraction, problem.chi_min)
+    out[problem.passive_solid], out[problem.passive_void] = 1.0, problem.chi_min
+    return out

@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw
 
 # The named points of a 2D (hex) lattice; both lattices also take the face names below.
@@ -55,8 +56,6 @@ NONLINEAR_LOAD_STEPS = 10
 IMPOSED_STEP = 0.25
 
 
-class CaseError(ValueError):
-    """A case file or override that cannot be run; the message says which key and why."""
 
 
 class _Section(BaseModel):
@@ -128,7 +127,7 @@ class Material(_Section):
 SELECTOR_KEYS = ("select", "at", "box", "circle", "sphere")
 
 
-def _face_tokens(name: str) -> list[str] | None:
+def face_tokens(name: str) -> list[str] | None:
     """'xmax-ymin' -> ['xmax', 'ymin']; None when ``name`` is not a face name."""
     if not re.fullmatch(FACE_PATTERN, name):
         return None
@@ -161,7 +160,7 @@ class Selector(_Section):
                 f"give exactly one of 'select', 'at', 'box', 'circle' or 'sphere' (got {given or 'none'}); "
                 f"select is one of {', '.join(NAMED_SELECTORS)} or a face such as 'xmin' or 'xmax-ymin'"
             )
-        if self.select is not None and self.select not in NAMED_SELECTORS and _face_tokens(self.select) is None:
+        if self.select is not None and self.select not in NAMED_SELECTORS and face_tokens(self.select) is None:
             raise ValueError(
                 f"select = {self.select!r} is not a name: use one of {', '.join(NAMED_SELECTORS)} (2D), or a face, "
                 "edge or corner such as 'xmin', 'xmax-ymin', 'xmax-ymin-zmid' (axis x, y or z + min, max or mid, "

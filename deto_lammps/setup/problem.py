@@ -10,16 +10,18 @@ the design particles share f N minus what the passive ones hold.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from deto_lammps.io.dumps import atom_types
 from deto_lammps.mechanics.lattice import Lattice, make_lattice
-from deto_lammps.optim.oc import oc_update
-from deto_lammps.optim.zero_one import zero_one_design
+from deto_lammps.mechanics.model import Model
 from deto_lammps.setup.case import Case, CaseError
-from deto_lammps.setup.model import Model, build_model, load_key, select_particles
+from deto_lammps.setup.model import build_model, load_key
+from deto_lammps.setup.selectors import select_particles
+from deto_lammps.solvers.exact import reaction_scale
 
 
 @dataclass(frozen=True)
@@ -72,20 +74,19 @@ class Problem:
         chi[self.design] = self.design_volume_fraction()
         return chi
 
-    def update(self, chi: np.ndarray, dc: np.ndarray, move: float, damping: float) -> np.ndarray:
-        """The OC step (Eq. 5) on the design particles; the passive ones keep their value."""
-        design = self.design
-        out = chi.copy()
-        out[design] = oc_update(chi[design], dc[design], self.design_volume_fraction(), self.chi_min, move, damping)
-        return out
 
-    def zero_one(self, chi: np.ndarray) -> np.ndarray:
-        """The 0-1 design with round(f N) solid particles, the passive solid among them and the
-        passive void not (postprocess.zero_one_design)."""
-        ranked = np.where(self.passive_solid, 2.0, np.where(self.passive_void, -1.0, chi))
-        out = zero_one_design(ranked, self.volume_fraction, self.chi_min)
-        out[self.passive_solid], out[self.passive_void] = 1.0, self.chi_min
-        return out
+def with_force_scale(model: Model, f: float) -> Model:
+    """The model with the force scale of its tolerances: under displacement control the largest
+    support reaction of the uniform design chi = f (a linear solve), else as it is."""
+    if not model.displacement_controlled:
+        return model
+    return dataclasses.replace(model, reaction_scale=reaction_scale(model, f))
+
+
+def resolve_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) -> Model:
+    """The model of one load case ready for an engine: ``build_model`` and the force scale of
+    its tolerances (``with_force_scale``)."""
+    return with_force_scale(build_model(case, lattice, load_case), case.optimizer.f)
 
 
 def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
@@ -95,7 +96,8 @@ def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
     g = case.geometry
     lattice = lattice or make_lattice(g)
     load_cases = case.load_case_list
-    models = tuple(build_model(case, lattice, load_case=i) for i in range(len(load_cases)))
+    models = tuple(with_force_scale(build_model(case, lattice, load_case=i), case.optimizer.f)
+                   for i in range(len(load_cases)))
     n = lattice.n_particles
     solid = np.zeros(n, dtype=bool)
     void = np.zeros(n, dtype=bool)

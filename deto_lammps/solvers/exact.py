@@ -13,64 +13,22 @@ engines work in the lattice's dimension (2 or 3 degrees of freedom per particle)
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
+from deto_lammps.errors import CaseError
+from deto_lammps.mechanics.laws import BondLaw
+from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import gradient, lengths
+from deto_lammps.mechanics.reactions import nodal_forces
 from deto_lammps.runtime.interrupts import HARD, NoStops, RunInterrupted
-from deto_lammps.setup.model import Model, harmless_translations, rigid_modes_free
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
+from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs, solve_spd
 from deto_lammps.solvers.path import solve_on_path
 
 STALL_LIMIT = 15  # Newton iterations without halving the residual: near a limit point it creeps
-
-
-def _free_dofs(model: Model) -> np.ndarray:
-    lattice = model.lattice
-    fixed = model.fixed.copy()
-    x = lattice.positions
-    centre = np.argmin(np.linalg.norm(x - x.mean(axis=0), axis=1))
-    for mode in harmless_translations(rigid_modes_free(lattice, fixed), model.force, lattice):
-        fixed[centre, lattice.axes.index(mode[0])] = True
-    return np.flatnonzero(~fixed.ravel())
-
-
-class _Assembler:
-    """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call."""
-
-    def __init__(self, model: Model, free: np.ndarray):
-        bonds = model.lattice.bonds
-        dim = model.lattice.dim
-        dof = (dim * bonds[:, :, None] + np.arange(dim)).reshape(len(bonds), 2 * dim)  # [i_x, i_y, .., j_x, ..]
-        reduced = np.full(dim * model.lattice.n_particles, -1)
-        reduced[free] = np.arange(len(free))
-        rows = reduced[np.repeat(dof, 2 * dim, axis=1).ravel()]
-        cols = reduced[np.tile(dof, (1, 2 * dim)).ravel()]
-        self.keep = (rows >= 0) & (cols >= 0)
-        self.rows, self.cols = rows[self.keep], cols[self.keep]
-        self.n = len(free)
-        # the CSC pattern once: where each entry lands in its (sorted, duplicate-summed) data array
-        keys = self.cols.astype(np.int64) * self.n + self.rows
-        unique, self.slot = np.unique(keys, return_inverse=True)
-        self.indices = (unique % self.n).astype(np.int32)
-        self.indptr = np.searchsorted(unique // self.n, np.arange(self.n + 1)).astype(np.int32)
-
-    def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
-        """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs."""
-        sign = np.array([[1, -1], [-1, 1]])
-        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), -1)
-        data = np.bincount(self.slot, full.ravel()[self.keep], len(self.indices))
-        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
-
-
-def _factorize(matrix: sp.csc_matrix):
-    """Sparse LU in symmetric mode with a symmetric fill-reducing ordering (~1.7x SuperLU's default here)."""
-    return spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-
-
-def _solve_spd(matrix: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
-    return _factorize(matrix).solve(rhs)
 
 
 # A Newton step reuses the last factorised tangent (a chord step: one triangular solve instead of
@@ -90,7 +48,7 @@ class LinearEngine(Engine):
                 f"{model.law.name!r} needs solver.engine = 'newton' or 'lammps'"
             )
         self.model = model
-        self.free = _free_dofs(model)
+        self.free = free_dofs(model)
         vec = model.lattice.bond_vectors
         self.direction = vec / np.linalg.norm(vec, axis=1)[:, None]
         self.f = model.force.ravel()[self.free]
@@ -98,9 +56,9 @@ class LinearEngine(Engine):
         self.u_held = model.imposed.ravel()[self.held]
         if model.displacement_controlled:
             # K_ff u_f = F_f - K_fh u_h: the whole matrix, then its free rows
-            self.assembler = _Assembler(model, np.arange(model.lattice.dim * model.lattice.n_particles))
+            self.assembler = StiffnessAssembler(model, np.arange(model.lattice.dim * model.lattice.n_particles))
         else:
-            self.assembler = _Assembler(model, self.free)
+            self.assembler = StiffnessAssembler(model, self.free)
 
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         return self.equilibrium_from(None, bond_stiffness, 1.0)
@@ -120,7 +78,7 @@ class LinearEngine(Engine):
         else:
             k = self.assembler.matrix(blocks)
         try:
-            u[self.free] = _solve_spd(k, rhs)
+            u[self.free] = solve_spd(k, rhs)
         except RuntimeError as err:
             raise EquilibriumError(f"linear solve failed ({err}): the stiffness matrix is singular") from None
         if not np.all(np.isfinite(u)):
@@ -147,8 +105,8 @@ class NewtonEngine(Engine):
         self.stops = stops or NoStops()
         self.load_steps = load_steps
         self._solved = False
-        self.free = _free_dofs(model)
-        self.assembler = _Assembler(model, self.free)
+        self.free = free_dofs(model)
+        self.assembler = StiffnessAssembler(model, self.free)
         self.tol = ftol * model.load_scale
         self.max_iterations = max_iterations
         self.warm_start = warm_start
@@ -253,7 +211,7 @@ class NewtonEngine(Engine):
             step = None
             for geometric in (True, False):
                 try:
-                    lu = _factorize(self._tangent(k, r, e, elong, geometric))
+                    lu = factorize(self._tangent(k, r, e, elong, geometric))
                     self.factorizations += 1
                     dx = lu.solve(-grad[free])
                 except RuntimeError:
@@ -306,3 +264,18 @@ class NewtonEngine(Engine):
         self._lu = None
         return None
 
+
+
+def reaction_scale(model: Model, chi: float) -> float:
+    """The largest per-particle support reaction of the uniform design ``chi`` under the model's
+    imposed displacements, small-displacement harmonic estimate, kN: the force scale of the
+    tolerances of a displacement-controlled case. Raises ``CaseError`` when the imposed
+    displacements load no bond."""
+    k = model.bond_stiffness(np.full(model.lattice.n_particles, chi))
+    linear = dataclasses.replace(model, law=BondLaw())
+    eq = LinearEngine(linear).solve(k)
+    scale = float(np.abs(nodal_forces(linear, k, eq)[model.fixed]).max())
+    if not scale > 0:
+        raise CaseError("supports: the imposed displacements load no bond (a rigid-body motion?): impose a "
+                        "displacement that deforms the structure")
+    return scale

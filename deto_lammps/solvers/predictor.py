@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
-from deto_lammps.setup.model import Model
-from deto_lammps.solvers.exact import _Assembler, _factorize, _free_dofs
+from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs
 
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
 
@@ -30,8 +30,8 @@ class NewtonPredictor:
 
     def __init__(self, model: Model):
         self.model = model
-        self.free = _free_dofs(model)
-        self.assembler = _Assembler(model, self.free)
+        self.free = free_dofs(model)
+        self.assembler = StiffnessAssembler(model, self.free)
         self.solves = 0
 
     def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
@@ -74,7 +74,7 @@ class NewtonPredictor:
 
     def _step(self, x, grad, blocks, k, load, energy) -> np.ndarray | None:
         try:
-            du = _factorize(self.assembler.matrix(blocks)).solve(-grad.ravel()[self.free])
+            du = factorize(self.assembler.matrix(blocks)).solve(-grad.ravel()[self.free])
         except RuntimeError:
             return None  # singular: a mechanism the minimiser may still hold by geometry
         self.solves += 1

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
+from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import bond_vectors, incidence, lengths
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress
-from deto_lammps.setup.model import Model
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
-from deto_lammps.solvers.lammps.inputs import bond_coeff_commands, load_commands, render_input, write_data
+from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, render_input
 from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, off_path, solve_on_path
 
@@ -122,6 +123,7 @@ class LammpsEngine(Engine):
         coefficients: str = "auto",
         predictor: bool = True,
     ):
+        check_group_limit(model)
         self.model = model
         self.stops = stops or NoStops()
         self.load_steps = load_steps

@@ -1,21 +1,20 @@
-"""LAMMPS inputs: the data file and the input built from ``templates/`` (dumps: io/dumps.py).
+"""LAMMPS inputs built from ``templates/``: supports, loads and their groups, the model's input
+(the data file and bond coefficients: io/lammps_data.py; dumps: io/dumps.py).
 
 All writers produce files that OVITO, MDAnalysis and ase read directly. Lengths in mm.
 """
 
 from __future__ import annotations
 
-import io
 import itertools
 from pathlib import Path
 from string import Template
 
 import numpy as np
 
-from deto_lammps.io.dumps import atom_types as types_of
-from deto_lammps.io.dumps import xyz
-from deto_lammps.io.files import atomic_write
-from deto_lammps.setup.model import Model
+from deto_lammps.errors import CaseError
+from deto_lammps.io.lammps_data import coefficient_tail
+from deto_lammps.mechanics.model import Model
 
 # ``templates/`` ships inside the wheel as deto_lammps/templates; in a source checkout it is
 # the top-level folder.
@@ -30,50 +29,6 @@ class _LammpsTemplate(Template):
 def render_template(name: str, fields: dict[str, str]) -> str:
     """``templates/NAME`` with its ``@{field}`` placeholders filled (every one must be given)."""
     return _LammpsTemplate((TEMPLATES / name).read_text()).substitute(fields)
-
-
-def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
-               bond_stiffness: np.ndarray | None = None, atom_types: np.ndarray | None = None) -> Path:
-    """``atom_style bond`` data file, one bond type per bond, no fix sections.
-
-    Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
-    1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D (in 2D
-    z spans +-D/2 around the plane z = 0).
-    With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
-    (its LAMMPS route), so that the file alone defines a design's mechanics. ``atom_types``:
-    instead of the model's (e.g. loaded in any of several load cases).
-    """
-    path = Path(path)
-    lat = model.lattice
-    x = lat.positions
-    pad = lat.diameter
-    n, m = lat.n_particles, lat.n_bonds
-    out = io.StringIO()
-    out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{m} bond types\n\n")
-    out.write(f"{x[:, 0].min() - pad:.16g} {x[:, 0].max() + pad:.16g} xlo xhi\n")
-    out.write(f"{x[:, 1].min() - pad:.16g} {x[:, 1].max() + pad:.16g} ylo yhi\n")
-    if lat.dim == 3:
-        out.write(f"{x[:, 2].min() - pad:.16g} {x[:, 2].max() + pad:.16g} zlo zhi\n\nMasses\n\n")
-    else:
-        out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
-    for t in (1, 2, 3):
-        out.write(f"{t} {model.mass:.16g}\n")
-    if bond_stiffness is not None:
-        route = model.law.lammps_route(lat.diameter)
-        out.write(f"\nBond Coeffs # {route.bond_style.split()[0]}\n\n")
-        out.write(bond_coeff_commands(bond_stiffness, lat.diameter, route=route).replace("bond_coeff ", ""))
-    out.write("\nAtoms # bond\n\n")
-    ids = np.arange(1, n + 1)
-    np.savetxt(
-        out,
-        np.column_stack([ids, np.ones(n), types_of(model.fixed, model.force) if atom_types is None else atom_types, xyz(x)]),
-        fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
-    )
-    out.write("\nBonds\n\n")
-    bond_ids = np.arange(1, m + 1)
-    np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
-    atomic_write(path, out.getvalue())
-    return path
 
 
 def dimension_commands(dim: int) -> dict[str, str]:
@@ -110,6 +65,23 @@ def support_commands(model: Model) -> str:
                 lines += _group_commands(name, ids[sel])
                 lines.append(f"fix             {name} {name} setforce {' '.join(values)}")
     return "\n".join(lines)
+
+
+def max_load_vectors(dim: int) -> int:
+    """Distinct load vectors LAMMPS' 32 groups leave room for: the others are 'all' and one group
+    per combination of held components (3 in 2D, 7 in 3D), so 28 in 2D and 24 in 3D."""
+    return 32 - 2**dim
+
+
+def check_group_limit(model: Model) -> None:
+    """Refuse (``CaseError``) a model whose loads need more LAMMPS groups than there are."""
+    vectors, _ = load_groups(model)
+    most = max_load_vectors(model.lattice.dim)
+    if len(vectors) > most:
+        raise CaseError(
+            f"loads: {len(vectors)} different force vectors on particles; LAMMPS groups allow at most {most} "
+            "(solver.engine = 'lammps'): merge loads that act on the same particles, spread one load over a box, "
+            "or use solver.engine = 'newton'")
 
 
 def load_groups(model: Model) -> tuple[np.ndarray, np.ndarray]:
@@ -186,7 +158,7 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
         data_file=str(data_file),
         plugin_load=f"plugin load {plugin}" if route.plugin else "",
         bond_style=route.bond_style,
-        bond_coeff_tail=_tail(route),
+        bond_coeff_tail=coefficient_tail(route),
         skin=f"{0.3 * d:.16g}",
         boundary_conditions=boundary_conditions(model),
         min_style=min_style,
@@ -194,24 +166,3 @@ def render_input(model: Model, data_file: str | Path, min_style: str, dmax: floa
         min_modify=min_modify,
         **dimension_commands(model.lattice.dim),
     ))
-
-
-def _tail(route) -> str:
-    return " ".join(repr(float(v)) for v in route.tail)
-
-
-def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | None = None, route=None) -> str:
-    """One ``bond_coeff`` per bond type for the law's LAMMPS route (default harmonic, K = k/2:
-    LAMMPS' harmonic has no 1/2).
-
-    ``types`` (1-based bond types) selects which bonds ``stiffness`` belongs to; default all."""
-    if route is None:
-        from deto_lammps.mechanics.laws import BondLaw
-
-        route = BondLaw().lammps_route(r0)
-    if types is None:
-        types = np.arange(1, len(stiffness) + 1)
-    # repr() is the shortest string that round-trips the double exactly; an f-string per line
-    # formats 17,800 lines in ~11 ms, np.savetxt needs ~25 ms.
-    tail = f" {_tail(route)}\n"
-    return "".join([f"bond_coeff {t} {k!r}{tail}" for t, k in zip(types.tolist(), route.coefficient(stiffness).tolist())])

@@ -1,0 +1,81 @@
+"""The LAMMPS data file of a model (``atom_style bond``, one bond type per bond) and the text of
+bond coefficients. Lengths in mm, stiffness in kN/mm; read by LAMMPS, OVITO, MDAnalysis and ase.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from deto_lammps.io.dumps import atom_types as types_of
+from deto_lammps.io.dumps import xyz
+from deto_lammps.io.files import atomic_write
+from deto_lammps.mechanics.model import Model
+
+
+def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
+               bond_stiffness: np.ndarray | None = None, atom_types: np.ndarray | None = None) -> Path:
+    """``atom_style bond`` data file, one bond type per bond, no fix sections.
+
+    Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
+    1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D (in 2D
+    z spans +-D/2 around the plane z = 0).
+    With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
+    (its LAMMPS route), so that the file alone defines a design's mechanics. ``atom_types``:
+    instead of the model's (e.g. loaded in any of several load cases).
+    """
+    path = Path(path)
+    lat = model.lattice
+    x = lat.positions
+    pad = lat.diameter
+    n, m = lat.n_particles, lat.n_bonds
+    out = io.StringIO()
+    out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{m} bond types\n\n")
+    out.write(f"{x[:, 0].min() - pad:.16g} {x[:, 0].max() + pad:.16g} xlo xhi\n")
+    out.write(f"{x[:, 1].min() - pad:.16g} {x[:, 1].max() + pad:.16g} ylo yhi\n")
+    if lat.dim == 3:
+        out.write(f"{x[:, 2].min() - pad:.16g} {x[:, 2].max() + pad:.16g} zlo zhi\n\nMasses\n\n")
+    else:
+        out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
+    for t in (1, 2, 3):
+        out.write(f"{t} {model.mass:.16g}\n")
+    if bond_stiffness is not None:
+        route = model.law.lammps_route(lat.diameter)
+        out.write(f"\nBond Coeffs # {route.bond_style.split()[0]}\n\n")
+        out.write(bond_coeff_commands(bond_stiffness, lat.diameter, route=route).replace("bond_coeff ", ""))
+    out.write("\nAtoms # bond\n\n")
+    ids = np.arange(1, n + 1)
+    np.savetxt(
+        out,
+        np.column_stack([ids, np.ones(n), types_of(model.fixed, model.force) if atom_types is None else atom_types, xyz(x)]),
+        fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
+    )
+    out.write("\nBonds\n\n")
+    bond_ids = np.arange(1, m + 1)
+    np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
+    atomic_write(path, out.getvalue())
+    return path
+
+
+def coefficient_tail(route) -> str:
+    """The coefficients after the stiffness on every ``bond_coeff`` line of a law's LAMMPS route."""
+    return " ".join(repr(float(v)) for v in route.tail)
+
+
+def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | None = None, route=None) -> str:
+    """One ``bond_coeff`` per bond type for the law's LAMMPS route (default harmonic, K = k/2:
+    LAMMPS' harmonic has no 1/2).
+
+    ``types`` (1-based bond types) selects which bonds ``stiffness`` belongs to; default all."""
+    if route is None:
+        from deto_lammps.mechanics.laws import BondLaw
+
+        route = BondLaw().lammps_route(r0)
+    if types is None:
+        types = np.arange(1, len(stiffness) + 1)
+    # repr() is the shortest string that round-trips the double exactly; an f-string per line
+    # formats 17,800 lines in ~11 ms, np.savetxt needs ~25 ms.
+    tail = f" {coefficient_tail(route)}\n"
+    return "".join([f"bond_coeff {t} {k!r}{tail}" for t, k in zip(types.tolist(), route.coefficient(stiffness).tolist())])
