@@ -11,7 +11,7 @@
 3. The same sweep at 1e-4 kN: every law's optimum must be the harmonic one (c / F^2, 0-1
    designs).
 
-Writes docs/bond_laws.md, docs/figures/bond_laws_designs.png and bond_laws.csv.
+Writes docs/validation/bond_laws.md, docs/figures/bond_laws_designs.png and bond_laws.csv.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from validation_page import write_page  # noqa: E402
 
 from deto_lammps.apps.sweeps import load_sweep, sweep  # noqa: E402
 from deto_lammps.io.dumps import read_dump  # noqa: E402
@@ -160,7 +162,7 @@ def main():
         return
     (ROOT / "docs" / "figures").mkdir(parents=True, exist_ok=True)
     shutil.copy(args.out / "designs" / "designs.png", ROOT / "docs" / "figures" / "bond_laws_designs.png")
-    (ROOT / "docs" / "bond_laws.md").write_text("\n".join(lines) + "\n")
+    page = write_page("bond_laws", "\n".join(lines) + "\n", "python benchmarks/bond_laws.py")
     results = ROOT / "benchmarks" / "results" / "bond_laws"
     results.mkdir(parents=True, exist_ok=True)
     with open(results / "bond_laws.csv", "w", newline="") as fh:
@@ -168,7 +170,7 @@ def main():
         w.writerow(["design", "law", "c", "limit_load_kN"])
         for (d, law), (c, limit) in table.items():
             w.writerow([d, law, c, limit])
-    print(ROOT / "docs" / "bond_laws.md")
+    print(page)
 
 
 if __name__ == "__main__":

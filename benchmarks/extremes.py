@@ -3,7 +3,7 @@
     python benchmarks/extremes.py                          # quick case 30 x 10, to convergence
     python benchmarks/extremes.py --set geometry.nelx=60 --set geometry.nely=20
 
-Writes docs/extremes.md (the table the README points to) and benchmarks/results/extremes.csv.
+Writes docs/validation/extremes.md and benchmarks/results/extremes.csv.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from validation_page import write_page  # noqa: E402
+
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import CaseError, load_case  # noqa: E402
 from deto_lammps.setup.problem import resolve_model  # noqa: E402
@@ -27,7 +29,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--case", type=Path, default=ROOT / "cases" / "quick.toml")
     p.add_argument("--set", dest="overrides", action="append", default=[])
-    p.add_argument("--markdown", type=Path, default=ROOT / "docs" / "extremes.md")
+    p.add_argument("--markdown", type=Path, default=None, help="write the page here instead of docs/validation/extremes.md")
     p.add_argument("--csv", type=Path, default=ROOT / "benchmarks" / "results" / "extremes.csv")
     args = p.parse_args()
     cells = tomllib.loads((ROOT / "benchmarks" / "extremes_matrix.toml").read_text())["cells"]
@@ -57,7 +59,6 @@ def main():
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    args.markdown.parent.mkdir(parents=True, exist_ok=True)
     lines = [
         "# Extremes matrix",
         "",
@@ -71,8 +72,13 @@ def main():
     for r in rows:
         lines.append(f"| {r['cell']} | {r['outcome']} | {r['iterations']} | {r['c']} | {r['c_01']} | "
                      f"{r['volume_fraction']} | {r['seconds']} |")
-    args.markdown.write_text("\n".join(lines) + "\n")
-    print(args.markdown)
+    command = "python benchmarks/extremes.py" + "".join(" --set " + o for o in args.overrides)
+    if args.markdown is None:
+        print(write_page("extremes", "\n".join(lines) + "\n", command))
+    else:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text("\n".join(lines) + "\n")
+        print(args.markdown)
 
 
 if __name__ == "__main__":

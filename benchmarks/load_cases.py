@@ -14,7 +14,7 @@
    two-load-case beam: one LAMMPS instance per load case (what deto_lammps does) against one
    instance that swaps positions and loads between the cases (bond coefficients sent once).
 
-Writes docs/load_cases.md, docs/figures/load_cases_designs.png and
+Writes docs/validation/load_cases.md, docs/figures/load_cases_designs.png and
 benchmarks/results/load_cases/*.json.
 """
 
@@ -33,6 +33,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from validation_page import write_page  # noqa: E402
 
 from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.optim.loop import evaluate, evaluate_all
@@ -293,8 +295,7 @@ def main(argv=None) -> int:
         swap = timing()
         swap_file.write_text(json.dumps(swap, indent=2) + "\n")
     picture(ROOT / "docs" / "figures" / "load_cases_designs.png")
-    (ROOT / "docs" / "load_cases.md").write_text(report(cross, swap))
-    print((ROOT / "docs" / "load_cases.md").read_text())
+    print(write_page("load_cases", report(cross, swap), "python benchmarks/load_cases.py").read_text())
     return 0
 
 

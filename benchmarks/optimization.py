@@ -1,7 +1,7 @@
 """Whole optimisations on one case for several solver settings: c, design, iterations, time.
 
     python benchmarks/optimization.py                       # base case (135 x 45), all settings
-    python benchmarks/optimization.py --jobs 2 --only linear fire-1e-3 fire-3e-4 fire-3e-4-text   # the README table
+    python benchmarks/optimization.py --jobs 2 --only linear fire-1e-3 fire-3e-4 fire-3e-4-text   # the speed table of docs/performance.md
     python benchmarks/optimization.py --case cases/quick.toml --out /tmp/bench-quick
 
 Each setting runs as its own ``deto run`` process (its own LAMMPS), ``--jobs`` at a time. The

@@ -4,7 +4,7 @@
     python benchmarks/paper.py --only fig4a fig13
 
 Runs (skipping what is already finished in --out): Fig. 4a, 4d, 13a/13e at 10 kN and at
-0.01 kN, and the three parametric sweeps of Fig. 7-12 on Dask. Writes docs/paper.md.
+0.01 kN, and the three parametric sweeps of Fig. 7-12 on Dask. Writes docs/validation/paper.md.
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from validation_page import write_page  # noqa: E402
 
 from deto_lammps.apps.sweeps import sweep  # noqa: E402
 from deto_lammps.io.dumps import read_dump  # noqa: E402
@@ -98,8 +100,7 @@ def main():
                          + f" | {r.get('iterations')} | {r.get('status')} | {c} | {c01} | {wall} |")
         lines.append("")
     (ROOT / "docs").mkdir(exist_ok=True)
-    (ROOT / "docs" / "paper.md").write_text("\n".join(lines) + "\n")
-    print(ROOT / "docs" / "paper.md")
+    print(write_page("paper", "\n".join(lines) + "\n", "python benchmarks/paper.py"))
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ control for one bond law, made of another.
    largest reaction on the curve; the saturating laws approach a plateau).
 3. The damping check: the cantilever at the paper's damping 0.5 (harmonic).
 
-Writes docs/part2.md, docs/figures/part2_designs.png, docs/figures/part2_curves.png and
+Writes docs/validation/part2.md, docs/figures/part2_designs.png, docs/figures/part2_curves.png and
 benchmarks/results/part2/.
 """
 
@@ -33,6 +33,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from validation_page import write_page  # noqa: E402
 
 from deto_lammps.apps.curves import trace  # noqa: E402
 from deto_lammps.io.dumps import read_dump  # noqa: E402
@@ -291,7 +293,7 @@ def main(argv=None) -> int:
     cycle = json.loads(cycle_file.read_text()) if cycle_file.exists() else None
     text = report(curves, cycle)
     text += f"\nWall time of the study: {time.perf_counter() - t0:.0f} s" + (" (reusing earlier runs)" if args.reuse else "") + ".\n"
-    (ROOT / "docs" / "part2.md").write_text(text)
+    write_page("part2", text, "python benchmarks/part2.py")
     print(text)
     return 0
 

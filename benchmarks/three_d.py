@@ -15,7 +15,7 @@ beam, and the OC damping that makes 3D cantilevers converge.
    with ``--big``, 21,301 spheres), with the fitted exponent: the input of the README's plan for
    1e6 and 1e7 spheres (with benchmarks/scaling.py --lattice fcc for the cost of a step).
 
-Writes docs/three_d.md, docs/figures/three_d_*.png and benchmarks/results/three_d/.
+Writes docs/validation/three_d.md, docs/figures/three_d_*.png and benchmarks/results/three_d/.
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from validation_page import write_page  # noqa: E402
 
 from deto_lammps.io.dumps import read_dump
 from deto_lammps.io.history import read_history  # noqa: E402
@@ -156,8 +158,7 @@ def main():
         lines += [f"`{name}`: final design (the solid part, chi >= 0.5, from three viewpoints; chi on the three",
                   "mid-planes), and its 0-1 design:", "",
                   f"![{name}](figures/three_d_{name}.png)", "", f"![{name} 0-1](figures/three_d_{name}_01.png)", ""]
-    (ROOT / "docs" / "three_d.md").write_text("\n".join(lines))
-    print(ROOT / "docs" / "three_d.md")
+    print(write_page("three_d", "\n".join(lines) + "\n", "python benchmarks/three_d.py"))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import pytest
 from conftest import beam_case
 
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.lammps.engine import LammpsEngine, _coefficient_route
+from deto_lammps.solvers.lammps.engine import LammpsEngine, coefficient_route
 
 
 @pytest.mark.parametrize("law", ["harmonic", "tanh"])
@@ -90,8 +90,8 @@ def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys, why):
 
     monkeypatch.setattr(lammps_plugin, "resolve_plugin", no_plugin)
     monkeypatch.setattr(lammps_engine, "_warned_text_route", False)
-    assert _coefficient_route("auto") == "text"
+    assert coefficient_route("auto") == "text"
     assert why in capsys.readouterr().err
-    assert _coefficient_route("text") == "text"
+    assert coefficient_route("text") == "text"
     with pytest.raises(ValueError, match="expected one of auto, memory, text"):
-        _coefficient_route("binary")
+        coefficient_route("binary")

@@ -191,7 +191,6 @@ def test_lammps_group_limit_is_the_lammps_engines_alone(tmp_path, capsys):
     """29 distinct load vectors need more than LAMMPS' 32 groups in 2D (28 left for loads): the
     LAMMPS engine refuses the case naming the limit, the Newton engine runs it."""
     import tomli_w
-
     from conftest import beam_dict
 
     data = beam_dict(40, 6, name="many", optimizer={"max_iterations": 1}, output={"pictures": False})

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MATRIX = tomllib.loads((ROOT / "benchmarks" / "extremes_matrix.toml").read_text())["cells"]
 CLEAR_ERRORS = re.compile(
     r"LAMMPS \w+ stopped after .* raise solver\.|c = .* < 0, the equilibrium found lies above|"
-    r"turns \d+ solid triangle\(s\) inside out|Newton stalled|is strained \d+ % .* not on the loading path|Newton (did not reach|found no|line search)|lost atoms|non-finite"
+    r"turns \d+ solid triangle\(s\) inside out|Newton stalled|is strained \d+ %, past the 50 %|Newton (did not reach|found no|line search)|lost atoms|non-finite"
 )
 SMALL = ["geometry.nelx=16", "geometry.nely=6", "optimizer.max_iterations=40", "output.progress=false"]
 

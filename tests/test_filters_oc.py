@@ -101,7 +101,7 @@ def test_period_two_cycle_is_told_from_a_damped_oscillation():
 
 
 def test_cantilever_cycle_is_reported_and_smaller_damping_converges():
-    """DESIGN.md 3b: with p = 2 and damping 0.5 a cantilever falls into a period-2 cycle at the
+    """docs/developer/design-notes.md, *OC damping and period-2 cycles*: with p = 2 and damping 0.5 a cantilever falls into a period-2 cycle at the
     move limit; damping 0.3 converges to a lower c."""
     from deto_lammps.optim.run import optimize
     from deto_lammps.setup.case import case_from_dict

@@ -4,14 +4,14 @@ import io
 
 from conftest import beam_case
 
-from deto_lammps.runtime.progress import MinimizerProgress, _thermo_rows
+from deto_lammps.runtime.progress import MinimizerProgress, thermo_rows
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
 
 def test_thermo_lines_are_parsed_and_other_lines_ignored():
     text = "Step PotEng Fnorm Fmax\n   0   -1.5   0.25   0.1\nWARNING: x\n  1000  -1.6  2.5e-3  1e-3\n  20"
-    assert _thermo_rows(text) == [(0, 0.25), (1000, 2.5e-3)]
+    assert thermo_rows(text) == [(0, 0.25), (1000, 2.5e-3)]
 
 
 def test_a_long_cold_equilibrium_reports_progress(tmp_path):

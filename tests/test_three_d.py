@@ -3,6 +3,7 @@ filter, stress and the loop, each against an independent reference."""
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -13,8 +14,9 @@ from deto_lammps.mechanics.rigid_modes import rigid_modes_free
 from deto_lammps.mechanics.stress import equilibrium_stress_volume, tributary_volume
 from deto_lammps.optim.filters import SensitivityFilter
 from deto_lammps.optim.objective import complementary_energy, sensitivity
+from deto_lammps.optim.run import optimize
 from deto_lammps.setup.case import CaseError, case_from_dict
-from deto_lammps.setup.problem import resolve_model
+from deto_lammps.setup.problem import build_problem, resolve_model
 from deto_lammps.setup.selectors import select_particles
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
@@ -179,7 +181,7 @@ POISSON = {("x", "y"): 1 / 3, ("x", "z"): 1 / 6, ("y", "x"): 1 / 3, ("y", "z"): 
 
 
 def fcc_stiffness(k0: float, D: float) -> np.ndarray:
-    """The FCC network's stiffness in the lattice frame (README, *Three dimensions*), Voigt order
+    """The FCC network's stiffness in the lattice frame (docs/guides/three-dimensions.md, *Material*), Voigt order
     [xx, yy, zz, yz, xz, xy] with engineering shears, GPa for k0 in kN/mm and D in mm: trigonal,
     c = k0 / (sqrt(2) D) times C11 = C22 = 5/2, C33 = 8/3, C12 = 5/6, C13 = C23 = 2/3, C44 = C55 = 2/3,
     C66 = 5/6, and C14 = -C24 = C56 = sqrt(2)/6."""
@@ -208,7 +210,7 @@ def test_fcc_compliance_gives_the_documented_moduli_and_poisson_ratios():
 @pytest.mark.parametrize("engine", ["linear", "lammps"])
 def test_uniaxial_patch_test_gives_the_derived_modulus_and_poisson_ratios(axis, engine):
     """A block whose boundary particles follow the affine field of uniaxial stress along
-    ``axis`` predicted by E and nu (README, *Three dimensions*): the interior follows the same
+    ``axis`` predicted by E and nu (docs/guides/three-dimensions.md, *Material*): the interior follows the same
     field and its virial stress is uniaxial, sigma = E eps, every other component zero. A wrong
     E or nu leaves a lateral stress of order (nu error) E eps, far above the tolerance."""
     k0, D = 3.0, 1.3
@@ -463,3 +465,28 @@ def test_3d_displacement_control_reactions_and_curve(rng):
     slope = (second["reaction"] - first["reaction"]) / (second["displacement"] - first["displacement"])
     assert slope == pytest.approx(initial_stiffness(model, k), rel=2e-2)
     assert curve.initial_stiffness == pytest.approx(initial_stiffness(model, k), rel=1e-12)
+
+
+def test_a_large_strain_is_reported_as_measured_not_as_off_the_path():
+    """The 12 x 4 x 4 cantilever at f = 0.3 under 1 kN strains a solid bond past 50 %. Following
+    the load from rest in 20 steps (Newton, an independent route) ends in the same state, so the
+    state is on the loading path: the message says what was measured and what limit it passed,
+    and claims nothing about the path, which one solve does not follow."""
+    case = cantilever3d_case(12, 4, 4, force=-1.0, optimizer={"f": 0.3, "max_iterations": 1},
+                             output={"pictures": False})
+    result = optimize(case)
+    assert result.status == "failed"
+    strain = re.search(r"a solid bond \(atoms (\d+)-(\d+)\) is strained (\d+) %, past the 50 %", result.error)
+    assert strain and "its loading path was not followed" in result.error, result.error
+    assert "not on the loading path" not in result.error
+    problem = build_problem(case)
+    model = problem.model
+    k = model.bond_stiffness(problem.initial_chi())
+    with NewtonEngine(model) as newton:
+        x = model.lattice.positions
+        for s in np.linspace(0.05, 1.0, 20):
+            eq = newton.equilibrium_from(x, k, float(s))
+            x = eq.positions
+    worst = int(np.argmax(np.abs(eq.elongation)))
+    assert tuple(model.lattice.bonds[worst] + 1) == (int(strain[1]), int(strain[2]))
+    assert 100 * abs(eq.elongation[worst]) / model.lattice.diameter == pytest.approx(int(strain[3]), abs=0.5)

@@ -11,9 +11,10 @@ The controlled quantity is ramped in equal steps, each equilibrium started from 
 Either way the area under the curve is the work done on the structure, which for these
 conservative bonds is U_tot (tested). Initial stiffness is the slope at zero, from the exact
 small-displacement solve (every law is harmonic at the origin, g''(0) = 1); the strength is
-the largest ordinate on the curve. A step that fails, jumps or leaves the loading path is
-halved (up to ``path.REFINEMENTS`` times); after that the curve ends there with a message: a
-limit point under force control, a snap-back or collapse under displacement control.
+the largest ordinate on the curve. The steps are those of ``solvers.path.load_path``: a step that
+fails, jumps or strains a solid bond beyond the limit is halved (up to ``path.REFINEMENTS``
+times); after that the curve ends there with a message: a limit point under force control, a
+snap-back or collapse under displacement control.
 """
 
 from __future__ import annotations
@@ -30,17 +31,8 @@ from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.reactions import reaction_work_rate
 from deto_lammps.optim.objective import complementary_energy
-from deto_lammps.solvers import EquilibriumError
 from deto_lammps.solvers.exact import LinearEngine
-from deto_lammps.solvers.path import (
-    MAX_SOLID_STRAIN,
-    REFINEMENTS,
-    SNAP_MIN_JUMP,
-    SNAP_RATE,
-    _jump,
-    off_path,
-    total_load,
-)
+from deto_lammps.solvers.path import MAX_SOLID_STRAIN, PathEnded, load_path, total_load
 
 CURVE_COLUMNS = ("step", "scale", "displacement", "reaction", "strain_energy", "c", "minimizer_iterations")
 
@@ -115,7 +107,8 @@ def initial_stiffness(model: Model, k: np.ndarray) -> float:
 
 def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress=None) -> Curve:
     """The curve of design ``chi`` from rest to ``to`` (mm or kN, in the control's unit) in
-    ``steps`` equal steps on ``engine`` (anything with ``equilibrium_from``)."""
+    ``steps`` equal steps on ``engine`` (anything with ``equilibrium_from``), along
+    ``solvers.path.load_path``."""
     k = model.bond_stiffness(chi)
     curve = Curve(control_of(model))
     ref = reference(model)
@@ -124,61 +117,42 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
     curve.initial_stiffness = initial_stiffness(model, k)
     x0 = model.lattice.positions
     u_linear = linear_response(model, k)[1].positions - x0
-    x_before, s_before = None, None
+    unit = "mm" if curve.control == "displacement" else "kN"
     curve.rows.append({"step": 0, "scale": 0.0, "displacement": 0.0, "reaction": 0.0, "strain_energy": 0.0,
                        "c": 0.0, "minimizer_iterations": 0})
-    full = to / ref / steps
-    smallest = full / 2**REFINEMENTS
-    s, ds, rate, x = 0.0, full, None, x0.copy()
-    target = to / ref
-    while s < target * (1 - 1e-12):
-        s_next = min(target, s + ds)
-        # predictor: the secant of the last two equilibria (the first step: the linear response), so
-        # that the displaced particles do not start a step alone, ahead of their neighbours
-        if x_before is None:
-            guess = x0 + s_next * u_linear
+
+    def secant(s_next: float, accepted: list) -> np.ndarray:
+        # the secant of the last two equilibria (the first step: the linear response), so that the
+        # displaced particles do not start a step alone, ahead of their neighbours
+        if len(accepted) == 1:
+            return x0 + s_next * u_linear
+        (s_before, x_before), (s, x) = accepted[-2], accepted[-1]
+        return x + (x - x_before) * ((s_next - s) / (s - s_before))
+
+    s = 0.0
+    try:
+        for s, eq in load_path(engine, model, k, to / ref, steps, guess=secant,
+                               step_text=lambda ds: f"a step of {ds * ref:.3g} {unit}"):
+            energy = model.bond_energy(k, eq.elongation)
+            xd, yr = point(model, k, eq, s)
+            row = {"step": len(curve.rows), "scale": s, "displacement": xd, "reaction": yr,
+                   "strain_energy": float(energy.sum()),
+                   "c": complementary_energy(s * model.force, eq.positions - x0, energy),
+                   "minimizer_iterations": eq.iterations}
+            curve.rows.append(row)
+            if progress:
+                progress(row)
+    except PathEnded as end:
+        if curve.control == "force":
+            what = (f"a limit point: the load cannot rise further on this path (the limit load lies between "
+                    f"{end.reached * ref:.4g} and {end.failed * ref:.4g} kN)")
+        elif "strained" in end.why:
+            what = (f"solid bonds strained beyond {100 * MAX_SOLID_STRAIN:.0f} %, where a bond network no longer "
+                    "models the solid: ramp less far")
         else:
-            guess = x + (x - x_before) * ((s_next - s) / (s - s_before))
-        try:
-            trial = engine.equilibrium_from(guess, k, float(s_next), path=True)
-            why = off_path(model, k, trial)
-        except EquilibriumError as err:
-            trial, why = None, str(err)
-        if trial is not None and why is None:
-            jump = _jump(trial.positions, x)
-            new_rate = jump / (s_next - s)
-            if rate is not None and new_rate > SNAP_RATE * rate and jump > SNAP_MIN_JUMP * model.lattice.diameter:
-                why = (f"the equilibrium jumped by {jump / model.lattice.diameter:.2g} D in a step of "
-                       f"{(s_next - s) * ref:.3g} {'mm' if curve.control == 'displacement' else 'kN'}, "
-                       f"{new_rate / rate:.0f}x the rate of the step before")
-        if why is not None:
-            if ds > smallest * (1 + 1e-9):
-                ds /= 2
-                continue
-            unit = "mm" if curve.control == "displacement" else "kN"
-            if curve.control == "force":
-                what = (f"a limit point: the load cannot rise further on this path (the limit load lies between "
-                        f"{s * ref:.4g} and {s_next * ref:.4g} kN)")
-            elif "strained" in why:
-                what = (f"solid bonds strained beyond {100 * MAX_SOLID_STRAIN:.0f} %, where a bond network no longer "
-                        "models the solid: ramp less far")
-            else:
-                what = "a snap-back or collapse: the response jumps to another branch"
-            curve.ended = (f"the curve ends at {s * ref:.4g} {unit} (the step to {s_next * ref:.4g} {unit} found no "
-                           f"equilibrium on the path: {why}): {what}")
-            break
-        energy = model.bond_energy(k, trial.elongation)
-        xd, yr = point(model, k, trial, s_next)
-        row = {"step": len(curve.rows), "scale": s_next, "displacement": xd, "reaction": yr,
-               "strain_energy": float(energy.sum()),
-               "c": complementary_energy(s_next * model.force, trial.positions - x0, energy),
-               "minimizer_iterations": trial.iterations}
-        curve.rows.append(row)
-        if progress:
-            progress(row)
-        x_before, s_before = x, s
-        rate, x, s = new_rate, trial.positions, s_next
-        ds = min(full, ds * 2)  # back to the full step after a refined one
+            what = "a snap-back or collapse: the response jumps to another branch"
+        curve.ended = (f"the curve ends at {end.reached * ref:.4g} {unit} (the step to {end.failed * ref:.4g} {unit} "
+                       f"found no equilibrium on the path: {end.why}): {what}")
     return curve
 
 

@@ -27,10 +27,10 @@ from deto_lammps.setup.case import load_case as read_case
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import FIRE_ALPHA0, FIRE_TMAX, fire_timestep
 from deto_lammps.solvers.lammps.inputs import (
+    check_group_limit,
     dimension_commands,
     load_commands,
     load_group_commands,
-    check_group_limit,
     load_groups,
     render_template,
     support_commands,
@@ -76,7 +76,7 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
     ``load_case``: for a run with several load cases, whose loads the input applies (by name;
     default the first); one LAMMPS input holds one load case.
     The exported input starts from rest, where a loose tolerance stops further from equilibrium
-    than the run's warm starts do (README: *Taking a design to plain LAMMPS*)."""
+    than the run's warm starts do (docs/guides/export.md, *How close it is to the run*)."""
     run = Path(run)
     if not (run / "case.toml").exists():
         raise ExportError(f"{run} holds no run (case.toml is missing)")

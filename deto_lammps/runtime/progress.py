@@ -21,7 +21,7 @@ PROGRESS_AFTER = 10.0  # seconds of one minimisation before it reports
 PROGRESS_EVERY = 10.0  # seconds between reports
 
 
-def _thermo_rows(text: str) -> list[tuple[int, float]]:
+def thermo_rows(text: str) -> list[tuple[int, float]]:
     """(step, fnorm) of the thermo lines in ``text`` (``step pe fnorm ...``)."""
     rows = []
     for line in text.splitlines():
@@ -73,7 +73,7 @@ class MinimizerProgress:
                     self._offset = fh.tell()
             except OSError:
                 return
-            rows = _thermo_rows(text)
+            rows = thermo_rows(text)
             text = text[text.rfind("\n") + 1:]  # keep a partial last line for the next read
             if rows:
                 step, fnorm = rows[-1]

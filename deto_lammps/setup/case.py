@@ -40,7 +40,7 @@ FACE_PATTERN = r"^[xyz](min|max|mid)(-[xyz](min|max|mid)){0,2}$"
 
 
 # solver.accuracy -> relative force tolerance, fixed by benchmarks/optimization.py on the base
-# case (README, "Speed against accuracy"): fast, the fastest setting that converges with c within
+# case (docs/performance.md, "Speed against accuracy"): fast, the fastest setting that converges with c within
 # 1e-2 of the exact (Newton) optimum; balanced, within 1e-3 and a 0-1 design that differs from
 # the exact one in < 5 % of the particles; accurate, within 1e-4. ftol 3e-3 no longer converges.
 ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
@@ -288,7 +288,7 @@ class Solver(_Section):
     min_style: Annotated[Literal["fire", "cg"], Field(description="LAMMPS minimiser")] = "fire"
     accuracy: Annotated[
         Literal["fast", "balanced", "accurate"],
-        Field(description="preset for ftol, fixed by benchmarks/optimization.py (see README)"),
+        Field(description="preset for ftol, fixed by benchmarks/optimization.py (docs/performance.md): fast 1e-3, balanced 3e-4, accurate 1e-5 of the largest load"),
     ] = "balanced"
     ftol: Annotated[
         float | None,
@@ -305,7 +305,8 @@ class Solver(_Section):
     predictor: Annotated[
         bool,
         Field(description="harmonic law on LAMMPS: start an equilibrium whose force residual exceeds 0.1 x the "
-              "largest load from one sparse linear solve (the cold start, the early design iterations)"),
+              "largest load from up to three Newton steps on the tangent (sparse LU), to within a few force "
+              "tolerances (the cold start, the early design iterations); FIRE settles the rest"),
     ] = True
     bond_coefficients: Annotated[
         Literal["auto", "memory", "text"],
@@ -342,17 +343,26 @@ class Output(_Section):
 
 
 class Case(_Section):
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")] = "case"
-    description: str = ""
-    geometry: Geometry = Geometry()
-    material: Material = Material()
-    supports: Annotated[list[Support], Field(min_length=1)]
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$",
+                               description="the run's name: its default output folder ./NAME (default: the "
+                               "case file's name)")] = "case"
+    description: Annotated[str, Field(description="free text, kept in summary.json and case.toml")] = ""
+    geometry: Annotated[Geometry, Field(description="the lattice: its kind (hex 2D, fcc 3D), size and disk "
+                                        "diameter D")] = Geometry()
+    material: Annotated[Material, Field(description="bond stiffness, penalisation, mass, thickness and the bond "
+                                        "law (Table 1 by default)")] = Material()
+    supports: Annotated[list[Support], Field(min_length=1, description="what holds the structure: each entry "
+                                             "selects particles and the components it holds (and may impose a "
+                                             "displacement)")]
     loads: Annotated[list[Load] | None, Field(min_length=1, description="the loads of a single load case")] = None
     load_cases: Annotated[list[LoadCase] | None, Field(min_length=1, description="several load cases")] = None
-    passive: list[Passive] = []
-    optimizer: Optimizer = Optimizer()
-    solver: Solver = Solver()
-    output: Output = Output()
+    passive: Annotated[list[Passive], Field(description="regions held solid (chi = 1) or void (chi_min) "
+                                            "throughout")] = []
+    optimizer: Annotated[Optimizer, Field(description="SIMP and optimality criteria: volume fraction, filter, "
+                                          "move limit, damping, stop rule")] = Optimizer()
+    solver: Annotated[Solver, Field(description="the engine that finds each equilibrium and its tolerances")] = Solver()
+    output: Annotated[Output, Field(description="what a run writes: dumps, checkpoints, stress, the 0-1 design, "
+                                    "pictures")] = Output()
 
     @property
     def load_steps(self) -> int:
@@ -490,7 +500,7 @@ def _format_errors(err: ValidationError, source: str) -> str:
         parts = [p for p in e["loc"] if isinstance(p, int) or re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", str(p))]
         key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".") or "<top level>"
         if e["type"] == "extra_forbidden":
-            msg = "unknown key (check the spelling against the case-file reference in README.md)"
+            msg = "unknown key (check the spelling: deto schema lists every key, and so does the case-file reference of the documentation)"
         elif e["type"] == "missing":
             msg = "required key is missing"
         else:

@@ -13,7 +13,9 @@ from the last, keeps to the loading path, and tells where it ends:
   the limit point, so the response runs away just before it), or
 * a state with a solid bond strained beyond ``MAX_SOLID_STRAIN``.
 
-Engines provide ``equilibrium_from(start_positions, bond_stiffness, load_fraction)``.
+``load_path`` is the one stepper: ``follow_load`` (an engine's equilibrium on the path) and
+``apps.curves.trace`` (a load-displacement curve) walk it. Engines provide
+``equilibrium_from(start_positions, bond_stiffness, load_fraction)``.
 """
 
 from __future__ import annotations
@@ -44,8 +46,10 @@ def solid_bonds(model, bond_stiffness: np.ndarray) -> np.ndarray:
     return bond_stiffness >= threshold * (1 - 1e-12)
 
 
-def off_path(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> str | None:
-    """Why an equilibrium cannot lie on a loading path of the bonded network, or None."""
+def beyond_strain_limit(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> str | None:
+    """What was measured when a solid bond of ``eq`` is strained beyond ``MAX_SOLID_STRAIN``
+    (where a network of bonds no longer models a solid), or None. It says nothing about the
+    loading path: whether the state lies on it takes following the load (``follow_load``)."""
     solid = solid_bonds(model, bond_stiffness)
     if not solid.any():
         return None
@@ -53,50 +57,82 @@ def off_path(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> str | None:
     worst = int(np.argmax(strain))
     if strain[worst] > MAX_SOLID_STRAIN:
         i, j = model.lattice.bonds[np.flatnonzero(solid)[worst]] + 1
-        return (f"a solid bond (atoms {i}-{j}) is strained {100 * strain[worst]:.0f} % "
-                f"(more than {100 * MAX_SOLID_STRAIN:.0f} %): the equilibrium found is not on the loading path")
+        return (f"a solid bond (atoms {i}-{j}) is strained {100 * strain[worst]:.0f} %, past the "
+                f"{100 * MAX_SOLID_STRAIN:.0f} % up to which a bond network models the solid")
     return None
 
 
-def _jump(a: np.ndarray, b: np.ndarray) -> float:
+def _largest_move(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest distance a particle moved between two sets of positions, mm."""
     return float(np.max(np.linalg.norm(a - b, axis=1)))
 
 
-def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int,
-                start: np.ndarray | None = None, first: float = 0.0) -> Equilibrium:
-    """The equilibrium at the full load, reached in increments of 1/``steps`` of the load from
-    ``start`` (default: the unloaded lattice) at load fraction ``first``.
+class PathEnded(Exception):
+    """A load path that stopped short: ``reached`` is the last scale in equilibrium, ``failed``
+    the one the smallest step could not reach, ``why`` what that step found."""
 
-    An increment that fails, leaves the path or jumps is retried at half its size, down to
-    1/(``steps`` 2^``REFINEMENTS``): a steep but continuous response passes once the increments
-    are small enough, a snap or a limit point does not. Raises ``LimitLoadError`` with the last
-    load fraction reached and the one that failed.
+    def __init__(self, reached: float, failed: float, why: str):
+        super().__init__(why)
+        self.reached, self.failed, self.why = reached, failed, why
+
+
+def load_path(engine, model, bond_stiffness: np.ndarray, target: float, steps: int, start: np.ndarray | None = None,
+              guess=None, step_text=lambda ds: f"a load step of {ds:.3g}"):
+    """The equilibria along a load path, one per accepted step: yields ``(scale, Equilibrium)``
+    from rest (positions ``start``, default the lattice) to ``target`` (a multiple of the case's
+    loads, or of its imposed displacements) in ``steps`` equal steps.
+
+    A step that fails, strains a solid bond beyond the limit or jumps (a particle moving more
+    than ``SNAP_RATE`` times faster per unit load than in the step before, and by more than
+    ``SNAP_MIN_JUMP`` D: the tangent stiffness vanishes at a limit point) is retried at half its
+    size, down to 1/2^``REFINEMENTS`` of a full step; after a success the step grows back
+    towards a full one. Raises ``PathEnded`` where even the smallest step fails. ``guess(scale,
+    accepted)`` gives the positions a step starts from (default: the last equilibrium), with
+    ``accepted`` the ``(scale, positions)`` reached so far; ``step_text(ds)`` names a step in
+    messages.
     """
-    x = model.lattice.positions.copy() if start is None else start
     d = model.lattice.diameter
-    full = 1.0 / steps
+    x = model.lattice.positions.copy() if start is None else start
+    full = target / steps
     smallest = full / 2**REFINEMENTS
-    t, dt, rate, eq, iterations = first, full, None, None, 0
-    while t < 1.0 - 1e-12:
-        t_next = min(1.0, t + dt)
+    s, ds, rate = 0.0, full, None
+    accepted = [(s, x)]
+    while s < target * (1 - 1e-12):
+        s_next = min(target, s + ds)
         try:
-            trial = engine.equilibrium_from(x, bond_stiffness, float(t_next), path=True)
-            why = off_path(model, bond_stiffness, trial)
+            trial = engine.equilibrium_from(x if guess is None else guess(s_next, accepted), bond_stiffness,
+                                            float(s_next), path=True)
+            why = beyond_strain_limit(model, bond_stiffness, trial)
         except EquilibriumError as err:
             trial, why = None, str(err)
         if trial is not None and why is None:
-            jump = _jump(trial.positions, x)
-            new_rate = jump / (t_next - t)
+            jump = _largest_move(trial.positions, x)
+            new_rate = jump / (s_next - s)
             if rate is not None and new_rate > SNAP_RATE * rate and jump > SNAP_MIN_JUMP * d:
-                why = (f"the equilibrium jumped by {jump / d:.2g} D in a load step of {t_next - t:.3g}, "
+                why = (f"the equilibrium jumped by {jump / d:.2g} D in {step_text(s_next - s)}, "
                        f"{new_rate / rate:.0f}x the rate of the step before")
         if why is not None:
-            if dt > smallest * (1 + 1e-9):
-                dt /= 2
+            if ds > smallest * (1 + 1e-9):
+                ds /= 2
                 continue
-            raise LimitLoadError(limit_load_message(model, t, t_next, why), t, t_next)
-        iterations += trial.iterations
-        rate, x, t, eq = new_rate, trial.positions, t_next, trial
+            raise PathEnded(s, s_next, why)
+        rate, x, s = new_rate, trial.positions, s_next
+        accepted.append((s, x))
+        yield s, trial
+        ds = min(full, ds * 2)  # back towards the full step after a refined one
+
+
+def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int) -> Equilibrium:
+    """The equilibrium at the full load, reached along ``load_path`` from rest in ``steps``
+    increments (its iterations: those of every step). Raises ``LimitLoadError`` with the last
+    load fraction reached and the one that failed."""
+    eq, iterations = None, 0
+    try:
+        for _, eq in load_path(engine, model, bond_stiffness, 1.0, steps):
+            iterations += eq.iterations
+    except PathEnded as end:
+        raise LimitLoadError(limit_load_message(model, end.reached, end.failed, end.why), end.reached,
+                             end.failed) from None
     eq.iterations = iterations
     return eq
 
@@ -150,7 +186,7 @@ def solve_on_path(engine, model, bond_stiffness: np.ndarray, cold: bool, steps: 
     start = model.lattice.positions if cold else None
     try:
         eq = engine.equilibrium_from(start, bond_stiffness, 1.0)
-        why, first = off_path(model, bond_stiffness, eq), None
+        why, first = beyond_strain_limit(model, bond_stiffness, eq), None
     except EquilibriumError as err:
         if not fallback:
             raise
@@ -158,7 +194,8 @@ def solve_on_path(engine, model, bond_stiffness: np.ndarray, cold: bool, steps: 
     if why is None:
         return eq
     if not fallback:
-        raise EquilibriumError(f"{why}; lower the load, or stiffen the design (optimizer.f, optimizer.chi_min)")
+        raise EquilibriumError(f"in the equilibrium found, {why}: the model is far outside small strains (its loading "
+                               "path was not followed); lower the load, or stiffen the design (optimizer.f, optimizer.chi_min)")
     n = max(steps, fallback_steps)
     try:
         return follow_load(engine, model, bond_stiffness, n)

@@ -10,7 +10,7 @@ geometric nonlinearity; from rest the first step is exactly the linear solution,
 ones converge quadratically. The LAMMPS engine takes up to PREDICTOR_STEPS of them, until the
 residual is within a few force tolerances, and FIRE settles the rest. Each step is one sparse
 factorisation (SuperLU), replicated on every MPI rank: its cost against FIRE's is measured in
-benchmarks/large_2d.py and the README. Lengths mm, forces kN, stiffness kN/mm.
+benchmarks/large_2d.py and docs/performance.md. Lengths mm, forces kN, stiffness kN/mm.
 """
 
 from __future__ import annotations

@@ -28,14 +28,14 @@ from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, render_input
 from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
-from deto_lammps.solvers.path import MAX_SOLID_STRAIN, off_path, solve_on_path
+from deto_lammps.solvers.path import MAX_SOLID_STRAIN, beyond_strain_limit, solve_on_path
 
 # FIRE starts every minimisation at dt and may grow it to tmax * dt. With warm starts most
 # equilibria need only tens to hundreds of steps, so growing dt from dtmax/10 (LAMMPS' default
 # tmax 10) wastes a large share of them: starting at the stable limit (tmax 1) took 2-3x fewer
 # steps on the base case (benchmarks/equilibrium.py). Overridable for experiments.
 FIRE_TMAX = 1.0
-FIRE_ALPHA0 = 0.1  # LAMMPS default 0.25; 0.1 took ~15 % fewer steps from cold starts (DESIGN.md)
+FIRE_ALPHA0 = 0.1  # LAMMPS default 0.25; 0.1 took ~15 % fewer steps from cold starts (docs/developer/design-notes.md, *FIRE settings*)
 FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m / k_max)
 
 
@@ -64,7 +64,7 @@ def _stop_commands(stops) -> str:
 COEFFICIENT_ROUTES = ("auto", "memory", "text")
 
 
-def _coefficient_route(asked: str) -> str:
+def coefficient_route(asked: str) -> str:
     """``memory`` or ``text``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
 
     ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
@@ -127,7 +127,7 @@ class LammpsEngine(Engine):
         self.model = model
         self.stops = stops or NoStops()
         self.load_steps = load_steps
-        self.coefficients = _coefficient_route(coefficients)
+        self.coefficients = coefficient_route(coefficients)
         prefer_plugin = prefer_plugin or self.coefficients == "memory"
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
@@ -220,9 +220,9 @@ class LammpsEngine(Engine):
             elongation = self._elongations(positions)
             if elongation.max() > MAX_SOLID_STRAIN * self.r0:
                 eq = Equilibrium(positions, elongation, 0, fnorm)
-                why = off_path(self.model, self._k_sent, eq)
+                why = beyond_strain_limit(self.model, self._k_sent, eq)
                 if why is not None:
-                    raise EquilibriumError(f"LAMMPS {self.min_style}: {why}")
+                    raise EquilibriumError(f"LAMMPS {self.min_style} ran away (stopped by fix halt): {why}")
                 self.lmp.command("unfix deto_halt")
                 self.lmp.command(cmd)
                 self.lmp.command(self._halt_fix)
