@@ -7,7 +7,7 @@ import numpy as np
 
 from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.lattice import ROW_PITCH, Lattice
-from deto_lammps.setup.case import Selector, face_tokens
+from deto_lammps.setup.conditions import Selector, face_tokens
 
 
 def named_points(lattice: Lattice) -> dict[str, tuple[float, float]]:

@@ -1,0 +1,179 @@
+"""The sections of a case file that are plain settings: geometry, material, optimizer, solver,
+output (the supports, loads, load cases and passive regions: ``setup.conditions``).
+
+Units are the paper's (Table 1): mm, mg, us, kN. Every default is Table 1's value or the paper's
+setting.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw
+
+# solver.accuracy -> relative force tolerance, fixed by benchmarks/optimization.py on the base
+# case (docs/performance.md, "Speed against accuracy"): fast, the fastest setting that converges with c within
+# 1e-2 of the exact (Newton) optimum; balanced, within 1e-3 and a 0-1 design that differs from
+# the exact one in < 5 % of the particles; accurate, within 1e-4. ftol 3e-3 no longer converges.
+ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
+
+# solver.load_steps = 'auto' for the nonlinear laws: from rest at the full load at once, Newton
+# and FIRE can land on an equilibrium off the loading path (measured on a 10 x 5 beam, a = 100:
+# c 41 % off at a load just above the limit load of the path); in increments the path is kept
+# and the limit load bracketed (solvers/path.py).
+NONLINEAR_LOAD_STEPS = 10
+# and under displacement control at least enough steps that each moves the displaced particles by no
+# more than IMPOSED_STEP D: placed 3 mm (3 D) off in one go, the tip particles of a 45 x 15 cantilever
+# start with their triangles inside out and FIRE does not untangle them (benchmarks/part2.py).
+IMPOSED_STEP = 0.25
+
+
+class Section(BaseModel):
+    """A table of the case file: unknown keys and values of the wrong type are refused."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+# Points and vectors have one component per axis of the lattice (2 for hex, 3 for fcc); the
+# case checks that they match (Case._dimensions).
+Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=3)]
+Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=6)]
+Circle = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+Sphere = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
+Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
+
+
+class Geometry(Section):
+    lattice: Annotated[
+        Literal["hex", "fcc"],
+        Field(description="'hex': disks on the paper's hexagonal lattice (2D); 'fcc': spheres in a face-centred "
+              "cubic packing, nelz hexagonal layers stacked ABC along z (3D)"),
+    ] = "hex"
+    nelx: Annotated[int, Field(ge=2, description="particles in the long rows (along x)")] = 135
+    nely: Annotated[int, Field(ge=1, description="number of rows (along y) in a layer")] = 45
+    nelz: Annotated[int, Field(ge=1, description="number of close-packed layers along z (fcc only)")] = 1
+    D: Annotated[PositiveFloat, Field(description="particle diameter = bond rest length, mm")] = 1.0
+
+    @model_validator(mode="after")
+    def _layers(self):
+        if self.lattice == "hex" and self.nelz != 1:
+            raise ValueError(f"nelz = {self.nelz}: layers along z are for lattice = 'fcc' (3D); the hex lattice "
+                             "is one layer of disks (its thickness is material.tz)")
+        return self
+
+    @property
+    def dim(self) -> int:
+        """2 (hex) or 3 (fcc)."""
+        return 3 if self.lattice == "fcc" else 2
+
+
+class Material(Section):
+    k0: Annotated[PositiveFloat, Field(description="base bond stiffness, kN/mm")] = 100.0
+    p: Annotated[float, Field(ge=1, le=10, description="penalisation exponent of Eq. 12")] = 2.0
+    m: Annotated[PositiveFloat, Field(description="particle mass, mg")] = 1.0
+    tz: Annotated[PositiveFloat, Field(description="out-of-plane thickness of a 2D (hex) model, mm")] = 1.0
+    law: Annotated[
+        Literal[LAW_NAMES],  # type: ignore[valid-type]
+        Field(description="bond law U = k g(r - r0) (deto_lammps.laws): " + ", ".join(LAW_NAMES)),
+    ] = "harmonic"
+    a: Annotated[
+        PositiveFloat | None,
+        Field(description="nonlinearity parameter of the bond law, 1/mm: the law departs from linear at |r - r0| ~ 1/a"),
+    ] = None
+
+    @model_validator(mode="after")
+    def _law_parameter(self):
+        if self.law != "harmonic" and self.a is None:
+            raise ValueError(
+                f"law {self.law!r} needs its nonlinearity parameter a (1/mm), e.g. a = 10: the law departs "
+                "from linear at bond elongations of about 1/a mm"
+            )
+        return self
+
+    @property
+    def bond_law(self) -> BondLaw:
+        return BondLaw(self.law, 1.0 if self.a is None else float(self.a))
+
+
+class Optimizer(Section):
+    f: Annotated[float, Field(gt=0, lt=1, description="target volume fraction, sum chi = f N")] = 0.6
+    rmin: Annotated[
+        Union[Literal["off"], PositiveFloat],
+        Field(description="filter radius of Eq. 20 in mm, or 'off'"),
+    ] = 1.5
+    chi_min: Annotated[float, Field(gt=0, lt=1, description="lower bound of chi")] = 1e-3
+    move: Annotated[float, Field(gt=0, le=1, description="OC move limit on chi per iteration")] = 0.2
+    damping: Annotated[float, Field(gt=0, le=1, description="OC exponent alpha of Eq. 5")] = 0.5
+    tol: Annotated[float, Field(gt=0, lt=1, description="stop when max |chi_new - chi_old| <= tol")] = 4e-3
+    max_iterations: Annotated[int, Field(ge=1, description="design iterations cap")] = 1000
+
+    @model_validator(mode="after")
+    def _bounds(self):
+        if self.chi_min >= self.f:
+            raise ValueError(f"chi_min ({self.chi_min}) must be below f ({self.f})")
+        return self
+
+
+class Solver(Section):
+    engine: Annotated[
+        Literal["lammps", "newton", "linear"],
+        Field(description="'lammps' (energy minimisation), 'newton' (exact, geometrically nonlinear), 'linear' (exact, small displacements)"),
+    ] = "lammps"
+    min_style: Annotated[Literal["fire", "cg"], Field(description="LAMMPS minimiser")] = "fire"
+    accuracy: Annotated[
+        Literal["fast", "balanced", "accurate"],
+        Field(description="preset for ftol, fixed by benchmarks/optimization.py (docs/performance.md): fast 1e-3, balanced 3e-4, accurate 1e-5 of the largest load"),
+    ] = "balanced"
+    ftol: Annotated[
+        float | None,
+        Field(gt=0, lt=1, description="force tolerance relative to the largest load on a particle: "
+              "|f| <= ftol * max|F|; overrides the accuracy preset"),
+    ] = None
+    max_iterations: Annotated[int, Field(ge=1, description="minimiser iterations cap per equilibrium")] = 200000
+    dt: Annotated[
+        Union[Literal["auto"], PositiveFloat],
+        Field(description="FIRE time step in us, or 'auto' to follow the stiffest bond every iteration"),
+    ] = "auto"
+    dmax: Annotated[PositiveFloat, Field(description="largest move of a particle per minimiser step, mm")] = 0.01
+    warm_start: Annotated[bool, Field(description="start each equilibrium from the previous one")] = True
+    predictor: Annotated[
+        bool,
+        Field(description="harmonic law on LAMMPS: start an equilibrium whose force residual exceeds 0.1 x the "
+              "largest load from up to three Newton steps on the tangent (sparse LU), to within a few force "
+              "tolerances (the cold start, the early design iterations); FIRE settles the rest"),
+    ] = True
+    bond_coefficients: Annotated[
+        Literal["auto", "memory", "text"],
+        Field(description="how bond stiffness reaches LAMMPS each iteration: 'memory' (copied from the "
+              "array by the package's bond_style deto plugin, exact), 'text' (bond_coeff lines through "
+              "an include file), 'auto' (memory where the plugin builds, else text)"),
+    ] = "auto"
+    load_steps: Annotated[
+        Union[Literal["auto"], Annotated[int, Field(ge=1)]],
+        Field(description="reach the load of a cold-started equilibrium (the first one) in N equal increments, "
+              "each started from the last, so that nonlinear laws follow their stable branch; 'auto': "
+              f"1 for the harmonic law, {NONLINEAR_LOAD_STEPS} for the others, and at least one step per "
+              f"{IMPOSED_STEP:g} D of imposed displacement"),
+    ] = "auto"
+
+    @model_validator(mode="after")
+    def _resolve_ftol(self):
+        if self.ftol is None:
+            self.ftol = ACCURACY_FTOL[self.accuracy]
+        return self
+
+
+class Output(Section):
+    dump_every: Annotated[int, Field(ge=0, description="write a dump every N design iterations (0: final only)")] = 50
+    progress: Annotated[bool, Field(description="print one line per design iteration")] = True
+    checkpoint_every: Annotated[
+        int, Field(ge=0, description="write checkpoint.npz every N design iterations for --resume (0: never)")
+    ] = 10
+    stress: Annotated[bool, Field(description="add per-particle stress (GPa) to the dumps and a stress map")] = False
+    zero_one: Annotated[
+        bool, Field(description="also threshold the final design to 0-1 (round(f N) solid), re-solve and report its c")
+    ] = True
+    pictures: Annotated[bool, Field(description="write design.png, convergence.png (and stress.png) at the end")] = True
