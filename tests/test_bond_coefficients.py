@@ -19,13 +19,10 @@ def test_memory_and_text_routes_give_the_same_equilibria(rng, law):
     runs = {}
     for route in ("text", "memory"):
         # prefer_plugin: the text route on bond_style deto too, so both evaluate the same force code
-        engine = LammpsEngine(model, ftol=1e-9, coefficients=route, prefer_plugin=True)
-        try:
+        with LammpsEngine(model, ftol=1e-9, coefficients=route, prefer_plugin=True) as engine:
             assert engine.coefficients == route and engine.route.plugin
             runs[route] = [engine.solve(model.bond_stiffness(chi)) for chi in chis]
             sent = engine.bonds_sent
-        finally:
-            engine.close()
         assert sent > 2 * model.lattice.n_bonds  # every design changed every bond
     for text, memory in zip(runs["text"], runs["memory"]):
         assert text.iterations == memory.iterations > 0
@@ -39,12 +36,9 @@ def test_memory_route_matches_lammps_own_harmonic(rng):
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     results = []
     for route in ("text", "memory"):
-        engine = LammpsEngine(model, ftol=1e-10, coefficients=route)
-        try:
+        with LammpsEngine(model, ftol=1e-10, coefficients=route) as engine:
             assert engine.route.plugin == (route == "memory")
             results.append(engine.solve(k).positions)
-        finally:
-            engine.close()
     np.testing.assert_allclose(results[0], results[1], atol=1e-9)
 
 
@@ -52,15 +46,12 @@ def test_memory_route_copies_every_bond_exactly(rng):
     """The stiffness LAMMPS holds after a memory copy, read back from its data file."""
     model = resolve_model(beam_case(6, 4))
     k = model.bond_stiffness(rng.uniform(1e-3, 1.0, model.lattice.n_particles)) * np.pi
-    engine = LammpsEngine(model, coefficients="memory")
-    try:
+    with LammpsEngine(model, coefficients="memory") as engine:
         engine._send_bond_coefficients(k)
         path = engine.workdir / "written.data"
         engine.lmp.command(f"write_data {path}")
         section = path.read_text().split("Bond Coeffs")[1].split("\n\n")[1]  # after '# deto' and a blank line
         lines = section.strip().splitlines()
-    finally:
-        engine.close()
     assert len(lines) == model.lattice.n_bonds
     held = np.array([float(line.split()[1]) for line in lines])
     np.testing.assert_array_equal(held, k)

@@ -64,8 +64,7 @@ def test_sensitivity_matches_finite_difference_newton(rng, control, law):
                          + [("harmonic", "mixed"), ("tanh", "mixed"), ("exp-compression-soft", "mixed")])
 def test_sensitivity_matches_finite_difference_lammps(rng, law, control):
     model = resolve_model(cantilever(control, law=law, d=-0.12, force=-0.3))
-    engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
-    try:
+    with LammpsEngine(model, min_style="cg", ftol=1e-10) as engine:
         chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
         _, energy = objective(model, engine, chi)
         dc = sensitivity(chi, model.lattice.bonds, energy, model.p)
@@ -75,8 +74,6 @@ def test_sensitivity_matches_finite_difference_lammps(rng, law, control):
             e[i] = h
             fd = (objective(model, engine, chi + e)[0] - objective(model, engine, chi - e)[0]) / (2 * h)
             assert dc[i] == pytest.approx(fd, rel=1e-5, abs=1e-7 * np.abs(dc).max())
-    finally:
-        engine.close()
 
 
 @pytest.mark.parametrize("law", LAW_NAMES)
@@ -85,11 +82,8 @@ def test_lammps_matches_newton_under_displacement_control(rng, law):
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     exact = NewtonEngine(model).solve(k)
-    engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
-    try:
+    with LammpsEngine(model, min_style="cg", ftol=1e-10) as engine:
         eq = engine.solve(k)
-    finally:
-        engine.close()
     np.testing.assert_allclose(eq.positions, exact.positions, atol=1e-8)
     held = model.fixed & (model.imposed != 0)
     np.testing.assert_allclose((eq.positions - model.lattice.positions)[held], model.imposed[held], atol=1e-12)
@@ -122,11 +116,8 @@ def test_reactions_balance_the_dead_loads(rng, engine):
     model = resolve_model(cantilever("mixed", d=-0.05, force=-1.0))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
-    e = NewtonEngine(model) if engine == "newton" else LammpsEngine(model, min_style="cg", ftol=1e-10)
-    try:
+    with (NewtonEngine(model) if engine == "newton" else LammpsEngine(model, min_style="cg", ftol=1e-10)) as e:
         eq = e.solve(k)
-    finally:
-        e.close()
     reactions = support_reactions(model, k, eq)
     np.testing.assert_allclose(reactions.sum(axis=0) + model.force.sum(axis=0), 0.0, atol=1e-8)
     r = nodal_forces(model, k, eq)
@@ -142,14 +133,11 @@ def test_reactions_match_lammps_fix_setforce(rng):
     model = resolve_model(cantilever("mixed", d=-0.05, force=-1.0))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
-    engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
-    try:
+    with LammpsEngine(model, min_style="cg", ftol=1e-10) as engine:
         eq = engine.solve(k)
         engine.lmp.command("run 0 post no")
         removed = {g: np.array([engine.lmp.extract_fix(g, LMP_STYLE_GLOBAL, LMP_TYPE_VECTOR, c) for c in range(2)])
                    for g in ("fixed_xy", "fixed_y")}
-    finally:
-        engine.close()
     ours = support_reactions(model, k, eq)  # supports[0] is the group fixed_xy, supports[1] fixed_y
     np.testing.assert_allclose(ours[0], -removed["fixed_xy"], atol=1e-9)
     assert ours[1][1] == pytest.approx(-removed["fixed_y"][1], abs=1e-9)

@@ -60,11 +60,8 @@ def test_lammps_matches_newton_at_large_load(rng, min_style):
     exact = NewtonEngine(model).solve(k)
     linear = LinearEngine(model).solve(k)
     assert abs(c_of(model, k, linear) / c_of(model, k, exact) - 1) > 0.03  # the load is nonlinear
-    lmp = LammpsEngine(model, min_style=min_style, ftol=1e-8)
-    try:
+    with LammpsEngine(model, min_style=min_style, ftol=1e-8) as lmp:
         eq = lmp.solve(k)
-    finally:
-        lmp.close()
     assert eq.residual <= 1e-8
     lam = _stiffness_bound(model, k, exact, geometric=True)
     du = np.linalg.norm(eq.positions - exact.positions)
@@ -79,11 +76,8 @@ def test_lammps_matches_linear_at_tiny_load(rng):
     chi = rng.uniform(0.2, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     linear = LinearEngine(model).solve(k)
-    lmp = LammpsEngine(model, ftol=1e-7)
-    try:
+    with LammpsEngine(model, ftol=1e-7) as lmp:
         eq = lmp.solve(k)
-    finally:
-        lmp.close()
     u_lin = linear.positions - model.lattice.positions
     u = eq.positions - model.lattice.positions
     lam = _stiffness_bound(model, k, linear, geometric=False)
@@ -95,11 +89,8 @@ def test_lammps_matches_linear_at_tiny_load(rng):
 def test_bond_coefficient_is_half_the_stiffness():
     """A single bond pulled by F stretches F / k: catches a missing 1/2 in K = k/2."""
     model = resolve_model(chain_case(2, 0.5))
-    lmp = LammpsEngine(model, ftol=1e-10)
-    try:
+    with LammpsEngine(model, ftol=1e-10) as lmp:
         eq = lmp.solve(np.array([40.0]))
-    finally:
-        lmp.close()
     assert eq.elongation[0] == pytest.approx(0.5 / 40.0, rel=1e-8)
 
 
@@ -140,16 +131,13 @@ def test_only_changed_bond_coefficients_are_resent(rng):
     k2 = k1.copy()
     changed = rng.choice(model.lattice.n_bonds, 20, replace=False)
     k2[changed] *= 3.0
-    lmp = LammpsEngine(model, ftol=1e-9)
-    try:
+    with LammpsEngine(model, ftol=1e-9) as lmp:
         lmp.solve(k1)
         sent = lmp.bonds_sent
         eq = lmp.solve(k2)
         assert lmp.bonds_sent - sent == 20
         lmp.solve(k2)
         assert lmp.bonds_sent - sent == 20  # nothing changed, nothing sent
-    finally:
-        lmp.close()
     exact = NewtonEngine(model).solve(k2)
     np.testing.assert_allclose(eq.positions, exact.positions, atol=1e-8)
 
@@ -206,11 +194,8 @@ def test_a_load_spread_over_many_particles(rng):
     model = resolve_model(case_from_dict(data))
     assert (model.force != 0).any(axis=1).sum() == 14
     k = model.bond_stiffness(rng.uniform(0.4, 1, model.lattice.n_particles))
-    lmp = LammpsEngine(model, ftol=1e-9)
-    try:
+    with LammpsEngine(model, ftol=1e-9) as lmp:
         eq = lmp.solve(k)
-    finally:
-        lmp.close()
     np.testing.assert_allclose(eq.positions, NewtonEngine(model).solve(k).positions, atol=1e-7)
 
 

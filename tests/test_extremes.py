@@ -71,11 +71,8 @@ def test_tiny_load_keeps_relative_precision():
     chi = np.full(model.lattice.n_particles, 0.6)
     k = model.bond_stiffness(chi)
     exact = NewtonEngine(model).solve(k)
-    lmp = LammpsEngine(model, ftol=1e-6)
-    try:
+    with LammpsEngine(model, ftol=1e-6) as lmp:
         eq = lmp.solve(k)
-    finally:
-        lmp.close()
     c_exact = 0.5 * np.sum(k * exact.elongation**2)
     c_lammps = 0.5 * np.sum(k * eq.elongation**2)
     assert c_lammps == pytest.approx(c_exact, rel=1e-4)
@@ -90,11 +87,8 @@ def test_island_cut_off_from_the_supports_floats_without_harm(rng):
     ring = (np.hypot(x[:, 0] - 5, x[:, 1] - 4.3) > 1.2) & (np.hypot(x[:, 0] - 5, x[:, 1] - 4.3) < 2.6)
     chi[ring] = 1e-3  # a void ring around an island centred at (5, 4.3)
     k = model.bond_stiffness(chi)
-    lmp = LammpsEngine(model, ftol=1e-6)
-    try:
+    with LammpsEngine(model, ftol=1e-6) as lmp:
         eq = lmp.solve(k)
-    finally:
-        lmp.close()
     exact = NewtonEngine(model).solve(k)
     assert eq.residual <= 1e-6 * 0.5 and exact.residual <= 1e-6 * 0.5
     c = [float(np.sum(model.force * (e.positions - x)) - 0.5 * np.sum(k * e.elongation**2)) for e in (eq, exact)]

@@ -181,12 +181,9 @@ def test_plugin_reproduces_lammps_own_styles(rng, name):
     k = model.bond_stiffness(rng.uniform(0.5, 1.0, model.lattice.n_particles))
     results = []
     for prefer_plugin in (False, True):
-        engine = lammps_engine(model, prefer_plugin=prefer_plugin, coefficients="memory" if prefer_plugin else "text")
-        try:
+        with lammps_engine(model, prefer_plugin=prefer_plugin, coefficients="memory" if prefer_plugin else "text") as engine:
             assert engine.route.plugin == prefer_plugin
             results.append(engine.solve(k))
-        finally:
-            engine.close()
     np.testing.assert_allclose(results[0].positions, results[1].positions, atol=1e-9)
 
 
@@ -215,12 +212,9 @@ def test_lammps_matches_newton_and_the_law_matters(rng, name):
     c_h = _c(harmonic, NewtonEngine(harmonic), chi)[0]
     c_n, _, eq_n = _c(model, NewtonEngine(model), chi)
     assert abs(c_n / c_h - 1) > 0.05
-    engine = lammps_engine(model)
-    try:
+    with lammps_engine(model) as engine:
         c_l, _, eq_l = _c(model, engine, chi)
         s_lammps = engine.lammps_stress_volume()
-    finally:
-        engine.close()
     assert c_l == pytest.approx(c_n, rel=1e-8)
     np.testing.assert_allclose(eq_l.positions, eq_n.positions, atol=1e-8)
     # stress with the law's force (Eq. 17): numpy on Newton's state against LAMMPS' stress/atom
@@ -287,16 +281,13 @@ def test_lammps_bond_energy_and_forces_match_numpy(rng, name):
     model = resolve_model(beam_case(6, 3, force=-0.1, material={"law": name, "a": 40.0}))
     k = rng.uniform(10, 100, model.lattice.n_bonds)
     x = model.lattice.positions + rng.uniform(-0.02, 0.02, model.lattice.positions.shape)
-    engine = lammps_engine(model)
-    try:
+    with lammps_engine(model) as engine:
         engine._send_bond_coefficients(k)
         engine._place(x)
         engine.lmp.commands_string("thermo_style custom step pe ebond\nthermo_modify norm no")
         engine.lmp.command("run 0 post no")
         ebond = engine.lmp.get_thermo("ebond")
         f = np.ctypeslib.as_array(engine.lmp.gather_atoms("f", 1, 3)).reshape(-1, 3)[:, :2]
-    finally:
-        engine.close()
     bonds = model.lattice.bonds
     d = x[bonds[:, 1]] - x[bonds[:, 0]]
     r = np.hypot(*d.T)

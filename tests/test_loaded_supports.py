@@ -59,11 +59,8 @@ SCENES = {
 
 
 def _solve(model, engine_cls, chi, **options):
-    engine = engine_cls(model, **options)
-    try:
+    with engine_cls(model, **options) as engine:
         eq, _, c = evaluate(model, engine, chi)
-    finally:
-        engine.close()
     return eq, c, support_reactions(model, model.bond_stiffness(chi), eq)
 
 

@@ -61,12 +61,9 @@ def test_lammps_with_the_predictor_reaches_the_same_equilibrium_in_fewer_steps(r
     exact = NewtonEngine(model).solve(k)
     runs = {}
     for predictor in (True, False):
-        engine = LammpsEngine(model, ftol=3e-4, predictor=predictor)
-        try:
+        with LammpsEngine(model, ftol=3e-4, predictor=predictor) as engine:
             runs[predictor] = engine.solve(k)
             assert engine.predictions == int(predictor)
-        finally:
-            engine.close()
     for eq in runs.values():
         np.testing.assert_allclose(eq.positions, exact.positions, atol=5e-3 * np.abs(exact.positions - model.lattice.positions).max())
     assert runs[True].iterations < 0.5 * runs[False].iterations
@@ -75,15 +72,9 @@ def test_lammps_with_the_predictor_reaches_the_same_equilibrium_in_fewer_steps(r
 def test_no_prediction_near_equilibrium_or_for_nonlinear_laws(rng):
     model = resolve_model(beam_case(12, 5, force=-0.5))
     k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
-    engine = LammpsEngine(model, ftol=1e-8)
-    try:
+    with LammpsEngine(model, ftol=1e-8) as engine:
         engine.solve(k)
         engine.solve(k * (1 + 1e-3))  # the residual at the start is ~1e-3 of the load: FIRE alone
         assert engine.predictions == 1
-    finally:
-        engine.close()
-    tanh = LammpsEngine(resolve_model(beam_case(12, 5, force=-0.5, material={"law": "tanh", "a": 40.0})))
-    try:
+    with LammpsEngine(resolve_model(beam_case(12, 5, force=-0.5, material={"law": "tanh", "a": 40.0}))) as tanh:
         assert tanh.predictor is None
-    finally:
-        tanh.close()

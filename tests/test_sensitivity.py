@@ -37,8 +37,7 @@ def test_sensitivity_matches_finite_difference_newton(rng, force, p):
 def test_sensitivity_matches_finite_difference_lammps(rng):
     """Same check through LAMMPS at a tight tolerance, at a load where c is 11 % nonlinear."""
     model = resolve_model(beam_case(7, 4, force=-1.0))
-    engine = LammpsEngine(model, min_style="cg", ftol=1e-10)
-    try:
+    with LammpsEngine(model, min_style="cg", ftol=1e-10) as engine:
         chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
         _, energy = objective(model, engine, chi)
         dc = sensitivity(chi, model.lattice.bonds, energy, 2.0)
@@ -49,5 +48,3 @@ def test_sensitivity_matches_finite_difference_lammps(rng):
             e[i] = h
             fd = (objective(model, engine, chi + e)[0] - objective(model, engine, chi - e)[0]) / (2 * h)
             assert dc[i] == pytest.approx(fd, rel=1e-5, abs=1e-7 * np.abs(dc).max())
-    finally:
-        engine.close()

@@ -50,15 +50,12 @@ def test_lammps_stress_matches_numpy_eq17(rng):
     model = resolve_model(beam_case(10, 5, force=-1.0))
     chi = rng.uniform(0.3, 1, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
-    engine = LammpsEngine(model, ftol=1e-8)
-    try:
+    with LammpsEngine(model, ftol=1e-8) as engine:
         eq = engine.solve(k)
         s_lammps = engine.lammps_stress_volume()
         # a second equilibrium: the compute must follow the new state, not return the old one
         eq2 = engine.solve(2 * k)
         s_lammps2 = engine.lammps_stress_volume()
-    finally:
-        engine.close()
     s = stress_volume(eq.positions, model.lattice.bonds, k * eq.elongation)
     np.testing.assert_allclose(s_lammps, s, rtol=0, atol=1e-12 * np.abs(s).max())
     s2 = stress_volume(eq2.positions, model.lattice.bonds, 2 * k * eq2.elongation)
@@ -75,8 +72,7 @@ def test_lammps_stress_on_an_affine_patch():
     case = beam_case(9, 7)
     model = resolve_model(case)
     lat = model.lattice
-    engine = LammpsEngine(model, coefficients="text")  # LAMMPS' own bond_style harmonic: K = k / 2
-    try:
+    with LammpsEngine(model, coefficients="text") as engine:
         engine.lmp.commands_string(
             "\n".join(f"bond_coeff {b + 1} {0.5 * 70.0} {lat.diameter}" for b in range(lat.n_bonds))
         )
@@ -84,8 +80,6 @@ def test_lammps_stress_on_an_affine_patch():
         x[:, :2] = affine(lat, [[1e-6, 0], [0, 0]])
         engine.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
         s = engine.lammps_stress_volume()
-    finally:
-        engine.close()
     interior = np.bincount(lat.bonds.ravel(), minlength=lat.n_particles) == 6
     expected = 3 / 8 * 70.0 * np.array([3e-6, 1e-6, 0.0])
     np.testing.assert_allclose(s[interior], np.broadcast_to(expected, (interior.sum(), 3)), atol=1e-5 * expected[0])

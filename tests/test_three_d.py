@@ -293,11 +293,8 @@ def test_3d_engines_agree_and_linear_is_the_small_load_limit(rng):
     c_newton, _, eq_n = _c(model, NewtonEngine(model), chi)
     assert c_newton / c_small == pytest.approx(1e8, rel=0.05)  # c ~ F^2 ...
     assert abs(c_newton / c_small / 1e8 - 1) > 1e-4  # ... but no longer exactly: geometric nonlinearity
-    engine = LammpsEngine(model, ftol=1e-9)
-    try:
+    with LammpsEngine(model, ftol=1e-9) as engine:
         c_lmp, _, eq_l = _c(model, engine, chi)
-    finally:
-        engine.close()
     assert c_lmp == pytest.approx(c_newton, rel=1e-8)
     np.testing.assert_allclose(eq_l.positions, eq_n.positions, atol=1e-8)
     assert np.ptp(eq_n.positions[:, 2] - model.lattice.positions[:, 2]) > 0  # z moves: a real 3D solve
@@ -310,11 +307,8 @@ def test_every_law_in_3d_lammps_equals_newton(law, a, rng):
     model = resolve_model(cantilever3d_case(7, 4, 3, force=-1.0, material=material))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     c_newton, _, eq_n = _c(model, NewtonEngine(model, load_steps=5), chi)
-    engine = LammpsEngine(model, ftol=1e-9, load_steps=5)
-    try:
+    with LammpsEngine(model, ftol=1e-9, load_steps=5) as engine:
         c_lmp, _, eq_l = _c(model, engine, chi)
-    finally:
-        engine.close()
     assert c_lmp == pytest.approx(c_newton, rel=1e-7)
     np.testing.assert_allclose(eq_l.positions, eq_n.positions, atol=1e-8)
 
@@ -354,12 +348,9 @@ def test_3d_filter_matches_the_definition(rng):
 def test_3d_stress_lammps_equals_eq17_and_tributary_volume():
     model = resolve_model(cantilever3d_case(7, 4, 3, force=-1.0))
     k = model.bond_stiffness(np.full(model.lattice.n_particles, 0.7))
-    engine = LammpsEngine(model, ftol=1e-10, min_style="cg")
-    try:
+    with LammpsEngine(model, ftol=1e-10, min_style="cg") as engine:
         eq = engine.solve(k)
         s_lmp = engine.lammps_stress_volume()
-    finally:
-        engine.close()
     s_ours = equilibrium_stress_volume(model, k, eq)
     assert s_lmp.shape == (model.lattice.n_particles, 6)
     np.testing.assert_allclose(s_lmp, s_ours, atol=1e-9 * np.abs(s_ours).max())
@@ -451,11 +442,8 @@ def test_3d_displacement_control_reactions_and_curve(rng):
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     eq_n = NewtonEngine(model).solve(k)
-    engine = LammpsEngine(model, ftol=1e-8)
-    try:
+    with LammpsEngine(model, ftol=1e-8) as engine:
         eq_l = engine.solve(k)
-    finally:
-        engine.close()
     r_n, r_l = support_reactions(model, k, eq_n), support_reactions(model, k, eq_l)
     np.testing.assert_allclose(r_l, r_n, atol=1e-6 * np.abs(r_n).max())
     np.testing.assert_allclose(r_n.sum(axis=0), 0.0, atol=1e-8 * np.abs(r_n).max())
