@@ -6,7 +6,7 @@ __version__ = "0.1.0"
 __all__ = ["Case", "CaseError", "Result", "load_case", "optimize", "sweep", "__version__"]
 
 # Imported on first use (PEP 562): ``deto`` starts without pulling in LAMMPS, scipy and Dask,
-# so that it listens for a batch system's signals within milliseconds (early_signals.py).
+# so that it listens for a batch system's signals within milliseconds (runtime/early_signals.py).
 _EXPORTS = {"Case": "setup.case", "CaseError": "setup.case", "load_case": "setup.case", "Result": "optim.result",
             "optimize": "optim.run", "sweep": "apps.sweeps"}
 

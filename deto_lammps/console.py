@@ -1,4 +1,4 @@
-"""The ``deto`` console script: signals held first (early_signals.py), then the command line."""
+"""The ``deto`` console script: signals held first (runtime/early_signals.py), then the command line."""
 
 
 def entry() -> int:

@@ -312,3 +312,21 @@ def test_site_builds_strictly(tmp_path):
     anchors = (site / "developer/design-notes/index.html").read_text()
     assert 'id="oc-damping-and-period-2-cycles"' in anchors and 'id="fire-settings"' in anchors
     assert "fonts.googleapis.com" not in (site / "index.html").read_text()
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch):
+    """The README's Python example, as printed, on the shipped quick case."""
+    import contextlib
+    import io
+    import shutil
+
+    text = (ROOT / "README.md").read_text()
+    example = text.split("```python\n", 1)[1].split("```", 1)[0]
+    shutil.copytree(ROOT / "cases", tmp_path / "cases")
+    monkeypatch.chdir(tmp_path)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(example, "README.md", "exec"), {})
+    status, iterations, c = printed.getvalue().split()[-3:]
+    assert status == "converged" and int(iterations) > 10 and float(c) > 0
+    assert (tmp_path / "runs" / "quick_f05" / "summary.json").exists()
