@@ -13,7 +13,8 @@ FIGURES = ROOT / "docs" / "figures"
 
 
 def _commit() -> str:
-    done = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True, text=True)
+    """HEAD when the page is written (the benchmark's own outputs make the tree dirty: not shown)."""
+    done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
     return done.stdout.strip() or "unknown"
 
 
