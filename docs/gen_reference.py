@@ -170,12 +170,15 @@ class _CaseWalker:
                 out.append(f"{symbol} {node[key]!r}")
         for lo, hi, unit in (("minLength", "maxLength", "characters"), ("minItems", "maxItems", "items"),
                              ("minProperties", "maxProperties", "keys")):
+            def counted(n, unit=unit):
+                return f"{n} {unit[:-1] if n == 1 else unit}"
+
             if lo in node and hi in node:
-                out.append(f"{node[lo]} {unit}" if node[lo] == node[hi] else f"{node[lo]} to {node[hi]} {unit}")
+                out.append(counted(node[lo]) if node[lo] == node[hi] else f"{node[lo]} to {counted(node[hi])}")
             elif lo in node:
-                out.append(f"at least {node[lo]} {unit}")
+                out.append(f"at least {counted(node[lo])}")
             elif hi in node:
-                out.append(f"at most {node[hi]} {unit}")
+                out.append(f"at most {counted(node[hi])}")
         if "multipleOf" in node:
             out.append(f"a multiple of {node['multipleOf']}")
         if "pattern" in node:
