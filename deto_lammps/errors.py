@@ -3,3 +3,7 @@
 
 class CaseError(ValueError):
     """A case that cannot be run as written; the message names the key, the value and what is allowed."""
+
+
+class UnsupportedLammps(RuntimeError):
+    """The LAMMPS found cannot run deto_lammps; the message names its version, the minimum and what it lacks."""

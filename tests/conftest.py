@@ -5,6 +5,21 @@ import tomli_w
 from deto_lammps.setup.case import case_from_dict
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    """A test of a law that needs bond_style deto skips, saying why, where the LAMMPS under test
+    is older than the plugin's tested range (Debian's 29 Sep 2021); it fails everywhere else."""
+    try:
+        return (yield)
+    except Exception as err:
+        from deto_lammps.solvers.lammps.build import current_build
+        from deto_lammps.solvers.lammps.plugin import PLUGIN_TESTED_SINCE, PluginBuildError
+
+        if isinstance(err, PluginBuildError) and current_build().version < PLUGIN_TESTED_SINCE:
+            pytest.skip(str(err).split(";")[0])
+        raise
+
+
 def beam_dict(nelx=12, nely=5, force=-1.0, fixes=("xy", "y"), **sections):
     """A small simply supported beam: supports at the bottom corners, load at the top middle."""
     data = {

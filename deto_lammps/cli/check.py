@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from deto_lammps.cli.common import EXIT_OK, CommandError, add_case_arguments, read_case
+from deto_lammps.cli.common import EXIT_FAILED, EXIT_OK, CommandError, add_case_arguments, read_case
 from deto_lammps.setup.case import CaseError
 
 
@@ -32,4 +32,21 @@ def main(args, parser) -> int:
     lat = problem.lattice
     shape = f"{lat.kind} {lat.dim}D, " + " x ".join(f"{v:.4g}" for v in lat.extent) + " mm"
     print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
+    if case.solver.engine == "lammps":
+        print(f"# {_lammps_line()}", file=sys.stderr)
     return EXIT_OK
+
+
+def _lammps_line() -> str:
+    """Which LAMMPS a run of this case would drive, and whether deto_lammps supports it."""
+    from deto_lammps.errors import UnsupportedLammps
+    from deto_lammps.solvers.lammps.build import check_supported, current_build
+
+    try:
+        build = current_build()
+        check_supported(build)
+    except UnsupportedLammps as err:
+        raise CommandError(str(err), EXIT_FAILED) from None
+    except (ImportError, OSError) as err:
+        raise CommandError(f"the LAMMPS Python module cannot be loaded: {err}", EXIT_FAILED) from None
+    return f"{build.label}: supported"

@@ -12,7 +12,8 @@ import threading
 
 from deto_lammps import __version__
 from deto_lammps.cli import check, curve, export, plot, run, schema, sweep
-from deto_lammps.cli.common import CommandError
+from deto_lammps.cli.common import EXIT_FAILED, CommandError
+from deto_lammps.errors import UnsupportedLammps
 from deto_lammps.runtime import early_signals
 
 COMMANDS = {"run": run, "sweep": sweep, "plot": plot, "export": export, "curve": curve, "check": check,
@@ -60,6 +61,9 @@ def _main(argv: list[str] | None) -> int:
     except CommandError as err:
         print(f"deto: error: {err}", file=sys.stderr)
         return err.code
+    except UnsupportedLammps as err:  # raised where any command first starts LAMMPS
+        print(f"deto: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 def entry() -> int:

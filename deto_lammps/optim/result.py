@@ -70,6 +70,14 @@ class Result:
                 out.append(entry)
         return out
 
+    def _lammps_version(self) -> int | None:
+        """The LAMMPS release the run drove, as YYYYMMDD (None for the exact engines)."""
+        if self.case.solver.engine != "lammps":
+            return None
+        from deto_lammps.solvers.lammps.build import current_build
+
+        return current_build().version
+
     def _load_case_summary(self) -> list[dict]:
         if self.problem is None:
             return []
@@ -113,6 +121,7 @@ class Result:
             "minimizer_iterations": int(sum(r["minimizer_iterations"] for r in self.history)),
             "wall_seconds": self.wall_seconds,
             "engine": self.case.solver.engine,
+            "lammps_version": self._lammps_version(),
             "deto_lammps_version": __version__,
             "resolved_case": self.case.to_dict(),
         }

@@ -299,4 +299,17 @@ void lammpsplugin_init(void *lmp, void *handle, void *regfunc)
   plugin.handle = handle;
   (*(deto_regfunc) regfunc)(&plugin, lmp);
 }
+
+// Registers the style with one LAMMPS instance directly, in the map that `plugin load` fills
+// (Force::bond_map). deto_lammps calls this through ctypes for every instance it creates:
+// LAMMPS before 2025 keeps one plugin registry per process and ignores a second `plugin load`
+// of a style ("must unload existing deto plugin first"), so a second instance living beside
+// the first would lack bond_style deto; and this way no PLUGIN package is needed either.
+void deto_register(void *lmp)
+{
+  LAMMPS_NS::Force *force = ((LAMMPS_NS::LAMMPS *) lmp)->force;
+  (*force->bond_map)["deto"] = [](LAMMPS_NS::LAMMPS *l) -> LAMMPS_NS::Bond * {
+    return new LAMMPS_NS::BondDeto(l);
+  };
+}
 }

@@ -26,6 +26,7 @@ from deto_lammps.mechanics.network import bond_vectors, incidence, lengths
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
+from deto_lammps.solvers.lammps.build import check_supported, current_build
 from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, render_input
 from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, beyond_strain_limit, solve_on_path
@@ -68,7 +69,8 @@ def coefficient_route(asked: str) -> str:
     """``memory`` or ``text``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
 
     ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
-    ``$DETO_LAMMPS_PLUGIN`` is set), else ``text``, with one line on stderr saying why.
+    ``$DETO_LAMMPS_PLUGIN`` is set) on LAMMPS 23 Jun 2022 or newer, else ``text``, with one line
+    on stderr saying why.
     """
     if asked not in COEFFICIENT_ROUTES:
         raise ValueError(f"bond coefficients route {asked!r}: expected one of {', '.join(COEFFICIENT_ROUTES)}")
@@ -93,7 +95,7 @@ def _warn_text_route(why: str) -> None:
         import sys
 
         print(f"deto_lammps: bond stiffness goes to LAMMPS as text (slower; solver.bond_coefficients = 'text'): "
-              f"{why.splitlines()[0]}", file=sys.stderr)
+              f"{why.splitlines()[0].rstrip(':')}", file=sys.stderr)
     _warned_text_route = True
 
 
@@ -124,6 +126,7 @@ class LammpsEngine(Engine):
         predictor: bool = True,
     ):
         check_group_limit(model)
+        check_supported(current_build())  # before anything else: one line on an unsupported LAMMPS
         self.model = model
         self.stops = stops or NoStops()
         self.load_steps = load_steps
@@ -132,7 +135,7 @@ class LammpsEngine(Engine):
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
         if self.route.plugin:
-            from deto_lammps.solvers.lammps.plugin import resolve_plugin
+            from deto_lammps.solvers.lammps.plugin import register_bond_style, resolve_plugin
 
             plugin = resolve_plugin()
         self.min_style = min_style
@@ -153,9 +156,10 @@ class LammpsEngine(Engine):
         self._seen_warnings: set[str] = set()
         self.retries = 0
         self.lmp = new_lammps(log=self.log)
+        if plugin is not None:
+            register_bond_style(self.lmp, plugin)
         min_modify = f"alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}" if min_style == "fire" else ""
-        self.input = render_input(model, self.data_file, min_style, dmax, min_modify, plugin=plugin,
-                                  prefer_plugin=prefer_plugin)
+        self.input = render_input(model, self.data_file, min_style, dmax, min_modify, prefer_plugin=prefer_plugin)
         self.lmp.commands_string(self.input)
         # a thermo line every THERMO_EVERY steps, flushed, for MinimizerProgress (short solves print none)
         self.lmp.commands_string(f"thermo {THERMO_EVERY}\nthermo_modify flush yes")
@@ -179,7 +183,9 @@ class LammpsEngine(Engine):
             self.lmp.command(self._halt_fix)
         if self.stops.folder is not None:
             self.lmp.commands_string(_stop_commands(self.stops))
-        self.lmp.commands_string("variable deto_any internal 0\nvariable deto_any_a atom v_deto_any\n"
+        # an equal-style variable, redefined per call: internal variables need
+        # lammps.set_internal_variable, which the Python modules before 2024 do not have
+        self.lmp.commands_string("variable deto_any equal 0\nvariable deto_any_a atom v_deto_any\n"
                                  "compute deto_any all reduce max v_deto_any_a")
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
         self._direction = model.lattice.bond_vectors / model.lattice.diameter  # unit bond vectors there
@@ -290,8 +296,7 @@ class LammpsEngine(Engine):
         """Whether ``flag`` holds on any MPI rank: a max over the atoms of all ranks (collective)."""
         from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR
 
-        self.lmp.set_internal_variable("deto_any", 1.0 if flag else 0.0)
-        self.lmp.commands_string("uncompute deto_any\ncompute deto_any all reduce max v_deto_any_a")
+        self.lmp.commands_string(f"variable deto_any equal {1 if flag else 0}\nuncompute deto_any\ncompute deto_any all reduce max v_deto_any_a")
         return self.lmp.extract_compute("deto_any", LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR) > 0.5
 
     def stop_requested(self, level: str = SOFT) -> bool:

@@ -148,15 +148,15 @@ def boundary_conditions(model: Model) -> str:
 
 
 def render_input(model: Model, data_file: str | Path, min_style: str, dmax: float, min_modify: str = "",
-                 plugin: str | Path | None = None, prefer_plugin: bool = False) -> str:
-    """The model's LAMMPS input from ``templates/model.in``; ``plugin``: the bond-style plugin
-    to load when the law's route needs it (``laws.LammpsRoute.plugin``)."""
+                 prefer_plugin: bool = False) -> str:
+    """The model's LAMMPS input from ``templates/model.in``. Where the law's route is the plugin
+    (``laws.LammpsRoute.plugin``), the engine has registered ``bond_style deto`` with the
+    instance beforehand (``plugin.register_bond_style``)."""
     d = model.lattice.diameter
     route = model.law.lammps_route(d, prefer_plugin=prefer_plugin)
     return render_template("model.in", dict(
         comm_cutoff=f"{2.5 * d:.16g}",
         data_file=str(data_file),
-        plugin_load=f"plugin load {plugin}" if route.plugin else "",
         bond_style=route.bond_style,
         bond_coeff_tail=coefficient_tail(route),
         skin=f"{0.3 * d:.16g}",

@@ -1,24 +1,44 @@
-"""Build and find the ``bond_style deto`` plugin (``plugin/bond_deto.cpp``) for the lammps wheel.
+"""Build and find the ``bond_style deto`` plugin (``bond_deto.cpp``) for the LAMMPS this process runs.
 
-The plugin is compiled once per LAMMPS build and source version with the system C++ compiler
-against the headers the wheel ships (``lammps/include``) and the MPI headers of the venv, and
-cached in ``$DETO_LAMMPS_CACHE`` (default ``$XDG_CACHE_HOME/deto_lammps`` or
-``~/.cache/deto_lammps``). Concurrent builds (MPI ranks, sweep workers) each write a private
-file and rename it into place, so nobody loads a half-written library.
+The plugin is compiled once per LAMMPS library and source version with the system C++ compiler
+against that LAMMPS's installed C++ headers, found in this order: ``$LAMMPS_DIR`` (an install
+prefix with ``include/lammps``, or a source tree with ``src``), the headers the wheel ships
+(``lammps/include/lammps``), and the install prefix of the loaded ``liblammps`` (CMake's
+``cmake --install``, Debian's ``liblammps-dev`` in ``/usr/include/lammps``). It links against that
+very library, with the library's integer sizes and C++ string ABI, and needs the MPI headers
+LAMMPS was built with (``$MPI_INCLUDE``, the venv's, or ``mpicxx``'s); for an MPICH-ABI library
+without headers (the wheels of 2022-2024 bundle MPICH's library only) a minimal header of the
+MPI types (``mpich_abi/mpi.h``) stands in: the plugin calls no MPI function.
+
+The compiled library is code every run loads, so it is cached only in a folder that no other
+user can write: ``$DETO_LAMMPS_CACHE`` (default ``$XDG_CACHE_HOME/deto_lammps`` or
+``~/.cache/deto_lammps``), owned by this user, with no group or other write permission on it or
+on any folder above it (a sticky ``/tmp`` excepted), and the library itself likewise. Concurrent
+builds (MPI ranks, sweep workers) each write a private file and rename it into place, so nobody
+loads a half-written library.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
+import shlex
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
+from deto_lammps.solvers.lammps.build import LammpsBuild, current_build, version_label
+
 SOURCE = Path(__file__).parent / "bond_deto.cpp"
+MPICH_ABI_HEADERS = Path(__file__).parent / "mpich_abi"
 LIBRARY_NAME = "bond_detoplugin.so"
+# The oldest LAMMPS the plugin is built for (the lammps wheel 2022.6.23, tested). Older ones are
+# refused: Debian's 29 Sep 2021 headers do not compile (they need an fmt older than Debian's own).
+PLUGIN_TESTED_SINCE = 20220623
 
 
 class PluginBuildError(RuntimeError):
@@ -32,10 +52,30 @@ def cache_dir() -> Path:
     return Path(base) / "deto_lammps"
 
 
-def _lammps_dir() -> Path:
-    import lammps
-
-    return Path(lammps.__file__).parent
+def check_private(path: Path) -> None:
+    """Refuse (``PluginBuildError``) a cached file or folder that another user could have planted
+    or could replace: ``path`` or a folder above it owned by another user (root excepted) or
+    writable by group or others. A sticky folder above it (such as /tmp) is fine: there only
+    an entry's owner can rename it."""
+    me = os.getuid()
+    path = path.absolute()
+    for at in [path, *path.parents]:
+        if not at.exists():
+            continue
+        st = at.stat()
+        if at != path and st.st_mode & stat.S_ISVTX:
+            continue
+        if st.st_uid not in (me, 0):
+            why = f"{at} belongs to another user (uid {st.st_uid})"
+        elif st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            why = f"{at} is writable by other users ({stat.filemode(st.st_mode)})"
+        else:
+            continue
+        raise PluginBuildError(
+            f"the plugin cache {path} is not private: {why}, so the compiled bond_style deto that every run "
+            "loads could be planted there; set DETO_LAMMPS_CACHE to a folder only you can write "
+            "(chmod go-w), or DETO_LAMMPS_PLUGIN to a plugin you built"
+        )
 
 
 def _compiler() -> str:
@@ -49,48 +89,142 @@ def _compiler() -> str:
     )
 
 
-def _mpi_include() -> Path | None:
-    for root in (Path(sys.prefix), Path(sys.base_prefix)):
-        if (root / "include" / "mpi.h").exists():
-            return root / "include"
-    return None
+def header_dir(build: LammpsBuild) -> Path:
+    """The folder holding LAMMPS's C++ headers (``bond.h``) for ``build``."""
+    tried = []
+    if os.environ.get("LAMMPS_DIR"):
+        root = Path(os.environ["LAMMPS_DIR"])
+        tried += [root / "include" / "lammps", root / "src"]
+        if (root / "LAMMPSConfig.cmake").exists():  # CMake's LAMMPS_DIR: PREFIX/lib*/cmake/LAMMPS
+            tried += [root.parents[2] / "include" / "lammps", root.parents[3] / "include" / "lammps"]
+    tried.append(build.module / "include" / "lammps")
+    if build.library is not None:
+        prefix = build.library.parent
+        for _ in range(3):  # lib/, lib64/ or lib/x86_64-linux-gnu/ below the prefix
+            prefix = prefix.parent
+            tried.append(prefix / "include" / "lammps")
+    for folder in tried:
+        if (folder / "bond.h").exists():
+            return folder
+    raise PluginBuildError(
+        f"no LAMMPS C++ headers (bond.h) for {build.label}, which the bond-style plugin is compiled against "
+        f"(looked in {', '.join(map(str, dict.fromkeys(tried)))}); set LAMMPS_DIR to its install prefix "
+        "(the folder with include/lammps) or source tree, install the development package (e.g. Debian's "
+        "liblammps-dev), or set DETO_LAMMPS_PLUGIN to a bond_detoplugin.so built for it"
+    )
 
 
-def plugin_path() -> Path:
-    """Path of the compiled plugin for this LAMMPS build, building it when missing."""
-    lmp_dir = _lammps_dir()
-    include = lmp_dir / "include" / "lammps"
-    library = lmp_dir / "liblammps.so"
-    if not (include / "bond.h").exists() or not library.exists():
-        raise PluginBuildError(
-            f"the LAMMPS installation at {lmp_dir} has no C++ headers (include/lammps/bond.h) or liblammps.so, "
-            "which the bond-style plugin is compiled against; use the PyPI lammps wheel, or set "
-            "DETO_LAMMPS_PLUGIN to a bond_detoplugin.so built for your LAMMPS (see deto_lammps/plugin/)"
-        )
-    key = hashlib.sha256(SOURCE.read_bytes() + str(library.stat().st_size).encode() + str(lmp_dir).encode())
-    target = cache_dir() / key.hexdigest()[:16] / LIBRARY_NAME
-    if target.exists():
-        return target
-    compiler = _compiler()
-    cmd = [compiler, "-O3", "-std=c++17", "-fPIC", "-shared", "-DLAMMPS_SMALLBIG", f"-I{include}"]
-    mpi = _mpi_include()
+def _comm_bytes_of(header: Path) -> int:
+    """sizeof(MPI_Comm) that an mpi.h declares: 8 for Open MPI's pointers, 4 for MPICH-like ints."""
+    return 8 if "OMPI_MAJOR_VERSION" in header.read_text(errors="replace") else 4
+
+
+def _wrapper_include_dirs() -> list[Path]:
+    folders = []
+    for flag in ("--showme:incdirs", "-show"):  # Open MPI's wrapper, then MPICH's
+        if shutil.which("mpicxx"):
+            done = subprocess.run(["mpicxx", flag], capture_output=True, text=True)
+            folders += [Path(w[2:] if w.startswith("-I") else w) for w in shlex.split(done.stdout)
+                        if w.startswith(("-I", "/"))]
+    return folders
+
+
+def _mpi_headers(build: LammpsBuild) -> Path | None:
+    """A folder with an mpi.h of the MPI LAMMPS was compiled with (its communicator size must
+    match): ``$MPI_INCLUDE``, the venv's (the mpich wheel), ``mpicxx``'s; for an MPICH-like or
+    serial LAMMPS without any, the minimal ``mpich_abi/mpi.h``."""
+    candidates = [Path(os.environ["MPI_INCLUDE"])] if os.environ.get("MPI_INCLUDE") else []
+    candidates += [Path(sys.prefix) / "include", Path(sys.base_prefix) / "include", *_wrapper_include_dirs()]
+    wanted = build.mpi_comm_bytes or 4  # a serial build's STUBS declare int handles
+    for folder in candidates:
+        if (folder / "mpi.h").exists() and _comm_bytes_of(folder / "mpi.h") == wanted:
+            return folder
+    if wanted == 4:
+        return MPICH_ABI_HEADERS
+    raise PluginBuildError(
+        f"{build.label} was built with Open MPI (8-byte communicators), and no Open MPI mpi.h was found "
+        "(looked in $MPI_INCLUDE, the venv and mpicxx's include folders); set MPI_INCLUDE to the folder holding it"
+    )
+
+
+def compile_command(build: LammpsBuild, output: str | Path) -> list[str]:
+    """The compiler's argument list that builds the plugin for ``build`` into ``output``."""
+    if build.library is None:
+        raise PluginBuildError(f"cannot tell which liblammps {build.label} loaded, to link the plugin against")
+    cmd = [_compiler(), "-O3", "-std=c++17", "-fPIC", "-shared", f"-D{build.integer_sizes}",
+           f"-I{header_dir(build)}"]
+    if build.old_cxx_abi:
+        cmd.append("-D_GLIBCXX_USE_CXX11_ABI=0")
+    mpi = _mpi_headers(build)
     if mpi is not None:
         cmd.append(f"-I{mpi}")
-    target.parent.mkdir(parents=True, exist_ok=True)
+    lib = build.library
+    cmd += [str(SOURCE), "-o", str(output), f"-L{lib.parent}", f"-l:{lib.name}", f"-Wl,-rpath,{lib.parent}"]
+    return cmd
+
+
+_failed: dict[Path, str] = {}
+
+
+def plugin_path(build: LammpsBuild | None = None) -> Path:
+    """Path of the compiled plugin for this LAMMPS, building it when missing."""
+    build = build or current_build()
+    cache = cache_dir()
+    check_private(cache)  # the folders that exist, before anything is built or loaded
+    if build.version < PLUGIN_TESTED_SINCE:
+        raise PluginBuildError(
+            f"bond_style deto needs LAMMPS {version_label(PLUGIN_TESTED_SINCE)} or newer, and {build.label} was "
+            "found; harmonic and morse run on LAMMPS' own bond styles, every law with solver.engine = 'newton', "
+            "or build the plugin for this LAMMPS by hand and set DETO_LAMMPS_PLUGIN"
+        )
+    cmd = compile_command(build, "OUTPUT")
+    library = build.library
+    fingerprint = SOURCE.read_bytes() + " ".join(cmd).encode()
+    fingerprint += f"{library.stat().st_size} {library.stat().st_mtime_ns}".encode()
+    target = cache / hashlib.sha256(fingerprint).hexdigest()[:16] / LIBRARY_NAME
+    check_private(target.parent)
+    if target.exists():
+        check_private(target)
+        return target
+    if target in _failed:  # one compile per process: the next engine gets the same answer at once
+        raise PluginBuildError(_failed[target])
+    os.makedirs(cache, mode=0o700, exist_ok=True)  # the mode applies to the folders it creates last
+    os.makedirs(target.parent, mode=0o700, exist_ok=True)
+    check_private(target.parent)
     fd, tmp = tempfile.mkstemp(prefix=".bond_deto.", suffix=".so", dir=target.parent)
     os.close(fd)
-    cmd += [str(SOURCE), "-o", tmp, f"-L{lmp_dir}", "-llammps", f"-Wl,-rpath,{lmp_dir}"]
+    cmd[cmd.index("OUTPUT")] = tmp
     try:
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
-            raise PluginBuildError(
-                f"compiling the bond-style plugin failed ({' '.join(cmd)}):\n{done.stderr.strip()[-2000:]}"
-            )
+            _failed[target] = (f"compiling the bond-style plugin for {build.label} failed:\n"
+                               f"{' '.join(cmd)}\n{done.stderr.strip()[-2000:]}")
+            raise PluginBuildError(_failed[target])
+        os.chmod(tmp, 0o755)
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return target
+
+
+_loaded: dict[Path, ctypes.CDLL] = {}
+
+
+def register_bond_style(lmp, plugin: Path) -> None:
+    """Make ``bond_style deto`` known to the LAMMPS instance ``lmp`` (a ``lammps.lammps``):
+    the plugin's own ``deto_register``, not ``plugin load`` (see bond_deto.cpp). The library
+    stays loaded for the life of the process, as styles created from it may outlive any one
+    instance's teardown order."""
+    if plugin not in _loaded:
+        library = ctypes.CDLL(str(plugin))
+        if not hasattr(library, "deto_register"):
+            raise PluginBuildError(f"{plugin} has no deto_register(): a bond_detoplugin.so from an older "
+                                   "deto_lammps; delete it (or unset DETO_LAMMPS_PLUGIN) so that it is rebuilt")
+        library.deto_register.argtypes = [ctypes.c_void_p]
+        library.deto_register.restype = None
+        _loaded[plugin] = library
+    _loaded[plugin].deto_register(lmp.lmp)
 
 
 def resolve_plugin() -> Path:

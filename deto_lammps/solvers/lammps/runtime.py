@@ -8,6 +8,7 @@ environment's ``lib`` folder and is not on the loader path: ``lammps()`` fails w
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -27,20 +28,33 @@ def _candidate_libmpi() -> list[Path]:
     return [root / name for root in roots for name in names]
 
 
+def _bundles_mpi() -> bool:
+    """Whether the lammps wheel carries its own MPI library (the wheels before 2025 bundle MPICH
+    in ``lammps.libs``): preloading another libmpi would then mix two MPIs in one process."""
+    spec = importlib.util.find_spec("lammps")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    bundled = Path(list(spec.submodule_search_locations)[0]).parent / "lammps.libs"
+    return bundled.is_dir() and any(p.name.startswith(("libmpi", "libmpich")) for p in bundled.iterdir())
+
+
 def preload_mpi() -> None:
     """Load the wheel's libmpi with RTLD_GLOBAL once; harmless where LAMMPS has no MPI."""
     global _preloaded
     if _preloaded:
         return
+    _preloaded = True
+    if _bundles_mpi():
+        return
     for path in _candidate_libmpi():
         if path.exists():
             ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
             break
-    _preloaded = True
 
 
 def new_lammps(log: str | os.PathLike | None = None, screen: bool = False):
-    """A fresh LAMMPS instance; ``log`` a file path or None for no log file."""
+    """A fresh LAMMPS instance; ``log`` a file path or None for no log file (the engine has
+    checked the version first: ``build.check_supported``)."""
     preload_mpi()
     from lammps import lammps
 
