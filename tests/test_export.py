@@ -1,8 +1,13 @@
-"""deto export: the standalone LAMMPS folder reproduces the run's c with the wheel's own lmp."""
+"""deto export: the standalone LAMMPS folder reproduces the run's c with plain LAMMPS: the
+wheel's own lmp, or the one DETO_TEST_LMP names (.ci/run points it at Debian's 29 Sep 2021
+build, with DETO_TEST_MPIEXEC its mpirun)."""
 
+import datetime
 import json
 import os
 import re
+import shlex
+import shutil
 import subprocess
 import sys
 import warnings
@@ -18,8 +23,42 @@ from deto_lammps.cli import main
 from deto_lammps.io.dumps import read_dump
 
 BIN = Path(sys.executable).parent
-LMP, MPIEXEC = BIN / "lmp", BIN / "mpiexec"
-needs_lmp = pytest.mark.skipif(not LMP.exists(), reason="the lammps wheel's lmp executable is not in this environment")
+LMP = Path(os.environ.get("DETO_TEST_LMP") or BIN / "lmp")
+MPIEXEC = shlex.split(os.environ.get("DETO_TEST_MPIEXEC") or str(BIN / "mpiexec"))
+needs_lmp = pytest.mark.skipif(not LMP.exists(), reason=f"no lmp executable at {LMP} (the lammps wheel's, or $DETO_TEST_LMP)")
+needs_mpiexec = pytest.mark.skipif(shutil.which(MPIEXEC[0]) is None,
+                                   reason=f"no {MPIEXEC[0]} (the lammps[mpi] wheel's mpiexec, or $DETO_TEST_MPIEXEC)")
+
+
+def lmp_build(lmp=LMP) -> tuple[int, frozenset[str]]:
+    """Version (YYYYMMDD) and installed packages of an lmp executable, from its -h text."""
+    if not Path(lmp).exists():
+        return 0, frozenset()
+    text = subprocess.run([str(lmp), "-h"], capture_output=True, text=True, timeout=60).stdout
+    date = re.search(r"- (\d{1,2} \w{3} \d{4})", text).group(1)
+    version = int(datetime.datetime.strptime(date, "%d %b %Y").strftime("%Y%m%d"))
+    block = text.split("Installed packages:")[1].strip().split("\n\n")[0]
+    return version, frozenset(block.split())
+
+
+LMP_VERSION, LMP_PACKAGES = lmp_build()
+plugin_laws = pytest.mark.skipif("PLUGIN" not in LMP_PACKAGES, reason=f"{LMP} has no PLUGIN package")
+
+
+def plugin_law(law: str):
+    """A law parameter that needs bond_style deto skips where the lmp cannot load plugins."""
+    return law if law in ("harmonic", "morse") else pytest.param(law, marks=plugin_laws)
+
+
+def equilibrium_dump(folder):
+    """in.design's equilibrium.dump with final.dump's column names: LAMMPS before 23 Jun 2022
+    has no dump_modify colname, so the export leaves LAMMPS' own names there."""
+    _, columns = read_dump(Path(folder) / "equilibrium.dump")
+    if LMP_VERSION >= 20220623:
+        return columns
+    names = {"v_chi": "chi", "c_u[1]": "ux", "c_u[2]": "uy", "c_u[3]": "uz"}
+    assert "chi" not in columns and "v_chi" in columns
+    return {names.get(k, k): v for k, v in columns.items()}
 
 
 def run_case(tmp_path, name, **sections):
@@ -33,7 +72,7 @@ def run_case(tmp_path, name, **sections):
 def lmp_c(folder, ranks=1):
     cmd = [str(LMP), "-in", "in.design", "-log", "none"]
     if ranks > 1:
-        cmd = [str(MPIEXEC), "-n", str(ranks)] + cmd
+        cmd = MPIEXEC + ["-n", str(ranks)] + cmd
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True, timeout=300,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
@@ -43,11 +82,19 @@ def lmp_c(folder, ranks=1):
     return c[0], u[0]
 
 
+def on_two_ranks_too(folder, expected):
+    """The exported input gives the run's c on 2 ranks as well, where an mpiexec is at hand."""
+    if shutil.which(MPIEXEC[0]) is not None:
+        c, _ = lmp_c(folder, ranks=2)
+        assert c == pytest.approx(expected, rel=1e-6)
+
+
 COMMON = {"optimizer": {"max_iterations": 12}, "solver": {"ftol": 1e-7}, "output": {"pictures": False}}
 
 
+@pytest.mark.versions
 @needs_lmp
-@pytest.mark.parametrize("law", ["harmonic", "morse", "tanh"])
+@pytest.mark.parametrize("law", ["harmonic", "morse", plugin_law("tanh")])
 def test_exported_input_reproduces_c_serial(tmp_path, law):
     """harmonic and morse on LAMMPS' own styles, tanh on the plugin shipped in the folder."""
     run = run_case(tmp_path, f"e_{law}", material={"law": law, "a": 10.0}, **COMMON)
@@ -60,7 +107,7 @@ def test_exported_input_reproduces_c_serial(tmp_path, law):
     assert c == pytest.approx(summary["c"], rel=1e-6)  # ftol 1e-7 of the load: cold vs warm start
     assert u == pytest.approx(summary["strain_energy"], rel=1e-6)
     # the equilibrium dump has final.dump's columns, positions and chi
-    _, ours = read_dump(folder / "equilibrium.dump")
+    ours = equilibrium_dump(folder)
     _, final = read_dump(run / "final.dump")
     assert list(ours) == list(final)
     np.testing.assert_allclose(ours["chi"], final["chi"], rtol=1e-9)
@@ -69,10 +116,12 @@ def test_exported_input_reproduces_c_serial(tmp_path, law):
         np.testing.assert_allclose(ours[col][solid], final[col][solid], atol=1e-6)
 
 
+@pytest.mark.versions
 @needs_lmp
-@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
-def test_exported_input_runs_on_two_ranks(tmp_path):
-    run = run_case(tmp_path, "e_mpi", material={"law": "tanh", "a": 10.0}, **COMMON)
+@needs_mpiexec
+@pytest.mark.parametrize("law", ["harmonic", plugin_law("tanh")])
+def test_exported_input_runs_on_two_ranks(tmp_path, law):
+    run = run_case(tmp_path, "e_mpi", material={"law": law, "a": 10.0}, **COMMON)
     summary = json.loads((run / "summary.json").read_text())
     main(["export", str(run), "--design", "01", "--out", str(tmp_path / "x01")])
     c, _ = lmp_c(tmp_path / "x01", ranks=2)
@@ -120,6 +169,7 @@ def test_exported_data_file_round_trips(tmp_path):
     np.testing.assert_allclose(K, 0.5 * 100.0 * chi[bonds[:, 0]] ** 2 * chi[bonds[:, 1]] ** 2, rtol=1e-15)
 
 
+@pytest.mark.versions
 @needs_lmp
 def test_export_of_one_load_case_reproduces_its_c(tmp_path):
     import tomli_w
@@ -136,12 +186,14 @@ def test_export_of_one_load_case_reproduces_its_c(tmp_path):
         assert main(["export", str(run), "--load-case", name, "--out", str(tmp_path / name)]) == 0
         c, _ = lmp_c(tmp_path / name)
         assert c == pytest.approx(cases[name]["c"], rel=1e-6)
+        on_two_ranks_too(tmp_path / name, cases[name]["c"])
     assert cases["case0"]["c"] != pytest.approx(cases["case1"]["c"], rel=1e-3)
     assert main(["export", str(run), "--load-case", "other"]) == 2
 
 
+@pytest.mark.versions
 @needs_lmp
-@pytest.mark.parametrize("law", ["harmonic", "tanh"])
+@pytest.mark.parametrize("law", ["harmonic", plugin_law("tanh")])
 def test_export_under_displacement_control_imposes_the_displacement(tmp_path, law):
     """The exported input moves the displaced atoms (displace_atoms, ramped with the load steps of
     a nonlinear law) and finds the run's c = -U_tot."""
@@ -160,14 +212,16 @@ def test_export_under_displacement_control_imposes_the_displacement(tmp_path, la
     assert text.count("displace_atoms  imposed_1 move") == 1
     c, u = lmp_c(run / "lammps")
     assert c < 0 and c == pytest.approx(summary["c"], rel=1e-6) and u == pytest.approx(-c, rel=1e-12)
-    _, ours = read_dump(run / "lammps" / "equilibrium.dump")
+    on_two_ranks_too(run / "lammps", summary["c"])
+    ours = equilibrium_dump(run / "lammps")
     _, final = read_dump(run / "final.dump")
     tip = np.argmin(final["uy"])
     assert ours["uy"][tip] == pytest.approx(-0.2, abs=1e-12)
 
 
 @needs_lmp
-@pytest.mark.parametrize("law", ["harmonic", "tanh"])
+# the version matrix runs harmonic only: tanh from rest to ftol 1e-7 takes 90 s of FIRE in 3D
+@pytest.mark.parametrize("law", [pytest.param("harmonic", marks=pytest.mark.versions), plugin_law("tanh")])
 def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
     """A 3D (fcc) design exported runs in plain LAMMPS (dimension 3, no enforce2d) to the run's c,
     and its data file and dump carry z and uz."""
@@ -185,9 +239,37 @@ def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
     assert "dimension       3" in text and "enforce2d" not in text
     c, u = lmp_c(run / "lammps")
     assert c == pytest.approx(summary["c"], rel=1e-6)
-    _, ours = read_dump(run / "lammps" / "equilibrium.dump")
+    if law == "harmonic":  # tanh from rest takes 90 s serial already
+        on_two_ranks_too(run / "lammps", summary["c"])
+    ours = equilibrium_dump(run / "lammps")
     _, final = read_dump(run / "final.dump")
     assert list(ours) == list(final) and "uz" in ours
     solid = final["chi"] > 0.5
     for col in ("x", "y", "z", "ux", "uy", "uz"):
         np.testing.assert_allclose(ours[col][solid], final[col][solid], atol=1e-6)
+
+
+@pytest.mark.versions
+@needs_lmp
+@pytest.mark.parametrize("law", ["harmonic", "tanh", "exp-compression-soft"])
+def test_bond_table_route_runs_without_the_plugin(tmp_path, law):
+    """--bond-table writes the law as bond_style table: no plugin load, so it runs on a LAMMPS
+    without the PLUGIN package (Debian's), and prints the run's c; where the plugin loads, the
+    table's c is within 1e-7 of the exact law's (201 rows per table; 101 rows are not)."""
+    run = run_case(tmp_path, f"t_{law}", material={"law": law, "a": 10.0}, **COMMON)
+    summary = json.loads((run / "summary.json").read_text())
+    assert main(["export", str(run), "--bond-table", "--out", str(tmp_path / "table")]) == 0
+    text = (tmp_path / "table" / "in.design").read_text()
+    assert "plugin load" not in text and "bond_style      table spline 201" in text
+    assert not (tmp_path / "table" / "bond_detoplugin.so").exists()
+    c, u = lmp_c(tmp_path / "table")
+    assert c == pytest.approx(summary["c"], rel=1e-6) and u == pytest.approx(summary["strain_energy"], rel=1e-6)
+    on_two_ranks_too(tmp_path / "table", summary["c"])
+    if law != "harmonic" and "PLUGIN" in LMP_PACKAGES:
+        assert main(["export", str(run), "--out", str(tmp_path / "exact")]) == 0
+        exact, _ = lmp_c(tmp_path / "exact")
+        assert c == pytest.approx(exact, rel=1e-7)
+        assert main(["export", str(run), "--bond-table", "--table-points", "51", "--out", str(tmp_path / "coarse")]) == 0
+        coarse, _ = lmp_c(tmp_path / "coarse")
+        assert coarse != pytest.approx(exact, rel=1e-7)  # the comparison can tell a coarse table
+    assert main(["export", str(run), "--bond-table", "--table-points", "2"]) == 2

@@ -132,7 +132,7 @@ def test_export_of_a_run_with_a_loaded_displaced_support_reproduces_c(tmp_path):
     from test_export import LMP, lmp_c
 
     if not LMP.exists():
-        pytest.skip("the lammps wheel's lmp executable is not in this environment")
+        pytest.skip(f"no lmp executable at {LMP} (the lammps wheel's, or $DETO_TEST_LMP)")
     data = _displaced() | {"name": "held", "optimizer": {"max_iterations": 6}, "solver": {"ftol": 1e-8},
                            "output": {"pictures": False}}
     case = tmp_path / "held.toml"

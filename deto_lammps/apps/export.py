@@ -1,12 +1,13 @@
 """Export a design of a run folder to plain LAMMPS: ``design.data`` and ``in.design``.
 
-The folder that ``deto export DIR`` writes (default ``DIR/lammps/``) runs with any LAMMPS that
-has the MOLECULE package (``lmp -in in.design``, also under ``mpiexec``): ``design.data`` holds
+The folder that ``deto export DIR`` writes (default ``DIR/lammps/``) runs with any LAMMPS from
+29 Sep 2021 on that has the MOLECULE package (``lmp -in in.design``, also under ``mpirun``;
+templates/design.in says what older versions need): ``design.data`` holds
 the lattice, the boundary-condition atom types and every bond's coefficients under the case's
 law, ``chi.txt`` the design, ``in.design`` the supports, loads, minimiser and the lines that
 print ``deto: c = ... J`` from the equilibrium LAMMPS finds. Laws LAMMPS has no bond style for
-use ``bond_style deto``: the folder then carries the plugin compiled for the lammps wheel and
-its source, with how to build it for another LAMMPS (``PLUGIN.md``).
+use ``bond_style deto``: the folder then carries the plugin compiled for the LAMMPS of the run
+and its source, with how to build it for another LAMMPS (``PLUGIN.md``).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 from deto_lammps.io.dumps import read_dump
 from deto_lammps.io.files import atomic_write
 from deto_lammps.io.history import read_history
-from deto_lammps.io.lammps_data import write_data
+from deto_lammps.io.lammps_data import bond_tables, write_data
 from deto_lammps.mechanics.network import bond_vectors, lengths
 from deto_lammps.setup.case import CaseError
 from deto_lammps.setup.case import load_case as read_case
@@ -68,18 +69,29 @@ def design_file(run: Path, design: str, load_case: str | None = None) -> tuple[P
     return dump, c
 
 
+# rows per bond_style table section: c within 4e-8 of the exact law's at 201 (1e-6 at 101, 1e-9 at
+# 501; cubic splines, error ~ h^4), measured in docs/guides/export.md, *Without the plugin*
+TABLE_POINTS = 201
+
+
 def export_design(run: str | Path, design: str = "final", out: str | Path | None = None,
-                  ftol: float | None = None, load_case: str | None = None) -> Path:
+                  ftol: float | None = None, load_case: str | None = None, bond_table: bool = False,
+                  table_points: int = TABLE_POINTS) -> Path:
     """Write the standalone LAMMPS folder of one design of a run; returns the folder.
 
     ``ftol``: force tolerance relative to the largest load, as solver.ftol; default the run's.
     ``load_case``: for a run with several load cases, whose loads the input applies (by name;
     default the first); one LAMMPS input holds one load case.
+    ``bond_table``: the law as ``bond_style table`` (``bonds.table``, one section of
+    ``table_points`` rows per distinct stiffness) instead of its own or the plugin's bond style,
+    for a LAMMPS without the plugin.
     The exported input starts from rest, where a loose tolerance stops further from equilibrium
     than the run's warm starts do (docs/guides/export.md, *How close it is to the run*)."""
     run = Path(run)
     if not (run / "case.toml").exists():
         raise ExportError(f"{run} holds no run (case.toml is missing)")
+    if bond_table and not 5 <= table_points <= 100_000:
+        raise ExportError(f"--table-points {table_points}: between 5 and 100000 rows per table (default {TABLE_POINTS})")
     if ftol is not None and not (0 < ftol < 1):
         raise ExportError(f"--ftol {ftol}: a force tolerance relative to the load, between 0 and 1 (e.g. 1e-5)")
     try:
@@ -100,53 +112,92 @@ def export_design(run: str | Path, design: str = "final", out: str | Path | None
     chi = columns["chi"]
     if len(chi) != model.lattice.n_particles:
         raise ExportError(f"{dump} has {len(chi)} particles, the case {model.lattice.n_particles}")
+    law = model.law
+    route = law.lammps_route(model.lattice.diameter)
+    plugin = _plugin(law) if route.plugin and not bond_table else None  # refused before anything is written
     out = Path(out) if out is not None else run / "lammps"
     out.mkdir(parents=True, exist_ok=True)
     k = model.bond_stiffness(chi)
+    positions = np.column_stack([columns[c] for c in model.lattice.axes])
+    bond_style, needs, plugin_load, coeffs = route.bond_style, "", "", None
+    if bond_table:
+        text, section = bond_tables(law, k, model.lattice.diameter, _table_range(model, positions), table_points)
+        atomic_write(out / "bonds.table", text)
+        coeffs = ("table", "".join(f"{t} bonds.table K{n}\n" for t, n in enumerate(section.tolist(), start=1)))
+        bond_style = f"table spline {table_points}"
+        needs = (f"Needs: the MOLECULE package (bond_style table): the law tabulated in bonds.table at "
+                 f"{table_points} points per distinct bond stiffness ({section.max()} of them), no plugin.")
     write_data(out / "design.data", model, title=f"deto_lammps design {case.name} ({design}, iteration {step})",
-               bond_stiffness=k)
+               bond_stiffness=k, bond_coeffs=coeffs)
     ids = np.arange(1, len(chi) + 1)
     atomic_write(out / "chi.txt", f"# chi per atom ID: deto_lammps design {case.name} ({design})\n{len(chi)}\n"
                   + "".join(f"{i} {v!r}\n" for i, v in zip(ids.tolist(), chi.tolist())))
-    law = model.law
-    route = law.lammps_route(model.lattice.diameter)
-    needs = "Needs: the MOLECULE package (bond_style " + route.bond_style.split()[0] + ")."
-    plugin_load = ""
-    if route.plugin:
-        from deto_lammps.solvers.lammps.plugin import SOURCE, resolve_plugin
+    for stale in ("bonds.table",) if not bond_table else ("bond_detoplugin.so", "bond_deto.cpp", "PLUGIN.md"):
+        (out / stale).unlink(missing_ok=True)  # of an earlier export by the other route
+    if not bond_table:
+        needs = "Needs: the MOLECULE package (bond_style " + route.bond_style.split()[0] + ")."
+    if route.plugin and not bond_table:
+        from deto_lammps.solvers.lammps.build import current_build
+        from deto_lammps.solvers.lammps.plugin import SOURCE
 
-        shutil.copy(resolve_plugin(), out / "bond_detoplugin.so")
+        shutil.copy(plugin, out / "bond_detoplugin.so")
         shutil.copy(SOURCE, out / "bond_deto.cpp")
-        atomic_write(out / "PLUGIN.md", _plugin_notes(law))
-        needs = ("Needs: the PLUGIN package and bond_detoplugin.so built for this LAMMPS (the one here is for the "
-                 "PyPI lammps wheel; PLUGIN.md says how to build it for another LAMMPS).")
+        built_for = current_build().label
+        atomic_write(out / "PLUGIN.md", _plugin_notes(law, built_for))
+        needs = (f"Needs: LAMMPS 23 Jun 2022 or newer with the PLUGIN package, and bond_detoplugin.so built for it "
+                 f"(the one here is for {built_for}; PLUGIN.md says how to build it for another LAMMPS).")
         plugin_load = "plugin load     ./bond_detoplugin.so"
-    dt = _timestep(case, model, k, np.column_stack([columns[c] for c in model.lattice.axes]))
-    atomic_write(out / "in.design", _input(case, model, design, step, c_expected, route, needs, plugin_load, dt, chosen))
+    dt = _timestep(case, model, k, positions)
+    atomic_write(out / "in.design", _input(case, model, design, step, c_expected, bond_style, needs, plugin_load, dt,
+                                           chosen))
     return out
 
 
-def _plugin_notes(law) -> str:
+def _plugin(law) -> Path:
+    from deto_lammps.solvers.lammps.plugin import PluginBuildError, resolve_plugin
+
+    try:
+        return resolve_plugin()
+    except PluginBuildError as err:
+        raise ExportError(f"the law {law.name} needs the bond_style deto plugin, which cannot be had here: "
+                          f"{str(err).splitlines()[0]}; --bond-table exports it without the plugin") from None
+
+
+def _table_range(model, positions: np.ndarray) -> tuple[float, float]:
+    """Bond lengths (mm) the exported minimisation can visit: the range of the run's equilibrium,
+    widened on each side by its own span and 5 % of D (FIRE from rest overshoots a little)."""
+    d = model.lattice.diameter
+    delta = lengths(bond_vectors(positions, model.lattice.bonds)) - d
+    lo, hi = min(float(delta.min()), 0.0), max(float(delta.max()), 0.0)
+    span = hi - lo
+    return max(d + lo - span - 0.05 * d, 0.05 * d), d + hi + span + 0.05 * d
+
+
+def _plugin_notes(law, built_for: str) -> str:
     return f"""# bond_style deto
 
 The law of this design, {law.label}, has no bond style in LAMMPS itself. `bond_style deto LAW A`
 (`bond_deto.cpp`, one file, from deto_lammps) evaluates E = k g(r - r0) per bond with
 `bond_coeff N k r0`, for the laws harmonic, tanh, exp-tension-soft, exp-compression-soft,
-sinh and morse. `bond_detoplugin.so` here was compiled for the PyPI lammps wheel. For another
-LAMMPS build with the PLUGIN package (LAMMPS 2023 or newer), compile it against that build's
-headers and library:
+sinh and morse. `bond_detoplugin.so` here was compiled for {built_for}.
+`in.design` loads it with `plugin load`, which needs the PLUGIN package. For another LAMMPS
+(23 Jun 2022 or newer, built with `-D PKG_PLUGIN=on` and shared libraries), compile it against
+that build's headers and library:
 
 ```bash
-c++ -O3 -std=c++17 -fPIC -shared -DLAMMPS_SMALLBIG -I$LAMMPS_DIR/src -I$MPI_INCLUDE \\
-    bond_deto.cpp -o bond_detoplugin.so -L$LAMMPS_DIR/build -llammps
+c++ -O3 -std=c++17 -fPIC -shared -DLAMMPS_SMALLBIG -I$LAMMPS_DIR/include/lammps -I$MPI_INCLUDE \\
+    bond_deto.cpp -o bond_detoplugin.so -L$LAMMPS_DIR/lib -llammps
 ```
 
-(`-DLAMMPS_SMALLBIG` is LAMMPS' default integer size; use the setting your build used. The
-compile needs the MPI headers your LAMMPS was built with, or its `STUBS` folder for a serial build.)
+(`$LAMMPS_DIR/include/lammps` is where `cmake --install` puts the headers; a source tree has
+them in `src`. `-DLAMMPS_SMALLBIG` is LAMMPS' default integer size: use the setting your build
+used. The compile needs the headers of the MPI your LAMMPS was built with, or its `STUBS` folder
+for a serial build. A LAMMPS compiled with the pre-C++11 string ABI, as the PyPI wheels of
+2022-2024 are, needs `-D_GLIBCXX_USE_CXX11_ABI=0` as well.)
 """
 
 
-def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt, load_case=None) -> str:
+def _input(case, model, design, step, c_expected, bond_style, needs, plugin_load, dt, load_case=None) -> str:
     d = model.lattice.diameter
     solver = case.solver
     vectors, _ = load_groups(model)
@@ -184,8 +235,9 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
     if solver.min_style == "fire":
         min_modify += f" alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}"
     coefficients = {"harmonic": "K r0 with E = K (r - r0)^2, K = k_ij / 2",
-                    "morse": "D0 alpha r0 with D0 = k_ij / (2 a^2), alpha = a"}.get(
-        route.bond_style.split()[0], "k r0 with E = k_ij g(r - r0)")
+                    "morse": "D0 alpha r0 with D0 = k_ij / (2 a^2), alpha = a",
+                    "table": "bonds.table and the section of the bond's k_ij, E = k_ij g(r - r0) tabulated"}.get(
+        bond_style.split()[0], "k r0 with E = k_ij g(r - r0)")
     fields = {
         "title": f"case {case.name}, design {design} (iteration {step}), {model.lattice.n_particles} particles, "
                  f"{model.lattice.n_bonds} bonds" + (f", load case {load_case}" if load_case else ""),
@@ -195,7 +247,7 @@ def _input(case, model, design, step, c_expected, route, needs, plugin_load, dt,
         "plugin_load": plugin_load,
         "law": model.law.label,
         "coefficients": coefficients,
-        "bond_style": route.bond_style,
+        "bond_style": bond_style,
         "skin": f"{0.3 * d:.16g}",
         "supports": support_commands(model),
         "load_groups": load_group_commands(model),

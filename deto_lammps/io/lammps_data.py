@@ -16,7 +16,8 @@ from deto_lammps.mechanics.model import Model
 
 
 def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
-               bond_stiffness: np.ndarray | None = None, atom_types: np.ndarray | None = None) -> Path:
+               bond_stiffness: np.ndarray | None = None, atom_types: np.ndarray | None = None,
+               bond_coeffs: tuple[str, str] | None = None) -> Path:
     """``atom_style bond`` data file, one bond type per bond, no fix sections.
 
     Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
@@ -24,7 +25,8 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     z spans +-D/2 around the plane z = 0).
     With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
     (its LAMMPS route), so that the file alone defines a design's mechanics. ``atom_types``:
-    instead of the model's (e.g. loaded in any of several load cases).
+    instead of the model's (e.g. loaded in any of several load cases). ``bond_coeffs``: the
+    ``Bond Coeffs`` of another bond style, as (style name, one ``TYPE ARGS`` line per bond).
     """
     path = Path(path)
     lat = model.lattice
@@ -41,7 +43,9 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
         out.write(f"{-0.5 * pad:.16g} {0.5 * pad:.16g} zlo zhi\n\nMasses\n\n")
     for t in (1, 2, 3):
         out.write(f"{t} {model.mass:.16g}\n")
-    if bond_stiffness is not None:
+    if bond_coeffs is not None:
+        out.write(f"\nBond Coeffs # {bond_coeffs[0]}\n\n{bond_coeffs[1]}")
+    elif bond_stiffness is not None:
         route = model.law.lammps_route(lat.diameter)
         out.write(f"\nBond Coeffs # {route.bond_style.split()[0]}\n\n")
         out.write(bond_coeff_commands(bond_stiffness, lat.diameter, route=route).replace("bond_coeff ", ""))
@@ -79,3 +83,21 @@ def bond_coeff_commands(stiffness: np.ndarray, r0: float, types: np.ndarray | No
     # formats 17,800 lines in ~11 ms, np.savetxt needs ~25 ms.
     tail = f" {coefficient_tail(route)}\n"
     return "".join([f"bond_coeff {t} {k!r}{tail}" for t, k in zip(types.tolist(), route.coefficient(stiffness).tolist())])
+
+
+def bond_tables(law, stiffness: np.ndarray, r0: float, r_range: tuple[float, float],
+                points: int) -> tuple[str, np.ndarray]:
+    """``bond_style table`` file text for E = k g(r - r0): one section ``K<n>`` per distinct
+    stiffness (kN/mm) with ``points`` rows ``i r E f`` (mm, J, kN; f = -dE/dr) evenly over
+    ``r_range`` and the exact end derivatives of f (``FP``), and each bond's section number."""
+    values, which = np.unique(stiffness, return_inverse=True)
+    r = np.linspace(r_range[0], r_range[1], points)
+    delta = r - r0
+    g, dg, d2g = law.g(delta), law.dg(delta), law.d2g(delta)
+    index = np.arange(1, points + 1)
+    out = io.StringIO()
+    out.write(f"# deto_lammps: law {law.label}, E = k g(r - r0), r0 = {r0!r} mm; one section per distinct k\n")
+    for n, k in enumerate(values.tolist(), start=1):
+        out.write(f"\nK{n}\nN {points} FP {float(-k * d2g[0])!r} {float(-k * d2g[-1])!r}\n\n")
+        np.savetxt(out, np.column_stack([index, r, k * g, -k * dg]), fmt=["%d", "%.17g", "%.17g", "%.17g"])
+    return out.getvalue(), which.ravel() + 1
