@@ -12,6 +12,7 @@ from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine, coefficient_route
 
 
+@pytest.mark.versions
 @pytest.mark.parametrize("law", ["harmonic", "tanh"])
 def test_memory_and_text_routes_give_the_same_equilibria(rng, law):
     model = resolve_model(beam_case(10, 5, force=-0.4, material={"law": law, "a": 40.0}))
@@ -42,6 +43,7 @@ def test_memory_route_matches_lammps_own_harmonic(rng):
     np.testing.assert_allclose(results[0], results[1], atol=1e-9)
 
 
+@pytest.mark.versions
 def test_memory_route_copies_every_bond_exactly(rng):
     """The stiffness LAMMPS holds after a memory copy, read back from its data file."""
     model = resolve_model(beam_case(6, 4))

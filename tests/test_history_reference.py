@@ -21,6 +21,7 @@ def _recorder():
     return module
 
 
+@pytest.mark.versions
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_history_is_the_recorded_one(name):
     recorder = _recorder()

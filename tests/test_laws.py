@@ -173,6 +173,7 @@ def test_chain_beyond_its_strength_reports_the_exact_limit_load(rng, engine):
 
 # --- LAMMPS routes against each other and against numpy --------------------------------------
 
+@pytest.mark.versions
 @pytest.mark.parametrize("name", ["harmonic", "morse"])
 def test_plugin_reproduces_lammps_own_styles(rng, name):
     """bond_style deto and LAMMPS' harmonic / morse give the same equilibrium: the plugin is
@@ -205,6 +206,7 @@ def _c(model, engine, chi):
     return complementary_energy(model.force, eq.positions - model.lattice.positions, energy), energy, eq
 
 
+@pytest.mark.versions
 @pytest.mark.parametrize("name", NONLINEAR)
 def test_lammps_matches_newton_and_the_law_matters(rng, name):
     model, chi = _beam(name, rng)

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from deto_lammps.cli import main
 from deto_lammps.io.dumps import read_dump
@@ -26,6 +27,7 @@ def _checkpoint_iteration(folder):
         return 0
 
 
+@pytest.mark.versions
 def test_sigkill_then_resume_gives_the_uninterrupted_design(tmp_path):
     full, cut = tmp_path / "full", tmp_path / "cut"
     assert main(["run", str(QUICK), "--out", str(full), *ARGS]) == 0
@@ -76,6 +78,7 @@ def test_resume_with_the_exact_engines(tmp_path):
         assert json.loads((out / "summary.json").read_text())["iterations"] == 15
 
 
+@pytest.mark.versions
 def test_resume_makes_the_same_predictor_decisions(tmp_path):
     """The predictor decides from the start and the design alone: a run stopped at its cap in the
     early iterations (where it predicts) and resumed gives the uninterrupted run bit for bit."""

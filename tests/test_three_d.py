@@ -302,6 +302,7 @@ def test_3d_engines_agree_and_linear_is_the_small_load_limit(rng):
 
 @pytest.mark.parametrize("law,a", [("harmonic", None), ("tanh", 20.0), ("sinh", 20.0), ("morse", 5.0),
                                    ("exp-tension-soft", 20.0), ("exp-compression-soft", 20.0)])
+@pytest.mark.versions
 def test_every_law_in_3d_lammps_equals_newton(law, a, rng):
     material = {"law": law} if a is None else {"law": law, "a": a}
     model = resolve_model(cantilever3d_case(7, 4, 3, force=-1.0, material=material))
