@@ -57,6 +57,7 @@ nav:
       - Outputs and OVITO: guides/outputs.md
       - Parameter sweeps: guides/sweeps.md
       - MPI and clusters: guides/mpi-and-clusters.md
+      - LAMMPS versions and site builds: guides/site-lammps.md
       - Stopping and continuing runs: guides/stopping-and-continuing.md
       - Load cases and passive regions: guides/load-cases-and-passive-regions.md
       - Displacement control and curves: guides/displacement-control.md
