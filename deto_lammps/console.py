@@ -5,6 +5,6 @@ def entry() -> int:
     from deto_lammps.runtime import early_signals
 
     early_signals.hold()
-    from deto_lammps.cli.main import entry as cli_entry
+    from deto_lammps.cli.dispatch import entry as cli_entry
 
     return cli_entry()

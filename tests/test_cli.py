@@ -201,3 +201,15 @@ def test_lammps_group_limit_is_the_lammps_engines_alone(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "29 different force vectors" in err and "at most 28" in err and "solver.engine = 'newton'" in err
     assert main(["run", str(case), "--out", str(tmp_path / "n"), "--quiet", "--set", "solver.engine='newton'"]) == 1
+
+
+def test_the_cli_main_stays_a_function_after_a_command_ran(capsys):
+    """deto_lammps.cli.main is the function after a first call too: its dispatcher module is not
+    called main (importing a submodule sets the package attribute of its name)."""
+    import deto_lammps.cli
+
+    assert deto_lammps.cli.main(["schema"]) == 0
+    assert callable(deto_lammps.cli.main) and deto_lammps.cli.main(["schema"]) == 0
+    from deto_lammps.cli import main as again
+
+    assert again is deto_lammps.cli.main

@@ -7,6 +7,6 @@ from deto_lammps.runtime import early_signals
 
 early_signals.hold()
 
-from deto_lammps.cli.main import entry  # noqa: E402  (after the signals are held)
+from deto_lammps.cli.dispatch import entry  # noqa: E402  (after the signals are held)
 
 sys.exit(entry())
