@@ -254,9 +254,12 @@ def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
 @pytest.mark.parametrize("law", ["harmonic", "tanh", "exp-compression-soft"])
 def test_bond_table_route_runs_without_the_plugin(tmp_path, law):
     """--bond-table writes the law as bond_style table: no plugin load, so it runs on a LAMMPS
-    without the PLUGIN package (Debian's), and prints the run's c; where the plugin loads, the
-    table's c is within 1e-7 of the exact law's (201 rows per table; 101 rows are not)."""
-    run = run_case(tmp_path, f"t_{law}", material={"law": law, "a": 10.0}, **COMMON)
+    without the PLUGIN package (Debian's), and prints the c of the design's exact equilibrium
+    (the run is on the Newton engine, which needs no LAMMPS: the design could come from any
+    machine); where the plugin loads, the table's c is within 1e-7 of the exact law's (201 rows
+    per table; 51 rows are not)."""
+    run = run_case(tmp_path, f"t_{law}", material={"law": law, "a": 10.0},
+                   **{**COMMON, "solver": {**COMMON["solver"], "engine": "newton"}})
     summary = json.loads((run / "summary.json").read_text())
     assert main(["export", str(run), "--bond-table", "--out", str(tmp_path / "table")]) == 0
     text = (tmp_path / "table" / "in.design").read_text()
