@@ -202,11 +202,12 @@ def _cliques(bonds: np.ndarray, n: int, size: int, chunk: int = 200_000) -> np.n
 def signed_measures(positions: np.ndarray, simplices: np.ndarray) -> np.ndarray:
     """Signed areas (2D, mm^2) of triangles ``(T, 3)`` or signed volumes (3D, mm^3) of tetrahedra
     ``(T, 4)``; negative once a simplex has turned inside out."""
-    a = positions[simplices[:, 0]]
-    b, c = positions[simplices[:, 1]] - a, positions[simplices[:, 2]] - a
+    corner = [np.take(positions, simplices[:, v], axis=0) for v in range(simplices.shape[1])]  # see bond_vectors
+    a = corner[0]
+    b, c = corner[1] - a, corner[2] - a
     if simplices.shape[1] == 3:
         return 0.5 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
-    d = positions[simplices[:, 3]] - a
+    d = corner[3] - a
     return np.einsum("ij,ij->i", b, np.cross(c, d)) / 6.0
 
 

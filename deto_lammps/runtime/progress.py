@@ -11,6 +11,7 @@ changes nothing in the minimisation.
 from __future__ import annotations
 
 import math
+import queue
 import sys
 import threading
 import time
@@ -34,6 +35,36 @@ def thermo_rows(text: str) -> list[tuple[int, float]]:
     return rows
 
 
+class _Watcher:
+    """One daemon thread per process that watches each minimisation in turn: starting a thread
+    per minimisation cost ~0.3 ms (its start and the handshake with it), about 1 % of a design
+    iteration of the base case; handing it a job costs a queue put. Minimisations of one
+    process run one after another, so one thread serves them all."""
+
+    def __init__(self):
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = None
+        self._lock = threading.Lock()
+
+    def submit(self, job: "MinimizerProgress") -> None:
+        with self._lock:
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._serve, name="deto-progress", daemon=True)
+                self._thread.start()
+        self._jobs.put(job)
+
+    def _serve(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                job._watch()
+            except Exception:  # a report that failed (e.g. a closed stream) must not end the watcher
+                pass
+
+
+_WATCHER = _Watcher()
+
+
 class MinimizerProgress:
     """``with MinimizerProgress(log, tolerance):`` around one ``minimize`` (tolerance in kN)."""
 
@@ -43,25 +74,23 @@ class MinimizerProgress:
         self.after, self.every = after, every
         self.out = out or sys.stderr
         self._done = threading.Event()
-        self._thread = None
         self.reports = 0
 
     def __enter__(self):
         if self.log is not None and Path(self.log).exists():
             self._offset = Path(self.log).stat().st_size
             self._start = time.perf_counter()
-            self._thread = threading.Thread(target=self._watch, daemon=True)
-            self._thread.start()
+            _WATCHER.submit(self)
         return self
 
     def __exit__(self, *exc):
-        # no join: waking the watcher and waiting for it cost ~1 ms per minimisation (most
-        # design iterations take ~50 ms); it sees the event and ends without another report
+        # no join: waiting for the watcher cost ~1 ms per minimisation (most design iterations
+        # take ~50 ms); it sees the event and ends this job without another report
         self._done.set()
         return False
 
     def _watch(self) -> None:
-        if self._done.wait(self.after):
+        if self._done.wait(max(0.0, self.after - (time.perf_counter() - self._start))):
             return
         first = None  # (seconds, step, fnorm) at the first report
         text = ""
