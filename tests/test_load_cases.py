@@ -137,9 +137,9 @@ def test_resume_with_two_load_cases_continues_each_equilibrium(tmp_path):
     case_file.write_text(tomli_w.dumps(two_load_dict(optimizer={"damping": 0.3},
                                                      output={"pictures": False, "checkpoint_every": 5})))
     full, cut = tmp_path / "full", tmp_path / "cut"
-    # the full run converges before its cap of 20; the cut one stops at 12 and its resume converges where it did
+    # the full run converges before its cap of 20 (at 12); the cut one stops at 8 and its resume converges where it did
     assert main(["run", str(case_file), "--out", str(full), "--quiet", "--set", "optimizer.max_iterations=20"]) == 0
-    assert main(["run", str(case_file), "--out", str(cut), "--quiet", "--set", "optimizer.max_iterations=12"]) == 1
+    assert main(["run", str(case_file), "--out", str(cut), "--quiet", "--set", "optimizer.max_iterations=8"]) == 1
     with np.load(cut / "checkpoint.npz") as data:
         assert data["positions"].shape[0] == 2
     assert main(["run", "--resume", str(cut), "--quiet", "--set", "optimizer.max_iterations=20"]) == 0

@@ -70,8 +70,10 @@ def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
     for log in ("lammps.log", "lammps.case1.log"):
         assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "mpi" / log).read_text()
     ha, hb = (read_history(tmp_path / d / "history.csv") for d in ("mpi", "serial"))
-    for column in ("c", "c_case0", "c_case1", "reaction_2_y_case1"):
+    for column in ("c", "c_case0", "c_case1"):
         np.testing.assert_allclose(ha[column], hb[column], rtol=1e-6)
+    # a reaction is as exact as the equilibrium: to the force tolerance, ftol x the 1 kN load
+    np.testing.assert_allclose(ha["reaction_2_y_case1"], hb["reaction_2_y_case1"], rtol=0, atol=1e-8)
     assert not np.allclose(hb["reaction_2_y_case1"], hb["reaction_2_y_case0"], rtol=1e-3)  # the push shows
 
 

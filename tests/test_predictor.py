@@ -78,3 +78,81 @@ def test_no_prediction_near_equilibrium_or_for_nonlinear_laws(rng):
         assert engine.predictions == 1
     with LammpsEngine(resolve_model(beam_case(12, 5, force=-0.5, material={"law": "tanh", "a": 40.0}))) as tanh:
         assert tanh.predictor is None
+
+
+def _design_pair(rng, force=-0.2, spread=0.01):
+    """A beam, a design's exact equilibrium and a nearby design (a later design iteration's change)."""
+    model = resolve_model(beam_case(20, 7, force=force))
+    chi = rng.uniform(0.3, 1.0, model.lattice.n_particles)
+    newton = NewtonEngine(model)
+    old = newton.solve(model.bond_stiffness(chi)).positions
+    k = model.bond_stiffness(np.clip(chi + rng.uniform(-spread, spread, chi.shape), 0.1, 1.0))
+    return model, chi, old, k, newton.solve(k).positions
+
+
+def test_a_chord_step_on_an_older_factorisation_lands_near_the_new_equilibrium(rng):
+    """Factorised for one design, a chord step for the next one removes most of the distance to
+    its exact equilibrium (a Newton step on a slightly wrong tangent), and a fresh factorisation
+    follows after CHORD_REFRESH steps."""
+    from deto_lammps.solvers import predictor as module
+
+    model, chi, old, k, new = _design_pair(rng)
+    predictor = NewtonPredictor(model)
+    predictor.correct(old, model.bond_stiffness(chi) * (1 + 1e-3), 1.0, 0.0)  # factorises for the old design
+    assert predictor.factorizations == 1
+    stepped = predictor.correct(old, k, 1.0, 0.0)
+    assert predictor.factorizations == 1 and predictor.chord_steps == 2
+    assert np.abs(stepped - new).max() < 0.1 * np.abs(old - new).max()
+    for _ in range(module.CHORD_REFRESH):
+        predictor.correct(old, k, 1.0, 0.0)
+    assert predictor.factorizations == 2
+
+
+def test_a_chord_step_that_would_move_too_far_is_refused(rng, monkeypatch):
+    """Past CHORD_MAX_MOVE (a tangent factorised for another design can point anywhere where the
+    stiffness changed by orders of magnitude) no step is taken, also after the one retry on a
+    fresh factorisation; within it the same step is taken."""
+    from deto_lammps.solvers import predictor as module
+
+    model, chi, old, k, new = _design_pair(rng)
+    distance = np.abs(old - new).max() / model.lattice.diameter
+    monkeypatch.setattr(module, "CHORD_MAX_MOVE", 0.5 * distance)
+    predictor = NewtonPredictor(model)
+    assert predictor.correct(old, k, 1.0, 0.0) is None
+    assert predictor.factorizations == 1 and predictor.chord_steps == 0  # fresh already: no retry
+    monkeypatch.setattr(module, "CHORD_MAX_MOVE", 2 * distance)
+    assert predictor.correct(old, k, 1.0, 0.0) is not None
+
+
+def test_the_chord_state_of_a_checkpoint_gives_the_same_steps(rng):
+    """Restored from ``chord_state`` (what checkpoint.npz keeps), a new predictor refactorises the
+    same matrix and takes bit for bit the same chord step as the one that went on."""
+    model, chi, old, k, new = _design_pair(rng)
+    going_on = NewtonPredictor(model)
+    going_on.correct(old, model.bond_stiffness(chi) * (1 + 1e-3), 1.0, 0.0)
+    going_on.commit()
+    restored = NewtonPredictor(model)
+    restored.restore_chord_state({name: np.array(value) for name, value in going_on.chord_state().items()})
+    np.testing.assert_array_equal(restored.correct(old, k, 1.0, 0.0), going_on.correct(old, k, 1.0, 0.0))
+    assert restored.factorizations == 1
+
+
+def test_lammps_with_chord_steps_stops_closer_to_the_exact_equilibrium(rng):
+    """A warm solve of the next design, near enough for no Newton prediction: with the chord step
+    FIRE starts so near the exact equilibrium that it ends far nearer than FIRE alone at the same
+    tolerance, in a fraction of the steps (measured: 1 step and 4e-8 to 6e-6 mm against 210 and 1e-4 mm)."""
+    from deto_lammps.solvers.lammps import engine as module
+
+    model, chi, old, k, new = _design_pair(rng, spread=0.003)  # a start FIRE alone takes ~200 steps from
+    runs = {}
+    for chord in (True, False):
+        module.CHORD_STEPS = chord
+        try:
+            with LammpsEngine(model, ftol=3e-4) as engine:
+                engine.solve(model.bond_stiffness(chi))
+                runs[chord] = engine.solve(k)
+        finally:
+            module.CHORD_STEPS = True
+    miss = {chord: np.abs(eq.positions - new).max() for chord, eq in runs.items()}
+    assert miss[True] < 0.1 * miss[False]
+    assert runs[True].iterations < 0.1 * runs[False].iterations

@@ -13,14 +13,33 @@ from deto_lammps.io.files import replacing
 CHECKPOINT = "checkpoint.npz"
 
 
+class HistoryJson:
+    """``json.dumps(history)``, encoding only the rows added since the last call: a run
+    checkpoints every few iterations, and re-encoding the whole history each time cost ~5 ms
+    per checkpoint after 600 iterations of the base case. Rows already written never change."""
+
+    def __init__(self):
+        self._rows: list[str] = []
+
+    def __call__(self, history: list[dict]) -> str:
+        if len(history) < len(self._rows):
+            self._rows = []
+        self._rows += [json.dumps(row) for row in history[len(self._rows):]]
+        return "[" + ", ".join(self._rows) + "]"  # json.dumps' own list separator: the same text
+
+
 def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, positions: np.ndarray,
-                    history: list[dict], elapsed: float) -> None:
+                    history: list[dict] | str, elapsed: float, solver_states: list[dict | None] | None = None) -> None:
     """State after design iteration ``iteration``: the next design to evaluate, the equilibria
     to warm-start from (``positions``: ``(L, N, dim)`` mm, one per load case), the history so
-    far, and the seconds the run has taken."""
+    far (rows, or their JSON from ``HistoryJson``), the seconds the run has taken, and per load
+    case the engine's ``solver_state`` (arrays stored as ``solver_L_NAME``)."""
+    encoded = history if isinstance(history, str) else json.dumps(history)
+    extra = {f"solver_{l}_{name}": value for l, state in enumerate(solver_states or []) if state
+             for name, value in state.items()}
     with replacing(Path(directory) / CHECKPOINT, suffix=".npz") as tmp:
         np.savez(tmp, iteration=iteration, next_chi=next_chi, positions=positions, elapsed=elapsed,
-                 history=json.dumps(history))
+                 history=encoded, **extra)
 
 
 def load_checkpoint(directory: Path) -> dict[str, Any]:
@@ -32,4 +51,17 @@ def load_checkpoint(directory: Path) -> dict[str, Any]:
             "positions": data["positions"].copy() if data["positions"].ndim == 3 else data["positions"][None].copy(),
             "elapsed": float(data["elapsed"]),
             "history": json.loads(str(data["history"])),
+            "solver_states": _solver_states(data),
         }
+
+
+def _solver_states(data) -> list[dict | None]:
+    """Per load case, the arrays saved as ``solver_L_NAME`` (None for a load case without any,
+    and for checkpoints written before engines had a state)."""
+    cases = len(data["positions"]) if data["positions"].ndim == 3 else 1
+    states: list[dict | None] = [None] * cases
+    for key in data.files:
+        if key.startswith("solver_"):
+            l, name = key[len("solver_"):].split("_", 1)
+            states[int(l)] = {**(states[int(l)] or {}), name: data[key].copy()}
+    return states

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from deto_lammps.io.checkpoints import CHECKPOINT, save_checkpoint
+from deto_lammps.io.checkpoints import CHECKPOINT, HistoryJson, save_checkpoint
 from deto_lammps.io.dumps import atom_types as types_of
 from deto_lammps.io.dumps import write_dump
 from deto_lammps.io.files import atomic_write
@@ -45,6 +45,7 @@ class RunOutput:
         self.model = model
         self.enabled = enabled
         self._history = None
+        self._history_json = HistoryJson()
         self.lock = None
         if not enabled:
             return
@@ -85,9 +86,10 @@ class RunOutput:
         self._history = HistoryWriter(self.dir / "history.csv", self.columns, rows)
 
     def checkpoint(self, iteration: int, next_chi: np.ndarray, positions: np.ndarray, history: list[dict],
-                   elapsed: float) -> None:
+                   elapsed: float, solver_states: list[dict | None] | None = None) -> None:
         if self.enabled:
-            save_checkpoint(self.dir, iteration, next_chi, positions, history, elapsed)
+            save_checkpoint(self.dir, iteration, next_chi, positions, self._history_json(history), elapsed,
+                            solver_states)
 
     def history_row(self, row: dict[str, Any]) -> None:
         if self._history is None:

@@ -114,8 +114,10 @@ class Run:
             self.chi, self.history, first = state["next_chi"], state["history"], state["iteration"] + 1
             self.positions = list(state["positions"])
             if state["iteration"] > 0:  # a checkpoint of iteration 0 holds the lattice: start cold
-                for e, positions in zip(self.engines, self.positions):
+                for e, positions, solver in zip(self.engines, self.positions, state.get("solver_states") or
+                                                 [None] * len(self.engines)):
                     e.set_positions(positions)
+                    e.restore_solver_state(solver)
         for iteration in range(first, opt.max_iterations + 1):
             t0 = time.perf_counter()
             try:
@@ -200,7 +202,7 @@ class Run:
     def _checkpoint(self, iteration: int) -> None:
         if self.output:
             self.output.checkpoint(iteration, self.chi, np.stack(self.positions), self.history,
-                                   time.perf_counter() - self.start)
+                                   time.perf_counter() - self.start, [e.solver_state() for e in self.engines])
 
     def _dump(self, name: str, iteration: int, chi: np.ndarray, eqs, load_case: int | None = None) -> None:
         """One dump: on the deformed positions of ``load_case`` (default the first), with the

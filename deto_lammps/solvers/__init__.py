@@ -65,6 +65,14 @@ class Engine:
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, dim)`` mm), e.g. on resume."""
 
+    def solver_state(self) -> dict[str, np.ndarray | int] | None:
+        """Arrays beyond the positions that a checkpoint keeps so that a resumed run takes the
+        same steps (the LAMMPS engine's chord factorisation), or None."""
+        return None
+
+    def restore_solver_state(self, state: dict | None) -> None:
+        """Take back a checkpoint's ``solver_state`` (after ``set_positions``)."""
+
     def stop_requested(self, level: str = "soft") -> bool:
         """Whether a signal asked the run to stop (``runtime.interrupts``); under MPI the same
         answer on every rank, so call it on every rank at the same point."""

@@ -10,7 +10,19 @@ geometric nonlinearity; from rest the first step is exactly the linear solution,
 ones converge quadratically. The LAMMPS engine takes up to PREDICTOR_STEPS of them, until the
 residual is within a few force tolerances, and FIRE settles the rest. Each step is one sparse
 factorisation (SuperLU), replicated on every MPI rank: its cost against FIRE's is measured in
-benchmarks/large_2d.py and docs/performance.md. Lengths mm, forces kN, stiffness kN/mm.
+benchmarks/large_2d.py and docs/performance.md.
+
+Near equilibrium (every later design iteration) the engine takes one *chord step* instead:
+the same Newton step on a tangent factorised up to CHORD_REFRESH design iterations earlier,
+two triangular solves instead of a factorisation. On the base case it leaves FIRE about 4 steps
+per iteration instead of 67, and since FIRE then stops far below its tolerance the designs
+follow the exact optimisation (752 iterations, as the Newton engine, instead of 1,091). A chord
+step is taken only where it lowers both the force residual and the total potential and moves no
+particle further than CHORD_MAX_MOVE x D: a tangent factorised for another design can point far
+off where the stiffness has changed by orders of magnitude since (a step of 11.6 mm was measured
+without the bound, into another equilibrium with c 14 % lower). A refused step is tried once
+more on a fresh factorisation. The factorisation a run relies on is part of its checkpoint
+(``chord_state``), so a resumed run takes the same steps. Lengths mm, forces kN, stiffness kN/mm.
 """
 
 from __future__ import annotations
@@ -22,6 +34,8 @@ from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
 from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs
 
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
+CHORD_REFRESH = 14  # chord steps on one factorisation before a fresh one (measured: docs/performance.md)
+CHORD_MAX_MOVE = 0.05  # the largest move of a chord step, in disk diameters D
 
 
 class NewtonPredictor:
@@ -33,6 +47,12 @@ class NewtonPredictor:
         self.free = free_dofs(model)
         self.assembler = StiffnessAssembler(model, self.free)
         self.solves = 0
+        self.factorizations = 0
+        self.chord_steps = 0
+        self._lu = None  # the tangent that chord steps solve with
+        self._basis: tuple[np.ndarray, np.ndarray] | None = None  # (positions, stiffness) it was factorised at
+        self._age = 0  # chord steps taken on it
+        self._committed: tuple | None = None  # (basis, age) after the last equilibrium that completed
 
     def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
         """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
@@ -71,6 +91,73 @@ class NewtonPredictor:
             if float(np.linalg.norm(grad.ravel()[self.free])) <= target:
                 break
         return best
+
+    def correct(self, x: np.ndarray, k: np.ndarray, load: float, target: float) -> np.ndarray | None:
+        """One chord step from ``x`` (N, dim) under ``load`` x the dead loads, or None: where the
+        residual is already <= ``target`` (kN), or no step lowers residual and potential within
+        CHORD_MAX_MOVE. Refactorises every CHORD_REFRESH steps, and once when a step is refused."""
+        energy, grad, e, r, elongation = self._potential(x, k, load)
+        g = grad.ravel()[self.free]
+        residual = float(np.linalg.norm(g))
+        if residual <= target:
+            return None
+        fresh = self._lu is None or self._age >= CHORD_REFRESH
+        if fresh and not self._refactorize(x, k, e, r, elongation):
+            return None
+        self._age += 1
+        limit = CHORD_MAX_MOVE * self.model.lattice.diameter
+        while True:
+            du = self._lu.solve(-g)
+            trial = x.ravel().copy()
+            trial[self.free] += du
+            trial = trial.reshape(x.shape)
+            if np.all(np.isfinite(du)) and float(np.abs(du).max()) <= limit:
+                with np.errstate(all="ignore"):
+                    energy_trial, grad_trial = self._potential(trial, k, load)[:2]
+                if float(np.linalg.norm(grad_trial.ravel()[self.free])) < residual and energy_trial < energy:
+                    self.chord_steps += 1
+                    return trial
+            if fresh or not self._refactorize(x, k, e, r, elongation):
+                return None
+            fresh, self._age = True, 1
+
+    def _refactorize(self, x, k, e, r, elongation) -> bool:
+        """Factorise the tangent at ``x`` for chord steps (its axial part where it is singular)."""
+        ee = np.einsum("mi,mj->mij", e, e)
+        axial = k[:, None, None] * ee
+        for blocks in (axial + (k * elongation / r)[:, None, None] * (np.eye(x.shape[1]) - ee), axial):
+            try:
+                self._lu = factorize(self.assembler.matrix(blocks))
+            except RuntimeError:
+                continue
+            self.factorizations += 1
+            self._basis, self._age = (x.copy(), k.copy()), 0
+            return True
+        self._lu, self._basis = None, None
+        return False
+
+    def commit(self) -> None:
+        """Mark the chord state as that of the last equilibrium that completed (what a checkpoint keeps)."""
+        self._committed = (self._basis, self._age)
+
+    def chord_state(self) -> dict | None:
+        """The committed chord factorisation's basis: ``positions`` (N, dim) mm, ``stiffness`` (M,)
+        kN/mm and ``age``; None before the first chord step."""
+        if self._committed is None or self._committed[0] is None:
+            return None
+        (positions, stiffness), age = self._committed
+        return {"positions": positions, "stiffness": stiffness, "age": age}
+
+    def restore_chord_state(self, state: dict | None) -> None:
+        """Refactorise at a checkpoint's ``chord_state``: the same matrix, so the same steps follow."""
+        if state is None:
+            self._lu, self._basis, self._age = None, None, 0
+        else:
+            x, k = np.asarray(state["positions"]), np.asarray(state["stiffness"])
+            _, _, e, r, elongation = self._potential(x, k, 0.0)
+            self._refactorize(x, k, e, r, elongation)
+            self._age = int(state["age"])
+        self.commit()
 
     def _step(self, x, grad, blocks, k, load, energy) -> np.ndarray | None:
         try:
