@@ -4,14 +4,26 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 from deto_lammps.cli.common import EXIT_FAILED, EXIT_OK, CommandError, add_case_arguments, read_case
 from deto_lammps.setup.case import CaseError
 
 
 def add_parser(sub) -> None:
-    check = sub.add_parser("check", help="validate a case and print it resolved, with every default")
+    check = sub.add_parser(
+        "check", help="validate a case, print it resolved with every default, and show what each selector picks",
+        description="Print the resolved case (every default included) as JSON on stdout. On stderr: one summary "
+        "line (particles, bonds, load cases, passive particles), then one line per support, load and passive "
+        "region with the particles it picks: how many, and their positions (up to 6) or their bounding box, in "
+        "mm. Writes a picture of the model with them marked (supports, loads as arrows, passive regions) and "
+        "says where.")
     add_case_arguments(check)
+    picture = check.add_mutually_exclusive_group()
+    picture.add_argument("--picture", type=Path, metavar="PATH",
+                         help="where to write the picture of the scene (PNG; default: CASE_STEM.scene.png in the "
+                         "current directory)")
+    picture.add_argument("--no-picture", action="store_true", help="write no picture")
 
 
 def main(args, parser) -> int:
@@ -32,9 +44,28 @@ def main(args, parser) -> int:
     lat = problem.lattice
     shape = f"{lat.kind} {lat.dim}D, " + " x ".join(f"{v:.4g}" for v in lat.extent) + " mm"
     print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
+    from deto_lammps.setup.scene import describe_selections, format_selections
+
+    entries = describe_selections(case, problem)
+    for line in format_selections(entries, lat.axes):
+        print(line, file=sys.stderr)
+    if not args.no_picture:
+        print(f"# picture: {_picture(args, case, problem, entries)}", file=sys.stderr)
     if case.solver.engine == "lammps":
         print(f"# {_lammps_line()}", file=sys.stderr)
     return EXIT_OK
+
+
+def _picture(args, case, problem, entries) -> Path:
+    """Draw the scene into --picture (default ./CASE_STEM.scene.png); returns the path written."""
+    from deto_lammps.io.pictures import plot_scene
+
+    path = args.picture if args.picture is not None else Path(f"{args.case.stem}.scene.png")
+    title = case.name + (f": {case.description}" if case.description else "")
+    try:
+        return plot_scene(problem.lattice, entries, path, title)
+    except OSError as err:
+        raise CommandError(f"cannot write the picture {path}: {err}", EXIT_FAILED) from None
 
 
 def _lammps_line() -> str:

@@ -325,3 +325,173 @@ def plot_sweep(sweep, rows: list[dict], out: str | Path) -> list[Path]:
         plt.close(fig)
         written.append(out / "designs.png")
     return written
+
+
+# --- the scene of a case: what its selectors pick (deto check) -------------------------------------
+
+SCENE_BASE, SCENE_SOLID, SCENE_VOID = "#d9d9d9", "#3a3a3a", "#f2a1a1"
+SCENE_SUPPORT_COLOURS = ("#1f4e9c", "#17a2b8", "#5a3d99", "#0b7a75", "#3b6fd1", "#7f7f7f")
+SCENE_LOAD_CASE_COLOURS = ("#e8710a", "#c0157c", "#2e9e3e", "#8c564b", "#bcbd22", "#d62728")
+
+
+def _support_marker(fix: str, dim: int) -> str:
+    """'^' every component held (hinge, clamp), 's' two of three (3D), 'o' one (a roller)."""
+    return "^" if len(fix) >= dim else ("s" if len(fix) == 2 else "o")
+
+
+def _plain_disks(ax, xy: np.ndarray, diameter: float, colour, zorder: float, edge=None) -> None:
+    """Disks of one colour at their true diameter (no colour map)."""
+    n = len(xy)
+    ax.add_collection(EllipseCollection(
+        np.full(n, diameter), np.full(n, diameter), np.zeros(n), units="xy", offsets=xy,
+        offset_transform=ax.transData, facecolors=colour, edgecolors=edge or "none",
+        linewidths=0.4 if edge else 0, zorder=zorder))
+
+
+def _scene_panel(ax, lattice, entries: list[dict], axes: tuple[int, int], arrow: float, force_max: float,
+                 load_colour: dict, support_colour: dict, points_per_mm: float) -> tuple[list, bool]:
+    """One view of the scene: the lattice projected on the plane of ``axes`` (model axis indices),
+    with what every entry picks; returns the corners (mm) the limits must include, and whether a
+    load normal to the view is marked (an X)."""
+    a, b = axes
+    x = lattice.positions[:, [a, b]]
+    d = lattice.diameter
+    corners = [x.min(axis=0) - d, x.max(axis=0) + d]
+    normal = False
+    _plain_disks(ax, x, d, SCENE_BASE, 1)
+    for e in entries:
+        picked = x[e["indices"]]
+        kind = e["kind"]
+        # a few marked particles stand out at 10 pt; many (a face) at about their own size
+        marker_pts = (float(np.clip(0.6 * d * points_per_mm, 10.0, 24.0)) if e["count"] <= 12
+                      else float(np.clip(1.2 * d * points_per_mm, 4.0, 10.0)))
+        if kind == "passive":
+            _plain_disks(ax, picked, d, SCENE_SOLID if e["value"] == "solid" else SCENE_VOID, 2)
+        elif kind == "support":
+            ax.plot(picked[:, 0], picked[:, 1], ls="none", marker=_support_marker(e["fix"], lattice.dim),
+                    ms=marker_pts, mfc=support_colour[e["key"]], mec="black", mew=0.6,
+                    zorder=5 - 1e-6 * e["count"])  # a support of few particles on top of one of many
+            shown = {}
+            if e.get("displacements"):
+                shown = {n: v for n, v in e["displacements"].items() if any(v)}
+            elif e.get("displacement") is not None and any(e["displacement"]):
+                shown = {None: e["displacement"]}
+            for name, u in shown.items():
+                u2 = np.array([u[a], u[b]], dtype=float)
+                if np.linalg.norm(u2) == 0:
+                    continue
+                head = picked.mean(axis=0)
+                tip = head + 0.6 * arrow * u2 / np.linalg.norm(u2)
+                ax.annotate("", xy=tip, xytext=head, zorder=6, arrowprops={
+                    "arrowstyle": "-|>", "ls": "--", "lw": 1.4, "mutation_scale": 12,
+                    "color": load_colour.get(name, support_colour[e["key"]])})
+                corners.append(tip)
+        elif kind == "load":
+            colour = load_colour[e["load_case"]]
+            _plain_disks(ax, picked, d, colour, 3, edge="black")
+            f2 = np.array([e["force"][a], e["force"][b]], dtype=float)
+            head = picked.mean(axis=0)
+            size = np.linalg.norm(f2)
+            if size <= 1e-12 * np.linalg.norm(e["force"]):  # the force is normal to this view
+                ax.plot(*head, ls="none", marker="X", ms=marker_pts, mfc=colour, mec="black", mew=0.6, zorder=6)
+                normal = True
+                continue
+            length = arrow * max(size / force_max, 0.25)
+            u = f2 / size
+            # the head stops at the edge of the first disk the arrow meets, the tail leaves room for its label
+            head = head + (float((picked @ u).min() - head @ u) - 0.5 * d) * u
+            tail = head - length * u
+            corners.append(tail - 2.0 * d * u)
+            ax.annotate("", xy=head, xytext=tail, zorder=6, arrowprops={
+                "arrowstyle": "-|>", "lw": 2.2, "mutation_scale": 16, "color": colour, "shrinkA": 0, "shrinkB": 0})
+            ax.annotate(f"{np.linalg.norm(e['force']):.3g} kN", xy=tail, xytext=(0, 3 if f2[1] <= 0 else -3),
+                        textcoords="offset points",
+                        ha="center", va="bottom" if f2[1] <= 0 else "top", fontsize=8, color=colour, zorder=7)
+        else:  # a kind this picture does not know yet: its particles, marked
+            ax.plot(picked[:, 0], picked[:, 1], ls="none", marker="D", ms=0.8 * marker_pts, mfc="none",
+                    mec="black", mew=0.8, zorder=5)
+    return corners, normal
+
+
+def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -> Path:
+    """The model before a run, with what each selector picks (``setup.scene.describe_selections``):
+    every particle a light grey disk of diameter D, passive solid dark, passive void light red,
+    supports marked on their particles (triangle: every component held, square: two of three,
+    circle: one; dashed arrow: an imposed displacement), loads as arrows into the centroid of
+    their particles, scaled with their kN (one colour per load case, the loaded particles in that
+    colour). 3D (fcc): two projections, x-y (along z) and x-z (along y); a force normal to a
+    view is an X there. Entries of other kinds (symmetry planes, springs, ...) mark their particles
+    with open diamonds and get a legend entry of their key and label. Returns ``png``."""
+    from matplotlib.lines import Line2D
+
+    dim, d = lattice.dim, lattice.diameter
+    views = [(0, 1)] if dim == 2 else [(0, 1), (0, 2)]
+    spans = np.ptp(lattice.positions, axis=0) + 2 * d
+    names = list(dict.fromkeys(e["load_case"] for e in entries if e["kind"] == "load"))
+    for e in entries:
+        for name in (e.get("displacements") or {}):
+            if name not in names:
+                names.append(name)
+    load_colour = {n: SCENE_LOAD_CASE_COLOURS[i % len(SCENE_LOAD_CASE_COLOURS)] for i, n in enumerate(names)}
+    supports = [e for e in entries if e["kind"] == "support"]
+    support_colour = {e["key"]: SCENE_SUPPORT_COLOURS[i % len(SCENE_SUPPORT_COLOURS)] for i, e in enumerate(supports)}
+    forces = [float(np.linalg.norm(e["force"])) for e in entries if e["kind"] == "load"]
+    force_max = max(forces, default=1.0) or 1.0
+    arrow = max(0.12 * float(spans.max()), 1.5 * d)  # the largest load's arrow, mm
+
+    width_in = 10.0
+    points_per_mm = 72 * 0.85 * width_in / spans[0]
+    fig, axs = plt.subplots(len(views), 1, figsize=(width_in, 4.0 * len(views)), dpi=120, squeeze=False,
+                            sharex=True, layout="constrained")
+    heights = []
+    for ax, view in zip(axs[:, 0], views):
+        corners, normal = _scene_panel(ax, lattice, entries, view, arrow, force_max, load_colour, support_colour,
+                                       points_per_mm)
+        corners = np.array(corners)
+        lo, hi = corners.min(axis=0) - 0.5 * d, corners.max(axis=0) + 0.5 * d
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set_ylabel(f"{'xyz'[view[1]]} (mm)")
+        heights.append((hi[1] - lo[1]) / (hi[0] - lo[0]))
+        if dim == 3:
+            along = "xyz"[3 - view[0] - view[1]]
+            ax.set_title(f"projection on the {'xyz'[view[0]]}-{'xyz'[view[1]]} plane (along {along})"
+                         + (f"; X: a load along {along}" if normal else ""), fontsize=9)
+    axs[-1, 0].set_xlabel("x (mm)")
+    # the figure as tall as the panels at their true aspect plus the titles (the legend goes below)
+    fig.set_size_inches(width_in, float(np.clip(0.85 * width_in * sum(heights) + 0.45 * len(views) + 0.7,
+                                                2.5, 16.0)))
+    if len(views) > 1:
+        axs[0, 0].get_gridspec().set_height_ratios(heights)
+
+    def particles(n: int) -> str:
+        return f"{n} particle{'' if n == 1 else 's'}"
+
+    disk = {"ls": "none", "marker": "o", "ms": 9, "mec": "none"}
+    handles = [Line2D([], [], mfc=SCENE_BASE, label=f"lattice ({particles(lattice.n_particles)})", **disk)]
+    for value, colour in (("solid", SCENE_SOLID), ("void", SCENE_VOID)):
+        regions = [e for e in entries if e["kind"] == "passive" and e["value"] == value]
+        if regions:
+            count = len(np.unique(np.concatenate([e["indices"] for e in regions])))
+            handles.append(Line2D([], [], mfc=colour, label=f"passive {value} ({', '.join(e['key'] for e in regions)}: "
+                                  f"{particles(count)})", **disk))
+    for e in supports:
+        handles.append(Line2D([], [], ls="none", marker=_support_marker(e["fix"], dim), ms=9,
+                              mfc=support_colour[e["key"]], mec="black", mew=0.6,
+                              label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    for e in entries:
+        if e["kind"] == "load":
+            handles.append(Line2D([], [], color=load_colour[e["load_case"]], lw=2.2, marker=">", ms=7,
+                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+        elif e["kind"] not in ("support", "passive"):
+            handles.append(Line2D([], [], ls="none", marker="D", ms=7, mfc="none", mec="black",
+                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=2 if len(handles) > 3 else len(handles),
+               fontsize=8, frameon=False)
+    shape = " x ".join(f"{v:.4g}" for v in lattice.extent)
+    counts = f"{lattice.n_particles} particles, {lattice.n_bonds} bonds ({lattice.kind} {dim}D, {shape} mm)"
+    fig.suptitle(f"{title}\n{counts}" if title else counts, fontsize=10)
+    fig.savefig(png, bbox_inches="tight")
+    plt.close(fig)
+    return Path(png)
