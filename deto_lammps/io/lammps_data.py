@@ -32,7 +32,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     lat = model.lattice
     x = lat.positions
     pad = lat.diameter
-    n, m = lat.n_particles, lat.n_bonds
+    n, m = lat.n_particles, lat.n_regular_bonds  # a half model's mirror bonds are fixes (solvers/lammps/inputs.py)
     out = io.StringIO()
     out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{m} bond types\n\n")
     out.write(f"{x[:, 0].min() - pad:.16g} {x[:, 0].max() + pad:.16g} xlo xhi\n")
@@ -48,7 +48,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     elif bond_stiffness is not None:
         route = model.law.lammps_route(lat.diameter)
         out.write(f"\nBond Coeffs # {route.bond_style.split()[0]}\n\n")
-        out.write(bond_coeff_commands(bond_stiffness, lat.diameter, route=route).replace("bond_coeff ", ""))
+        out.write(bond_coeff_commands(bond_stiffness[:m], lat.diameter, route=route).replace("bond_coeff ", ""))
     out.write("\nAtoms # bond\n\n")
     ids = np.arange(1, n + 1)
     np.savetxt(
@@ -58,7 +58,7 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     )
     out.write("\nBonds\n\n")
     bond_ids = np.arange(1, m + 1)
-    np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds + 1]), fmt="%d")
+    np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds[:m] + 1]), fmt="%d")
     atomic_write(path, out.getvalue())
     return path
 

@@ -27,6 +27,8 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
+from deto_lammps.mechanics.network import Mirrors, bond_vectors
+
 ROW_PITCH = np.sqrt(3.0) / 2.0
 """Distance between rows of a hexagonal layer, in D."""
 LAYER_PITCH = np.sqrt(2.0 / 3.0)
@@ -63,6 +65,16 @@ class Lattice:
     bonds: np.ndarray
     nelz: int = 1
     kind: str = "hex"
+    particle_measure: float | None = None
+    """Area (2D, mm^2) or volume (3D, mm^3) each particle stands for; None: the domain's
+    measure over N (the paper's V_tot / N). A lattice cut to a domain keeps its uncut box's."""
+    mirrors: Mirrors | None = None
+    """Bonds between a particle and its own mirror image across a symmetry plane (a half model)."""
+    bond_weights: np.ndarray | None = None
+    """``(M,)`` the share of each bond a half model holds (1/2 for a bond lying in a plane or
+    crossing it); None: all 1."""
+    particle_weights: np.ndarray | None = None
+    """``(N,)`` the share of each particle a half model holds (1/2 on a plane, 1/4 on two); None: all 1."""
 
     @property
     def dim(self) -> int:
@@ -81,6 +93,11 @@ class Lattice:
     @property
     def n_bonds(self) -> int:
         return len(self.bonds)
+
+    @property
+    def n_regular_bonds(self) -> int:
+        """Bonds between two particles: all but the mirror bonds, which come last."""
+        return self.n_bonds - (0 if self.mirrors is None else len(self.mirrors.rows))
 
     @property
     def width(self) -> float:
@@ -121,6 +138,11 @@ class Lattice:
             return np.array([0.5 * d, 0.0])
         return np.array([0.5 * d, (min(self.nelz, 3) - 1) * ROW_PITCH * d / 3, 0.0])
 
+    @property
+    def volume_per_particle(self) -> float:
+        """V_tot / N, mm^2 (2D, per unit thickness) or mm^3 (3D)."""
+        return self.particle_measure if self.particle_measure is not None else self.measure / self.n_particles
+
     @cached_property
     def tree(self) -> cKDTree:
         return cKDTree(self.positions)
@@ -128,7 +150,7 @@ class Lattice:
     @cached_property
     def bond_vectors(self) -> np.ndarray:
         """Undeformed bond vectors x_j - x_i, ``(M, dim)`` mm; each has length D."""
-        return self.positions[self.bonds[:, 1]] - self.positions[self.bonds[:, 0]]
+        return bond_vectors(self.positions, self.bonds, self.mirrors)
 
     @cached_property
     def triangles(self) -> np.ndarray:
@@ -154,7 +176,7 @@ class Lattice:
         A simplex whose signed measure turns negative has been turned inside out."""
         if self.dim == 2:
             return self.triangles
-        tet = _cliques(self.bonds, self.n_particles, 4)
+        tet = _cliques(self.bonds[: self.n_regular_bonds], self.n_particles, 4)  # no mirror bond (i, i)
         vol = signed_measures(self.positions, tet)
         tet[vol < 0] = tet[vol < 0][:, [0, 2, 1, 3]]
         return tet
@@ -256,8 +278,34 @@ def fcc_lattice(nelx: int, nely: int, nelz: int, diameter: float = 1.0) -> Latti
     return Lattice(nelx, nely, float(diameter), positions, _bonds_of(positions, diameter), nelz=nelz, kind="fcc")
 
 
+def cut_to(lattice: Lattice, keep: np.ndarray) -> Lattice:
+    """The lattice of the particles ``keep`` (``(N,)`` bool) and the bonds between them; each
+    particle keeps the volume it stood for in ``lattice``."""
+    index = np.full(lattice.n_particles, -1)
+    index[keep] = np.arange(int(keep.sum()))
+    bonds = index[lattice.bonds]
+    bonds = bonds[(bonds >= 0).all(axis=1)]
+    return Lattice(lattice.nelx, lattice.nely, lattice.diameter, lattice.positions[keep], bonds, nelz=lattice.nelz,
+                   kind=lattice.kind, particle_measure=lattice.volume_per_particle)
+
+
 def make_lattice(geometry) -> Lattice:
-    """The lattice a case's ``[geometry]`` asks for (``lattice``, ``nelx``, ``nely``, ``nelz``, ``D``)."""
+    """The lattice a case's ``[geometry]`` asks for (``lattice``, ``nelx``, ``nely``, ``nelz``, ``D``),
+    cut to its ``domain`` (the whole structure: a symmetry plane's half is ``setup.symmetry``'s)."""
     if getattr(geometry, "lattice", "hex") == "fcc":
-        return fcc_lattice(geometry.nelx, geometry.nely, geometry.nelz, geometry.D)
-    return hexagonal_lattice(geometry.nelx, geometry.nely, geometry.D)
+        lattice = fcc_lattice(geometry.nelx, geometry.nely, geometry.nelz, geometry.D)
+    else:
+        lattice = hexagonal_lattice(geometry.nelx, geometry.nely, geometry.D)
+    shapes = getattr(geometry, "domain", [])
+    if not shapes:
+        return lattice
+    from deto_lammps.errors import CaseError
+    from deto_lammps.mechanics.domain import domain_mask
+
+    keep = domain_mask(lattice.positions, shapes, lattice.diameter)
+    if not keep.any():
+        spans = ", ".join(f"{c} in [{lattice.positions[:, a].min():g}, {lattice.positions[:, a].max():g}]"
+                          for a, c in enumerate(lattice.axes))
+        raise CaseError(f"geometry.domain leaves no particle: the shapes miss the lattice, whose particles span "
+                        f"{spans} mm")
+    return cut_to(lattice, keep)

@@ -41,6 +41,8 @@ class Model:
     """Largest support reaction on one particle of the uniform design (linear estimate), kN: the
     force scale of tolerances under pure displacement control (``setup.problem`` sets it, by a
     linear solve: ``solvers.exact.reaction_scale``)."""
+    force_scale: float | None = None
+    """The force scale of tolerances when given (a half model takes its whole's), kN."""
 
     @property
     def displacement_controlled(self) -> bool:
@@ -72,6 +74,8 @@ class Model:
     def load_scale(self) -> float:
         """Largest dead load on a free component, kN, or without such loads the reaction scale: the
         scale of force tolerances."""
+        if self.force_scale:
+            return self.force_scale
         largest = float(np.abs(self.applied_force).max())
         if largest > 0:
             return largest
@@ -82,8 +86,9 @@ class Model:
         return self.reaction_scale
 
     def bond_stiffness(self, chi: np.ndarray) -> np.ndarray:
-        """Eq. 12 on this model's bonds, kN/mm."""
-        return bond_stiffness(chi, self.lattice.bonds, self.k0, self.p)
+        """Eq. 12 on this model's bonds, kN/mm (times each bond's share in a half model)."""
+        k = bond_stiffness(chi, self.lattice.bonds, self.k0, self.p)
+        return k if self.lattice.bond_weights is None else k * self.lattice.bond_weights
 
     def bond_energy(self, stiffness: np.ndarray, elongation: np.ndarray) -> np.ndarray:
         """U_ij = k_ij g(r_ij - r0) under this model's law, J."""

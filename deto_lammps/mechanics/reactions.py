@@ -18,13 +18,14 @@ def nodal_forces(model, bond_stiffness: np.ndarray, eq, held_only: bool = False)
     the deformed positions, or on the lattice for a small-displacement equilibrium.
     ``held_only``: sum only the bonds of supported particles (exact there, partial elsewhere),
     which is all a reaction needs and a few % of the work."""
-    which = model.support_bonds if held_only else slice(None)
+    mirrors = model.lattice.mirrors
+    which = model.support_bonds if held_only and mirrors is None else slice(None)
     bonds = model.lattice.bonds[which]
     x = model.lattice.positions if getattr(eq, "small_displacement", False) else eq.positions
-    d = bond_vectors(x, bonds)
+    d = bond_vectors(x, bonds, mirrors)
     e = d / lengths(d)[:, None]
     te = model.bond_tension(bond_stiffness[which], eq.elongation[which])[:, None] * e
-    return gradient(bonds, te, model.lattice.n_particles) - model.force
+    return gradient(bonds, te, model.lattice.n_particles, mirrors) - model.force
 
 
 def support_reactions(model, bond_stiffness: np.ndarray, eq, n_supports: int | None = None) -> np.ndarray:

@@ -81,6 +81,7 @@ def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> Ev
                 raise
             raise LoadCaseError(f"load case {name!r}: {err}") from None
     eqs, energies, c_cases = (tuple(part) for part in zip(*cases))
+    c_cases = tuple(problem.factor * c for c in c_cases)  # a half model's c is the whole's over 2^P
     return Evaluation(chi, eqs, energies, c_cases, float(np.dot(problem.weights, c_cases)),
                       time.perf_counter() - start)
 
@@ -93,7 +94,10 @@ def design_iteration(problem: Problem, engines: list[Engine], filter_, chi: np.n
     evaluation = evaluate_all(problem, engines, chi)
     bonds, p = problem.lattice.bonds, problem.model.p
     # Eq. 13 per load case, summed with the weights: the filter of Eq. 20 is linear in dc
-    dc = filter_(chi, sum(w * sensitivity(chi, bonds, energy, p) for w, energy in zip(problem.weights, evaluation.energies)))
+    dc = sum(w * sensitivity(chi, bonds, energy, p) for w, energy in zip(problem.weights, evaluation.energies))
+    if problem.lattice.particle_weights is not None:
+        dc = dc / problem.lattice.particle_weights  # a half model's: per particle of the whole
+    dc = filter_(chi, dc)
     several = len(problem.names) > 1
     for name, model, eq, c in zip(problem.names, problem.models, evaluation.equilibria, evaluation.c_cases):
         why = design_problem(problem.lattice, chi, eq, c, dc, model.displacement_controlled)

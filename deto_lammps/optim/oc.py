@@ -13,20 +13,23 @@ def oc_update(
     chi_min: float,
     move: float,
     damping: float = 0.5,
+    weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """chi_new = chi (-dc / lambda)^damping, within chi +- move and [chi_min, 1], with lambda
-    chosen so that sum chi_new = f N.
+    chosen so that sum chi_new = f N (``weights``: sum w chi_new = f sum w, the particles of
+    the whole a half model's particle stands for; ``dc`` then per particle of the whole).
 
     sum chi_new is continuous and non-increasing in lambda, so a bracketing root finder on
     log(lambda) converges; the bracket is exact: at lambda_lo every particle sits at its upper
     bound, at lambda_hi at its lower one.
     """
-    target = volume_fraction * len(chi)
+    w = np.ones(len(chi)) if weights is None else np.asarray(weights, dtype=float)
+    target = volume_fraction * w.sum()
     lower = np.maximum(chi_min, chi - move)
     upper = np.minimum(1.0, chi + move)
-    if target <= lower.sum():
+    if target <= np.dot(w, lower):
         return lower
-    if target >= upper.sum():
+    if target >= np.dot(w, upper):
         return upper
     drive = np.maximum(-dc, 0.0)
     if not np.any(drive > 0):
@@ -42,7 +45,8 @@ def oc_update(
         return np.clip(chi * (drive / np.exp(log_lambda)) ** damping, lower, upper)
 
     def excess(log_lambda: float) -> float:
-        return float(candidate(log_lambda).sum() - target)
+        chi_new = candidate(log_lambda)
+        return float((chi_new.sum() if weights is None else np.dot(w, chi_new)) - target)
 
     if excess(lo) <= 0:
         # Particles with zero sensitivity sit on their lower bound and the rest cannot make up
@@ -79,5 +83,7 @@ def oc_step(problem, chi: np.ndarray, dc: np.ndarray, move: float, damping: floa
     keep their value, and the design ones share the volume the passive ones leave."""
     design = problem.design
     out = chi.copy()
-    out[design] = oc_update(chi[design], dc[design], problem.design_volume_fraction(), problem.chi_min, move, damping)
+    weights = None if problem.symmetry is None else problem.multiplicity[design]
+    out[design] = oc_update(chi[design], dc[design], problem.design_volume_fraction(), problem.chi_min, move, damping,
+                            weights)
     return out

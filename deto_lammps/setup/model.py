@@ -15,7 +15,38 @@ from deto_lammps.setup.case import Case
 from deto_lammps.setup.selectors import select_particles
 
 
-def _check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -> None:
+def pieces(lattice: Lattice) -> tuple[int, np.ndarray]:
+    """The connected pieces of the bond network: their number and each particle's piece."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = lattice.n_particles
+    graph = coo_matrix((np.ones(lattice.n_bonds), (lattice.bonds[:, 0], lattice.bonds[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)
+
+
+def _check_pieces(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -> None:
+    """Refuse a domain split into pieces one of which no support holds, naming the piece."""
+    count, label = pieces(lattice)
+    if count == 1:
+        return
+    for p in range(count):
+        members = np.flatnonzero(label == p)
+        part = Lattice(lattice.nelx, lattice.nely, lattice.diameter, lattice.positions[members],
+                       np.zeros((0, 2), dtype=np.int64), nelz=lattice.nelz, kind=lattice.kind)
+        free = rigid_modes_free(part, fixed[members])
+        free = [m for m in free if m not in harmless_translations(free, force[members], part)]
+        if free:
+            x = part.positions
+            where = ", ".join(f"{c} in [{x[:, a].min():.4g}, {x[:, a].max():.4g}]" for a, c in enumerate(part.axes))
+            raise CaseError(
+                f"geometry.domain splits the structure into {count} pieces, and the piece of {len(members)} "
+                f"particle(s) at {where} mm (e.g. atom ID {members[0] + 1}) is held by no support ({', '.join(free)} "
+                "free): join it to the rest, cut it away, or add supports that hold it")
+
+
+def check_rigid_modes(lattice: Lattice, fixed: np.ndarray, force: np.ndarray) -> None:
+    _check_pieces(lattice, fixed, force)
     free = rigid_modes_free(lattice, fixed)
     free = [m for m in free if m not in harmless_translations(free, force, lattice)]
     if free:
@@ -60,9 +91,10 @@ def load_key(case: Case, load_case: int) -> str:
     return "loads" if case.load_cases is None else f"load_cases[{load_case}].loads"
 
 
-def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) -> Model:
+def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0, check_rigid: bool = True) -> Model:
     """Resolve the case's supports and the loads of one load case (``Case.load_case_list``, by
-    index) on its lattice. Raises ``CaseError``."""
+    index) on its lattice. Raises ``CaseError``. ``check_rigid``: refuse supports that leave a
+    rigid-body mode free (a symmetric case checks its half model instead, whose planes hold some)."""
     lattice = lattice or make_lattice(case.geometry)
     n = lattice.n_particles
     fixed, prescribed, support_index = supports_fixed(case, lattice, load_case)
@@ -71,7 +103,8 @@ def build_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) 
     for i, load in enumerate(case.load_case_list[load_case].loads):
         picked = select_particles(lattice, load, f"{key}[{i}]")
         force[picked] += np.asarray(load.force) / len(picked)
-    _check_rigid_modes(lattice, fixed, force)
+    if check_rigid:
+        check_rigid_modes(lattice, fixed, force)
     if np.any(force) and not np.any(np.where(fixed, 0.0, force)) and not np.any(prescribed):
         raise CaseError(
             f"{key}: every load acts on components that supports hold, where it does no work (it goes into the "

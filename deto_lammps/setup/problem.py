@@ -19,8 +19,9 @@ from deto_lammps.io.dumps import atom_types
 from deto_lammps.mechanics.lattice import Lattice, make_lattice
 from deto_lammps.mechanics.model import Model
 from deto_lammps.setup.case import Case, CaseError
-from deto_lammps.setup.model import build_model, load_key
+from deto_lammps.setup.model import build_model, check_rigid_modes, load_key
 from deto_lammps.setup.selectors import select_particles
+from deto_lammps.setup.symmetry import Symmetry, half_model, halve
 from deto_lammps.solvers.exact import reaction_scale
 
 
@@ -37,6 +38,27 @@ class Problem:
     """``(N,)`` bool: chi = chi_min throughout."""
     volume_fraction: float
     chi_min: float
+    symmetry: Symmetry | None = None
+    """A half (quarter, eighth) model's map to the whole structure (``geometry.symmetry``)."""
+    whole: Problem | None = None
+    """The whole structure's problem, for what a run reports (None: this is the whole)."""
+
+    @property
+    def factor(self) -> int:
+        """The whole's c over this model's: 2^P for P symmetry planes, else 1."""
+        return 1 if self.symmetry is None else self.symmetry.factor
+
+    @property
+    def multiplicity(self) -> np.ndarray:
+        """``(N,)`` particles of the whole each particle stands for (all 1 without symmetry)."""
+        if self.symmetry is None:
+            return np.ones(self.lattice.n_particles, dtype=np.int64)
+        return self.symmetry.multiplicity
+
+    @property
+    def reported(self) -> Problem:
+        """The problem whose structure a run reports: the whole."""
+        return self if self.whole is None else self.whole
 
     @property
     def lattice(self) -> Lattice:
@@ -63,9 +85,10 @@ class Problem:
         return atom_types(self.models[0].fixed, *(m.force for m in self.models))
 
     def design_volume_fraction(self) -> float:
-        """The mean chi the design particles must hold so that sum chi = f N."""
-        n = self.lattice.n_particles
-        return float((self.volume_fraction * n - self.passive_chi.sum()) / self.design.sum())
+        """The mean chi the design particles must hold so that sum chi = f N (over the whole
+        structure: a half model's particles count with their multiplicity)."""
+        m = self.multiplicity
+        return float((self.volume_fraction * m.sum() - np.dot(m[~self.design], self.passive_chi)) / m[self.design].sum())
 
     def initial_chi(self) -> np.ndarray:
         """The uniform start: passive particles at their value, the design ones at the mean that
@@ -90,13 +113,26 @@ def resolve_model(case: Case, lattice: Lattice | None = None, load_case: int = 0
 
 
 def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
-    """Resolve the case's load cases and passive regions. Raises ``CaseError`` on a problem
-    that cannot be posed: overlapping solid and void, supports or loads on void, or a volume
-    fraction the passive particles alone make unreachable."""
-    g = case.geometry
-    lattice = lattice or make_lattice(g)
+    """Resolve the case's load cases and passive regions, and with ``geometry.symmetry`` its
+    half model (``setup.symmetry``). Raises ``CaseError`` on a problem that cannot be posed:
+    overlapping solid and void, supports or loads on void, a volume fraction the passive
+    particles alone make unreachable, or a symmetry plane the structure does not have."""
+    lattice = lattice or make_lattice(case.geometry)
+    planes = case.geometry.planes
+    whole = _whole_problem(case, lattice, check_rigid=not planes)
+    if not planes:
+        return whole
+    half, symmetry = halve(lattice, planes, list(whole.models), {"solid": whole.passive_solid, "void": whole.passive_void})
+    models = tuple(half_model(m, half, symmetry) for m in whole.models)
+    check_rigid_modes(half, models[0].fixed, models[0].force)
+    j = symmetry.in_whole
+    return dataclasses.replace(whole, models=models, passive_solid=whole.passive_solid[j],
+                               passive_void=whole.passive_void[j], symmetry=symmetry, whole=whole)
+
+
+def _whole_problem(case: Case, lattice: Lattice, check_rigid: bool) -> Problem:
     load_cases = case.load_case_list
-    models = tuple(with_force_scale(build_model(case, lattice, load_case=i), case.optimizer.f)
+    models = tuple(with_force_scale(build_model(case, lattice, load_case=i, check_rigid=check_rigid), case.optimizer.f)
                    for i in range(len(load_cases)))
     n = lattice.n_particles
     solid = np.zeros(n, dtype=bool)

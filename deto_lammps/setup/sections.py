@@ -44,6 +44,54 @@ Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_le
 Circle = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
 Sphere = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
 Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
+Vertex = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
+
+DOMAIN_SHAPES = ("box", "circle", "polygon", "sphere", "mesh")
+
+
+class DomainShape(Section):
+    """One shape of the design domain, added to or cut from what the entries before it leave
+    (in order; a first entry that cuts cuts from the whole lattice). Coordinates in mm."""
+
+    box: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]] | None,
+                   Field(min_length=4, max_length=6, description="[xmin, xmax, ymin, ymax] (2D) or [xmin, xmax, "
+                         "ymin, ymax, zmin, zmax] (3D) in mm")] = None
+    circle: Annotated[Circle | None, Field(description="[x, y, radius] in mm (2D)")] = None
+    polygon: Annotated[list[Vertex] | None, Field(min_length=3, description="[[x, y], ...] vertices in mm, in "
+                                                  "order (2D; closed automatically)")] = None
+    sphere: Annotated[Sphere | None, Field(description="[x, y, z, radius] in mm (3D)")] = None
+    mesh: Annotated[str | None, Field(min_length=1, description="a closed triangle mesh file, STL or OBJ, in mm "
+                                      "(3D; a path relative to the case file)")] = None
+    cut: Annotated[bool, Field(description="false: add the shape to the domain; true: cut it out (a hole)")] = False
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        given = [k for k in DOMAIN_SHAPES if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of {', '.join(DOMAIN_SHAPES)} per domain entry (got {given or 'none'})")
+        if self.box is not None:
+            if len(self.box) not in (4, 6) or not all(self.box[2 * a] < self.box[2 * a + 1] for a in range(len(self.box) // 2)):
+                raise ValueError(f"box must be [xmin, xmax, ymin, ymax(, zmin, zmax)] with min < max, got {self.box}")
+        for name, n in (("circle", 2), ("sphere", 3)):
+            value = getattr(self, name)
+            if value is not None and not value[n] > 0:
+                raise ValueError(f"{name} radius must be > 0, got {value}")
+        if self.mesh is not None and not self.mesh.lower().endswith((".stl", ".obj")):
+            raise ValueError(f"mesh = {self.mesh!r}: give an .stl or .obj file")
+        return self
+
+    @property
+    def kind(self) -> str:
+        return next(k for k in DOMAIN_SHAPES if getattr(self, k) is not None)
+
+    def dimension_problem(self, dim: int) -> str | None:
+        if self.box is not None and len(self.box) != 2 * dim:
+            return f"box has {len(self.box)} numbers, but the lattice is {dim}D: give {2 * dim}"
+        if dim == 3 and self.kind in ("circle", "polygon"):
+            return f"{self.kind} is a 2D shape; a 3D (fcc) domain takes box, sphere and mesh"
+        if dim == 2 and self.kind in ("sphere", "mesh"):
+            return f"{self.kind} is a 3D shape; a 2D (hex) domain takes box, circle and polygon"
+        return None
 
 
 class Geometry(Section):
@@ -56,18 +104,53 @@ class Geometry(Section):
     nely: Annotated[int, Field(ge=1, description="number of rows (along y) in a layer")] = 45
     nelz: Annotated[int, Field(ge=1, description="number of close-packed layers along z (fcc only)")] = 1
     D: Annotated[PositiveFloat, Field(description="particle diameter = bond rest length, mm")] = 1.0
+    domain: Annotated[
+        list[DomainShape],
+        Field(description="the design domain as shapes added and cut in order ([[geometry.domain]]: box, circle, "
+              "polygon in 2D; box, sphere, mesh in 3D; cut = true for a hole): particles of the nelx x nely (x nelz) "
+              "lattice exist only inside it, bonds only between them. Empty: the whole lattice"),
+    ] = []
+    symmetry: Annotated[
+        list[Annotated[str, Field(pattern=r"^\s*[xyz]\s*=\s*([-+0-9.eE]+|mid)\s*$")]],
+        Field(description="mirror planes of the structure, e.g. ['x = 67.5'] or ['x = mid'] (the mid-plane of the "
+              "particles): only the part on the low side of "
+              "each plane is modelled, with the exact symmetric conditions, and every report (c, volume, "
+              "reactions, dumps, pictures) is of the whole structure; supports, loads and passive regions are "
+              "given for the whole and must be symmetric"),
+    ] = []
 
     @model_validator(mode="after")
     def _layers(self):
         if self.lattice == "hex" and self.nelz != 1:
             raise ValueError(f"nelz = {self.nelz}: layers along z are for lattice = 'fcc' (3D); the hex lattice "
                              "is one layer of disks (its thickness is material.tz)")
+        problems = [f"domain[{i}]: {why}" for i, shape in enumerate(self.domain)
+                    if (why := shape.dimension_problem(self.dim))]
+        if problems:
+            raise ValueError("; ".join(problems))
+        planes = [plane_of(text) for text in self.symmetry]
+        for axis, _ in planes:
+            if axis >= self.dim:
+                raise ValueError(f"symmetry: a plane z = c needs a 3D (fcc) lattice; the hex lattice is 2D")
+        if len({a for a, _ in planes}) != len(planes):
+            raise ValueError(f"symmetry = {self.symmetry}: at most one plane per axis")
         return self
+
+    @property
+    def planes(self) -> list[tuple[int, float | None]]:
+        """The symmetry planes as (axis index, coordinate in mm; None: the particles' mid-plane)."""
+        return [plane_of(text) for text in self.symmetry]
 
     @property
     def dim(self) -> int:
         """2 (hex) or 3 (fcc)."""
         return 3 if self.lattice == "fcc" else 2
+
+
+def plane_of(text: str) -> tuple[int, float | None]:
+    """'x = 67.5' -> (0, 67.5); 'y = mid' -> (1, None), the particles' mid-plane."""
+    axis, value = text.split("=")
+    return "xyz".index(axis.strip()), None if value.strip() == "mid" else float(value)
 
 
 class Material(Section):

@@ -39,6 +39,11 @@ class StiffnessAssembler:
         self.keep = (rows >= 0) & (cols >= 0)
         self.rows, self.cols = rows[self.keep], cols[self.keep]
         self.n = len(free)
+        mirrors = model.lattice.mirrors
+        self.signs = None
+        if mirrors is not None and len(mirrors.rows):
+            s = mirrors.sign_matrix(len(bonds), dim)
+            self.signs = (s[:, :, None] * s[:, None, :]).reshape(len(bonds), -1).ravel()[self.keep]
         # the CSC pattern once: where each entry lands in its (sorted, duplicate-summed) data array
         keys = self.cols.astype(np.int64) * self.n + self.rows
         unique, self.slot = np.unique(keys, return_inverse=True)
@@ -49,7 +54,10 @@ class StiffnessAssembler:
         """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs."""
         sign = np.array([[1, -1], [-1, 1]])
         full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), -1)
-        data = np.bincount(self.slot, full.ravel()[self.keep], len(self.indices))
+        entries = full.ravel()[self.keep]
+        if self.signs is not None:  # a mirror bond's second end is R x_i: [[B, -B R], [-R B, R B R]]
+            entries = entries * self.signs
+        data = np.bincount(self.slot, entries, len(self.indices))
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 

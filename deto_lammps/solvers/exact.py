@@ -21,7 +21,7 @@ import scipy.sparse as sp
 from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.model import Model
-from deto_lammps.mechanics.network import gradient, lengths
+from deto_lammps.mechanics.network import displacement_differences, gradient, lengths
 from deto_lammps.mechanics.reactions import nodal_forces
 from deto_lammps.runtime.interrupts import HARD, NoStops, RunInterrupted
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
@@ -84,8 +84,8 @@ class LinearEngine(Engine):
         if not np.all(np.isfinite(u)):
             raise EquilibriumError("linear solve gave non-finite displacements: the stiffness matrix is singular")
         u = u.reshape(-1, self.model.lattice.dim)
-        bonds = self.model.lattice.bonds
-        elongation = np.einsum("mi,mi->m", e, u[bonds[:, 1]] - u[bonds[:, 0]])
+        lattice = self.model.lattice
+        elongation = np.einsum("mi,mi->m", e, displacement_differences(u, lattice.bonds, lattice.mirrors))
         residual = float(np.linalg.norm(k @ u.ravel()[self.free] - rhs))
         return Equilibrium(self.model.lattice.positions + u, elongation, 1, residual, small_displacement=True)
 
@@ -124,8 +124,9 @@ class NewtonEngine(Engine):
         so they keep full relative precision at tiny loads, where |x_j - x_i| - r0 would not.
         """
         bonds = self.model.lattice.bonds
+        mirrors = self.model.lattice.mirrors
         r0 = self.model.lattice.diameter
-        du = u[bonds[:, 1]] - u[bonds[:, 0]]
+        du = displacement_differences(u, bonds, mirrors)
         d = self.d0 + du
         r = lengths(d)
         if np.any(r < 1e-9 * r0):
@@ -135,7 +136,7 @@ class NewtonEngine(Engine):
         n = len(u)
         with np.errstate(over="ignore", invalid="ignore"):  # a trial state beyond range: caught below
             te = self.model.bond_tension(k, elong)[:, None] * e
-            g = gradient(bonds, te, n)
+            g = gradient(bonds, te, n, mirrors)
         grad = (g - load * self.model.force).ravel()
         with np.errstate(over="ignore", invalid="ignore"):
             energy = float(np.sum(self.model.bond_energy(k, elong))) - load * float(np.sum(self.model.force * u))

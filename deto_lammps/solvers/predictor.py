@@ -57,14 +57,14 @@ class NewtonPredictor:
     def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
         """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
         model = self.model
-        bonds = model.lattice.bonds
-        d = bond_vectors(x, bonds)
+        bonds, mirrors = model.lattice.bonds, model.lattice.mirrors
+        d = bond_vectors(x, bonds, mirrors)
         r = lengths(d)
         elongation = r - model.lattice.diameter
         e = d / r[:, None]
         te = model.bond_tension(k, elongation)[:, None] * e
         n = model.lattice.n_particles
-        grad = gradient(bonds, te, n) - load * model.force
+        grad = gradient(bonds, te, n, mirrors) - load * model.force
         u = x - model.lattice.positions
         energy = float(np.sum(model.bond_energy(k, elongation))) - load * float(np.sum(model.force * u))
         return energy, grad, e, r, elongation

@@ -266,14 +266,32 @@ class LammpsEngine(Engine):
         changed = np.flatnonzero(k != self._k_sent)
         if len(changed) == 0:
             return
+        m = self.model.lattice.n_regular_bonds
+        if m < len(k):
+            self._send_mirror_stiffness(k[m:])
+            changed = changed[changed < m]
         if self.coefficients == "memory":
-            values = np.ascontiguousarray(self.route.coefficient(k), dtype=np.float64)
+            values = np.ascontiguousarray(self.route.coefficient(k[:m]), dtype=np.float64)
             self.lmp.command(f"bond_coeff * memory {values.ctypes.data} {len(values)} {self.r0!r}")
         else:
             self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1, self.route))
             self.lmp.command(f"include {self._coeff_file}")
         self._k_sent = k.copy()
         self.bonds_sent += len(changed)
+
+    def _send_mirror_stiffness(self, k_mirror: np.ndarray) -> None:
+        """A half model's mirror bonds' stiffness (kN/mm) into the per-atom ``d_deto_kmir_X`` of
+        their particles (``inputs.mirror_commands``), on every rank for the atoms it owns."""
+        from deto_lammps.solvers.lammps.inputs import mirror_particles
+
+        mirrors = self.model.lattice.mirrors
+        ids = self.lmp.numpy.extract_atom("id")
+        for axis in np.unique(mirrors.axes):
+            per_particle = np.zeros(self.model.lattice.n_particles)
+            per_particle[mirror_particles(self.model, axis)] = k_mirror[mirrors.axes == axis]
+            target = self.lmp.numpy.extract_atom(f"d_deto_kmir_{'xyz'[axis]}")
+            local = len(target)
+            target[:] = per_particle[ids[:local] - 1]
 
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, dim)`` mm, by particle index), e.g. on resume."""
@@ -321,8 +339,8 @@ class LammpsEngine(Engine):
 
     def _elongations(self, positions: np.ndarray) -> np.ndarray:
         """Bond elongations (mm) at ``positions``; keeps the unit bond vectors for ``_residual``."""
-        bonds = self.model.lattice.bonds
-        d = bond_vectors(positions, bonds)
+        lattice = self.model.lattice
+        d = bond_vectors(positions, lattice.bonds, lattice.mirrors)
         r = lengths(d)
         self._direction = d / r[:, None]
         return r - self.r0
@@ -330,7 +348,8 @@ class LammpsEngine(Engine):
     def _residual(self, bond_stiffness: np.ndarray, load: float) -> float:
         """|dPi/dx| over the free components at the current atom positions, kN (harmonic bonds)."""
         if self._incidence is None:
-            self._incidence = incidence(self.model.lattice.bonds, self.model.lattice.n_particles)
+            lattice = self.model.lattice
+            self._incidence = incidence(lattice.bonds, lattice.n_particles, lattice.mirrors)
         te = (bond_stiffness * self._elongation)[:, None] * self._direction
         grad = self._incidence @ te - load * self.model.force
         return float(np.linalg.norm(grad[self._free_mask]))
@@ -398,6 +417,9 @@ class LammpsEngine(Engine):
         # the stiffest bond at the start, by its tangent k g'' for laws that stiffen with strain
         tangent = bond_stiffness if self.model.law.is_linear else (
             bond_stiffness * np.maximum(1.0, self.model.law.d2g(self._elongation)))
+        if self.model.lattice.n_regular_bonds < len(tangent):  # a mirror bond holds its particle with 4 k, a bond 2 k
+            tangent = np.concatenate([tangent[:self.model.lattice.n_regular_bonds],
+                                      2.0 * tangent[self.model.lattice.n_regular_bonds:]])
         k_max = float(tangent.max())
         dt = fire_timestep(self.model.mass, k_max) if self.dt == "auto" else float(self.dt)
         if dt != self.last_dt:

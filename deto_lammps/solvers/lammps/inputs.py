@@ -76,7 +76,8 @@ def max_load_vectors(dim: int) -> int:
 def check_group_limit(model: Model) -> None:
     """Refuse (``CaseError``) a model whose loads need more LAMMPS groups than there are."""
     vectors, _ = load_groups(model)
-    most = max_load_vectors(model.lattice.dim)
+    mirrors = model.lattice.mirrors
+    most = max_load_vectors(model.lattice.dim) - (0 if mirrors is None else len(np.unique(mirrors.axes)))
     if len(vectors) > most:
         raise CaseError(
             f"loads: {len(vectors)} different force vectors on particles; LAMMPS groups allow at most {most} "
@@ -125,6 +126,45 @@ def load_commands(model: Model, scale: float = 1.0, scale_variable: str | None =
     return "\n".join(lines)
 
 
+def mirror_particles(model: Model, axis: int) -> np.ndarray:
+    """Particle indices of the mirror bonds across the plane normal to ``axis``, in bond order."""
+    lattice = model.lattice
+    mirrors = lattice.mirrors
+    if mirrors is None:
+        return np.zeros(0, dtype=np.int64)
+    return lattice.bonds[mirrors.rows[mirrors.axes == axis], 0]
+
+
+def mirror_commands(model: Model) -> str:
+    """A half model's mirror bonds, which LAMMPS cannot hold as bonds (their second end is the
+    particle's own mirror image R x_i): per plane a per-atom stiffness ``d_deto_kmir_X``
+    (kN/mm, the engine writes it every design iteration; 0 off the plane's bonds) and a ``fix
+    addforce`` of an atom-style variable with its energy. Harmonic law: a bond of length
+    r = 2 (a - x) holds E = k/2 (r - r0)^2 and pushes its particle along x with
+    F = -dE/dx = 2 k (r - r0)."""
+    lattice = model.lattice
+    if lattice.mirrors is None or not len(lattice.mirrors.rows):
+        return ""
+    if not model.law.is_linear:
+        raise CaseError(f"geometry.symmetry on solver.engine = 'lammps' takes the harmonic law (the bonds across a "
+                        f"plane are fixes there); material.law = {model.law.name!r} needs solver.engine = 'newton'")
+    lines = []
+    ids = np.arange(1, lattice.n_particles + 1)
+    for axis in np.unique(lattice.mirrors.axes):
+        c = "xyz"[axis]
+        plane = float(lattice.mirrors.planes[lattice.mirrors.axes == axis][0])
+        r = f"(2*({plane!r}-{c})-{lattice.diameter!r})"
+        force = ["0.0"] * 3
+        force[axis] = f"v_deto_mir_{c}_f"
+        lines += _group_commands(f"mirror_{c}", ids[mirror_particles(model, axis)])
+        lines += [f"fix             deto_kmir_{c} all property/atom d_deto_kmir_{c}",
+                  f"variable        deto_mir_{c}_f atom 2.0*d_deto_kmir_{c}*{r}",
+                  f"variable        deto_mir_{c}_e atom 0.5*d_deto_kmir_{c}*{r}^2",
+                  f"fix             deto_mir_{c} mirror_{c} addforce {' '.join(force)} energy v_deto_mir_{c}_e",
+                  f"fix_modify      deto_mir_{c} energy yes"]
+    return "\n".join(lines)
+
+
 def boundary_conditions(model: Model) -> str:
     """Supports, load groups and loads at full scale.
 
@@ -133,6 +173,8 @@ def boundary_conditions(model: Model) -> str:
     under the same ID keeps its place), after the bond forces. The engine and ``deto export``
     define, in this order:
 
+    0. ``deto_mir_*`` ``addforce`` (a half model's bonds across a symmetry plane, ``mirror_commands``),
+       first, so that the supports' setforce zeroes them on held components too;
     1. ``fixed_*`` ``setforce`` (supports): zero the held components' force, so they stay where
        they were placed (the lattice, or the imposed displacement of displacement control);
     2. ``load_*`` ``addforce`` (loads, redefined at each load step): the dead load on *free*
@@ -144,7 +186,8 @@ def boundary_conditions(model: Model) -> str:
     So whatever the order, nothing but a bond acts on a held component, and the load on it goes
     into the support's reaction (``reactions.nodal_forces`` subtracts ``Model.force``, held loads
     included)."""
-    return "\n".join(part for part in (support_commands(model), load_group_commands(model), load_commands(model)) if part)
+    parts = (mirror_commands(model), support_commands(model), load_group_commands(model), load_commands(model))
+    return "\n".join(part for part in parts if part)
 
 
 def render_input(model: Model, data_file: str | Path, min_style: str, dmax: float, min_modify: str = "",
