@@ -147,8 +147,9 @@ def test_console_script_help():
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "cases").glob("*.toml")))
-def test_shipped_cases_are_valid(name):
-    assert main(["check", str(ROOT / "cases" / name)]) == 0
+def test_shipped_cases_are_valid(name, tmp_path):
+    assert main(["check", str(ROOT / "cases" / name), "--picture", str(tmp_path / "scene.png")]) == 0
+    assert (tmp_path / "scene.png").stat().st_size > 10_000
 
 
 def test_readme_commands_are_what_ci_runs():

@@ -41,12 +41,23 @@ def main(args, parser) -> int:
     if (~problem.design).any():
         extra += (f", passive: {int(problem.passive_solid.sum())} solid, {int(problem.passive_void.sum())} void; "
                   f"design particles hold mean chi {problem.design_volume_fraction():.4g}")
-    lat = problem.lattice
+    lat = problem.reported.lattice
     shape = f"{lat.kind} {lat.dim}D, " + " x ".join(f"{v:.4g}" for v in lat.extent) + " mm"
+    if case.geometry.domain:
+        shape += f", cut to geometry.domain ({len(case.geometry.domain)} shapes)"
     print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
-    from deto_lammps.setup.scene import describe_selections, format_selections
+    from deto_lammps.setup.scene import describe_selections, format_selections, selection_entry
 
-    entries = describe_selections(case, problem)
+    entries = describe_selections(case, problem.reported)
+    if problem.symmetry is not None:
+        half = problem.lattice
+        print(f"# modelled: {half.n_particles} particles, {half.n_bonds} bonds ({half.n_regular_bonds} between two "
+              f"particles, {half.n_bonds - half.n_regular_bonds} to their own mirror image), 1/{problem.factor} of the "
+              "whole; every report is of the whole", file=sys.stderr)
+        for i, (axis, c) in enumerate(problem.symmetry.planes):
+            on_plane = problem.symmetry.in_whole[abs(half.positions[:, axis] - c) <= 1e-9 * half.diameter]
+            entries.append(selection_entry(f"symmetry[{i}]", "symmetry", f"{'xyz'[axis]} = {c:.10g}, held along "
+                                           f"{'xyz'[axis]}", lat, on_plane))
     for line in format_selections(entries, lat.axes):
         print(line, file=sys.stderr)
     if not args.no_picture:
@@ -63,7 +74,7 @@ def _picture(args, case, problem, entries) -> Path:
     path = args.picture if args.picture is not None else Path(f"{args.case.stem}.scene.png")
     title = case.name + (f": {case.description}" if case.description else "")
     try:
-        return plot_scene(problem.lattice, entries, path, title)
+        return plot_scene(problem.reported.lattice, entries, path, title)
     except OSError as err:
         raise CommandError(f"cannot write the picture {path}: {err}", EXIT_FAILED) from None
 

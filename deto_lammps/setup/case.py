@@ -265,4 +265,14 @@ def load_case(path: str | Path, overrides: list[str] | None = None) -> Case:
         raise CaseError(f"case file {path} is not valid TOML: {err}") from None
     data.setdefault("name", path.stem)
     apply_overrides(data, overrides or [])
+    _meshes_relative_to(data, path.parent)
     return case_from_dict(data, str(path))
+
+
+def _meshes_relative_to(data: dict[str, Any], folder: Path) -> None:
+    """Domain mesh files named relative to the case file, made absolute (so the run folder's
+    case.toml still finds them)."""
+    domain = data.get("geometry", {}).get("domain") if isinstance(data.get("geometry"), dict) else None
+    for shape in domain if isinstance(domain, list) else []:
+        if isinstance(shape, dict) and isinstance(shape.get("mesh"), str) and not Path(shape["mesh"]).is_absolute():
+            shape["mesh"] = str((folder / shape["mesh"]).resolve())
