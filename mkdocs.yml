@@ -62,6 +62,7 @@ nav:
       - Load cases and passive regions: guides/load-cases-and-passive-regions.md
       - Displacement control and curves: guides/displacement-control.md
       - Three dimensions: guides/three-dimensions.md
+      - Design domains and symmetry: guides/domains-and-symmetry.md
       - Bond laws: guides/bond-laws.md
       - Export to plain LAMMPS: guides/export.md
   - Reference:
@@ -76,6 +77,7 @@ nav:
       - Load cases and passive regions: validation/load_cases.md
       - Three dimensions: validation/three_d.md
       - Bond laws: validation/bond_laws.md
+      - Model only what a scene requires: validation/scene_trade.md
   - Performance: performance.md
   - Developer notes:
       - Architecture: developer/architecture.md
