@@ -57,7 +57,7 @@ def main(args, parser) -> int:
         for i, (axis, c) in enumerate(problem.symmetry.planes):
             on_plane = problem.symmetry.in_whole[abs(half.positions[:, axis] - c) <= 1e-9 * half.diameter]
             entries.append(selection_entry(f"symmetry[{i}]", "symmetry", f"{'xyz'[axis]} = {c:.10g}, held along "
-                                           f"{'xyz'[axis]}", lat, on_plane))
+                                           f"{'xyz'[axis]}", lat, on_plane, axis=axis, plane=c))
     for line in format_selections(entries, lat.axes):
         print(line, file=sys.stderr)
     if not args.no_picture:

@@ -410,6 +410,9 @@ def _scene_panel(ax, lattice, entries: list[dict], axes: tuple[int, int], arrow:
         else:  # a kind this picture does not know yet: its particles, marked
             ax.plot(picked[:, 0], picked[:, 1], ls="none", marker="D", ms=0.8 * marker_pts, mfc="none",
                     mec="black", mew=0.8, zorder=5)
+        if kind == "symmetry" and e.get("axis") in (a, b):  # the plane itself, seen edge-on
+            line = ax.axvline if e["axis"] == a else ax.axhline
+            line(e["plane"], ls="--", lw=1.0, color="black", zorder=4)
     return corners, normal
 
 
