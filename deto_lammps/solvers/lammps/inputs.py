@@ -157,9 +157,11 @@ def mirror_commands(model: Model) -> str:
         force = ["0.0"] * 3
         force[axis] = f"v_deto_mir_{c}_f"
         lines += _group_commands(f"mirror_{c}", ids[mirror_particles(model, axis)])
+        # variables read the per-atom value through a compute: LAMMPS before 2023 knows no d_NAME in formulas
         lines += [f"fix             deto_kmir_{c} all property/atom d_deto_kmir_{c}",
-                  f"variable        deto_mir_{c}_f atom 2.0*d_deto_kmir_{c}*{r}",
-                  f"variable        deto_mir_{c}_e atom 0.5*d_deto_kmir_{c}*{r}^2",
+                  f"compute         deto_kmir_{c} all property/atom d_deto_kmir_{c}",
+                  f"variable        deto_mir_{c}_f atom 2.0*c_deto_kmir_{c}*{r}",
+                  f"variable        deto_mir_{c}_e atom 0.5*c_deto_kmir_{c}*{r}^2",
                   f"fix             deto_mir_{c} mirror_{c} addforce {' '.join(force)} energy v_deto_mir_{c}_e",
                   f"fix_modify      deto_mir_{c} energy yes"]
     return "\n".join(lines)
