@@ -145,6 +145,10 @@ def main(args, parser, held_signals=()) -> int:
     print(f"deto: {case.name} {status} after {result.iterations} iterations, {c_text}, "
           f"V = {result.chi.mean():.4f}, {result.wall_seconds:.1f} s; results in {out}",
           file=sys.stderr if not result.converged else sys.stdout)
+    from deto_lammps.optim.law_note import note_line
+
+    if note := note_line(result.law_note):
+        print(note, file=sys.stderr)
     if result.error:
         print(f"deto: error: {result.error}", file=sys.stderr)
     return EXIT_OK if result.converged else EXIT_FAILED

@@ -86,10 +86,11 @@ class RunOutput:
         self._history = HistoryWriter(self.dir / "history.csv", self.columns, rows)
 
     def checkpoint(self, iteration: int, next_chi: np.ndarray, positions: np.ndarray, history: list[dict],
-                   elapsed: float, solver_states: list[dict | None] | None = None) -> None:
+                   elapsed: float, solver_states: list[dict | None] | None = None,
+                   law_elongation: np.ndarray | None = None) -> None:
         if self.enabled:
             save_checkpoint(self.dir, iteration, next_chi, positions, self._history_json(history), elapsed,
-                            solver_states)
+                            solver_states, law_elongation)
 
     def history_row(self, row: dict[str, Any]) -> None:
         if self._history is None:

@@ -48,6 +48,8 @@ class Result:
     c_cases: list[float] | None = None
     """c_l of each load case (``problem.names``) for the final design, J; c = sum_l w_l c_l."""
     c_01_cases: list[float] | None = None
+    law_note: dict | None = None
+    """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.law_note``)."""
 
     @property
     def status(self) -> str:
@@ -118,6 +120,7 @@ class Result:
             "max_change": last.get("max_change"),
             "cycle_since_iteration": self.cycle_since,
             "max_bond_strain": self.max_bond_strain,
+            "law_note": self.law_note,
             "minimizer_iterations": int(sum(r["minimizer_iterations"] for r in self.history)),
             "wall_seconds": self.wall_seconds,
             "engine": self.case.solver.engine,

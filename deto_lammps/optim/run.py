@@ -23,6 +23,7 @@ from deto_lammps.io.rundir import OutputExistsError, RunOutput
 from deto_lammps.mechanics.reactions import support_reactions
 from deto_lammps.mechanics.stress import bond_strain, equilibrium_stress_volume, stress_columns, tributary_volume
 from deto_lammps.optim.filters import SensitivityFilter
+from deto_lammps.optim.law_note import ElongationTracker
 from deto_lammps.optim.loop import DesignError, DesignStep, design_iteration, evaluate_all
 from deto_lammps.optim.objective import external_work
 from deto_lammps.optim.oc import CYCLE_WINDOW, period_two_cycle
@@ -105,6 +106,8 @@ class Run:
         self.positions = [problem.lattice.positions] * len(problem.names)
         """Per load case, the equilibrium the next iteration starts from."""
         self.converged, self.error, self.interrupted, self.cycle_since = False, None, None, None
+        self.elongations = ElongationTracker(problem.model.law, problem.lattice.bonds)
+        """The largest a|r - r0| of the run's equilibria (``optim.law_note``)."""
 
     def iterate(self, state: dict | None, progress=None, callback=None) -> None:
         """Design iterations until convergence, the iteration cap, a failure or a stop request."""
@@ -113,6 +116,7 @@ class Run:
         if state:
             self.chi, self.history, first = state["next_chi"], state["history"], state["iteration"] + 1
             self.positions = list(state["positions"])
+            self.elongations.restore(state.get("law_elongation"))
             if state["iteration"] > 0:  # a checkpoint of iteration 0 holds the lattice: start cold
                 for e, positions, solver in zip(self.engines, self.positions, state.get("solver_states") or
                                                  [None] * len(self.engines)):
@@ -169,6 +173,7 @@ class Run:
             row.update({f"c_{n}": c_l for n, c_l in zip(problem.names, ev.c_cases)})
         row.update(reaction_columns(problem, ev.chi, eqs, len(self.case.supports)))
         self.history.append(row)
+        self.elongations.add(ev.chi, eqs)
         self._watch_cycle(iteration)
         if self.output:
             self.output.history_row(row)
@@ -202,7 +207,8 @@ class Run:
     def _checkpoint(self, iteration: int) -> None:
         if self.output:
             self.output.checkpoint(iteration, self.chi, np.stack(self.positions), self.history,
-                                   time.perf_counter() - self.start, [e.solver_state() for e in self.engines])
+                                   time.perf_counter() - self.start, [e.solver_state() for e in self.engines],
+                                   law_elongation=self.elongations.state())
 
     def _dump(self, name: str, iteration: int, chi: np.ndarray, eqs, load_case: int | None = None) -> None:
         """One dump: on the deformed positions of ``load_case`` (default the first), with the
@@ -250,7 +256,9 @@ class Run:
         result = Result(case=self.case, model=problem.model, chi=chi, positions=eqs[0].positions, c=c,
                         converged=self.converged, iterations=len(history), wall_seconds=time.perf_counter() - self.start,
                         history=history, error=self.error, interrupted=self.interrupted, cycle_since=self.cycle_since,
-                        problem=problem, c_cases=c_cases, **extra)
+                        problem=problem, c_cases=c_cases, law_note=self.elongations.note(
+                            self.case.solver.engine, getattr(self.engines[0], "coefficients", "memory") == "memory",
+                            failed=self.error is not None), **extra)
         if self.output:
             self.output.summary(result.summary())
             if not self.interrupted and self.case.output.pictures and history:
@@ -269,6 +277,7 @@ class Run:
             return out | {"error_01": str(err)}
         except RunInterrupted:
             return out | {"error_01": "interrupted before its equilibrium was found"}
+        self.elongations.add(chi_01, evaluation.equilibria)
         if self.output:
             self._dumps_of_each("final_01", len(self.history), chi_01, evaluation.equilibria)
         return out | {"c_01_cases": list(evaluation.c_cases), "c_01": evaluation.c}
