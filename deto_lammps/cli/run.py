@@ -94,7 +94,7 @@ def main(args, parser, held_signals=()) -> int:
     from deto_lammps.setup.problem import build_problem
 
     try:
-        model = build_problem(case).model
+        problem = build_problem(case)
     except CaseError as err:
         raise CommandError(str(err)) from None
 
@@ -109,8 +109,10 @@ def main(args, parser, held_signals=()) -> int:
     rank0 = world_rank() == 0
     quiet = args.quiet or not case.output.progress or not rank0
     if not quiet:
-        lat = model.lattice
-        print(f"deto: {case.name}: {lat.n_particles} particles, {lat.n_bonds} bonds ({lat.kind} {lat.dim}D), "
+        lat = problem.reported.lattice
+        modelled = "" if problem.symmetry is None else (
+            f" (modelled: {problem.lattice.n_particles}, 1/{problem.factor} by symmetry)")
+        print(f"deto: {case.name}: {lat.n_particles} particles{modelled}, {lat.n_bonds} bonds ({lat.kind} {lat.dim}D), "
               f"engine {case.solver.engine}, output {out}", flush=True)
     try:
         with StopRequests() as stops:

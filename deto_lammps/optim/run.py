@@ -32,6 +32,7 @@ from deto_lammps.optim.zero_one import zero_one_of
 from deto_lammps.runtime.interrupts import NoStops, RunInterrupted
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem, build_problem
+from deto_lammps.setup.symmetry import unfold_equilibrium
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from deto_lammps.solvers.lammps.runtime import world_rank
 
@@ -97,7 +98,7 @@ class Run:
         self.start = start
         self.rank0 = world_rank() == 0
         self.several = len(problem.names) > 1
-        self.filter = SensitivityFilter(problem.lattice, case.filter_radius)
+        self.filter = SensitivityFilter(problem.lattice, case.filter_radius, problem.symmetry)
         self.history: list[dict] = []
         self.chi = problem.initial_chi()
         """The design the next (or the failed) iteration evaluates."""
@@ -156,13 +157,14 @@ class Run:
         problem, ev = self.problem, step.evaluation
         weights, x0 = problem.weights, problem.lattice.positions
         eqs = ev.equilibria
+        mult = problem.multiplicity
         row = {
             "iteration": iteration,
             "c": ev.c,
-            "strain_energy": float(sum(w * energy.sum() for w, energy in zip(weights, ev.energies))),
-            "external_work": float(sum(w * external_work(m.force, eq.positions - x0)
-                                       for w, m, eq in zip(weights, problem.models, eqs))),
-            "volume_fraction": float(ev.chi.mean()),
+            "strain_energy": problem.factor * float(sum(w * energy.sum() for w, energy in zip(weights, ev.energies))),
+            "external_work": problem.factor * float(sum(w * external_work(m.force, eq.positions - x0)
+                                                        for w, m, eq in zip(weights, problem.models, eqs))),
+            "volume_fraction": float(ev.chi.mean()) if problem.symmetry is None else float(np.dot(mult, ev.chi) / mult.sum()),
             "max_change": step.change,
             "minimizer_iterations": int(sum(eq.iterations for eq in eqs)),
             "residual": max(eq.residual for eq in eqs),
@@ -171,7 +173,7 @@ class Run:
         }
         if self.several:
             row.update({f"c_{n}": c_l for n, c_l in zip(problem.names, ev.c_cases)})
-        row.update(reaction_columns(problem, ev.chi, eqs, len(self.case.supports)))
+        row.update(reaction_columns(problem.reported, *self._whole(ev.chi, eqs), len(self.case.supports)))
         self.history.append(row)
         self.elongations.add(ev.chi, eqs)
         self._watch_cycle(iteration)
@@ -210,10 +212,18 @@ class Run:
                                    time.perf_counter() - self.start, [e.solver_state() for e in self.engines],
                                    law_elongation=self.elongations.state())
 
+    def _whole(self, chi: np.ndarray, eqs) -> tuple[np.ndarray, list]:
+        """A design and its equilibria as the whole structure's (a half model's unfolded)."""
+        symmetry = self.problem.symmetry
+        if symmetry is None:
+            return chi, list(eqs)
+        return symmetry.unfold(chi), [unfold_equilibrium(symmetry, eq) for eq in eqs]
+
     def _dump(self, name: str, iteration: int, chi: np.ndarray, eqs, load_case: int | None = None) -> None:
-        """One dump: on the deformed positions of ``load_case`` (default the first), with the
-        displacements of every load case as ux_NAME, uy_NAME when there are several."""
-        problem = self.problem
+        """One dump of the whole structure: on the deformed positions of ``load_case`` (default the
+        first), with the displacements of every load case as ux_NAME, uy_NAME when there are several."""
+        problem = self.problem.reported
+        chi, eqs = self._whole(chi, eqs)
         l = load_case or 0
         model = problem.models[l]
         extra = {}
@@ -253,10 +263,13 @@ class Run:
                 self._dumps_of_each("final", len(history), chi, eqs)
             if self.case.output.zero_one and history:
                 extra.update(self._zero_one(chi))
-        result = Result(case=self.case, model=problem.model, chi=chi, positions=eqs[0].positions, c=c,
+        if "chi_01" in extra and problem.symmetry is not None:
+            extra["chi_01"] = problem.symmetry.unfold(extra["chi_01"])
+        chi, eqs = self._whole(chi, eqs)
+        result = Result(case=self.case, model=problem.reported.model, chi=chi, positions=eqs[0].positions, c=c,
                         converged=self.converged, iterations=len(history), wall_seconds=time.perf_counter() - self.start,
                         history=history, error=self.error, interrupted=self.interrupted, cycle_since=self.cycle_since,
-                        problem=problem, c_cases=c_cases, law_note=self.elongations.note(
+                        problem=problem.reported, c_cases=c_cases, law_note=self.elongations.note(
                             self.case.solver.engine, getattr(self.engines[0], "coefficients", "memory") == "memory",
                             failed=self.error is not None), **extra)
         if self.output:
@@ -331,11 +344,11 @@ def _open_output(out, case: Case, problem: Problem, engines: list[Engine], overw
     names, rank0 = problem.names, world_rank() == 0
     output, refused = None, None
     try:
-        output = RunOutput(out, case, problem.model, overwrite=overwrite, enabled=rank0,
+        output = RunOutput(out, case, problem.reported.model, overwrite=overwrite, enabled=rank0,
                            resume_history=state["history"] if state else None,
                            columns=([f"c_{n}" for n in names] if len(names) > 1 else [])
                            + reaction_column_names(names, len(case.supports), problem.lattice.axes),
-                           atom_types=problem.atom_types)
+                           atom_types=problem.reported.atom_types)
     except (OutputExistsError, RunLocked) as err:
         refused = err
     if engines[0].any_rank(refused is not None):
