@@ -131,7 +131,7 @@ class Geometry(Section):
         planes = [plane_of(text) for text in self.symmetry]
         for axis, _ in planes:
             if axis >= self.dim:
-                raise ValueError(f"symmetry: a plane z = c needs a 3D (fcc) lattice; the hex lattice is 2D")
+                raise ValueError("symmetry: a plane z = c needs a 3D (fcc) lattice; the hex lattice is 2D")
         if len({a for a, _ in planes}) != len(planes):
             raise ValueError(f"symmetry = {self.symmetry}: at most one plane per axis")
         return self
