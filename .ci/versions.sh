@@ -5,7 +5,7 @@
 #   1. every older PyPI lammps wheel in a venv of its own: the tests marked `versions` (the
 #      quick case's recorded history, plugin laws against Newton, exports run by that wheel's
 #      lmp serial and on 2 ranks, a resume, the build checks);
-#   2. Debian's LAMMPS 29 Sep 2021 (apt, as root): the export tests run by its lmp, serial and
+#   2. Debian's LAMMPS (apt, as root; bookworm: 6 Jan 2022): the export tests run by its lmp, serial and
 #      under its mpirun -n 2, from the main venv; and its python3-lammps as a site's own LAMMPS
 #      module (a venv with --system-site-packages that pip leaves it in), with the same tests.
 # Where apt cannot install Debian's packages, part 2 is skipped with the reason.
@@ -35,7 +35,7 @@ EOF
 done
 
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null && apt-get update -qq >/dev/null 2>&1 \
-   && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq lammps python3-lammps openmpi-bin >/dev/null 2>&1; then
+   && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq lammps python3-lammps liblammps-dev openmpi-bin >/dev/null 2>&1; then
   export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1  # Open MPI refuses root without them
   echo "ci: Debian's LAMMPS $(dpkg-query -W -f '${Version}' lammps): exports on its lmp, serial and mpirun -n 2"
   DETO_TEST_LMP=/usr/bin/lmp DETO_TEST_MPIEXEC=/usr/bin/mpirun \

@@ -12,6 +12,11 @@ import pytest
 
 DATA = Path(__file__).parent / "data"
 REFERENCE = json.loads((DATA / "history_reference.json").read_text())
+# "To rounding" depends on the CPU: numpy's vectorised sums add in another order with AVX2 than with
+# AVX-512 (the reference's machine). On an AVX2-only EPYC the quick case's c differed by 2.0e-12
+# from iteration 51 on, every FIRE step count the same; a change of what a run computes moves c by
+# far more, and the step counts with it.
+ROUNDING = 1e-10
 
 
 def _recorder():
@@ -28,5 +33,5 @@ def test_history_is_the_recorded_one(name):
     got = recorder.record(*recorder.RUNS[name])
     want = REFERENCE[name]
     assert got["steps"] == want["steps"]
-    assert [float(c) for c in got["c"]] == pytest.approx([float(c) for c in want["c"]], rel=1e-12, abs=0)
-    assert float(got["final_c"]) == pytest.approx(float(want["final_c"]), rel=1e-12, abs=0)
+    assert [float(c) for c in got["c"]] == pytest.approx([float(c) for c in want["c"]], rel=ROUNDING, abs=0)
+    assert float(got["final_c"]) == pytest.approx(float(want["final_c"]), rel=ROUNDING, abs=0)

@@ -55,8 +55,11 @@ def test_two_ranks_with_load_cases_and_an_imposed_displacement(tmp_path):
     import tomli_w
     from test_load_cases import two_load_dict
 
-    data = two_load_dict(optimizer={"max_iterations": 10, "damping": 0.3}, solver={"ftol": 1e-8},
-                         output={"pictures": False, "dump_every": 0})
+    # the 0-1 threshold of a 10-iteration design is a mechanism here: serially FIRE ends far off
+    # (c_01 = 11 J against c = 0.23 J), on 2 ranks a particle may pass the ghost cutoff ("Bond atoms
+    # missing": seen on an AVX2 CPU, not on the AVX-512 one before); what is tested is the loop's
+    output = {"pictures": False, "dump_every": 0, "zero_one": False}
+    data = two_load_dict(optimizer={"max_iterations": 10, "damping": 0.3}, solver={"ftol": 1e-8}, output=output)
     data["supports"].append({"select": "top-right", "fix": "y"})
     data["load_cases"][1]["displacements"] = [{"support": 2, "displacement": [0.0, -0.02]}]
     case = tmp_path / "lc.toml"
@@ -85,7 +88,8 @@ def test_two_ranks_match_serial_in_3d(tmp_path):
     from conftest import cantilever3d_dict
 
     data = cantilever3d_dict(12, 4, 3, force=-0.5, name="mpi3d", optimizer={"max_iterations": 10, "damping": 0.3},
-                             solver={"ftol": 1e-8}, output={"dump_every": 0, "stress": True, "pictures": False})
+                             solver={"ftol": 1e-8},  # its 0-1 threshold is a mechanism (as above)
+                             output={"dump_every": 0, "stress": True, "pictures": False, "zero_one": False})
     case = tmp_path / "mpi3d.toml"
     case.write_text(tomli_w.dumps(data))
     deto = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet"]
