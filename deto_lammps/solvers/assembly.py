@@ -46,7 +46,7 @@ class StiffnessAssembler:
         rows = reduced[np.repeat(dof, 2 * dim, axis=1).ravel()]
         cols = reduced[np.tile(dof, (1, 2 * dim)).ravel()]
         self.keep = (rows >= 0) & (cols >= 0)
-        self.rows, self.cols = rows[self.keep], cols[self.keep]
+        rows, cols = rows[self.keep], cols[self.keep]
         self.n = len(free)
         mirrors = model.lattice.mirrors
         self.signs = None
@@ -54,8 +54,12 @@ class StiffnessAssembler:
             s = mirrors.sign_matrix(len(bonds), dim)
             self.signs = (s[:, :, None] * s[:, None, :]).reshape(len(bonds), -1).ravel()[self.keep]
         # the CSC pattern once: where each entry lands in its (sorted, duplicate-summed) data array
-        keys = self.cols.astype(np.int64) * self.n + self.rows
-        unique, self.slot = np.unique(keys, return_inverse=True)
+        # (only the slots are kept: at 2e5 particles the entries' rows and columns held 150 MB)
+        keys = cols.astype(np.int64) * self.n + rows
+        del rows, cols
+        unique, slot = np.unique(keys, return_inverse=True)
+        self.slot = slot.astype(np.int32 if len(unique) < 2**31 else np.int64)
+        del keys, slot
         self.indices = (unique % self.n).astype(np.int32)
         self.indptr = np.searchsorted(unique // self.n, np.arange(self.n + 1)).astype(np.int32)
         # springs to ground add to the diagonal of the components they act on
