@@ -1,5 +1,6 @@
 """``python -m deto_lammps.cli``: a batch system's signals are held before the imports (see
-runtime/early_signals.py), then the command line runs."""
+runtime/early_signals.py), the cores shared between MPI ranks before numpy loads
+(runtime/threads.py), then the command line runs."""
 
 import sys
 
@@ -7,6 +8,10 @@ from deto_lammps.runtime import early_signals
 
 early_signals.hold()
 
-from deto_lammps.cli.dispatch import entry  # noqa: E402  (after the signals are held)
+from deto_lammps.runtime import threads  # noqa: E402
+
+threads.share_cores()
+
+from deto_lammps.cli.dispatch import entry  # noqa: E402  (after the signals are held, before numpy)
 
 sys.exit(entry())
