@@ -7,9 +7,10 @@ with its particle count, except a sparse LU's, whose fill grows faster (steeply 
 figures in ``PER_PARTICLE`` were fitted to the peaks of one-iteration runs
 (``python benchmarks/memory.py``, docs/performance.md).
 
-Every MPI rank holds the whole model today (positions, bonds, the filter, the predictor's
-factorisation), so the peak per rank does not fall with the number of ranks, and the ranks of one
-node together need that many times the peak.
+Every MPI rank holds the whole model today (positions, bonds, the filter), so most of the peak
+per rank does not fall with the number of ranks, and the ranks of one node together need that many
+times the peak. The predictor's LU is the exception on several ranks: ``schwarz``
+(``solvers.schwarz``) has each rank factorise only its part of the tangent.
 """
 
 from __future__ import annotations
@@ -41,7 +42,15 @@ AMG_BYTES = {2: 4.0e3, 3: 20.0e3}
 """Bytes per particle of the predictor's multigrid hierarchy, the tangent's assembly and CG's
 vectors, above FIRE alone (2D measured: 1.25 GB at 201,420 particles; 3D assumed in the ratio of
 the entries per particle of the 3D tangent, 3.6 x)."""
-HOLDS = ("lu", "amg", "fire")
+SCHWARZ_REPLICATED_BYTES = {2: 1.1e3, 3: 4.0e3}
+"""Bytes per particle that ``schwarz`` holds on every rank above FIRE alone besides its part's LU:
+the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.46 GB per rank at 201,420
+particles on 2 ranks; 3D assumed in the ratio of the entries per particle of the tangent, 3.6 x)."""
+HOLDS = ("lu", "amg", "schwarz", "fire")
+SCHWARZ_FROM_SECONDS = 2.0
+"""On several ranks ``solver.predictor_solver = "auto"`` shares the tangent out (``schwarz``) once
+one LU of the whole would take this long (``assembly.factorisation_seconds``: about 6e4 particles
+in 2D, 7e3 spheres in 3D); below it the replicated LU costs little and its solve is exact."""
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
 LATTICE_BYTES = 400.0
@@ -93,10 +102,28 @@ def _per_particle(engine: str, dim: int, holds: str, n: int) -> float:
     return MARGIN * (b * (max(n, 1) / n_ref) ** e + (AMG_BYTES[dim] if holds == "amg" else 0.0))
 
 
-def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu") -> float:
+def schwarz_part_particles(n: int, dim: int, ranks: int) -> int:
+    """An upper bound on the particles of one rank's part of the tangent (``solvers.schwarz``):
+    its share n / ranks and SCHWARZ_OVERLAP layers on each of its 2 dim faces."""
+    from deto_lammps.solvers.schwarz import SCHWARZ_OVERLAP
+
+    share = n / max(ranks, 1)
+    return int(min(n, share + 2 * dim * SCHWARZ_OVERLAP * share ** ((dim - 1) / dim)))
+
+
+def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: int = 1) -> float:
     """Estimated peak resident memory of one rank of a run (bytes); ``holds``: what the LAMMPS
-    engine's predictor solves with (``HOLDS``; the exact engines always hold an LU)."""
-    return BASE_BYTES + _per_particle(engine, size.dim, holds, size.n_particles) * size.n_particles
+    engine's predictor solves with (``HOLDS``; the exact engines always hold an LU). Only
+    ``schwarz`` depends on ``ranks``: each holds the replicated model (FIRE's figure), the whole
+    tangent (SCHWARZ_REPLICATED_BYTES) and the LU of its own part (the LU's figure above FIRE's, at
+    the part's size)."""
+    n = size.n_particles
+    if holds == "schwarz" and engine == "lammps":
+        part = schwarz_part_particles(n, size.dim, ranks)
+        lu = _per_particle(engine, size.dim, "lu", part) - _per_particle(engine, size.dim, "fire", part)
+        replicated = _per_particle(engine, size.dim, "fire", n) + MARGIN * SCHWARZ_REPLICATED_BYTES[size.dim]
+        return BASE_BYTES + replicated * n + lu * part
+    return BASE_BYTES + _per_particle(engine, size.dim, holds, n) * n
 
 
 def _meminfo_available() -> float | None:
@@ -146,14 +173,17 @@ def gb(n_bytes: float) -> str:
     return f"{n_bytes / 1e9:.3g} GB" if n_bytes < 1e13 else f"{n_bytes / 1e12:.3g} TB"
 
 
-def largest_fitting(budget: float, engine: str, dim: int, holds: str = "lu") -> int:
+def largest_fitting(budget: float, engine: str, dim: int, holds: str = "lu", ranks: int = 1) -> int:
     """The most particles whose run fits ``budget`` bytes on one rank (a bisection on the estimate)."""
+    def fits(n: int) -> bool:
+        return peak_bytes_per_rank(ModelSize(n, 0, dim), engine, holds, ranks) <= budget
+
     low, high = 0, 1
-    while peak_bytes_per_rank(ModelSize(high, 0, dim), engine, holds) <= budget:
+    while fits(high):
         low, high = high, 2 * high
     while high - low > 1:
         mid = (low + high) // 2
-        low, high = (mid, high) if peak_bytes_per_rank(ModelSize(mid, 0, dim), engine, holds) <= budget else (low, mid)
+        low, high = (mid, high) if fits(mid) else (low, mid)
     return low
 
 
@@ -186,11 +216,12 @@ class MemoryEstimate:
         """One line: counts, the estimated peak per rank, and what the node has."""
         about = "" if self.size.particles_exact else "up to "
         bonds = "" if self.size.bonds_exact else "up to "
-        held = ("" if self.engine != "lammps" else {"lu": ", the predictor by LU", "amg": ", the predictor by AMG",
-                                                     "fire": ", FIRE alone"}[self.holds])
+        held = ("" if self.engine != "lammps" else {
+            "lu": ", the predictor by LU", "amg": ", the predictor by AMG", "fire": ", FIRE alone",
+            "schwarz": f", the predictor's LU shared between {self.ranks} ranks"}[self.holds])
         text = (f"{about}{self.size.n_particles:,} particles, {bonds}{self.size.n_bonds:,} bonds; estimated peak "
                 f"memory {gb(self.per_rank)} per rank (engine {self.engine}{held}; every rank holds the whole "
-                f"model)")
+                f"model{'' if self.holds == 'schwarz' else ', the predictor too'})")
         if self.ranks > 1:
             text += f", {gb(self.node_total)} for the {self.ranks} ranks of this node"
         if self.available is not None:
@@ -198,7 +229,7 @@ class MemoryEstimate:
         return text
 
     def refusal(self, geometry=None) -> str:
-        most = largest_fitting(self.available / self.ranks, self.engine, self.size.dim, self.holds)
+        most = largest_fitting(self.available / self.ranks, self.engine, self.size.dim, self.holds, self.ranks)
         keys = "geometry.nelx, nely" + (", nelz" if self.size.dim == 3 else "")
         if geometry is not None and most > 0:
             scale = (most / self.size.n_particles) ** (1.0 / self.size.dim)
@@ -212,7 +243,8 @@ class MemoryEstimate:
 
 def estimate(size: ModelSize, engine: str, ranks: int | None = None, holds: str = "lu") -> MemoryEstimate:
     ranks = ranks_on_this_node() if ranks is None else ranks
-    return MemoryEstimate(size, engine, ranks, peak_bytes_per_rank(size, engine, holds), available_bytes(), holds)
+    return MemoryEstimate(size, engine, ranks, peak_bytes_per_rank(size, engine, holds, ranks), available_bytes(),
+                          holds)
 
 
 def ensure_fits(size: ModelSize, engine: str, ranks: int | None = None, geometry=None,
@@ -225,15 +257,33 @@ def ensure_fits(size: ModelSize, engine: str, ranks: int | None = None, geometry
     return est
 
 
-def holds(case) -> list[str]:
+def holds(case, size: ModelSize | None = None, ranks: int = 1) -> list[str]:
     """What a run of ``case`` may hold to solve with the tangent, preferred first: the exact
-    engines an LU; LAMMPS's predictor (harmonic law only) an LU, a multigrid hierarchy
+    engines an LU; LAMMPS's predictor (harmonic law only) an LU, its parts on several ranks
+    (``schwarz``, where ``auto`` would choose it for ``size``), a multigrid hierarchy
     (``solver.predictor_solver``), and FIRE alone as the last resort."""
     if case.solver.engine != "lammps":
         return ["lu"]
     if not case.solver.predictor or case.material.law != "harmonic":
         return ["fire"]
-    return {"auto": ["lu", "amg"], "lu": ["lu"], "amg": ["amg"]}[case.solver.predictor_solver] + ["fire"]
+    asked = case.solver.predictor_solver
+    if asked == "auto":
+        first = "lu" if size is None else predictor_holds(size, ranks, fit=False)
+        return [first, "amg", "fire"]
+    return [asked, "fire"]
+
+
+def predictor_holds(size: ModelSize, ranks: int, fit: bool = True) -> str:
+    """What ``solver.predictor_solver = "auto"`` solves with: ``schwarz`` on several ranks once an
+    LU of the whole tangent would take SCHWARZ_FROM_SECONDS, else ``lu``; with ``fit``, ``amg``
+    where that would not fit in this node's memory."""
+    from deto_lammps.solvers.assembly import factorisation_seconds
+
+    shared = ranks > 1 and factorisation_seconds(size.dim * size.n_particles, size.dim) >= SCHWARZ_FROM_SECONDS
+    first = "schwarz" if shared else "lu"
+    if fit and not estimate(size, "lammps", ranks, first).fits:
+        return "amg"
+    return first
 
 
 @dataclass(frozen=True)
@@ -260,7 +310,8 @@ class MemoryPlan:
 def plan(case, size: ModelSize, ranks: int | None = None) -> MemoryPlan:
     """The memory a run of ``case`` (on ``size``) will hold on this node, or ``ModelTooLarge``:
     the first of ``holds(case)`` that fits."""
-    options = holds(case)
+    ranks = ranks_on_this_node() if ranks is None else ranks
+    options = holds(case, size, ranks)
     estimates = [estimate(size, case.solver.engine, ranks, h) for h in options]
     for i, est in enumerate(estimates):
         if est.fits:

@@ -256,11 +256,14 @@ class Solver(Section):
               "design iterations, 3,191 FIRE steps; without: 995 iterations, 147,267 steps)"),
     ] = True
     predictor_solver: Annotated[
-        Literal["auto", "lu", "amg"],
-        Field(description="how the predictor solves with the tangent: 'lu' (a sparse LU, exact; its fill grows "
-              "faster than N: 11 GB at 1e6 particles in 2D, 3.3 GB at 3e4 spheres), 'amg' (conjugate gradients "
-              "preconditioned by smoothed-aggregation multigrid, pyamg: memory linear in N, slower per solve), "
-              "'auto' (lu where its estimated peak fits in this node's memory, else amg)"),
+        Literal["auto", "lu", "amg", "schwarz"],
+        Field(description="how the predictor solves with the tangent: 'lu' (a sparse LU, exact, on every MPI rank; "
+              "its fill grows faster than N: 11 GB at 1e6 particles in 2D, 3.3 GB at 3e4 spheres), 'amg' "
+              "(conjugate gradients preconditioned by smoothed-aggregation multigrid, pyamg: memory linear in N, "
+              "slower per solve), 'schwarz' (on several MPI ranks each rank factorises only its part of the "
+              "tangent, and conjugate gradients preconditioned by the parts solve the whole), 'auto' (schwarz on "
+              "several ranks once an LU of the whole would take 2 s, about 6e4 particles in 2D; else lu where its "
+              "estimated peak fits in this node's memory; else amg)"),
     ] = "auto"
     bond_coefficients: Annotated[
         Literal["auto", "memory", "text"],

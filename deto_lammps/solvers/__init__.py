@@ -142,11 +142,14 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
 
 
 def predictor_solver(case, model) -> str:
-    """``solver.predictor_solver`` resolved: ``auto`` is ``lu`` where the run's estimated peak with
-    the LU fits in this node's memory (runtime.memory), else ``amg``."""
+    """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` shares
+    the tangent out between the ranks (``schwarz``) on several MPI ranks once an LU of it would take
+    seconds, else ``lu`` where the run's estimated peak with the LU fits in this node's memory, else
+    ``amg``."""
     asked = case.solver.predictor_solver
     if asked != "auto":
         return asked
-    from deto_lammps.runtime.memory import estimate, size_of_lattice
+    from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
+    from deto_lammps.solvers.lammps.runtime import world_size
 
-    return "lu" if estimate(size_of_lattice(model.lattice), "lammps", holds="lu").fits else "amg"
+    return predictor_holds(size_of_lattice(model.lattice), world_size())

@@ -12,7 +12,9 @@ residual is within a few force tolerances, and FIRE settles the rest. Each step 
 factorisation (SuperLU), replicated on every MPI rank: its cost against FIRE's is measured in
 benchmarks/large_2d.py and docs/performance.md. Where the LU's fill would not fit in memory
 (``solver.predictor_solver``, runtime/memory.py) the same steps are solved by multigrid-
-preconditioned conjugate gradients (``assembly.AmgSolve``), memory linear in N.
+preconditioned conjugate gradients (``assembly.AmgSolve``), memory linear in N. On several MPI
+ranks ``schwarz`` shares the work out instead (``solvers.schwarz``): each rank factorises only
+its part of the tangent, and CG preconditioned by those parts solves the whole.
 
 Near equilibrium (every later design iteration) the engine takes one *chord step* instead:
 the same Newton step on a tangent factorised up to CHORD_REFRESH design iterations earlier,
@@ -34,8 +36,9 @@ import numpy as np
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
 from deto_lammps.solvers.assembly import AmgSolve, StiffnessAssembler, factorize, free_dofs
+from deto_lammps.solvers.schwarz import SchwarzPartition, SchwarzSolve
 
-LINEAR_SOLVERS = ("lu", "amg")
+LINEAR_SOLVERS = ("lu", "amg", "schwarz")
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
 CHORD_REFRESH = 14  # chord steps on one factorisation before a fresh one (measured: docs/performance.md)
 CHORD_MAX_MOVE = 0.05  # the largest move of a chord step, in disk diameters D
@@ -59,6 +62,8 @@ class NewtonPredictor:
         self._basis: tuple[np.ndarray, np.ndarray] | None = None  # (positions, stiffness) it was factorised at
         self._age = 0  # chord steps taken on it
         self._committed: tuple | None = None  # (basis, age) after the last equilibrium that completed
+        self._partition = None  # schwarz: the parts of the free components, built on first use
+        self._reuse = None  # schwarz: the solve whose parts' factors precondition the next Newton step
 
     def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
         """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
@@ -80,6 +85,11 @@ class NewtonPredictor:
                 max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target`` (kN)."""
         best = None
+        self._reuse = None  # each equilibrium's first Newton step factorises afresh
+        if self.solver == "schwarz":
+            # the chord's parts would be held beside the new ones (twice the memory); the chord
+            # step after these Newton steps takes their factors instead (``correct``)
+            self._lu, self._basis, self._age = None, None, 0
         energy, grad, e, r, elongation = self._potential(x, k, load)
         for _ in range(max_steps):
             ee = np.einsum("mi,mj->mij", e, e)
@@ -91,6 +101,7 @@ class NewtonPredictor:
                 trial = self._step(x, grad, blocks, k, load, energy)
                 if trial is not None:
                     break
+                self._reuse = None  # a refused step: the next one factorises afresh
             if trial is None:
                 break
             x, best = trial, trial
@@ -103,6 +114,12 @@ class NewtonPredictor:
         """One chord step from ``x`` (N, dim) under ``load`` x the dead loads, or None: where the
         residual is already <= ``target`` (kN), or no step lowers residual and potential within
         CHORD_MAX_MOVE. Refactorises every CHORD_REFRESH steps, and once when a step is refused."""
+        try:
+            return self._correct(x, k, load, target)
+        finally:
+            self._reuse = None  # the factors of this equilibrium's Newton steps are no longer needed
+
+    def _correct(self, x: np.ndarray, k: np.ndarray, load: float, target: float) -> np.ndarray | None:
         energy, grad, e, r, elongation = self._potential(x, k, load)
         g = grad.ravel()[self.free]
         residual = float(np.linalg.norm(g))
@@ -134,7 +151,8 @@ class NewtonPredictor:
         axial = k[:, None, None] * ee
         for blocks in (axial + (k * elongation / r)[:, None, None] * (np.eye(x.shape[1]) - ee), axial):
             try:
-                self._lu = self._factorize(blocks)
+                # schwarz: preconditioned by this equilibrium's Newton factors where there are any
+                self._lu = self._factorize(blocks, self._reuse)
             except RuntimeError:
                 continue
             self.factorizations += 1
@@ -166,20 +184,39 @@ class NewtonPredictor:
             self._age = int(state["age"])
         self.commit()
 
-    def _factorize(self, blocks: np.ndarray):
-        """The tangent's solve: an LU (``lu``, exact) or multigrid-preconditioned CG (``amg``,
-        for models whose LU would not fit in memory)."""
+    def _factorize(self, blocks: np.ndarray, reuse=None):
+        """The tangent's solve: an LU (``lu``, exact), multigrid-preconditioned CG (``amg``, for
+        models whose LU would not fit in memory), or CG over the ranks' parts (``schwarz``), whose
+        parts ``reuse``'s factors precondition when given (a ``SchwarzSolve``)."""
         matrix = self.assembler.matrix(blocks)
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free)
+        if self.solver == "schwarz":
+            return SchwarzSolve(matrix, self.partition(matrix), None if reuse is None else reuse.factors)
         return factorize(matrix)
+
+    def partition(self, pattern, n_parts: int | None = None):
+        """``schwarz``: one part per MPI rank (``n_parts`` parts in this process where there is
+        one rank, as in tests), cut once from the reference positions of the free components."""
+        if self._partition is None:
+            from deto_lammps.solvers.lammps.runtime import world_comm
+
+            lattice = self.model.lattice
+            points = lattice.positions[self.free // lattice.dim]
+            comm = world_comm()
+            self._partition = SchwarzPartition(points, pattern, comm, n_parts=n_parts or 1)
+        return self._partition
 
     def _step(self, x, grad, blocks, k, load, energy) -> np.ndarray | None:
         try:
-            du = self._factorize(blocks).solve(-grad.ravel()[self.free])
+            solve = self._factorize(blocks, self._reuse)
+            du = solve.solve(-grad.ravel()[self.free])
         except RuntimeError:
             return None  # singular: a mechanism the minimiser may still hold by geometry
         self.solves += 1
+        # schwarz: the later Newton steps of this equilibrium are preconditioned by these parts'
+        # factors (the tangent moves little between them; CG still solves each step's own)
+        self._reuse = solve if self.solver == "schwarz" else None
         if not (np.all(np.isfinite(du)) and du @ grad.ravel()[self.free] < 0):
             return None
         trial = x.ravel().copy()

@@ -39,12 +39,27 @@ def _bundles_mpi() -> bool:
     return bundled.is_dir() and any(p.name.startswith(("libmpi", "libmpich")) for p in bundled.iterdir())
 
 
+def _mpi4py_leaves_mpi_to_us() -> None:
+    """The lammps module imports mpi4py's MPI whenever mpi4py is installed, and mpi4py by default
+    ends MPI at the interpreter's exit. A rank that exits on an error of its own then waits in
+    MPI_Finalize for ranks that are stuck in a LAMMPS collective, and the job hangs where mpiexec
+    used to end it (seen: a 2-rank test ran into its 600 s timeout). MPI is ended by
+    ``finalize_mpi`` alone, where every rank arrives; only the main thread calls MPI."""
+    try:
+        import mpi4py
+    except ImportError:
+        return
+    mpi4py.rc.finalize = False
+    mpi4py.rc.thread_level = "funneled"
+
+
 def preload_mpi() -> None:
     """Load the wheel's libmpi with RTLD_GLOBAL once; harmless where LAMMPS has no MPI."""
     global _preloaded
     if _preloaded:
         return
     _preloaded = True
+    _mpi4py_leaves_mpi_to_us()
     if _bundles_mpi():
         return
     for path in _candidate_libmpi():
@@ -82,6 +97,18 @@ def world_size() -> int:
         if var in os.environ:
             return int(os.environ[var])
     return 1
+
+
+def world_comm():
+    """mpi4py's ``COMM_WORLD`` under mpiexec with more than one rank (the wheel's libmpi loaded
+    first, as for LAMMPS, so that both use one MPI), else None: a serial run never imports
+    mpi4py, so LAMMPS builds whose bundled MPI differs from the environment's run as before."""
+    if world_size() < 2:
+        return None
+    preload_mpi()
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD
 
 
 def finalize_mpi() -> None:

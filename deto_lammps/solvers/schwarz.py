@@ -1,0 +1,158 @@
+"""The predictor's tangent solved across MPI ranks: conjugate gradients preconditioned by
+overlapping additive Schwarz, each rank factorising only its own part of the tangent.
+
+With ``solver.predictor_solver = "lu"`` every rank factorises the whole tangent, the largest share
+of a rank's memory and time at scale (docs/performance.md): two ranks needed the memory of one
+each and were no faster. Here the free components are cut into one part per rank by recursive
+coordinate bisection of their particles (the longest extent first, equal counts), each part is
+grown by SCHWARZ_OVERLAP layers of the tangent's graph (about one bond each), and rank r
+factorises only its part's block A_r. The preconditioner M^-1 g = sum_r R_r^T A_r^-1 R_r g is
+symmetric positive definite, so CG applies.
+
+The rest of the loop is still replicated on every rank, so every rank runs the same CG on whole
+vectors: the ranks' shares A_r^-1 R_r g are exchanged by one Allgatherv per iteration and summed
+in the same order everywhere (``np.bincount``), so that every rank holds the same bits and takes
+the same steps. Measured at 201,420 particles on two parts (overlap 10): 37 iterations to a relative
+residual of 1e-10; each part's LU holds 43-46 M entries against the whole tangent's 100 M.
+Stiffness kN/mm, lengths mm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from deto_lammps.solvers.assembly import factorize
+
+SCHWARZ_OVERLAP = 10
+"""Layers of the tangent's graph each part grows by. Two parts of the uniform start's tangent took
+94 CG iterations without overlap, 39 with 3 layers and 23 with 10 at 25,935 particles; 37 with 10
+at 201,420 (docs/performance.md)."""
+SCHWARZ_TOLERANCE = 1e-10
+"""Relative residual of the conjugate gradients: tight, so that a run on P ranks takes the LU's
+Newton steps to within 1e-9 and its c history follows a 1-rank run's."""
+SCHWARZ_MAX_ITERATIONS = 300
+"""Past this a solve returns its last iterate (~0.07 s an iteration at 201,420 particles on 2 ranks):
+a design whose load sits on void particles (a 3-iteration design's 0-1 threshold) took 1,000
+without converging, where the predictor's guard then refuses the step and FIRE goes on."""
+
+
+def coordinate_bisection(points: np.ndarray, n_parts: int) -> np.ndarray:
+    """The part (0 .. n_parts - 1) of every point (``(n, dim)``): recursive bisection across the
+    longest extent, the counts in proportion to the parts on either side (equal within one)."""
+    labels = np.zeros(len(points), dtype=np.int64)
+
+    def split(index: np.ndarray, first: int, count: int) -> None:
+        if count == 1 or len(index) == 0:
+            labels[index] = first
+            return
+        left = count // 2
+        sub = points[index]
+        axis = int(np.argmax(np.ptp(sub, axis=0)))
+        order = index[np.argsort(sub[:, axis], kind="stable")]
+        cut = len(index) * left // count
+        split(order[:cut], first, left)
+        split(order[cut:], first + left, count - left)
+
+    split(np.arange(len(points)), 0, n_parts)
+    return labels
+
+
+def grown(pattern: sp.csr_matrix, members: np.ndarray, layers: int) -> np.ndarray:
+    """The sorted indices of ``members`` and of every index within ``layers`` steps of them in
+    ``pattern``'s graph (a square, structurally symmetric sparse matrix)."""
+    mask = np.zeros(pattern.shape[0], dtype=bool)
+    mask[members] = True
+    for _ in range(layers):
+        mask = (pattern @ mask.astype(np.float64)) > 0
+    return np.flatnonzero(mask)
+
+
+class SchwarzPartition:
+    """The parts of the tangent's free components, one per rank of ``comm`` (an mpi4py
+    communicator; None: ``n_parts`` parts all held by this process, as a test of the method),
+    built once per pattern: ``points`` the reference position of every free component's particle
+    (``(n, dim)`` mm), ``pattern`` the tangent's sparsity (any matrix with its nonzeros)."""
+
+    def __init__(self, points: np.ndarray, pattern: sp.spmatrix, comm=None, n_parts: int | None = None,
+                 overlap: int = SCHWARZ_OVERLAP):
+        self.comm = comm
+        self.n = pattern.shape[0]
+        self.n_parts = comm.Get_size() if comm is not None else int(n_parts or 1)
+        labels = coordinate_bisection(points, self.n_parts)
+        graph = sp.csr_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), shape=pattern.shape) \
+            if sp.isspmatrix_csc(pattern) else sp.csr_matrix(pattern, dtype=np.float64)
+        mine = range(self.n_parts) if comm is None else [comm.Get_rank()]
+        self.parts = {r: grown(graph, np.flatnonzero(labels == r), overlap) for r in mine}
+        """The indices of the free components of each part this process factorises."""
+        if comm is None:
+            self.every = np.concatenate([self.parts[r] for r in range(self.n_parts)])
+            self.counts = np.array([len(self.parts[r]) for r in range(self.n_parts)])
+        else:
+            own = self.parts[comm.Get_rank()]
+            self.counts = np.array(comm.allgather(len(own)))
+            self.every = np.empty(int(self.counts.sum()), dtype=np.int64)
+            comm.Allgatherv(own.astype(np.int64), [self.every, self.counts])
+        """Every part's indices in rank order, and each part's length: where the shares land."""
+
+    def largest_part(self) -> int:
+        return int(self.counts.max())
+
+
+class SchwarzSolve:
+    """``solve(rhs)`` with ``matrix`` (the free components' tangent, kN/mm) by CG preconditioned
+    with overlapping additive Schwarz over ``partition``'s parts, to a relative residual of
+    SCHWARZ_TOLERANCE: ``factorize(...).solve``'s meaning. Collective under MPI: every rank calls
+    it with the same matrix and right-hand side and gets the same bits back. A solve that does not
+    get there returns its last iterate (the predictor refuses a step that does not lower the
+    potential). Raises RuntimeError where a part's block is singular, on every rank alike.
+    ``factors`` (another ``SchwarzSolve``'s) precondition instead of this matrix's own parts: the
+    Newton steps of one equilibrium share the first one's, so that each costs a CG solve, not a
+    factorisation as well."""
+
+    def __init__(self, matrix: sp.spmatrix, partition: SchwarzPartition, factors: dict | None = None):
+        self.matrix = matrix
+        self.partition = partition
+        self.factors = factors if factors is not None else self._factorize_parts(matrix, partition)
+        """Each part's LU (by rank): ``matrix``'s own, or ``factors`` of an earlier, nearby tangent."""
+        self.iterations: list[int] = []
+
+    @staticmethod
+    def _factorize_parts(matrix: sp.spmatrix, partition: SchwarzPartition) -> dict:
+        csc, factors, failed = sp.csc_matrix(matrix), {}, ""
+        for r, index in partition.parts.items():
+            try:
+                factors[r] = factorize(csc[index][:, index].tocsc())
+            except RuntimeError as err:
+                failed = str(err) or "singular"
+        if partition.comm is not None:  # every rank raises alike, or none does
+            failed = next((f for f in partition.comm.allgather(failed) if f), "")
+        if failed:
+            raise RuntimeError(f"a part of the tangent is singular: {failed}")
+        return factors
+
+    def _precondition(self, g: np.ndarray) -> np.ndarray:
+        p = self.partition
+        shares = np.concatenate([self.factors[r].solve(g[p.parts[r]]) for r in sorted(p.parts)])
+        if p.comm is not None:
+            every = np.empty(int(p.counts.sum()))
+            p.comm.Allgatherv(np.ascontiguousarray(shares), [every, p.counts])
+            shares = every
+        return np.bincount(p.every, shares, minlength=p.n)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        from deto_lammps.runtime.progress import phase
+
+        rhs = np.asarray(rhs, dtype=np.float64)
+        preconditioner = spla.LinearOperator(self.matrix.shape, matvec=self._precondition, dtype=np.float64)
+        steps = [0]
+
+        def count(_):
+            steps[0] += 1
+
+        with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns ({self.partition.n_parts} parts)"):
+            x, _ = spla.cg(self.matrix, rhs, M=preconditioner, rtol=SCHWARZ_TOLERANCE, atol=0.0,
+                           maxiter=SCHWARZ_MAX_ITERATIONS, callback=count)
+        self.iterations.append(steps[0])
+        return x

@@ -1,0 +1,133 @@
+"""The predictor's tangent shared between MPI ranks (solver.predictor_solver = 'schwarz'): each
+part factorised alone, CG over the parts, against a direct solve of the whole and the LU's Newton
+steps; in one process with several parts, and on 2 ranks under mpiexec."""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+from conftest import beam_case, cantilever3d_case
+
+from deto_lammps.runtime import memory
+from deto_lammps.setup.case import case_from_dict
+from deto_lammps.setup.problem import resolve_model
+from deto_lammps.solvers.predictor import NewtonPredictor
+from deto_lammps.solvers.schwarz import SCHWARZ_TOLERANCE, SchwarzPartition, SchwarzSolve, coordinate_bisection
+
+MPIEXEC = Path(sys.executable).parent / "mpiexec"
+
+
+def tangent(model, k):
+    predictor = NewtonPredictor(model, "schwarz")
+    e = model.lattice.bond_vectors / model.lattice.diameter
+    return predictor, predictor.assembler.matrix(k[:, None, None] * np.einsum("mi,mj->mij", e, e))
+
+
+@pytest.mark.parametrize("n_parts", [2, 3, 5])
+def test_coordinate_bisection_cuts_equal_parts_across_the_longest_extent(n_parts, rng):
+    points = rng.uniform(0, 1, (1001, 2)) * [10.0, 1.0]
+    labels = coordinate_bisection(points, n_parts)
+    counts = np.bincount(labels, minlength=n_parts)
+    assert counts.sum() == 1001 and counts.max() - counts.min() <= 1
+    if n_parts == 2:  # one cut, across x: the parts do not interleave along it
+        assert points[labels == 0, 0].max() <= points[labels == 1, 0].min()
+
+
+@pytest.mark.parametrize(("case", "n_parts"), [(beam_case(60, 20), 2), (beam_case(60, 20), 3),
+                                               (cantilever3d_case(24, 6, 5), 2)], ids=["2d-2", "2d-3", "3d-2"])
+def test_the_shared_solve_is_the_direct_solution(case, n_parts, rng):
+    model = resolve_model(case)
+    k = model.bond_stiffness(rng.uniform(0.05, 1.0, model.lattice.n_particles))
+    predictor, matrix = tangent(model, k)
+    partition = predictor.partition(matrix, n_parts=n_parts)
+    assert partition.n_parts == n_parts
+    assert partition.largest_part() < matrix.shape[0]  # each part holds less than the whole
+    assert np.array_equal(np.unique(partition.every), np.arange(matrix.shape[0]))  # and together all of it
+    solve = SchwarzSolve(matrix, partition)
+    rhs = model.force.ravel()[predictor.free].astype(float)
+    x, exact = solve.solve(rhs), spla.spsolve(matrix.tocsc(), rhs)
+    # the relative residual is <= SCHWARZ_TOLERANCE; these small tangents' condition is < 1e4
+    assert np.abs(x - exact).max() <= 1e4 * SCHWARZ_TOLERANCE * np.abs(exact).max()
+    assert solve.iterations[0] > 1  # the parts alone are not the whole
+
+
+def test_one_part_is_the_lu(rng):
+    model = resolve_model(beam_case(30, 10))
+    k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
+    predictor, matrix = tangent(model, k)
+    solve = SchwarzSolve(matrix, SchwarzPartition(model.lattice.positions[predictor.free // 2], matrix))
+    solve.solve(model.force.ravel()[predictor.free].astype(float))
+    assert solve.iterations == [1]
+
+
+def test_schwarz_and_lu_take_the_same_newton_steps(rng):
+    model = resolve_model(beam_case(40, 14, force=-2.0))  # a load whose geometric nonlinearity shows
+    k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
+    x0 = model.lattice.positions
+    shared = NewtonPredictor(model, "schwarz")
+    shared.partition(tangent(model, k)[1], n_parts=3)
+    by_parts = shared.predict(x0, k, 1.0, max_steps=3)
+    by_lu = NewtonPredictor(model, "lu").predict(x0, k, 1.0, max_steps=3)
+    assert np.abs(by_parts - by_lu).max() < 1e-9 * np.abs(by_lu - x0).max()
+
+
+def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds():
+    big = memory.ModelSize(201_420, 602_000, 2)
+    small = memory.ModelSize(5_970, 17_800, 2)
+    assert memory.predictor_holds(big, 1, fit=False) == "lu"
+    assert memory.predictor_holds(big, 2, fit=False) == "schwarz"
+    assert memory.predictor_holds(small, 2, fit=False) == "lu"  # a replicated LU of this costs ~0.1 s
+    # each rank holds the LU of its part only: less than the whole's, more than half of it
+    lu, shared = (memory.peak_bytes_per_rank(big, "lammps", h, ranks=2) for h in ("lu", "schwarz"))
+    fire = memory.peak_bytes_per_rank(big, "lammps", "fire")
+    assert fire < shared < lu and shared - fire > 0.5 * (lu - fire) / 2
+    case = case_from_dict({"name": "b", "geometry": {"nelx": 560, "nely": 360},
+                           "supports": [{"select": "xmin", "fix": "xy"}], "loads": [{"select": "xmax", "force": [0, -1]}]})
+    assert memory.holds(case, big, 2) == ["schwarz", "amg", "fire"]
+    assert memory.holds(case, big, 1) == ["lu", "amg", "fire"]
+
+
+SCRIPT = textwrap.dedent("""
+    import sys
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from conftest import beam_case
+    from deto_lammps.setup.problem import resolve_model
+    from deto_lammps.solvers.lammps.runtime import world_comm
+    from deto_lammps.solvers.predictor import NewtonPredictor
+    comm = world_comm()
+    model = resolve_model(beam_case(60, 20, force=-2.0))
+    k = model.bond_stiffness(np.random.default_rng(3).uniform(0.2, 1.0, model.lattice.n_particles))
+    x0 = model.lattice.positions
+    shared = NewtonPredictor(model, "schwarz")
+    x = shared.predict(x0, k, 1.0, max_steps=3)
+    lu = NewtonPredictor(model, "lu").predict(x0, k, 1.0, max_steps=3)
+    every = comm.gather(x)
+    part = shared._partition
+    rows = comm.gather(f"{{comm.Get_rank()}} {{part.n_parts}} {{len(part.parts[comm.Get_rank()])}} {{len(shared.free)}} "
+                       f"{{np.abs(x - lu).max() / np.abs(lu - x0).max()}}")
+    if comm.Get_rank() == 0:  # one writer: the ranks' lines would interleave
+        same = all(np.array_equal(every[0], y) for y in every)
+        for row in rows:
+            print(row, same)
+""")
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_two_ranks_each_factorise_their_part_and_take_the_lu_s_steps_bit_for_bit_alike(tmp_path):
+    script = tmp_path / "shared.py"
+    script.write_text(SCRIPT.format(tests=str(Path(__file__).parent)))
+    done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = sorted(line.split() for line in done.stdout.splitlines() if line.strip())
+    assert [r[0] for r in rows] == ["0", "1"]
+    for _, n_parts, mine, n_free, miss, same in rows:
+        assert n_parts == "2" and int(mine) < int(n_free)  # each rank factorised only its part
+        assert float(miss) < 1e-9
+        assert same == "True"  # every rank holds the same bits, so the replicated loop stays in step
