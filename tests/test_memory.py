@@ -52,12 +52,12 @@ def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, me
 
 
 def test_the_estimate_bounds_a_rank_s_peak_with_the_tangent_shared_out():
-    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.459 GB on the larger rank at 201,420
-    particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one rank with the
-    whole LU peaks at 2.12 GB."""
+    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.46-1.50 GB on the larger rank at
+    201,420 particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one rank
+    with the whole LU peaks at 1.98 GB."""
     size = memory.ModelSize(201420, 0, 2)
     estimate = memory.peak_bytes_per_rank(size, "lammps", "schwarz", ranks=2)
-    assert 1.459e9 <= estimate <= 1.35 * 1.459e9
+    assert 1.501e9 <= estimate <= 1.35 * 1.459e9
     assert estimate < memory.peak_bytes_per_rank(size, "lammps", "lu", ranks=2)
 
 

@@ -44,7 +44,7 @@ vectors, above FIRE alone (2D measured: 1.25 GB at 201,420 particles; 3D assumed
 the entries per particle of the 3D tangent, 3.6 x)."""
 SCHWARZ_REPLICATED_BYTES = {2: 1.1e3, 3: 4.0e3}
 """Bytes per particle that ``schwarz`` holds on every rank above FIRE alone besides its part's LU:
-the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.46 GB per rank at 201,420
+the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.46-1.50 GB per rank at 201,420
 particles on 2 ranks; 3D assumed in the ratio of the entries per particle of the tangent, 3.6 x)."""
 HOLDS = ("lu", "amg", "schwarz", "fire")
 SCHWARZ_FROM_SECONDS = 2.0

@@ -1,0 +1,93 @@
+"""One run on 1 and on several MPI ranks, one after the other: peak memory per rank, wall time,
+seconds per design iteration and the c history's agreement (issue 22's measure).
+
+    python benchmarks/ranks.py                                   # 201,420 particles, 3 iterations, 1 and 2 ranks (~4 min)
+    python benchmarks/ranks.py --nelx 200 --nely 130 --iterations 5
+    python benchmarks/ranks.py --set solver.predictor_solver=lu  # the replicated LU on every rank, as before
+
+Each run is ``deto run cases/quick.toml`` scaled to nelx x nely (default settings otherwise: the
+0-1 evaluation included, pictures off), in its own process tree (under ``mpiexec -n RANKS`` for
+several ranks). The peak is the largest resident set of any one process (``ru_maxrss`` of the
+children: with mpiexec, of the largest rank). Never run two of these side by side: the ranks
+share the machine's cores. Writes ranks.csv and prints a Markdown table to paste.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def run(ranks: int, args, out: Path) -> dict:
+    folder = out / f"r{ranks}"
+    sets = [f"geometry.nelx={args.nelx}", f"geometry.nely={args.nely}",
+            f"optimizer.max_iterations={args.iterations}", "output.pictures=false", *args.set]
+    cmd = [sys.executable, "-m", "deto_lammps.cli", "run", str(ROOT / "cases" / "quick.toml"), "--out", str(folder),
+           "--overwrite", "--quiet"] + [a for s in sets for a in ("--set", s)]
+    if ranks > 1:
+        cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(ranks)] + cmd
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # this process ran this one run alone
+    if done.returncode not in (0, 1):  # 1: not converged within the iterations asked, by design
+        raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+    from deto_lammps.io.history import read_history
+
+    history = read_history(folder / "history.csv")
+    summary = json.loads((folder / "summary.json").read_text())
+    return {"ranks": ranks, "particles": summary.get("n_particles"), "wall_s": round(wall, 1),
+            "peak_gb": round(peak * 1024 / 1e9, 3),
+            "iteration_s": [round(float(s), 2) for s in history["seconds"]], "c": [float(c) for c in history["c"]],
+            "c_01": summary.get("c_01")}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--nelx", type=int, default=560)
+    parser.add_argument("--nely", type=int, default=360)
+    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to deto run")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "ranks")
+    parser.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.one:  # a point in a process of its own, so that ru_maxrss is this run's alone
+        print(json.dumps(run(args.one, args, args.out)))
+        return
+    rows = []
+    for ranks in args.ranks:  # one after the other: never side by side
+        point = [sys.executable, __file__, "--one", str(ranks), "--nelx", str(args.nelx), "--nely", str(args.nely),
+                 "--iterations", str(args.iterations), "--out", str(args.out)] + [a for s in args.set for a in ("--set", s)]
+        done = subprocess.run(point, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise SystemExit(done.stderr[-2000:])
+        rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+        print(f"{ranks} rank(s): {rows[-1]['wall_s']} s, peak {rows[-1]['peak_gb']} GB per rank", file=sys.stderr)
+    first = rows[0]
+    with open(args.out / "ranks.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(first) + ["c_rel_diff"])
+        writer.writeheader()
+        for row in rows:
+            diff = max(abs(a / b - 1.0) for a, b in zip(row["c"], first["c"]))
+            writer.writerow(row | {"c_rel_diff": f"{diff:.2g}"})
+    print("| ranks | peak per rank | of 1 rank's | wall | of 1 rank's | s per design iteration | c history vs 1 rank |")
+    print("|---|---|---|---|---|---|---|")
+    for row in rows:
+        diff = max(abs(a / b - 1.0) for a, b in zip(row["c"], first["c"]))
+        print(f"| {row['ranks']} | {row['peak_gb']} GB | {row['peak_gb'] / first['peak_gb']:.2f} | {row['wall_s']} s | "
+              f"{row['wall_s'] / first['wall_s']:.2f} | {' / '.join(map(str, row['iteration_s']))} | {diff:.1g} |")
+
+
+if __name__ == "__main__":
+    main()
