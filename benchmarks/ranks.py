@@ -3,10 +3,12 @@ seconds per design iteration and the c history's agreement (issue 22's measure).
 
     python benchmarks/ranks.py                                   # 201,420 particles, 3 iterations, 1 and 2 ranks (~4 min)
     python benchmarks/ranks.py --nelx 200 --nely 130 --iterations 5
-    python benchmarks/ranks.py --set solver.predictor_solver=lu  # the replicated LU on every rank, as before
+    python benchmarks/ranks.py --several lu                      # 2 ranks with the LU on every rank instead
 
 Each run is ``deto run cases/quick.toml`` scaled to nelx x nely (default settings otherwise: the
-0-1 evaluation included, pictures off), in its own process tree (under ``mpiexec -n RANKS`` for
+0-1 evaluation included, pictures off; on several ranks ``solver.predictor_solver = --several``,
+by default ``schwarz``, which ``auto`` takes only where the LU on every rank would not fit), in its
+own process tree (under ``mpiexec -n RANKS`` for
 several ranks). The peak is the largest resident set of any one process (``ru_maxrss`` of the
 children: with mpiexec, of the largest rank). Never run two of these side by side: the ranks
 share the machine's cores. Writes ranks.csv and prints a Markdown table to paste.
@@ -31,6 +33,8 @@ def run(ranks: int, args, out: Path) -> dict:
     folder = out / f"r{ranks}"
     sets = [f"geometry.nelx={args.nelx}", f"geometry.nely={args.nely}",
             f"optimizer.max_iterations={args.iterations}", "output.pictures=false", *args.set]
+    if ranks > 1:
+        sets.append(f"solver.predictor_solver={args.several}")
     cmd = [sys.executable, "-m", "deto_lammps.cli", "run", str(ROOT / "cases" / "quick.toml"), "--out", str(folder),
            "--overwrite", "--quiet"] + [a for s in sets for a in ("--set", s)]
     if ranks > 1:
@@ -58,6 +62,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to deto run")
+    parser.add_argument("--several", default="schwarz", choices=["schwarz", "lu", "amg", "auto"],
+                        help="solver.predictor_solver on several ranks (default: schwarz)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "ranks")
     parser.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -68,7 +74,8 @@ def main() -> None:
     rows = []
     for ranks in args.ranks:  # one after the other: never side by side
         point = [sys.executable, __file__, "--one", str(ranks), "--nelx", str(args.nelx), "--nely", str(args.nely),
-                 "--iterations", str(args.iterations), "--out", str(args.out)] + [a for s in args.set for a in ("--set", s)]
+                 "--iterations", str(args.iterations), "--out", str(args.out), "--several", args.several]
+        point += [a for s in args.set for a in ("--set", s)]
         done = subprocess.run(point, capture_output=True, text=True)
         if done.returncode != 0:
             raise SystemExit(done.stderr[-2000:])

@@ -76,20 +76,24 @@ def test_schwarz_and_lu_take_the_same_newton_steps(rng):
     assert np.abs(by_parts - by_lu).max() < 1e-9 * np.abs(by_lu - x0).max()
 
 
-def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds():
+def test_auto_shares_the_tangent_out_on_several_ranks_where_the_lu_on_every_rank_would_not_fit(monkeypatch):
     big = memory.ModelSize(201_420, 602_000, 2)
-    small = memory.ModelSize(5_970, 17_800, 2)
-    assert memory.predictor_holds(big, 1, fit=False) == "lu"
-    assert memory.predictor_holds(big, 2, fit=False) == "schwarz"
-    assert memory.predictor_holds(small, 2, fit=False) == "lu"  # a replicated LU of this costs ~0.1 s
-    # each rank holds the LU of its part only: less than the whole's, more than half of it
     lu, shared = (memory.peak_bytes_per_rank(big, "lammps", h, ranks=2) for h in ("lu", "schwarz"))
     fire = memory.peak_bytes_per_rank(big, "lammps", "fire")
+    # each rank holds the LU of its part only: less than the whole's, more than half of it
     assert fire < shared < lu and shared - fire > 0.5 * (lu - fire) / 2
     case = case_from_dict({"name": "b", "geometry": {"nelx": 560, "nely": 360},
                            "supports": [{"select": "xmin", "fix": "xy"}], "loads": [{"select": "xmax", "force": [0, -1]}]})
-    assert memory.holds(case, big, 2) == ["schwarz", "amg", "fire"]
+    assert memory.holds(case, big, 2) == ["lu", "schwarz", "amg", "fire"]
     assert memory.holds(case, big, 1) == ["lu", "amg", "fire"]
+    monkeypatch.setattr(memory, "available_bytes", lambda: 3 * lu)  # 2 ranks' LUs fit: the faster chord steps
+    assert memory.predictor_holds(big, 2) == "lu"
+    monkeypatch.setattr(memory, "available_bytes", lambda: (lu + shared))  # 2 x lu do not, 2 x parts do
+    assert memory.predictor_holds(big, 2) == "schwarz" and memory.predictor_holds(big, 1) == "lu"
+    plan = memory.plan(case, big, 2)
+    assert plan.overrides == ("solver.predictor_solver=schwarz",) and "shared out between the ranks" in plan.note()
+    monkeypatch.setattr(memory, "available_bytes", lambda: 1.5 * shared)  # not even the parts: multigrid
+    assert memory.predictor_holds(big, 2) == "amg"
 
 
 SCRIPT = textwrap.dedent("""

@@ -9,8 +9,8 @@ figures in ``PER_PARTICLE`` were fitted to the peaks of one-iteration runs
 
 Every MPI rank holds the whole model today (positions, bonds, the filter), so most of the peak
 per rank does not fall with the number of ranks, and the ranks of one node together need that many
-times the peak. The predictor's LU is the exception on several ranks: ``schwarz``
-(``solvers.schwarz``) has each rank factorise only its part of the tangent.
+times the peak. The predictor's LU is the exception on several ranks where it would not fit:
+``schwarz`` (``solvers.schwarz``) has each rank factorise only its part of the tangent.
 """
 
 from __future__ import annotations
@@ -47,10 +47,6 @@ SCHWARZ_REPLICATED_BYTES = {2: 1.1e3, 3: 4.0e3}
 the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.46-1.50 GB per rank at 201,420
 particles on 2 ranks; 3D assumed in the ratio of the entries per particle of the tangent, 3.6 x)."""
 HOLDS = ("lu", "amg", "schwarz", "fire")
-SCHWARZ_FROM_SECONDS = 2.0
-"""On several ranks ``solver.predictor_solver = "auto"`` shares the tangent out (``schwarz``) once
-one LU of the whole would take this long (``assembly.factorisation_seconds``: about 6e4 particles
-in 2D, 7e3 spheres in 3D); below it the replicated LU costs little and its solve is exact."""
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
 LATTICE_BYTES = 400.0
@@ -259,31 +255,36 @@ def ensure_fits(size: ModelSize, engine: str, ranks: int | None = None, geometry
 
 def holds(case, size: ModelSize | None = None, ranks: int = 1) -> list[str]:
     """What a run of ``case`` may hold to solve with the tangent, preferred first: the exact
-    engines an LU; LAMMPS's predictor (harmonic law only) an LU, its parts on several ranks
-    (``schwarz``, where ``auto`` would choose it for ``size``), a multigrid hierarchy
-    (``solver.predictor_solver``), and FIRE alone as the last resort."""
+    engines an LU; LAMMPS's predictor (harmonic law only) an LU, on several ranks its parts
+    (``schwarz``), a multigrid hierarchy (``solver.predictor_solver``), and FIRE alone as the last
+    resort."""
     if case.solver.engine != "lammps":
         return ["lu"]
     if not case.solver.predictor or case.material.law != "harmonic":
         return ["fire"]
     asked = case.solver.predictor_solver
     if asked == "auto":
-        first = "lu" if size is None else predictor_holds(size, ranks, fit=False)
-        return [first, "amg", "fire"]
+        return PREDICTOR_PREFERENCE[:1] + (["schwarz"] if ranks > 1 else []) + ["amg", "fire"]
     return [asked, "fire"]
 
 
-def predictor_holds(size: ModelSize, ranks: int, fit: bool = True) -> str:
-    """What ``solver.predictor_solver = "auto"`` solves with: ``schwarz`` on several ranks once an
-    LU of the whole tangent would take SCHWARZ_FROM_SECONDS, else ``lu``; with ``fit``, ``amg``
-    where that would not fit in this node's memory."""
-    from deto_lammps.solvers.assembly import factorisation_seconds
+PREDICTOR_PREFERENCE = ["lu", "schwarz", "amg"]
+"""``solver.predictor_solver = "auto"``'s order: the LU on every rank wherever the node holds it
+(its chord steps, every design iteration after the first few, are two triangular solves, where
+the parts' are a CG solve: about 3 s against 0.16 s at 201,420 particles on 2 ranks), then the
+parts on several ranks (each rank an LU of its share: 0.76 of the memory per rank there), then
+multigrid."""
 
-    shared = ranks > 1 and factorisation_seconds(size.dim * size.n_particles, size.dim) >= SCHWARZ_FROM_SECONDS
-    first = "schwarz" if shared else "lu"
-    if fit and not estimate(size, "lammps", ranks, first).fits:
-        return "amg"
-    return first
+
+def predictor_holds(size: ModelSize, ranks: int) -> str:
+    """What ``solver.predictor_solver = "auto"`` solves with: the first of PREDICTOR_PREFERENCE
+    (``schwarz`` only on several ranks) whose estimate fits this node's memory, else ``amg``."""
+    for held in PREDICTOR_PREFERENCE:
+        if held == "schwarz" and ranks < 2:
+            continue
+        if estimate(size, "lammps", ranks, held).fits:
+            return held
+    return "amg"
 
 
 @dataclass(frozen=True)
@@ -301,6 +302,8 @@ class MemoryPlan:
 
     def note(self) -> str:
         what = {"amg": "the predictor solves by multigrid (solver.predictor_solver = 'amg')",
+                "schwarz": "the predictor's tangent is shared out between the ranks (solver.predictor_solver = "
+                           "'schwarz'; each rank factorises its part)",
                 "fire": "solver.predictor turned off"}[self.estimate.holds]
         return (f"{what}: its LU would need {gb(self.asked.per_rank)} per rank ({gb(self.asked.node_total)} on "
                 f"this node, which has {gb(self.asked.available)}); this run needs {gb(self.estimate.per_rank)} "
@@ -317,7 +320,8 @@ def plan(case, size: ModelSize, ranks: int | None = None) -> MemoryPlan:
         if est.fits:
             if i == 0:
                 return MemoryPlan(est)
-            change = {"amg": ("solver.predictor_solver=amg",), "fire": ("solver.predictor=false",)}[est.holds]
+            change = {"amg": ("solver.predictor_solver=amg",), "schwarz": ("solver.predictor_solver=schwarz",),
+                      "fire": ("solver.predictor=false",)}[est.holds]
             return MemoryPlan(est, change, estimates[0])
     raise ModelTooLarge(estimates[-1].refusal(case.geometry))
 
