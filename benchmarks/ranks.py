@@ -3,12 +3,12 @@ seconds per design iteration and the c history's agreement (issue 22's measure).
 
     python benchmarks/ranks.py                                   # 201,420 particles, 3 iterations, 1 and 2 ranks (~4 min)
     python benchmarks/ranks.py --nelx 200 --nely 130 --iterations 5
-    python benchmarks/ranks.py --several lu                      # 2 ranks with the LU on every rank instead
+    python benchmarks/ranks.py --several lu                      # 2 ranks with the LU on every rank
+    python benchmarks/ranks.py --nelx 300 --nely 200 --iterations 25 --set output.zero_one=false  # chord steps (~3 min)
 
 Each run is ``deto run cases/quick.toml`` scaled to nelx x nely (default settings otherwise: the
 0-1 evaluation included, pictures off; on several ranks ``solver.predictor_solver = --several``,
-by default ``schwarz``, which ``auto`` takes only where the LU on every rank would not fit), in its
-own process tree (under ``mpiexec -n RANKS`` for
+by default ``auto``), in its own process tree (under ``mpiexec -n RANKS`` for
 several ranks). The peak is the largest resident set of any one process (``ru_maxrss`` of the
 children: with mpiexec, of the largest rank). Never run two of these side by side: the ranks
 share the machine's cores. Writes ranks.csv and prints a Markdown table to paste.
@@ -62,8 +62,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to deto run")
-    parser.add_argument("--several", default="schwarz", choices=["schwarz", "lu", "amg", "auto"],
-                        help="solver.predictor_solver on several ranks (default: schwarz)")
+    parser.add_argument("--several", default="auto", choices=["auto", "schwarz", "lu", "amg"],
+                        help="solver.predictor_solver on several ranks (default: auto)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "ranks")
     parser.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()

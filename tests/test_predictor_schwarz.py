@@ -76,24 +76,34 @@ def test_schwarz_and_lu_take_the_same_newton_steps(rng):
     assert np.abs(by_parts - by_lu).max() < 1e-9 * np.abs(by_lu - x0).max()
 
 
-def test_auto_shares_the_tangent_out_on_several_ranks_where_the_lu_on_every_rank_would_not_fit(monkeypatch):
+def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds(monkeypatch):
     big = memory.ModelSize(201_420, 602_000, 2)
+    mid = memory.ModelSize(25_935, 76_000, 2)  # an LU of it takes ~0.5 s
     lu, shared = (memory.peak_bytes_per_rank(big, "lammps", h, ranks=2) for h in ("lu", "schwarz"))
     fire = memory.peak_bytes_per_rank(big, "lammps", "fire")
     # each rank holds the LU of its part only: less than the whole's, more than half of it
     assert fire < shared < lu and shared - fire > 0.5 * (lu - fire) / 2
-    case = case_from_dict({"name": "b", "geometry": {"nelx": 560, "nely": 360},
-                           "supports": [{"select": "xmin", "fix": "xy"}], "loads": [{"select": "xmax", "force": [0, -1]}]})
-    assert memory.holds(case, big, 2) == ["lu", "schwarz", "amg", "fire"]
+    monkeypatch.setattr(memory, "available_bytes", lambda: 1e12)
+    assert memory.predictor_holds(big, 1) == "lu"
+    assert memory.predictor_holds(big, 2) == "schwarz"
+    assert memory.predictor_holds(mid, 2) == "lu"
+    case = case_from_dict(_dict(560, 360))
+    assert memory.holds(case, big, 2) == ["schwarz", "lu", "amg", "fire"]
+    assert memory.holds(case, mid, 2) == ["lu", "schwarz", "amg", "fire"]
     assert memory.holds(case, big, 1) == ["lu", "amg", "fire"]
-    monkeypatch.setattr(memory, "available_bytes", lambda: 3 * lu)  # 2 ranks' LUs fit: the faster chord steps
-    assert memory.predictor_holds(big, 2) == "lu"
-    monkeypatch.setattr(memory, "available_bytes", lambda: (lu + shared))  # 2 x lu do not, 2 x parts do
-    assert memory.predictor_holds(big, 2) == "schwarz" and memory.predictor_holds(big, 1) == "lu"
-    plan = memory.plan(case, big, 2)
+    # where the LU on every rank would not fit, a model that prefers it takes the parts, and says so
+    mid_lu, mid_shared = (memory.peak_bytes_per_rank(mid, "lammps", h, ranks=2) for h in ("lu", "schwarz"))
+    monkeypatch.setattr(memory, "available_bytes", lambda: mid_lu + mid_shared)  # 2 x lu do not, 2 x parts do
+    assert memory.predictor_holds(mid, 2) == "schwarz" and memory.predictor_holds(mid, 1) == "lu"
+    plan = memory.plan(case_from_dict({**_dict(220, 118)}), mid, 2)
     assert plan.overrides == ("solver.predictor_solver=schwarz",) and "shared out between the ranks" in plan.note()
     monkeypatch.setattr(memory, "available_bytes", lambda: 1.5 * shared)  # not even the parts: multigrid
     assert memory.predictor_holds(big, 2) == "amg"
+
+
+def _dict(nelx, nely):
+    return {"name": "b", "geometry": {"nelx": nelx, "nely": nely}, "supports": [{"select": "xmin", "fix": "xy"}],
+            "loads": [{"select": "xmax", "force": [0, -1]}]}
 
 
 SCRIPT = textwrap.dedent("""

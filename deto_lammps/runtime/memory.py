@@ -264,24 +264,34 @@ def holds(case, size: ModelSize | None = None, ranks: int = 1) -> list[str]:
         return ["fire"]
     asked = case.solver.predictor_solver
     if asked == "auto":
-        return PREDICTOR_PREFERENCE[:1] + (["schwarz"] if ranks > 1 else []) + ["amg", "fire"]
+        return predictor_preference(size, ranks) + ["fire"]
     return [asked, "fire"]
 
 
-PREDICTOR_PREFERENCE = ["lu", "schwarz", "amg"]
-"""``solver.predictor_solver = "auto"``'s order: the LU on every rank wherever the node holds it
-(its chord steps, every design iteration after the first few, are two triangular solves, where
-the parts' are a CG solve: about 3 s against 0.16 s at 201,420 particles on 2 ranks), then the
-parts on several ranks (each rank an LU of its share: 0.76 of the memory per rank there), then
-multigrid."""
+SCHWARZ_FROM_SECONDS = 2.0
+"""On several ranks ``auto`` prefers the parts (``schwarz``) once one LU of the whole tangent would
+take this long (``assembly.factorisation_seconds``: about 6e4 particles in 2D, 7e3 spheres in 3D).
+Measured on 2 ranks against one rank's LU: 0.94 of the time and 0.72 of the memory per rank at
+59,850 particles (25 design iterations), 0.76 and 0.76 at 201,420 (3); below it the replicated LU
+costs little and its solve is exact."""
+
+
+def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
+    """``solver.predictor_solver = "auto"``'s order: on several ranks the parts first once an LU of
+    the whole costs SCHWARZ_FROM_SECONDS, else the LU on every rank first (then the parts, where it
+    would not fit); then multigrid."""
+    from deto_lammps.solvers.assembly import factorisation_seconds
+
+    if ranks < 2:
+        return ["lu", "amg"]
+    costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= SCHWARZ_FROM_SECONDS
+    return (["schwarz", "lu"] if costly else ["lu", "schwarz"]) + ["amg"]
 
 
 def predictor_holds(size: ModelSize, ranks: int) -> str:
-    """What ``solver.predictor_solver = "auto"`` solves with: the first of PREDICTOR_PREFERENCE
-    (``schwarz`` only on several ranks) whose estimate fits this node's memory, else ``amg``."""
-    for held in PREDICTOR_PREFERENCE:
-        if held == "schwarz" and ranks < 2:
-            continue
+    """What ``solver.predictor_solver = "auto"`` solves with: the first of ``predictor_preference``
+    whose estimate fits this node's memory, else ``amg``."""
+    for held in predictor_preference(size, ranks):
         if estimate(size, "lammps", ranks, held).fits:
             return held
     return "amg"
@@ -321,7 +331,7 @@ def plan(case, size: ModelSize, ranks: int | None = None) -> MemoryPlan:
             if i == 0:
                 return MemoryPlan(est)
             change = {"amg": ("solver.predictor_solver=amg",), "schwarz": ("solver.predictor_solver=schwarz",),
-                      "fire": ("solver.predictor=false",)}[est.holds]
+                      "lu": ("solver.predictor_solver=lu",), "fire": ("solver.predictor=false",)}[est.holds]
             return MemoryPlan(est, change, estimates[0])
     raise ModelTooLarge(estimates[-1].refusal(case.geometry))
 

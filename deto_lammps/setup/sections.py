@@ -261,9 +261,9 @@ class Solver(Section):
               "its fill grows faster than N: 11 GB at 1e6 particles in 2D, 3.3 GB at 3e4 spheres), 'amg' "
               "(conjugate gradients preconditioned by smoothed-aggregation multigrid, pyamg: memory linear in N, "
               "slower per solve), 'schwarz' (on several MPI ranks each rank factorises only its part of the "
-              "tangent, and conjugate gradients preconditioned by the parts solve the whole: less memory per rank, "
-              "a CG solve where the LU's chord step is two triangular solves), 'auto' (lu where its estimated peak "
-              "on every rank fits this node's memory, else schwarz on several ranks where that fits, else amg)"),
+              "tangent, and conjugate gradients preconditioned by the parts solve the whole), 'auto' (on several ranks "
+              "schwarz once an LU of the whole would take 2 s, about 6e4 particles in 2D; else lu where its "
+              "estimated peak fits this node's memory, then schwarz, then amg)"),
     ] = "auto"
     bond_coefficients: Annotated[
         Literal["auto", "memory", "text"],

@@ -142,9 +142,9 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
 
 
 def predictor_solver(case, model) -> str:
-    """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` is ``lu``
-    where an LU of the whole tangent on every rank fits this node's memory, else on several MPI ranks
-    ``schwarz`` (each rank factorises its part) where that fits, else ``amg``."""
+    """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` shares the
+    tangent out (``schwarz``) on several MPI ranks once an LU of it would take seconds, else takes
+    ``lu``; whichever of them first fits this node's memory, else ``amg``."""
     asked = case.solver.predictor_solver
     if asked != "auto":
         return asked

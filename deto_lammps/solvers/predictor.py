@@ -36,7 +36,7 @@ import numpy as np
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
 from deto_lammps.solvers.assembly import AmgSolve, StiffnessAssembler, factorize, free_dofs
-from deto_lammps.solvers.schwarz import SchwarzPartition, SchwarzSolve
+from deto_lammps.solvers.schwarz import SCHWARZ_CHORD_TOLERANCE, SchwarzPartition, SchwarzSolve
 
 LINEAR_SOLVERS = ("lu", "amg", "schwarz")
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
@@ -131,7 +131,7 @@ class NewtonPredictor:
         self._age += 1
         limit = CHORD_MAX_MOVE * self.model.lattice.diameter
         while True:
-            du = self._lu.solve(-g)
+            du = self._lu.solve(-g) if self.solver != "schwarz" else self._lu.solve(-g, SCHWARZ_CHORD_TOLERANCE)
             trial = x.ravel().copy()
             trial[self.free] += du
             trial = trial.reshape(x.shape)

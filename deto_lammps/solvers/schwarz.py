@@ -32,6 +32,13 @@ at 201,420 (docs/performance.md)."""
 SCHWARZ_TOLERANCE = 1e-10
 """Relative residual of the conjugate gradients: tight, so that a run on P ranks takes the LU's
 Newton steps to within 1e-9 and its c history follows a 1-rank run's."""
+SCHWARZ_CHORD_TOLERANCE = 1e-8
+"""A chord step's: it solves with a tangent factorised designs ago, so it is an approximation
+already (accepted only where it lowers the residual and the potential; FIRE settles the rest).
+Measured at 59,850 particles on 2 ranks, 25 design iterations (python benchmarks/ranks.py --nelx 300
+--nely 200 --iterations 25): to 1e-10 the run took 61.0 s (one rank with the LU: 49.4 s); to 1e-8
+46.2 s with the c history equal to one rank's to 10 digits; to 1e-6 41.8 s, c within 2e-9; to
+1e-3 44.3 s, c parted by 1.5e-5."""
 SCHWARZ_MAX_ITERATIONS = 300
 """Past this a solve returns its last iterate (~0.07 s an iteration at 201,420 particles on 2 ranks):
 a design whose load sits on void particles (a 3-iteration design's 0-1 threshold) took 1,000
@@ -141,7 +148,8 @@ class SchwarzSolve:
             shares = every
         return np.bincount(p.every, shares, minlength=p.n)
 
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
+    def solve(self, rhs: np.ndarray, tolerance: float = SCHWARZ_TOLERANCE) -> np.ndarray:
+        """The solution to a relative residual of ``tolerance`` (or after SCHWARZ_MAX_ITERATIONS)."""
         from deto_lammps.runtime.progress import phase
 
         rhs = np.asarray(rhs, dtype=np.float64)
@@ -152,7 +160,7 @@ class SchwarzSolve:
             steps[0] += 1
 
         with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns ({self.partition.n_parts} parts)"):
-            x, _ = spla.cg(self.matrix, rhs, M=preconditioner, rtol=SCHWARZ_TOLERANCE, atol=0.0,
+            x, _ = spla.cg(self.matrix, rhs, M=preconditioner, rtol=tolerance, atol=0.0,
                            maxiter=SCHWARZ_MAX_ITERATIONS, callback=count)
         self.iterations.append(steps[0])
         return x
