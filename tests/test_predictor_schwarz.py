@@ -14,12 +14,15 @@ import scipy.sparse.linalg as spla
 from conftest import beam_case, cantilever3d_case
 
 from deto_lammps.runtime import memory
-from deto_lammps.setup.case import case_from_dict
+from deto_lammps.setup.case import CaseError, case_from_dict
 from deto_lammps.setup.problem import resolve_model
+from deto_lammps.solvers import predictor_solver
+from deto_lammps.solvers.lammps import runtime
 from deto_lammps.solvers.predictor import NewtonPredictor
 from deto_lammps.solvers.schwarz import SCHWARZ_TOLERANCE, SchwarzPartition, SchwarzSolve, coordinate_bisection
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
+HAS_MPI4PY = runtime.mpi4py_installed()
 
 
 def tangent(model, k):
@@ -77,6 +80,7 @@ def test_schwarz_and_lu_take_the_same_newton_steps(rng):
 
 
 def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds(monkeypatch):
+    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: True)
     big = memory.ModelSize(201_420, 602_000, 2)
     mid = memory.ModelSize(25_935, 76_000, 2)  # an LU of it takes ~0.5 s
     lu, shared = (memory.peak_bytes_per_rank(big, "lammps", h, ranks=2) for h in ("lu", "schwarz"))
@@ -99,6 +103,16 @@ def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds(
     assert plan.overrides == ("solver.predictor_solver=schwarz",) and "shared out between the ranks" in plan.note()
     monkeypatch.setattr(memory, "available_bytes", lambda: 1.5 * shared)  # not even the parts: multigrid
     assert memory.predictor_holds(big, 2) == "amg"
+
+
+def test_without_mpi4py_several_ranks_keep_the_lu_and_asking_for_the_parts_says_what_to_install(monkeypatch):
+    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: False)
+    big = memory.ModelSize(201_420, 602_000, 2)
+    assert memory.predictor_preference(big, 2) == ["lu", "amg"]
+    monkeypatch.setenv("PMI_SIZE", "2")
+    case = case_from_dict({**_dict(20, 8), "solver": {"predictor_solver": "schwarz"}})
+    with pytest.raises(CaseError, match=r"needs mpi4py: pip install 'deto_lammps\[mpi\]'"):
+        predictor_solver(case, resolve_model(case))
 
 
 def _dict(nelx, nely):
@@ -133,6 +147,7 @@ SCRIPT = textwrap.dedent("""
 
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+@pytest.mark.skipif(not HAS_MPI4PY, reason="no mpi4py: pip install -e '.[mpi]' (.ci/run does)")
 def test_two_ranks_each_factorise_their_part_and_take_the_lu_s_steps_bit_for_bit_alike(tmp_path):
     script = tmp_path / "shared.py"
     script.write_text(SCRIPT.format(tests=str(Path(__file__).parent)))

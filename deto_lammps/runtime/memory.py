@@ -282,7 +282,9 @@ def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
     would not fit); then multigrid."""
     from deto_lammps.solvers.assembly import factorisation_seconds
 
-    if ranks < 2:
+    from deto_lammps.solvers.lammps.runtime import mpi4py_installed
+
+    if ranks < 2 or not mpi4py_installed():  # the parts' collectives need mpi4py (the mpi extra)
         return ["lu", "amg"]
     costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= SCHWARZ_FROM_SECONDS
     return (["schwarz", "lu"] if costly else ["lu", "schwarz"]) + ["amg"]

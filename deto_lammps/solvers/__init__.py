@@ -145,10 +145,15 @@ def predictor_solver(case, model) -> str:
     """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` shares the
     tangent out (``schwarz``) on several MPI ranks once an LU of it would take seconds, else takes
     ``lu``; whichever of them first fits this node's memory, else ``amg``."""
+    from deto_lammps.solvers.lammps.runtime import MPI4PY_MISSING, mpi4py_installed, world_size
+
     asked = case.solver.predictor_solver
+    if asked == "schwarz" and world_size() > 1 and not mpi4py_installed():
+        from deto_lammps.errors import CaseError
+
+        raise CaseError(MPI4PY_MISSING)
     if asked != "auto":
         return asked
     from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
-    from deto_lammps.solvers.lammps.runtime import world_size
 
     return predictor_holds(size_of_lattice(model.lattice), world_size())

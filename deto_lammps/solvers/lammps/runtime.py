@@ -99,12 +99,24 @@ def world_size() -> int:
     return 1
 
 
+MPI4PY_MISSING = ("the predictor's tangent shared between MPI ranks (solver.predictor_solver = 'schwarz') needs "
+                  "mpi4py: pip install 'deto_lammps[mpi]' (with a lammps wheel from 2025 on, or a site LAMMPS built "
+                  "with the MPI mpi4py loads), or set solver.predictor_solver = 'lu'")
+
+
+def mpi4py_installed() -> bool:
+    return importlib.util.find_spec("mpi4py") is not None
+
+
 def world_comm():
     """mpi4py's ``COMM_WORLD`` under mpiexec with more than one rank (the wheel's libmpi loaded
     first, as for LAMMPS, so that both use one MPI), else None: a serial run never imports
-    mpi4py, so LAMMPS builds whose bundled MPI differs from the environment's run as before."""
+    mpi4py, so LAMMPS builds whose bundled MPI differs from the environment's run as before.
+    Raises RuntimeError (MPI4PY_MISSING) on several ranks without mpi4py."""
     if world_size() < 2:
         return None
+    if not mpi4py_installed():
+        raise RuntimeError(MPI4PY_MISSING)
     preload_mpi()
     from mpi4py import MPI
 
