@@ -39,3 +39,35 @@ def test_geometry():
 def test_rejects_degenerate_lattice():
     with pytest.raises(ValueError):
         hexagonal_lattice(1, 3)
+
+
+def _rotated_to_smallest(tri):
+    """Each triangle rotated (orientation kept) to start at its smallest index, rows sorted."""
+    tri = np.asarray(tri)
+    first = np.argmin(tri, axis=1)
+    tri = np.stack([tri[np.arange(len(tri)), (first + k) % 3] for k in range(3)], axis=1)
+    return tri[np.lexsort(tri.T[::-1])]
+
+
+@pytest.mark.parametrize("nelx, nely, domain", [(3, 2, []), (12, 9, []), (14, 10, [{"box": [4.0, 14.0, 2.5, 9.0], "cut": True}]),
+                                                (15, 12, [{"circle": [7.0, 5.0, 2.2], "cut": True}])])
+def test_triangles_are_delaunays_with_sides_of_one_diameter(nelx, nely, domain):
+    # independent: qhull's triangulation of the positions, keeping the triangles whose three sides
+    # are one diameter long, oriented counter-clockwise
+    from scipy.spatial import Delaunay
+
+    from deto_lammps.mechanics.lattice import make_lattice, signed_measures
+    from deto_lammps.setup.case import case_from_dict
+
+    geometry = case_from_dict({"geometry": {"nelx": nelx, "nely": nely, "domain": domain},
+                               "supports": [{"select": "xmin", "fix": "xy"}],
+                               "loads": [{"select": "xmax", "force": [0.0, -1.0]}]}).geometry
+    lat = make_lattice(geometry)
+    x = lat.positions
+    tri = Delaunay(x).simplices
+    sides = np.stack([np.linalg.norm(x[tri[:, a]] - x[tri[:, b]], axis=1) for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
+    tri = tri[np.all(sides < 1.01 * lat.diameter, axis=1)]
+    flip = signed_measures(x, tri) < 0
+    tri[flip] = tri[flip][:, [0, 2, 1]]
+    assert len(tri) > 0
+    np.testing.assert_array_equal(_rotated_to_smallest(lat.triangles), _rotated_to_smallest(tri))

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import cKDTree
 
 from deto_lammps.mechanics.network import Mirrors, bond_vectors
 
@@ -158,16 +158,13 @@ class Lattice:
         bonds), counter-clockwise in the undeformed lattice."""
         if self.dim != 2:
             raise ValueError("triangles: a 2D lattice's; a 3D lattice has simplices (tetrahedra)")
-        if self.n_particles < 3 or self.nely < 2:
-            return np.zeros((0, 3), dtype=np.int64)
-        tri = Delaunay(self.positions).simplices
-        x = self.positions
-        sides = np.stack([np.linalg.norm(x[tri[:, a]] - x[tri[:, b]], axis=1) for a, b in ((0, 1), (1, 2), (2, 0))],
-                         axis=1)
-        tri = tri[np.all(sides < 1.01 * self.diameter, axis=1)]  # drop hull slivers at indented rows
-        area = signed_measures(x, tri)
+        # every side a bond: the 3-cliques of the bond graph, the same triangles as the Delaunay
+        # triangulation this was before without its sliver test, 8x faster (0.27 s against 2.3 s at
+        # 201,420 particles) and without qhull's memory, which was a 2-rank run's peak
+        tri = _cliques(self.bonds[: self.n_regular_bonds], self.n_particles, 3)
+        area = signed_measures(self.positions, tri)
         tri[area < 0] = tri[area < 0][:, [0, 2, 1]]
-        return tri.astype(np.int64)
+        return tri
 
     @cached_property
     def simplices(self) -> np.ndarray:

@@ -13,6 +13,7 @@ from deto_lammps.mechanics.rigid_modes import harmless_translations, rigid_body_
 
 AMG_TOLERANCE = 1e-8  # relative residual of the conjugate gradients (the Newton step's, not the equilibrium's)
 AMG_MAX_ITERATIONS = 300
+ASSEMBLY_CHUNK = 1 << 16  # bonds whose entries are assembled at a time (8 MB of temporaries in 2D)
 
 
 def free_dofs(model: Model) -> np.ndarray:
@@ -76,11 +77,20 @@ class StiffnessAssembler:
         """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs,
         and the model's springs to ground on the diagonal."""
         sign = np.array([[1, -1], [-1, 1]])
-        full = np.einsum("ab,mcd->macbd", sign, blocks).reshape(len(blocks), -1)
-        entries = full.ravel()[self.keep]
-        if self.signs is not None:  # a mirror bond's second end is R x_i: [[B, -B R], [-R B, R B R]]
-            entries = entries * self.signs
-        data = np.bincount(self.slot, entries, len(self.indices))
+        keep = self.keep.reshape(len(blocks), -1)
+        data = np.zeros(len(self.indices))
+        # ASSEMBLY_CHUNK bonds at a time, so that no array of all the entries is ever built (two
+        # of them were most of a 2-rank run's transient peak); np.add.at adds every entry into its
+        # slot in the same order as one bincount over them all would, so the bits are the same
+        start = 0
+        for lo in range(0, len(blocks), ASSEMBLY_CHUNK):
+            full = np.einsum("ab,mcd->macbd", sign, blocks[lo:lo + ASSEMBLY_CHUNK]).reshape(-1, keep.shape[1])
+            entries = full[keep[lo:lo + ASSEMBLY_CHUNK]]
+            stop = start + len(entries)
+            if self.signs is not None:  # a mirror bond's second end is R x_i: [[B, -B R], [-R B, R B R]]
+                entries *= self.signs[start:stop]
+            np.add.at(data, self.slot[start:stop], entries)
+            start = stop
         if self.spring_slots is not None:
             data[self.spring_slots] += self.spring_values
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
