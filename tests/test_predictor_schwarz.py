@@ -160,3 +160,21 @@ def test_two_ranks_each_factorise_their_part_and_take_the_lu_s_steps_bit_for_bit
         assert n_parts == "2" and int(mine) < int(n_free)  # each rank factorised only its part
         assert float(miss) < 1e-9
         assert same == "True"  # every rank holds the same bits, so the replicated loop stays in step
+
+
+def test_preconditioned_cg_solves_and_gives_up_on_a_stagnating_system():
+    from deto_lammps.solvers.schwarz import SCHWARZ_MAX_ITERATIONS, SCHWARZ_STAGNATION, preconditioned_cg
+
+    rng = np.random.default_rng(5)
+    q, _ = np.linalg.qr(rng.standard_normal((60, 60)))
+    b = rng.standard_normal(60)
+    # well conditioned (eigenvalues 1 .. 100), Jacobi-preconditioned: to the tolerance, against numpy
+    a = q @ np.diag(np.linspace(1.0, 100.0, 60)) @ q.T
+    x, steps = preconditioned_cg(a, b, lambda g: g / np.diag(a), 1e-12)
+    assert steps < 60
+    np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9)
+    # eigenvalues 1 .. 1e18 without a preconditioner: no tenfold fall for SCHWARZ_STAGNATION steps
+    a = q @ np.diag(np.logspace(0.0, 18.0, 60)) @ q.T
+    x, steps = preconditioned_cg(a, b, lambda g: g, 1e-14)
+    assert SCHWARZ_STAGNATION <= steps < SCHWARZ_MAX_ITERATIONS
+    assert 0.5 * x @ a @ x - b @ x < 0.0  # the potential fell below its value at x = 0

@@ -136,27 +136,34 @@ class AmgSolve:
     predictor's tests refuse a step that does not lower the potential). Setup and solves are
     ``runtime.progress`` phases."""
 
-    def __init__(self, matrix: sp.spmatrix, lattice, free: np.ndarray):
-        import pyamg
-
+    def __init__(self, matrix: sp.spmatrix, lattice, free: np.ndarray, hierarchy=None):
         from deto_lammps.runtime.progress import phase
 
-        modes = rigid_body_modes(lattice)
-        near_null = np.column_stack([m.ravel()[free] for m in modes.values()])
         self.matrix = sp.csr_matrix(matrix)
-        with phase(f"multigrid setup on {matrix.shape[0]:,} unknowns"):
-            self.hierarchy = pyamg.smoothed_aggregation_solver(
-                self.matrix, B=near_null, symmetry="symmetric", strength=("symmetric", {"theta": 0.0}),
-                max_coarse=500)
+        if hierarchy is None:
+            import pyamg
+
+            modes = rigid_body_modes(lattice)
+            near_null = np.column_stack([m.ravel()[free] for m in modes.values()])
+            with phase(f"multigrid setup on {matrix.shape[0]:,} unknowns"):
+                hierarchy = pyamg.smoothed_aggregation_solver(
+                    self.matrix, B=near_null, symmetry="symmetric", strength=("symmetric", {"theta": 0.0}),
+                    max_coarse=500)
+        self.hierarchy = hierarchy
+        """The V-cycle that preconditions CG: this matrix's own, or ``hierarchy`` (another
+        ``AmgSolve``'s, of a nearby tangent: the Newton steps of one equilibrium share the first's)."""
         self.iterations: list[int] = []
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
+        from pyamg.krylov import cg
+
         from deto_lammps.runtime.progress import phase
 
         residuals: list[float] = []
+        # what hierarchy.solve(rhs, accel="cg") does, with this matrix whichever hierarchy it has
         with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns"):
-            x = self.hierarchy.solve(rhs, tol=AMG_TOLERANCE, accel="cg", maxiter=AMG_MAX_ITERATIONS,
-                                     residuals=residuals)
+            x, _ = cg(self.matrix, rhs, tol=AMG_TOLERANCE, maxiter=AMG_MAX_ITERATIONS,
+                      M=self.hierarchy.aspreconditioner(cycle="V"), residuals=residuals)
         self.iterations.append(len(residuals) - 1)
         return x
 

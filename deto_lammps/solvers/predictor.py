@@ -63,7 +63,7 @@ class NewtonPredictor:
         self._age = 0  # chord steps taken on it
         self._committed: tuple | None = None  # (basis, age) after the last equilibrium that completed
         self._partition = None  # schwarz: the parts of the free components, built on first use
-        self._reuse = None  # schwarz: the solve whose parts' factors precondition the next Newton step
+        self._reuse = None  # schwarz, amg: the solve whose factors (hierarchy) precondition the next Newton step
 
     def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
         """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
@@ -86,9 +86,10 @@ class NewtonPredictor:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target`` (kN)."""
         best = None
         self._reuse = None  # each equilibrium's first Newton step factorises afresh
-        if self.solver == "schwarz":
-            # the chord's parts would be held beside the new ones (twice the memory); the chord
-            # step after these Newton steps takes their factors instead (``correct``)
+        if self.solver in ("schwarz", "amg"):
+            # the chord's parts (hierarchy) would be held beside the new ones (twice the memory: at
+            # 201,420 particles the multigrid run's peak); the chord step after these Newton steps
+            # takes their factors instead (``correct``)
             self._lu, self._basis, self._age = None, None, 0
         energy, grad, e, r, elongation = self._potential(x, k, load)
         for _ in range(max_steps):
@@ -187,10 +188,10 @@ class NewtonPredictor:
     def _factorize(self, blocks: np.ndarray, reuse=None):
         """The tangent's solve: an LU (``lu``, exact), multigrid-preconditioned CG (``amg``, for
         models whose LU would not fit in memory), or CG over the ranks' parts (``schwarz``), whose
-        parts ``reuse``'s factors precondition when given (a ``SchwarzSolve``)."""
+        parts (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
         matrix = self.assembler.matrix(blocks)
         if self.solver == "amg":
-            return AmgSolve(matrix, self.model.lattice, self.free)
+            return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
         if self.solver == "schwarz":
             return SchwarzSolve(matrix, self.partition(matrix), None if reuse is None else reuse.factors)
         return factorize(matrix)
@@ -214,9 +215,10 @@ class NewtonPredictor:
         except RuntimeError:
             return None  # singular: a mechanism the minimiser may still hold by geometry
         self.solves += 1
-        # schwarz: the later Newton steps of this equilibrium are preconditioned by these parts'
-        # factors (the tangent moves little between them; CG still solves each step's own)
-        self._reuse = solve if self.solver == "schwarz" else None
+        # schwarz, amg: the later Newton steps of this equilibrium are preconditioned by these
+        # parts' factors, this hierarchy (the tangent moves little between them; CG still solves
+        # each step's own)
+        self._reuse = solve if self.solver in ("schwarz", "amg") else None
         if not (np.all(np.isfinite(du)) and du @ grad.ravel()[self.free] < 0):
             return None
         trial = x.ravel().copy()

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from deto_lammps.solvers.assembly import factorize
 
@@ -40,9 +39,14 @@ Measured at 59,850 particles on 2 ranks, 25 design iterations (python benchmarks
 46.2 s with the c history equal to one rank's to 10 digits; to 1e-6 41.8 s, c within 2e-9; to
 1e-3 44.3 s, c parted by 1.5e-5."""
 SCHWARZ_MAX_ITERATIONS = 300
-"""Past this a solve returns its last iterate (~0.07 s an iteration at 201,420 particles on 2 ranks):
-a design whose load sits on void particles (a 3-iteration design's 0-1 threshold) took 1,000
-without converging, where the predictor's guard then refuses the step and FIRE goes on."""
+"""Past this a solve returns its last iterate (~0.07 s an iteration at 201,420 particles on 2 ranks)."""
+SCHWARZ_STAGNATION = 50
+"""A solve whose residual has not fallen tenfold in this many iterations returns its last iterate
+(the predictor's guard refuses a step that does not lower the potential, and FIRE goes on).
+Measured at 201,420 particles on 2 parts: the tangents of the design iterations fell tenfold at
+least every 25 iterations and reached 1e-10 in 39-43; the 0-1 design of a 3-iteration run, whose
+load sits on void particles (stiffness contrast chi_min^2p = 1e-18), wandered between 1e-2 and
+1e-4 for 300 iterations (26 s) and now stops after 120."""
 
 
 def coordinate_bisection(points: np.ndarray, n_parts: int) -> np.ndarray:
@@ -149,18 +153,44 @@ class SchwarzSolve:
         return np.bincount(p.every, shares, minlength=p.n)
 
     def solve(self, rhs: np.ndarray, tolerance: float = SCHWARZ_TOLERANCE) -> np.ndarray:
-        """The solution to a relative residual of ``tolerance`` (or after SCHWARZ_MAX_ITERATIONS)."""
+        """The solution to a relative residual of ``tolerance``, or the last iterate where CG
+        stagnates (SCHWARZ_STAGNATION) or reaches SCHWARZ_MAX_ITERATIONS."""
         from deto_lammps.runtime.progress import phase
 
-        rhs = np.asarray(rhs, dtype=np.float64)
-        preconditioner = spla.LinearOperator(self.matrix.shape, matvec=self._precondition, dtype=np.float64)
-        steps = [0]
-
-        def count(_):
-            steps[0] += 1
-
+        b = np.asarray(rhs, dtype=np.float64)
         with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns ({self.partition.n_parts} parts)"):
-            x, _ = spla.cg(self.matrix, rhs, M=preconditioner, rtol=tolerance, atol=0.0,
-                           maxiter=SCHWARZ_MAX_ITERATIONS, callback=count)
-        self.iterations.append(steps[0])
+            x, steps = preconditioned_cg(self.matrix, b, self._precondition, tolerance)
+        self.iterations.append(steps)
         return x
+
+
+def preconditioned_cg(matrix, b: np.ndarray, precondition, tolerance: float) -> tuple[np.ndarray, int]:
+    """Conjugate gradients on ``matrix`` x = b preconditioned by ``precondition`` (g -> M^-1 g),
+    from x = 0: (x, iterations). Stops at a relative residual of ``tolerance``; at
+    SCHWARZ_MAX_ITERATIONS; or once the residual has not fallen tenfold in SCHWARZ_STAGNATION
+    iterations. Every rank takes the same steps (the same bits in, the same decisions)."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    goal = tolerance * float(np.linalg.norm(b))
+    if goal == 0.0:
+        return x, 0
+    z = precondition(r)
+    p = z.copy()
+    rz = float(r @ z)
+    mark, mark_at = float(np.linalg.norm(r)), 0
+    for it in range(1, SCHWARZ_MAX_ITERATIONS + 1):
+        q = matrix @ p
+        alpha = rz / float(p @ q)
+        x += alpha * p
+        r -= alpha * q
+        residual = float(np.linalg.norm(r))
+        if residual <= goal or not np.isfinite(residual):
+            return x, it
+        if residual < 0.1 * mark:
+            mark, mark_at = residual, it
+        elif it - mark_at >= SCHWARZ_STAGNATION:
+            return x, it
+        z = precondition(r)
+        rz, rz_old = float(r @ z), rz
+        p = z + (rz / rz_old) * p
+    return x, SCHWARZ_MAX_ITERATIONS
