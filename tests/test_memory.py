@@ -43,7 +43,7 @@ def test_a_domain_s_counts_are_an_upper_bound():
     ("lammps", 3, "lu", 10050, 0.664e9), ("lammps", 3, "lu", 29700, 3.34e9),
     ("lammps", 3, "fire", 29700, 0.372e9), ("lammps", 3, "fire", 99107, 0.954e9),
     ("lammps", 2, "fire", 99875, 0.281e9), ("lammps", 2, "fire", 399750, 0.741e9),
-    ("lammps", 2, "amg", 201420, 1.248e9), ("lammps", 2, "amg", 2011925, 10.39e9),
+    ("lammps", 2, "amg", 199838, 0.991e9), ("lammps", 2, "amg", 998376, 4.059e9),
     ("newton", 2, "lu", 39920, 0.553e9), ("newton", 2, "lu", 99875, 1.318e9), ("newton", 3, "lu", 10050, 0.621e9)])
 def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, measured):
     """Peaks measured with /usr/bin/time on one-iteration runs (benchmarks/memory.py)."""
@@ -52,12 +52,12 @@ def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, me
 
 
 def test_the_estimate_bounds_a_rank_s_peak_with_the_tangent_shared_out():
-    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.46-1.50 GB on the larger rank at
+    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.31-1.33 GB on the larger rank at
     201,420 particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one rank
-    with the whole LU peaks at 1.98 GB."""
+    with the whole LU peaks at 1.97 GB."""
     size = memory.ModelSize(201420, 0, 2)
     estimate = memory.peak_bytes_per_rank(size, "lammps", "schwarz", ranks=2)
-    assert 1.501e9 <= estimate <= 1.35 * 1.459e9
+    assert 1.329e9 <= estimate <= 1.35 * 1.306e9
     assert estimate < memory.peak_bytes_per_rank(size, "lammps", "lu", ranks=2)
 
 

@@ -38,14 +38,16 @@ holds to solve with the tangent: ``lu`` a sparse LU (the Newton engine always; L
 ``solver.predictor`` and the harmonic law), ``amg`` a multigrid hierarchy (``AMG_BYTES`` more than
 FIRE alone), ``fire`` nothing. As ``b (N / N_ref) ** e``, fitted through one-iteration runs
 (``python benchmarks/memory.py``): the LU's fill grows faster than N, steeply in 3D."""
-AMG_BYTES = {2: 4.0e3, 3: 20.0e3}
+AMG_BYTES = {2: 2.6e3, 3: 20.0e3}
 """Bytes per particle of the predictor's multigrid hierarchy, the tangent's assembly and CG's
-vectors, above FIRE alone (2D measured: 1.25 GB at 201,420 particles; 3D assumed in the ratio of
-the entries per particle of the 3D tangent, 3.6 x)."""
-SCHWARZ_REPLICATED_BYTES = {2: 1.1e3, 3: 4.0e3}
+vectors, above FIRE alone (2D measured, one design iteration: 0.991 GB at 199,838 particles, 4.06 GB
+at 998,376; 3D assumed, 5 x the 2D figure of before the tangent was assembled by chunks, in the
+ratio of the entries per particle of the 3D tangent, 3.6 x, with a margin)."""
+SCHWARZ_REPLICATED_BYTES = {2: 0.5e3, 3: 4.0e3}
 """Bytes per particle that ``schwarz`` holds on every rank above FIRE alone besides its part's LU:
-the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.46-1.50 GB per rank at 201,420
-particles on 2 ranks; 3D assumed in the ratio of the entries per particle of the tangent, 3.6 x)."""
+the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.31-1.33 GB per rank at 201,420
+particles on 2 ranks, 3 design iterations and the 0-1 evaluation; 3D assumed in the ratio of the
+entries per particle of the tangent, 3.6 x)."""
 HOLDS = ("lu", "amg", "schwarz", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
