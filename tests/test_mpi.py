@@ -21,10 +21,13 @@ CASE = beam_toml(20, 7, force=-0.5, name="mpi", optimizer={"max_iterations": 15}
 
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
-def test_two_ranks_match_serial(tmp_path):
+@pytest.mark.parametrize("coefficients", ["memory", "text"])
+def test_two_ranks_match_serial(tmp_path, coefficients):
+    # rank 0 alone writes LAMMPS's data file and the text route's include files (LAMMPS reads them there)
     case = tmp_path / "mpi.toml"
     case.write_text(CASE)
-    deto = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet"]
+    deto = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet", "--set",
+            f"solver.bond_coefficients='{coefficients}'"]
     serial = subprocess.run(deto + ["--out", str(tmp_path / "serial")], capture_output=True, text=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     mpi = subprocess.run([str(MPIEXEC), "-n", "2"] + deto + ["--out", str(tmp_path / "mpi")],

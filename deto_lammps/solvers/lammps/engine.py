@@ -169,8 +169,16 @@ class LammpsEngine(Engine):
         self.workdir = Path(workdir)
         self.data_file = self.workdir / "model.data"
         lattice = model.lattice
-        with phase(f"LAMMPS: writing the data file ({lattice.n_particles:,} atoms, {lattice.n_regular_bonds:,} bonds)"):
-            write_data(self.data_file, model)
+        # LAMMPS reads a data file (read_data) and an include file on rank 0 alone and broadcasts
+        # what it reads, so the other ranks need not write them (N copies on N ranks: 39 s and
+        # ~1 GB of text each at 4e6 particles). read_data checks on every rank that its file is
+        # readable, so they leave an empty one at their own path.
+        self.writes_files = world_rank() == 0
+        if self.writes_files:
+            with phase(f"LAMMPS: writing the data file ({lattice.n_particles:,} atoms, {lattice.n_regular_bonds:,} bonds)"):
+                write_data(self.data_file, model)
+        else:
+            self.data_file.write_text("")
         # without a log of its own the engine logs into its work folder: set_log moves it later
         self.log = Path(log) if log else self.workdir / "lammps.log"
         self._log_offset = 0
@@ -293,7 +301,8 @@ class LammpsEngine(Engine):
             values = np.ascontiguousarray(self.route.coefficient(k[:m]), dtype=np.float64)
             self.lmp.command(f"bond_coeff * memory {values.ctypes.data} {len(values)} {self.r0!r}")
         else:
-            self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1, self.route))
+            if self.writes_files:
+                self._coeff_file.write_text(bond_coeff_commands(k[changed], self.r0, changed + 1, self.route))
             self.lmp.command(f"include {self._coeff_file}")
         self._k_sent = k.copy()
         self.bonds_sent += len(changed)
