@@ -1,6 +1,7 @@
 """The tangent's assembly (solvers/assembly.py) bond chunk by bond chunk: the same bits whatever
 the chunk, and the same matrix as the sum of every bond's 2 dim x 2 dim block, on a whole model, a
-half model (mirror bonds) and a model with springs to ground."""
+half model (mirror bonds) and a model with springs to ground; its pattern, built from the particle
+pairs, the same as a sort of every entry's (column, row) key gives."""
 
 from __future__ import annotations
 
@@ -50,3 +51,40 @@ def test_chunks_change_no_bit_and_the_blocks_add_up(name, monkeypatch):
     if model.springs is not None:
         dense[np.diag_indices_from(dense)] += model.springs.ravel()
     np.testing.assert_allclose(whole.toarray(), dense[np.ix_(free, free)], rtol=1e-13, atol=1e-13)
+
+
+def _pattern_by_sorting_every_entry(model, free):
+    """The pattern as a sort of all the entries' (column, row) keys gives it: (keep, slot, indices,
+    indptr, spring slots), entries in the order (bond, end a, component c, end b, component d)."""
+    bonds, dim = model.lattice.bonds, model.lattice.dim
+    dof = (dim * bonds[:, :, None] + np.arange(dim)).reshape(len(bonds), 2 * dim)
+    reduced = np.full(dim * model.lattice.n_particles, -1)
+    reduced[free] = np.arange(len(free))
+    rows, cols = reduced[np.repeat(dof, 2 * dim, axis=1).ravel()], reduced[np.tile(dof, (1, 2 * dim)).ravel()]
+    keep = (rows >= 0) & (cols >= 0)
+    n = len(free)
+    unique, slot = np.unique(cols[keep].astype(np.int64) * n + rows[keep], return_inverse=True)
+    springs = None
+    if model.springs is not None:
+        on = np.flatnonzero(model.springs.ravel()[free] > 0)
+        springs = np.searchsorted(unique, on.astype(np.int64) * n + on)
+    return keep, slot, unique % n, np.searchsorted(unique // n, np.arange(n + 1)), springs
+
+
+@pytest.mark.parametrize("name", [*CASES, "l_bracket.toml", "cantilever3d.toml"])
+def test_the_pattern_from_particle_pairs_is_the_entry_sort_s(name, monkeypatch):
+    from pathlib import Path
+
+    model = build_problem(load_case(Path(__file__).parents[1] / "cases" / name)).models[0]
+    free = free_dofs(model)
+    keep, slot, indices, indptr, springs = _pattern_by_sorting_every_entry(model, free)
+    for chunk in (assembly.ASSEMBLY_CHUNK, 3):
+        monkeypatch.setattr(assembly, "ASSEMBLY_CHUNK", chunk)
+        built = StiffnessAssembler(model, free)
+        np.testing.assert_array_equal(built.keep.ravel(), keep)
+        np.testing.assert_array_equal(built.slot, slot)
+        np.testing.assert_array_equal(built.indices, indices)
+        np.testing.assert_array_equal(built.indptr, indptr)
+        assert (springs is None) == (built.spring_slots is None)
+        if springs is not None:
+            np.testing.assert_array_equal(built.spring_slots, springs)

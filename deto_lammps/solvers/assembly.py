@@ -39,38 +39,79 @@ class StiffnessAssembler:
             self._build(model, free)
 
     def _build(self, model: Model, free: np.ndarray) -> None:
-        bonds = model.lattice.bonds
-        dim = model.lattice.dim
-        dof = (dim * bonds[:, :, None] + np.arange(dim)).reshape(len(bonds), 2 * dim)  # [i_x, i_y, .., j_x, ..]
-        reduced = np.full(dim * model.lattice.n_particles, -1)
-        reduced[free] = np.arange(len(free))
-        rows = reduced[np.repeat(dof, 2 * dim, axis=1).ravel()]
-        cols = reduced[np.tile(dof, (1, 2 * dim)).ravel()]
-        self.keep = (rows >= 0) & (cols >= 0)
-        rows, cols = rows[self.keep], cols[self.keep]
+        """The CSC pattern from the particle pairs (bonded pairs and each bonded particle with
+        itself: ~7 N in 2D), then each entry's slot, ASSEMBLY_CHUNK bonds at a time. The slots are
+        those a sort of every entry's (column, row) key would give (sorted rows in each column), at
+        a fraction of its memory: that sort held about 13 GB at 4e6 particles."""
+        lattice = model.lattice
+        bonds = lattice.bonds.astype(np.int64)
+        dim, n_particles = lattice.dim, lattice.n_particles
         self.n = len(free)
-        mirrors = model.lattice.mirrors
-        self.signs = None
-        if mirrors is not None and len(mirrors.rows):
-            s = mirrors.sign_matrix(len(bonds), dim)
-            self.signs = (s[:, :, None] * s[:, None, :]).reshape(len(bonds), -1).ravel()[self.keep]
-        # the CSC pattern once: where each entry lands in its (sorted, duplicate-summed) data array
-        # (only the slots are kept: at 2e5 particles the entries' rows and columns held 150 MB)
-        keys = cols.astype(np.int64) * self.n + rows
-        del rows, cols
-        unique, slot = np.unique(keys, return_inverse=True)
-        self.slot = slot.astype(np.int32 if len(unique) < 2**31 else np.int64)
-        del keys, slot
-        self.indices = (unique % self.n).astype(np.int32)
-        self.indptr = np.searchsorted(unique // self.n, np.arange(self.n + 1)).astype(np.int32)
+        is_free = np.zeros(dim * n_particles, dtype=bool)
+        is_free[free] = True
+        is_free = is_free.reshape(n_particles, dim)
+        n_free = is_free.sum(axis=1)
+        before = np.cumsum(is_free, axis=1) - is_free  # the free components of p before c
+        reduced = np.full(dim * n_particles, -1, dtype=np.int64)
+        reduced[free] = np.arange(len(free))
+        # the pairs (row particle p, column particle q), sorted by q then p
+        bonded = np.flatnonzero(np.bincount(bonds.ravel(), minlength=n_particles))
+        keys = np.sort(np.concatenate([bonds[:, 1] * n_particles + bonds[:, 0], bonds[:, 0] * n_particles + bonds[:, 1],
+                                       bonded * n_particles + bonded]))
+        keys = keys[np.concatenate(([True], keys[1:] != keys[:-1]))]  # np.unique's hash path took 7 s at 1e6
+        pair_q, pair_p = keys // n_particles, keys % n_particles
+        weight = n_free[pair_p]  # the rows that p holds in each of q's columns
+        before_pair = np.cumsum(weight) - weight
+        first = np.searchsorted(pair_q, pair_q)  # each pair's column's first pair
+        offset = before_pair - before_pair[first]  # where p's rows start in q's columns
+        column_length = np.bincount(pair_q, weight, n_particles).astype(np.int64)
+        column_start = np.zeros(n_particles, dtype=np.int64)  # where q's rows start in row_of_pairs
+        column_start[pair_q[::-1]] = before_pair[first][::-1]
+        lengths = column_length[free // dim]
+        indptr = np.zeros(self.n + 1, dtype=np.int64)
+        np.cumsum(lengths, out=indptr[1:])
+        row_of_pairs = reduced.reshape(n_particles, dim)[pair_p][is_free[pair_p]]
+        del before_pair, first, weight, pair_q, pair_p
+        nnz = int(indptr[-1])
+        index = np.repeat(column_start[free // dim] - indptr[:-1], lengths) + np.arange(nnz)
+        self.indices = row_of_pairs[index].astype(np.int32)
+        del index, row_of_pairs
+        if nnz >= 2**31:
+            raise ValueError(f"the tangent has {nnz:,} entries: more than 32-bit indices hold")
+        self.indptr = indptr.astype(np.int32)
+        # every entry's slot, entry order (bond, end a, component c, end b, component d)
+        kept = (n_free[bonds[:, 0]] + n_free[bonds[:, 1]]) ** 2
+        self.keep = np.empty((len(bonds), (2 * dim) ** 2), dtype=bool)
+        self.slot = np.empty(int(kept.sum()), dtype=np.int32)
+        mirrors = lattice.mirrors
+        signs = mirrors.sign_matrix(len(bonds), dim) if mirrors is not None and len(mirrors.rows) else None
+        self.signs = None if signs is None else np.empty(len(self.slot))
+        c = np.arange(dim)
+        at = 0
+        for lo in range(0, len(bonds), ASSEMBLY_CHUNK):
+            ends = bonds[lo:lo + ASSEMBLY_CHUNK]
+            p = ends[:, :, None, None, None]  # the row's particle, by end a
+            q = ends[:, None, None, :, None]  # the column's particle, by end b
+            pair = np.searchsorted(keys, ends[:, None, :] * n_particles + ends[:, :, None])  # [a, b]
+            keep = is_free[p, c[:, None, None]] & is_free[q, c]
+            slot = (indptr[reduced[dim * q + c]] + offset[pair][:, :, None, :, None] + before[p, c[:, None, None]])[keep]
+            self.keep[lo:lo + len(ends)] = keep.reshape(len(ends), -1)
+            self.slot[at:at + len(slot)] = slot
+            if signs is not None:  # a mirror bond's second end is R x_i: [[B, -B R], [-R B, R B R]]
+                part = signs[lo:lo + len(ends)]
+                self.signs[at:at + len(slot)] = (part[:, :, None] * part[:, None, :]).reshape(len(ends), -1)[
+                    self.keep[lo:lo + len(ends)]]
+            at += len(slot)
         # springs to ground add to the diagonal of the components they act on
         self.spring_slots = self.spring_values = None
         if model.springs is not None:
             on = np.flatnonzero(model.springs.ravel()[free] > 0)
-            diagonal = on.astype(np.int64) * self.n + on
-            self.spring_slots = np.searchsorted(unique, diagonal)
-            if not np.array_equal(unique[np.minimum(self.spring_slots, len(unique) - 1)], diagonal):
+            particle, component = free[on] // dim, free[on] % dim
+            pair = np.searchsorted(keys, particle * n_particles + particle)
+            if np.any(pair >= len(keys)) or not np.array_equal(keys[np.minimum(pair, len(keys) - 1)],
+                                                               particle * n_particles + particle):
                 raise ValueError("a spring acts on a particle without bonds")
+            self.spring_slots = indptr[on] + offset[pair] + before[particle, component]
             self.spring_values = model.springs.ravel()[free][on]
 
     def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
