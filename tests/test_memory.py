@@ -44,7 +44,7 @@ def test_a_domain_s_counts_are_an_upper_bound():
     ("lammps", 3, "fire", 29700, 0.372e9), ("lammps", 3, "fire", 99107, 0.954e9),
     ("lammps", 2, "fire", 99875, 0.281e9), ("lammps", 2, "fire", 399750, 0.741e9),
     ("lammps", 2, "amg", 199838, 0.991e9), ("lammps", 2, "amg", 998376, 4.059e9),
-    ("lammps", 2, "amg", 3999200, 16.44e9),
+    ("lammps", 2, "amg", 3999200, 15.52e9),
     ("newton", 2, "lu", 39920, 0.553e9), ("newton", 2, "lu", 99875, 1.318e9), ("newton", 3, "lu", 10050, 0.621e9)])
 def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, measured):
     """Peaks measured with /usr/bin/time on one-iteration runs (benchmarks/memory.py)."""
