@@ -16,19 +16,24 @@ from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
 CASES = ["quick.toml", "simply_supported_half.toml", "inverter.toml"]
 
 
+def _random_blocks(case, seed: int):
+    """A case's model, its free components, symmetric random bond blocks and their whole tangent."""
+    model = build_problem(case).models[0]
+    dim = model.lattice.dim
+    blocks = np.random.default_rng(seed).random((model.lattice.n_bonds, dim, dim))
+    blocks += blocks.transpose(0, 2, 1)
+    free = free_dofs(model)
+    return model, free, blocks, StiffnessAssembler(model, free).matrix(blocks)
+
+
 @pytest.mark.parametrize("name", CASES)
 def test_chunks_change_no_bit_and_the_blocks_add_up(name, monkeypatch):
     from pathlib import Path
 
     case = load_case(Path(__file__).parents[1] / "cases" / name, ["geometry.nelx=12", "geometry.nely=8"]
                      if name == "quick.toml" else [])
-    model = build_problem(case).models[0]
+    model, free, blocks, whole = _random_blocks(case, 3)
     dim = model.lattice.dim
-    rng = np.random.default_rng(3)
-    blocks = rng.random((model.lattice.n_bonds, dim, dim))
-    blocks += blocks.transpose(0, 2, 1)
-    free = free_dofs(model)
-    whole = StiffnessAssembler(model, free).matrix(blocks)
     monkeypatch.setattr(assembly, "ASSEMBLY_CHUNK", 5)
     chunked = StiffnessAssembler(model, free).matrix(blocks)
     np.testing.assert_array_equal(chunked.data, whole.data)
@@ -88,3 +93,36 @@ def test_the_pattern_from_particle_pairs_is_the_entry_sort_s(name, monkeypatch):
         assert (springs is None) == (built.spring_slots is None)
         if springs is not None:
             np.testing.assert_array_equal(built.spring_slots, springs)
+
+
+@pytest.mark.parametrize("name", [*CASES, "cantilever3d.toml"])
+def test_a_restricted_pattern_assembles_the_same_bits_in_the_block_it_keeps(name, monkeypatch):
+    """What one MPI rank of the shared predictor holds (``restrict``): the block of some free
+    components of the whole tangent, bit for bit, from the blocks of the bonds that reach them alone."""
+    from pathlib import Path
+
+    model, free, blocks, whole = _random_blocks(load_case(Path(__file__).parents[1] / "cases" / name), 5)
+    dim = model.lattice.dim
+    rng = np.random.default_rng(6)
+    # a band of particles (the first third by x) and a scattered set, each its own restriction
+    x = model.lattice.positions[free // dim, 0]
+    for columns in (np.flatnonzero(x < np.quantile(x, 0.34)), np.sort(rng.choice(len(free), len(free) // 3, False))):
+        monkeypatch.setattr(assembly, "ASSEMBLY_CHUNK", 7)  # the in-place compaction across chunks
+        part = StiffnessAssembler(model, free)
+        part.restrict(columns)
+        assert 0 < len(part.active) < model.lattice.n_bonds
+        reached = np.zeros(len(free), dtype=bool)
+        reached[columns] = True
+        reduced = np.full(dim * model.lattice.n_particles, -1)
+        reduced[free] = np.arange(len(free))
+        dofs = reduced[(dim * model.lattice.bonds[:, :, None] + np.arange(dim)).reshape(len(blocks), -1)]
+        touches = ((dofs >= 0) & reached[np.maximum(dofs, 0)]).any(axis=1)
+        np.testing.assert_array_equal(part.active, np.flatnonzero(touches))  # exactly the bonds that reach them
+        mine = part.matrix(part.bonds(blocks))
+        expected = whole[columns][:, columns]
+        assert mine.shape == (len(columns), len(columns))
+        np.testing.assert_array_equal(mine.indptr, expected.indptr)
+        np.testing.assert_array_equal(mine.indices, expected.indices)
+        np.testing.assert_array_equal(mine.data, expected.data)
+        with pytest.raises(ValueError, match="bond blocks for a pattern of"):
+            part.matrix(blocks)

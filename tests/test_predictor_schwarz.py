@@ -47,7 +47,7 @@ def test_the_shared_solve_is_the_direct_solution(case, n_parts, rng):
     model = resolve_model(case)
     k = model.bond_stiffness(rng.uniform(0.05, 1.0, model.lattice.n_particles))
     predictor, matrix = tangent(model, k)
-    partition = predictor.partition(matrix, n_parts=n_parts)
+    partition = predictor.partition(n_parts=n_parts)
     assert partition.n_parts == n_parts
     assert partition.largest_part() < matrix.shape[0]  # each part holds less than the whole
     assert np.array_equal(np.unique(partition.every), np.arange(matrix.shape[0]))  # and together all of it
@@ -57,6 +57,31 @@ def test_the_shared_solve_is_the_direct_solution(case, n_parts, rng):
     # the relative residual is <= SCHWARZ_TOLERANCE; these small tangents' condition is < 1e4
     assert np.abs(x - exact).max() <= 1e4 * SCHWARZ_TOLERANCE * np.abs(exact).max()
     assert solve.iterations[0] > 1  # the parts alone are not the whole
+
+
+def test_each_part_s_block_gives_its_core_s_rows_of_the_whole_product(rng):
+    """One process holding 3 parts as 3 ranks would: each part's block alone (a restricted
+    assembler per part) gives A x on its core, bit for bit, and the cores together all of A x."""
+    model = resolve_model(beam_case(60, 20))
+    k = model.bond_stiffness(rng.uniform(0.05, 1.0, model.lattice.n_particles))
+    predictor, matrix = tangent(model, k)
+    every = predictor.partition(n_parts=3)
+    e = model.lattice.bond_vectors / model.lattice.diameter
+    x = rng.standard_normal(matrix.shape[0])
+    product = np.full_like(x, np.nan)
+    for r in range(3):  # what rank r holds: its part's block, and its core's share of A x
+        one = SchwarzPartition.__new__(SchwarzPartition)
+        one.__dict__.update(every.__dict__, parts={r: every.parts[r]}, cores={r: every.cores[r]},
+                            core_in_part={r: every.core_in_part[r]}, columns=every.parts[r])
+        mine = NewtonPredictor(model, "schwarz")
+        mine._partition = one
+        mine.assembler.restrict(one.columns)
+        block = mine.assembler.matrix(mine.assembler.bonds(k[:, None, None] * np.einsum("mi,mj->mij", e, e)))
+        assert block.shape == (len(one.parts[r]),) * 2 and len(one.parts[r]) < matrix.shape[0]
+        solve = SchwarzSolve(block, one)
+        product[every.cores[r]] = (solve._blocks[r] @ x[every.parts[r]])[every.core_in_part[r]]
+    np.testing.assert_array_equal(product, matrix @ x)
+    np.testing.assert_array_equal(SchwarzSolve(matrix, every)._product(x), matrix @ x)
 
 
 def test_one_part_is_the_lu(rng):
@@ -73,7 +98,7 @@ def test_schwarz_and_lu_take_the_same_newton_steps(rng):
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     x0 = model.lattice.positions
     shared = NewtonPredictor(model, "schwarz")
-    shared.partition(tangent(model, k)[1], n_parts=3)
+    shared.partition(n_parts=3)
     by_parts = shared.predict(x0, k, 1.0, max_steps=3)
     by_lu = NewtonPredictor(model, "lu").predict(x0, k, 1.0, max_steps=3)
     assert np.abs(by_parts - by_lu).max() < 1e-9 * np.abs(by_lu - x0).max()

@@ -30,11 +30,17 @@ def free_dofs(model: Model) -> np.ndarray:
 
 
 class StiffnessAssembler:
-    """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call."""
+    """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call.
+    ``restrict(columns)`` keeps only the block of some free components: what one MPI rank's part
+    of the tangent needs (``solvers.schwarz``)."""
 
     def __init__(self, model: Model, free: np.ndarray):
         from deto_lammps.runtime.progress import phase
 
+        self.columns: np.ndarray | None = None
+        """The free components whose rows and columns ``matrix`` assembles (sorted); None: all."""
+        self.active: np.ndarray | None = None
+        """The bonds with an entry in that block (sorted); None: every bond."""
         with phase(f"the sparse pattern of the stiffness on {len(free):,} unknowns"):  # ~8 s at 1e6 particles
             self._build(model, free)
 
@@ -114,10 +120,78 @@ class StiffnessAssembler:
             self.spring_slots = indptr[on] + offset[pair] + before[particle, component]
             self.spring_values = model.springs.ravel()[free][on]
 
+    def pattern(self) -> sp.csc_matrix:
+        """The sparsity of ``matrix`` (ones where it has entries)."""
+        return sp.csc_matrix((np.ones(len(self.indices)), self.indices, self.indptr), shape=self._shape())
+
+    def _shape(self) -> tuple[int, int]:
+        return (self.n, self.n) if self.columns is None else (len(self.columns), len(self.columns))
+
+    def restrict(self, columns: np.ndarray) -> None:
+        """From now on assemble only the rows and columns ``columns`` (sorted indices of free
+        components): ``matrix`` returns that ``(len(columns), len(columns))`` block of the whole,
+        every entry with the bits of the same entry of the whole, from the blocks of the bonds
+        ``active`` alone. Run once per pattern; the pattern held shrinks in proportion."""
+        if self.columns is not None:
+            raise RuntimeError("the stiffness pattern is restricted already")
+        columns = np.asarray(columns, dtype=np.int64)
+        if len(columns) == self.n and np.array_equal(columns, np.arange(self.n)):
+            return
+        held = np.zeros(self.n, dtype=bool)
+        held[columns] = True
+        indptr = self.indptr.astype(np.int64)
+        kept = np.repeat(held, np.diff(indptr)) & held[self.indices]  # every entry of the whole: in the block?
+        before = np.zeros(len(kept) + 1, dtype=np.int64)
+        np.cumsum(kept, out=before[1:])
+        new_of_old = (before[1:] - 1).astype(np.int32)  # an entry's place in the block, where kept
+        new_indptr = np.zeros(len(columns) + 1, dtype=np.int64)
+        new_indptr[1:] = before[indptr[columns + 1]] - before[indptr[columns]]
+        np.cumsum(new_indptr, out=new_indptr)
+        del before
+        renumber = np.full(self.n, -1, dtype=np.int64)
+        renumber[columns] = np.arange(len(columns))
+        keep, slot = self.keep, self.slot
+        active = np.zeros(len(keep), dtype=bool)
+        at = out = 0
+        for lo in range(0, len(keep), ASSEMBLY_CHUNK):  # the slots in place, a chunk of bonds at a time
+            chunk = keep[lo:lo + ASSEMBLY_CHUNK]
+            count = int(chunk.sum())
+            old = slot[at:at + count]
+            inside = kept[old]
+            flat = chunk.reshape(-1)
+            flat[np.flatnonzero(flat)[~inside]] = False
+            active[lo:lo + len(chunk)] = chunk.any(axis=1)
+            new = new_of_old[old[inside]]
+            slot[out:out + len(new)] = new
+            if self.signs is not None:
+                self.signs[out:out + len(new)] = self.signs[at:at + count][inside]
+            at, out = at + count, out + len(new)
+        self.active = np.flatnonzero(active)
+        self.keep = keep[self.active]
+        self.slot = slot[:out].copy()
+        if self.signs is not None:
+            self.signs = self.signs[:out].copy()
+        self.indices = renumber[self.indices[kept]].astype(np.int32)
+        if self.spring_slots is not None:
+            inside = kept[self.spring_slots]
+            self.spring_slots = new_of_old[self.spring_slots[inside]]
+            self.spring_values = self.spring_values[inside]
+        self.indptr = new_indptr.astype(np.int32)
+        self.columns = columns
+
+    def bonds(self, values: np.ndarray) -> np.ndarray:
+        """The entries of a per-bond array ``values`` (M, ...) that ``matrix`` takes: those of the
+        ``active`` bonds where the pattern is restricted."""
+        return values if self.active is None else values[self.active]
+
     def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
         """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs,
-        and the model's springs to ground on the diagonal."""
+        and the model's springs to ground on the diagonal. Where the pattern is restricted,
+        ``blocks`` holds the ``active`` bonds' alone (``bonds(blocks)``) and the matrix is the block
+        of the ``columns``."""
         sign = np.array([[1, -1], [-1, 1]])
+        if len(blocks) != len(self.keep):
+            raise ValueError(f"{len(blocks)} bond blocks for a pattern of {len(self.keep)} bonds")
         keep = self.keep.reshape(len(blocks), -1)
         data = np.zeros(len(self.indices))
         # ASSEMBLY_CHUNK bonds at a time, so that no array of all the entries is ever built (two
@@ -134,7 +208,7 @@ class StiffnessAssembler:
             start = stop
         if self.spring_slots is not None:
             data[self.spring_slots] += self.spring_values
-        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self._shape())
 
 
 # Seconds of one ``factorize`` of a lattice's stiffness with n unknowns, t0 (n / n0)^b. Measured

@@ -81,6 +81,23 @@ class NewtonPredictor:
                   - load * float(np.sum(model.force * u)))
         return energy, grad, e, r, elongation
 
+    def _tangents(self, k, e, r, elongation):
+        """The bonds' tangent blocks (M, dim, dim) kN/mm, then their axial part alone: the tangent
+        (its miss is quadratic in the nonlinearity), or where that is not positive definite (bonds
+        in compression) the axial part. Of the bonds the assembler takes alone (schwarz: those
+        with an entry in this rank's columns)."""
+        if self.solver == "schwarz":
+            self.partition()  # restricts the assembler to this rank's columns, before any block is built
+        bonds = self.assembler.bonds
+        k, e, r, elongation = bonds(k), bonds(e), bonds(r), bonds(elongation)
+        ee = np.einsum("mi,mj->mij", e, e)
+        axial = k[:, None, None] * ee
+        tangent = axial + (k * elongation / r)[:, None, None] * (np.eye(e.shape[1]) - ee)
+        del ee
+        yield tangent
+        del tangent
+        yield axial
+
     def predict(self, x: np.ndarray, k: np.ndarray, load: float, target: float = 0.0,
                 max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target`` (kN)."""
@@ -93,12 +110,7 @@ class NewtonPredictor:
             self._lu, self._basis, self._age = None, None, 0
         energy, grad, e, r, elongation = self._potential(x, k, load)
         for _ in range(max_steps):
-            ee = np.einsum("mi,mj->mij", e, e)
-            axial = k[:, None, None] * ee
-            # the tangent (its miss is quadratic in the nonlinearity), or where that is not
-            # positive definite (bonds in compression) its axial part alone
-            tangent = axial + (k * elongation / r)[:, None, None] * (np.eye(x.shape[1]) - ee)
-            for blocks in (tangent, axial):
+            for blocks in self._tangents(k, e, r, elongation):
                 trial = self._step(x, grad, blocks, k, load, energy)
                 if trial is not None:
                     break
@@ -148,9 +160,7 @@ class NewtonPredictor:
 
     def _refactorize(self, x, k, e, r, elongation) -> bool:
         """Factorise the tangent at ``x`` for chord steps (its axial part where it is singular)."""
-        ee = np.einsum("mi,mj->mij", e, e)
-        axial = k[:, None, None] * ee
-        for blocks in (axial + (k * elongation / r)[:, None, None] * (np.eye(x.shape[1]) - ee), axial):
+        for blocks in self._tangents(k, e, r, elongation):
             try:
                 # schwarz: preconditioned by this equilibrium's Newton factors where there are any
                 self._lu = self._factorize(blocks, self._reuse)
@@ -189,23 +199,26 @@ class NewtonPredictor:
         """The tangent's solve: an LU (``lu``, exact), multigrid-preconditioned CG (``amg``, for
         models whose LU would not fit in memory), or CG over the ranks' parts (``schwarz``), whose
         parts (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
+        if self.solver == "schwarz":  # this rank's columns alone
+            return SchwarzSolve(self.assembler.matrix(blocks), self.partition(),
+                                None if reuse is None else reuse.factors)
         matrix = self.assembler.matrix(blocks)
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
-        if self.solver == "schwarz":
-            return SchwarzSolve(matrix, self.partition(matrix), None if reuse is None else reuse.factors)
         return factorize(matrix)
 
-    def partition(self, pattern, n_parts: int | None = None):
+    def partition(self, n_parts: int | None = None):
         """``schwarz``: one part per MPI rank (``n_parts`` parts in this process where there is
-        one rank, as in tests), cut once from the reference positions of the free components."""
+        one rank, as in tests), cut once from the reference positions of the free components;
+        the assembler then keeps the columns of this process's parts alone."""
         if self._partition is None:
             from deto_lammps.solvers.lammps.runtime import world_comm
 
             lattice = self.model.lattice
             points = lattice.positions[self.free // lattice.dim]
             comm = world_comm()
-            self._partition = SchwarzPartition(points, pattern, comm, n_parts=n_parts or 1)
+            self._partition = SchwarzPartition(points, self.assembler.pattern(), comm, n_parts=n_parts or 1)
+            self.assembler.restrict(self._partition.columns)
         return self._partition
 
     def _step(self, x, grad, blocks, k, load, energy) -> np.ndarray | None:

@@ -9,11 +9,15 @@ grown by SCHWARZ_OVERLAP layers of the tangent's graph (about one bond each), an
 factorises only its part's block A_r. The preconditioner M^-1 g = sum_r R_r^T A_r^-1 R_r g is
 symmetric positive definite, so CG applies.
 
-The rest of the loop is still replicated on every rank, so every rank runs the same CG on whole
-vectors: the ranks' shares A_r^-1 R_r g are exchanged by one Allgatherv per iteration and summed
-in the same order everywhere (``np.bincount``), so that every rank holds the same bits and takes
-the same steps. Measured at 201,420 particles on two parts (overlap 10): 37 iterations to a relative
-residual of 1e-10; each part's LU holds 43-46 M entries against the whole tangent's 100 M.
+Each rank assembles only its part's block A_r (``StiffnessAssembler.restrict``), and the product
+A p of CG is shared out as well: the rows of a part's core (the part before the overlap) have all
+their entries in A_r, so each rank computes A p on its own core and one Allgatherv brings the
+cores together. The rest of the loop is still replicated on every rank, so
+every rank runs the same CG on whole vectors: the ranks' shares A_r^-1 R_r g are exchanged by one
+Allgatherv per iteration and summed in the same order everywhere (``np.bincount``), so that every
+rank holds the same bits and takes the same steps. Measured at 201,420 particles on two parts
+(overlap 10): 37 iterations to a relative residual of 1e-10; each part's LU holds 43-46 M entries
+against the whole tangent's 100 M.
 Stiffness kN/mm, lengths mm.
 """
 
@@ -95,8 +99,18 @@ class SchwarzPartition:
         graph = sp.csr_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), shape=pattern.shape) \
             if sp.isspmatrix_csc(pattern) else sp.csr_matrix(pattern, dtype=np.float64)
         mine = range(self.n_parts) if comm is None else [comm.Get_rank()]
-        self.parts = {r: grown(graph, np.flatnonzero(labels == r), overlap) for r in mine}
-        """The indices of the free components of each part this process factorises."""
+        self.cores = {r: np.flatnonzero(labels == r) for r in mine}
+        """The free components each part this process holds is grown from: where it computes A p."""
+        self.parts = {r: grown(graph, self.cores[r], max(overlap, 1)) for r in mine}
+        """The indices of the free components of each part this process factorises: its core
+        and every component within ``overlap`` layers of it (one at least, so that the part holds
+        every neighbour of its core)."""
+        self.core_in_part = {r: np.searchsorted(self.parts[r], self.cores[r]) for r in mine}
+        self.columns = np.unique(np.concatenate([self.parts[r] for r in mine]))
+        """The tangent's columns this process needs: its parts' (sorted)."""
+        self.core_counts = np.bincount(labels, minlength=self.n_parts)
+        self.core_every = np.argsort(labels, kind="stable")
+        """Every part's core in rank order, and each core's length: where the shares of A p land."""
         if comm is None:
             self.every = np.concatenate([self.parts[r] for r in range(self.n_parts)])
             self.counts = np.array([len(self.parts[r]) for r in range(self.n_parts)])
@@ -112,29 +126,41 @@ class SchwarzPartition:
 
 
 class SchwarzSolve:
-    """``solve(rhs)`` with ``matrix`` (the free components' tangent, kN/mm) by CG preconditioned
-    with overlapping additive Schwarz over ``partition``'s parts, to a relative residual of
-    SCHWARZ_TOLERANCE: ``factorize(...).solve``'s meaning. Collective under MPI: every rank calls
-    it with the same matrix and right-hand side and gets the same bits back. A solve that does not
-    get there returns its last iterate (the predictor refuses a step that does not lower the
+    """``solve(rhs)`` with ``matrix`` (the free components' tangent, kN/mm: its block on
+    ``partition.columns``, or the whole) by CG preconditioned with overlapping additive Schwarz
+    over ``partition``'s parts, to a relative residual of SCHWARZ_TOLERANCE:
+    ``factorize(...).solve``'s meaning. Collective under MPI: every rank calls it with its block
+    of the same matrix and the same right-hand side and gets the same bits back. A solve that does
+    not get there returns its last iterate (the predictor refuses a step that does not lower the
     potential). Raises RuntimeError where a part's block is singular, on every rank alike.
     ``factors`` (another ``SchwarzSolve``'s) precondition instead of this matrix's own parts: the
     Newton steps of one equilibrium share the first one's, so that each costs a CG solve, not a
     factorisation as well."""
 
     def __init__(self, matrix: sp.spmatrix, partition: SchwarzPartition, factors: dict | None = None):
-        self.matrix = matrix
-        self.partition = partition
-        self.factors = factors if factors is not None else self._factorize_parts(matrix, partition)
+        p = self.partition = partition
+        held = sp.csc_matrix(matrix)
+        del matrix  # the caller's temporary: held once
+        if held.shape[0] != len(p.columns):  # the whole tangent
+            held = held[p.columns][:, p.columns]
+        at = np.full(p.n, -1, dtype=np.int64)
+        at[p.columns] = np.arange(len(p.columns))
+        whole = len(p.parts) == 1  # one part per process: its block is the one held
+        self._blocks = {r: held if whole else held[at[index]][:, at[index]].tocsc() for r, index in p.parts.items()}
+        """Each part's block A_r: what it factorises, and the rows of its core, whose neighbours
+        all lie in the part (SCHWARZ_OVERLAP >= 1), so that (A_r x_r) on the core is (A x) there,
+        every row's sum in the whole matrix's order."""
+        del held
+        self.factors = factors if factors is not None else self._factorize_parts(self._blocks, partition)
         """Each part's LU (by rank): ``matrix``'s own, or ``factors`` of an earlier, nearby tangent."""
         self.iterations: list[int] = []
 
     @staticmethod
-    def _factorize_parts(matrix: sp.spmatrix, partition: SchwarzPartition) -> dict:
-        csc, factors, failed = sp.csc_matrix(matrix), {}, ""
-        for r, index in partition.parts.items():
+    def _factorize_parts(blocks: dict, partition: SchwarzPartition) -> dict:
+        factors, failed = {}, ""
+        for r, block in blocks.items():
             try:
-                factors[r] = factorize(csc[index][:, index].tocsc())
+                factors[r] = factorize(block)
             except RuntimeError as err:
                 failed = str(err) or "singular"
         if partition.comm is not None:  # every rank raises alike, or none does
@@ -142,6 +168,19 @@ class SchwarzSolve:
         if failed:
             raise RuntimeError(f"a part of the tangent is singular: {failed}")
         return factors
+
+    def _product(self, x: np.ndarray) -> np.ndarray:
+        """A x, each rank computing its cores' entries from its parts' blocks."""
+        p = self.partition
+        mine = np.concatenate([(self._blocks[r] @ x[p.parts[r]])[p.core_in_part[r]] for r in sorted(p.parts)])
+        if p.comm is None:
+            shares = mine
+        else:
+            shares = np.empty(p.n)
+            p.comm.Allgatherv(np.ascontiguousarray(mine), [shares, p.core_counts])
+        product = np.empty(p.n)
+        product[p.core_every] = shares
+        return product
 
     def _precondition(self, g: np.ndarray) -> np.ndarray:
         p = self.partition
@@ -158,17 +197,18 @@ class SchwarzSolve:
         from deto_lammps.runtime.progress import phase
 
         b = np.asarray(rhs, dtype=np.float64)
-        with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns ({self.partition.n_parts} parts)"):
-            x, steps = preconditioned_cg(self.matrix, b, self._precondition, tolerance)
+        with phase(f"conjugate gradients on {self.partition.n:,} unknowns ({self.partition.n_parts} parts)"):
+            x, steps = preconditioned_cg(self._product, b, self._precondition, tolerance)
         self.iterations.append(steps)
         return x
 
 
 def preconditioned_cg(matrix, b: np.ndarray, precondition, tolerance: float) -> tuple[np.ndarray, int]:
-    """Conjugate gradients on ``matrix`` x = b preconditioned by ``precondition`` (g -> M^-1 g),
+    """Conjugate gradients on A x = b (``matrix``: A, or a function x -> A x) preconditioned by ``precondition`` (g -> M^-1 g),
     from x = 0: (x, iterations). Stops at a relative residual of ``tolerance``; at
     SCHWARZ_MAX_ITERATIONS; or once the residual has not fallen tenfold in SCHWARZ_STAGNATION
     iterations. Every rank takes the same steps (the same bits in, the same decisions)."""
+    product = matrix if callable(matrix) else matrix.__matmul__
     x = np.zeros_like(b)
     r = b.copy()
     goal = tolerance * float(np.linalg.norm(b))
@@ -179,7 +219,7 @@ def preconditioned_cg(matrix, b: np.ndarray, precondition, tolerance: float) -> 
     rz = float(r @ z)
     mark, mark_at = float(np.linalg.norm(r)), 0
     for it in range(1, SCHWARZ_MAX_ITERATIONS + 1):
-        q = matrix @ p
+        q = product(p)
         alpha = rz / float(p @ q)
         x += alpha * p
         r -= alpha * q
