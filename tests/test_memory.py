@@ -1,6 +1,7 @@
 """Size before memory: a model's counts come before it is built, and a run that cannot fit is
 refused with the numbers before anything is allocated."""
 
+import os
 import subprocess
 import sys
 import time
@@ -53,12 +54,12 @@ def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, me
 
 
 def test_the_estimate_bounds_a_rank_s_peak_with_the_tangent_shared_out():
-    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.31-1.33 GB on the larger rank at
+    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.15-1.18 GB on the larger rank at
     201,420 particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one rank
-    with the whole LU peaks at 1.97 GB."""
+    with the whole LU peaks at 1.92 GB."""
     size = memory.ModelSize(201420, 0, 2)
     estimate = memory.peak_bytes_per_rank(size, "lammps", "schwarz", ranks=2)
-    assert 1.329e9 <= estimate <= 1.35 * 1.306e9
+    assert 1.175e9 <= estimate <= 1.35 * 1.150e9
     assert estimate < memory.peak_bytes_per_rank(size, "lammps", "lu", ranks=2)
 
 
@@ -174,3 +175,25 @@ def test_a_run_without_room_for_the_predictor_runs_as_without_it(tmp_path, monke
     assert "predictor = false" in (tmp_path / "turned" / "case.toml").read_text()  # a resume keeps it
     np.testing.assert_array_equal(read_history(tmp_path / "turned" / "history.csv")["c"],
                                   read_history(tmp_path / "asked" / "history.csv")["c"])
+
+
+def _resident_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.skipif(not Path("/proc/self/statm").exists() or memory._malloc_trim() is None,
+                    reason="needs glibc's malloc_trim and /proc")
+def test_releasing_the_free_heap_hands_freed_arrays_back_before_a_factorisation():
+    """256 MB of 64 kB arrays (below glibc's mmap threshold: on the heap) freed under one that
+    stays: glibc keeps their pages resident until ``release_free_heap``."""
+    arrays = [np.ones(8192) for _ in range(4096)]
+    pin = np.ones(8192)  # above them on the heap, so that free() cannot shrink the heap's top
+    before = _resident_bytes()
+    del arrays
+    kept = _resident_bytes()
+    memory.release_free_heap()
+    after = _resident_bytes()
+    assert kept > before - 64e6  # freed, yet still resident
+    assert after < kept - 192e6  # handed back
+    del pin

@@ -43,11 +43,12 @@ AMG_BYTES = {2: 2.6e3, 3: 20.0e3}
 vectors, above FIRE alone (2D measured, one design iteration: 0.991 GB at 199,838 particles, 4.06 GB
 at 998,376; 3D assumed, 5 x the 2D figure of before the tangent was assembled by chunks, in the
 ratio of the entries per particle of the 3D tangent, 3.6 x, with a margin)."""
-SCHWARZ_REPLICATED_BYTES = {2: 0.5e3, 3: 4.0e3}
-"""Bytes per particle that ``schwarz`` holds on every rank above FIRE alone besides its part's LU:
-the whole tangent, its assembly and the chord step's matrix (2D fitted: 1.31-1.33 GB per rank at 201,420
-particles on 2 ranks, 3 design iterations and the 0-1 evaluation; 3D assumed in the ratio of the
-entries per particle of the tangent, 3.6 x)."""
+SCHWARZ_REPLICATED_BYTES = {2: 0.2e3, 3: 4.0e3}
+"""Bytes per particle of the whole model that ``schwarz`` holds on every rank above FIRE alone
+besides its part's LU: the tangent blocks of the bonds and the Newton step's vectors (each rank
+assembles only its part's block; 2D fitted: 1.15-1.18 GB on the larger rank at 201,420 particles
+on 2 ranks, 3 design iterations and the 0-1 evaluation; 3D assumed, as before the block alone was
+assembled, in the ratio of the entries per particle of the tangent, 3.6 x)."""
 HOLDS = ("lu", "amg", "schwarz", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
@@ -351,3 +352,29 @@ def ensure_lattice_fits(geometry) -> None:
             f"the lattice that geometry.domain is cut from does not fit in memory: {size.n_particles:,} particles "
             f"need about {gb(need)} to build, this node has {gb(available)} available; check geometry.nelx, nely"
             f"{', nelz' if size.dim == 3 else ''}")
+
+
+def release_free_heap() -> None:
+    """Hand the free pages of the C heap back to the system (glibc's ``malloc_trim(0)``): called
+    before a factorisation, the largest allocation of a run. glibc keeps memory that numpy has
+    freed (the setup's transients, the last iteration's arrays) resident, and the factors would
+    then be allocated above it. Measured at 201,420 particles (3 design iterations and the 0-1
+    evaluation): the peak fell from 1.97 to 1.87 GB on one rank and from 1.29 to 1.22 GB per rank
+    on two, for about 2 ms a call. Does nothing where the C library has no malloc_trim."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+_TRIM: list = []
+
+
+def _malloc_trim():
+    if not _TRIM:
+        import ctypes
+
+        try:  # the C library this process already runs on
+            _TRIM.append(ctypes.CDLL(None).malloc_trim)
+        except (OSError, AttributeError):
+            _TRIM.append(None)
+    return _TRIM[0]

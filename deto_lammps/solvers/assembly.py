@@ -233,10 +233,12 @@ def factorize(matrix: sp.csc_matrix):
     (SuperLU releases the GIL), and one whose estimate passes it says so first. The lattice's
     dimension is read from the pattern: a hex 2D row holds ~14 entries (6 neighbours and itself,
     2 components), an FCC 3D row ~39."""
+    from deto_lammps.runtime.memory import release_free_heap
     from deto_lammps.runtime.progress import phase
 
     n = matrix.shape[0]
     dim = 2 if matrix.nnz < 25 * n else 3
+    release_free_heap()  # so that the factors do not land above the freed arrays glibc still holds
     with phase(f"factorising the tangent of {n:,} unknowns", estimate=factorisation_seconds(n, dim)):
         return spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
