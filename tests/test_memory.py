@@ -53,13 +53,14 @@ def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, me
     assert measured <= estimate <= 1.35 * measured
 
 
-def test_the_estimate_bounds_a_rank_s_peak_with_the_tangent_shared_out():
-    """2 ranks, the predictor's parts (solvers/schwarz.py): 1.15-1.18 GB on the larger rank at
-    201,420 particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one rank
-    with the whole LU peaks at 1.92 GB."""
-    size = memory.ModelSize(201420, 0, 2)
+@pytest.mark.parametrize("n,low,high", [(201420, 1.150e9, 1.177e9), (999600, 5.618e9, 5.618e9)])
+def test_the_estimate_bounds_a_rank_s_peak_with_the_tangent_shared_out(n, low, high):
+    """2 ranks, the predictor's parts (solvers/schwarz.py), the larger rank's peak: 1.15-1.18 GB
+    at 201,420 particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one
+    rank with the whole LU peaks at 1.92 GB; 5.62 GB at 999,600 (2 iterations), against 10.32."""
+    size = memory.ModelSize(n, 0, 2)
     estimate = memory.peak_bytes_per_rank(size, "lammps", "schwarz", ranks=2)
-    assert 1.175e9 <= estimate <= 1.35 * 1.150e9
+    assert high <= estimate <= 1.35 * low
     assert estimate < memory.peak_bytes_per_rank(size, "lammps", "lu", ranks=2)
 
 

@@ -275,8 +275,8 @@ SCHWARZ_FROM_SECONDS = 2.0
 """On several ranks ``auto`` prefers the parts (``schwarz``) once one LU of the whole tangent would
 take this long (``assembly.factorisation_seconds``: about 6e4 particles in 2D, 7e3 spheres in 3D).
 Measured on 2 ranks against one rank's LU: 0.94 of the time and 0.72 of the memory per rank at
-59,850 particles (25 design iterations), 0.76 and 0.76 at 201,420 (3); below it the replicated LU
-costs little and its solve is exact."""
+59,850 particles (25 design iterations), 0.70-0.79 and 0.61 at 201,420 (3), 0.35 and 0.54 at 999,600
+(2); below it the replicated LU costs little and its solve is exact."""
 
 
 def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
@@ -359,8 +359,9 @@ def release_free_heap() -> None:
     before a factorisation, the largest allocation of a run. glibc keeps memory that numpy has
     freed (the setup's transients, the last iteration's arrays) resident, and the factors would
     then be allocated above it. Measured at 201,420 particles (3 design iterations and the 0-1
-    evaluation): the peak fell from 1.97 to 1.87 GB on one rank and from 1.29 to 1.22 GB per rank
-    on two, for about 2 ms a call. Does nothing where the C library has no malloc_trim."""
+    evaluation, python benchmarks/ranks.py): the peak fell from 1.97-1.99 to 1.92 GB on one rank,
+    for about 2 ms a call; on two ranks, which free less before their parts' factorisations, it
+    stayed at 1.18 GB. Does nothing where the C library has no malloc_trim."""
     trim = _malloc_trim()
     if trim is not None:
         trim(0)
