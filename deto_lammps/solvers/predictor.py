@@ -82,21 +82,25 @@ class NewtonPredictor:
         return energy, grad, e, r, elongation
 
     def _tangents(self, k, e, r, elongation):
-        """The bonds' tangent blocks (M, dim, dim) kN/mm, then their axial part alone: the tangent
+        """The tangent stiffness (kN/mm, assembled), then that of its axial part alone: the tangent
         (its miss is quadratic in the nonlinearity), or where that is not positive definite (bonds
         in compression) the axial part. Of the bonds the assembler takes alone (schwarz: those
-        with an entry in this rank's columns)."""
+        with an entry in this rank's block). Each matrix is assembled from bond blocks that are
+        freed before it is yielded, so that no (M, dim, dim) array is held beside a factorisation
+        or a multigrid setup (the tangent's and the axial part's were 0.77 GB at 4e6 particles)."""
         if self.solver == "schwarz":
-            self.partition()  # restricts the assembler to this rank's columns, before any block is built
+            self.partition()  # restricts the assembler to this rank's block, before any block is built
         bonds = self.assembler.bonds
         k, e, r, elongation = bonds(k), bonds(e), bonds(r), bonds(elongation)
         ee = np.einsum("mi,mj->mij", e, e)
         axial = k[:, None, None] * ee
         tangent = axial + (k * elongation / r)[:, None, None] * (np.eye(e.shape[1]) - ee)
-        del ee
-        yield tangent
+        del ee, axial
+        matrix = self.assembler.matrix(tangent)
         del tangent
-        yield axial
+        yield matrix
+        del matrix
+        yield self.assembler.matrix(k[:, None, None] * np.einsum("mi,mj->mij", e, e))
 
     def predict(self, x: np.ndarray, k: np.ndarray, load: float, target: float = 0.0,
                 max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
@@ -110,8 +114,8 @@ class NewtonPredictor:
             self._lu, self._basis, self._age = None, None, 0
         energy, grad, e, r, elongation = self._potential(x, k, load)
         for _ in range(max_steps):
-            for blocks in self._tangents(k, e, r, elongation):
-                trial = self._step(x, grad, blocks, k, load, energy)
+            for matrix in self._tangents(k, e, r, elongation):
+                trial = self._step(x, grad, matrix, k, load, energy)
                 if trial is not None:
                     break
                 self._reuse = None  # a refused step: the next one factorises afresh
@@ -160,10 +164,10 @@ class NewtonPredictor:
 
     def _refactorize(self, x, k, e, r, elongation) -> bool:
         """Factorise the tangent at ``x`` for chord steps (its axial part where it is singular)."""
-        for blocks in self._tangents(k, e, r, elongation):
+        for matrix in self._tangents(k, e, r, elongation):
             try:
                 # schwarz: preconditioned by this equilibrium's Newton factors where there are any
-                self._lu = self._factorize(blocks, self._reuse)
+                self._lu = self._factorize(matrix, self._reuse)
             except RuntimeError:
                 continue
             self.factorizations += 1
@@ -195,14 +199,13 @@ class NewtonPredictor:
             self._age = int(state["age"])
         self.commit()
 
-    def _factorize(self, blocks: np.ndarray, reuse=None):
-        """The tangent's solve: an LU (``lu``, exact), multigrid-preconditioned CG (``amg``, for
-        models whose LU would not fit in memory), or CG over the ranks' parts (``schwarz``), whose
-        parts (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
-        if self.solver == "schwarz":  # this rank's columns alone
-            return SchwarzSolve(self.assembler.matrix(blocks), self.partition(),
-                                None if reuse is None else reuse.factors)
-        matrix = self.assembler.matrix(blocks)
+    def _factorize(self, matrix, reuse=None):
+        """The solve with ``matrix`` (the tangent from ``_tangents``): an LU (``lu``, exact),
+        multigrid-preconditioned CG (``amg``, for models whose LU would not fit in memory), or CG
+        over the ranks' parts (``schwarz``: ``matrix`` is this rank's block), whose parts
+        (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
+        if self.solver == "schwarz":
+            return SchwarzSolve(matrix, self.partition(), None if reuse is None else reuse.factors)
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
         return factorize(matrix)
@@ -221,9 +224,9 @@ class NewtonPredictor:
             self.assembler.restrict(self._partition.columns)
         return self._partition
 
-    def _step(self, x, grad, blocks, k, load, energy) -> np.ndarray | None:
+    def _step(self, x, grad, matrix, k, load, energy) -> np.ndarray | None:
         try:
-            solve = self._factorize(blocks, self._reuse)
+            solve = self._factorize(matrix, self._reuse)
             du = solve.solve(-grad.ravel()[self.free])
         except RuntimeError:
             return None  # singular: a mechanism the minimiser may still hold by geometry
