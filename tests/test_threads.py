@@ -39,13 +39,16 @@ def test_one_rank_or_a_user_s_choice_is_left_alone(env):
 
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
-def test_deto_under_mpiexec_sets_them_before_numpy_loads():
-    probe = ("import sys; from deto_lammps.runtime import threads; threads.share_cores(); "
-             "print('probe', int('numpy' in sys.modules), __import__('os').environ.get('OPENBLAS_NUM_THREADS'))")
+def test_deto_under_mpiexec_sets_them_before_numpy_loads(tmp_path):
+    # Each rank writes its own file: mpiexec forwards the ranks' stdout in chunks that may interleave
+    # within a line ("probeprobe 0 1\n 0 1" was seen in CI).
+    probe = ("import os, sys; from deto_lammps.runtime import threads; threads.share_cores(); "
+             f"open(os.path.join({str(tmp_path)!r}, 'rank' + os.environ['PMI_RANK']), 'w').write("
+             "f\"{int('numpy' in sys.modules)} {os.environ.get('OPENBLAS_NUM_THREADS')}\")")
     env = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
     done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, "-c", probe], capture_output=True, text=True,
                           env=env, timeout=120)
     assert done.returncode == 0, done.stderr
     cores = len(os.sched_getaffinity(0))
-    seen = [line.split()[1:] for line in done.stdout.splitlines() if line.startswith("probe")]
-    assert seen == 2 * [["0", str(max(1, cores // 2))]], done.stdout
+    seen = {path.name: path.read_text().split() for path in sorted(tmp_path.glob("rank*"))}
+    assert seen == {f"rank{rank}": ["0", str(max(1, cores // 2))] for rank in range(2)}, done.stdout
