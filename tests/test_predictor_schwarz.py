@@ -104,6 +104,29 @@ def test_schwarz_and_lu_take_the_same_newton_steps(rng):
     assert np.abs(by_parts - by_lu).max() < 1e-9 * np.abs(by_lu - x0).max()
 
 
+def test_a_newton_step_whose_reused_factors_stall_is_solved_on_its_own_parts(rng):
+    """The later Newton steps of an equilibrium are preconditioned by the first one's parts; where
+    those no longer fit the tangent (a 0-1 design whose void regions turned), CG stalls, and the
+    step is solved again on factors of its own tangent: the LU's step, not a stalled iterate."""
+    from types import SimpleNamespace
+
+    model = resolve_model(beam_case(40, 14, force=-2.0))
+    k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
+    x0 = model.lattice.positions
+    shared, lu = NewtonPredictor(model, "schwarz"), NewtonPredictor(model, "lu")
+    shared.partition(n_parts=2)
+    identity = SimpleNamespace(solve=lambda g: g)  # factors that precondition nothing: CG stalls
+    stale = SimpleNamespace(factors={r: identity for r in shared.partition().parts})
+    steps = []
+    for predictor, reuse in ((shared, stale), (lu, None)):
+        energy, grad, e, r, elongation = predictor._potential(x0, k, 1.0)
+        matrix = next(predictor._tangents(k, e, r, elongation))
+        predictor._reuse = reuse
+        steps.append(predictor._step(x0, grad, matrix, k, 1.0, energy))
+    assert shared._reuse.factors is not stale.factors and shared._reuse.converged == [True]
+    assert np.abs(steps[0] - steps[1]).max() < 1e-9 * np.abs(steps[1] - x0).max()
+
+
 def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds(monkeypatch):
     monkeypatch.setattr(runtime, "mpi4py_installed", lambda: True)
     big = memory.ModelSize(201_420, 602_000, 2)
@@ -195,11 +218,11 @@ def test_preconditioned_cg_solves_and_gives_up_on_a_stagnating_system():
     b = rng.standard_normal(60)
     # well conditioned (eigenvalues 1 .. 100), Jacobi-preconditioned: to the tolerance, against numpy
     a = q @ np.diag(np.linspace(1.0, 100.0, 60)) @ q.T
-    x, steps = preconditioned_cg(a, b, lambda g: g / np.diag(a), 1e-12)
-    assert steps < 60
+    x, steps, converged = preconditioned_cg(a, b, lambda g: g / np.diag(a), 1e-12)
+    assert steps < 60 and converged
     np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9)
     # eigenvalues 1 .. 1e18 without a preconditioner: no tenfold fall for SCHWARZ_STAGNATION steps
     a = q @ np.diag(np.logspace(0.0, 18.0, 60)) @ q.T
-    x, steps = preconditioned_cg(a, b, lambda g: g, 1e-14)
-    assert SCHWARZ_STAGNATION <= steps < SCHWARZ_MAX_ITERATIONS
+    x, steps, converged = preconditioned_cg(a, b, lambda g: g, 1e-14)
+    assert SCHWARZ_STAGNATION <= steps < SCHWARZ_MAX_ITERATIONS and not converged
     assert 0.5 * x @ a @ x - b @ x < 0.0  # the potential fell below its value at x = 0

@@ -272,6 +272,8 @@ class AmgSolve:
         """The V-cycle that preconditions CG: this matrix's own, or ``hierarchy`` (another
         ``AmgSolve``'s, of a nearby tangent: the Newton steps of one equilibrium share the first's)."""
         self.iterations: list[int] = []
+        self.converged: list[bool] = []
+        """Per solve: whether CG reached AMG_TOLERANCE within AMG_MAX_ITERATIONS."""
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         from pyamg.krylov import cg
@@ -281,9 +283,10 @@ class AmgSolve:
         residuals: list[float] = []
         # what hierarchy.solve(rhs, accel="cg") does, with this matrix whichever hierarchy it has
         with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns"):
-            x, _ = cg(self.matrix, rhs, tol=AMG_TOLERANCE, maxiter=AMG_MAX_ITERATIONS,
-                      M=self.hierarchy.aspreconditioner(cycle="V"), residuals=residuals)
+            x, info = cg(self.matrix, rhs, tol=AMG_TOLERANCE, maxiter=AMG_MAX_ITERATIONS,
+                         M=self.hierarchy.aspreconditioner(cycle="V"), residuals=residuals)
         self.iterations.append(len(residuals) - 1)
+        self.converged.append(info == 0)
         return x
 
 

@@ -225,9 +225,17 @@ class NewtonPredictor:
         return self._partition
 
     def _step(self, x, grad, matrix, k, load, energy) -> np.ndarray | None:
+        rhs = -grad.ravel()[self.free]
         try:
             solve = self._factorize(matrix, self._reuse)
-            du = solve.solve(-grad.ravel()[self.free])
+            du = solve.solve(rhs)
+            if self._reuse is not None and not solve.converged[-1]:
+                # the earlier step's factors no longer precondition this tangent (a 0-1 design whose
+                # void regions rotated: CG stalled at a residual 100x the LU step's, and the step
+                # after it was refused); drop them first, so that two sets are never held at once
+                solve = self._reuse = None
+                solve = self._factorize(matrix)
+                du = solve.solve(rhs)
         except RuntimeError:
             return None  # singular: a mechanism the minimiser may still hold by geometry
         self.solves += 1

@@ -23,6 +23,8 @@ Stiffness kN/mm, lengths mm.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -154,6 +156,8 @@ class SchwarzSolve:
         self.factors = factors if factors is not None else self._factorize_parts(self._blocks, partition)
         """Each part's LU (by rank): ``matrix``'s own, or ``factors`` of an earlier, nearby tangent."""
         self.iterations: list[int] = []
+        self.converged: list[bool] = []
+        """Per solve: whether CG reached its tolerance (not: it stagnated, or hit the cap)."""
 
     @staticmethod
     def _factorize_parts(blocks: dict, partition: SchwarzPartition) -> dict:
@@ -198,22 +202,30 @@ class SchwarzSolve:
 
         b = np.asarray(rhs, dtype=np.float64)
         with phase(f"conjugate gradients on {self.partition.n:,} unknowns ({self.partition.n_parts} parts)"):
-            x, steps = preconditioned_cg(self._product, b, self._precondition, tolerance)
-        self.iterations.append(steps)
-        return x
+            done = preconditioned_cg(self._product, b, self._precondition, tolerance)
+        self.iterations.append(done.iterations)
+        self.converged.append(done.converged)
+        return done.x
 
 
-def preconditioned_cg(matrix, b: np.ndarray, precondition, tolerance: float) -> tuple[np.ndarray, int]:
+class CGResult(NamedTuple):
+    x: np.ndarray
+    iterations: int
+    converged: bool
+    """Whether the relative residual reached the tolerance."""
+
+
+def preconditioned_cg(matrix, b: np.ndarray, precondition, tolerance: float) -> CGResult:
     """Conjugate gradients on A x = b (``matrix``: A, or a function x -> A x) preconditioned by ``precondition`` (g -> M^-1 g),
-    from x = 0: (x, iterations). Stops at a relative residual of ``tolerance``; at
-    SCHWARZ_MAX_ITERATIONS; or once the residual has not fallen tenfold in SCHWARZ_STAGNATION
-    iterations. Every rank takes the same steps (the same bits in, the same decisions)."""
+    from x = 0. Stops at a relative residual of ``tolerance``; at SCHWARZ_MAX_ITERATIONS; or once
+    the residual has not fallen tenfold in SCHWARZ_STAGNATION iterations (not converged, the last
+    iterate returned). Every rank takes the same steps (the same bits in, the same decisions)."""
     product = matrix if callable(matrix) else matrix.__matmul__
     x = np.zeros_like(b)
     r = b.copy()
     goal = tolerance * float(np.linalg.norm(b))
     if goal == 0.0:
-        return x, 0
+        return CGResult(x, 0, True)
     z = precondition(r)
     p = z.copy()
     rz = float(r @ z)
@@ -225,12 +237,12 @@ def preconditioned_cg(matrix, b: np.ndarray, precondition, tolerance: float) -> 
         r -= alpha * q
         residual = float(np.linalg.norm(r))
         if residual <= goal or not np.isfinite(residual):
-            return x, it
+            return CGResult(x, it, residual <= goal)
         if residual < 0.1 * mark:
             mark, mark_at = residual, it
         elif it - mark_at >= SCHWARZ_STAGNATION:
-            return x, it
+            return CGResult(x, it, False)
         z = precondition(r)
         rz, rz_old = float(r @ z), rz
         p = z + (rz / rz_old) * p
-    return x, SCHWARZ_MAX_ITERATIONS
+    return CGResult(x, SCHWARZ_MAX_ITERATIONS, False)
