@@ -5,8 +5,10 @@ import warnings
 import ase.io
 import MDAnalysis as mda
 import numpy as np
+import pytest
 from conftest import beam_case
 
+from deto_lammps.io import files
 from deto_lammps.io.dumps import LOADED, SUPPORTED, atom_types, write_dump
 from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
 from deto_lammps.setup.problem import resolve_model
@@ -21,6 +23,14 @@ def _bonds_from_ase(atoms):
             j = int(item.split("(")[0])
             pairs.append(tuple(sorted((i, j))))
     return np.array(sorted(pairs))
+
+
+@pytest.fixture(params=[None, 7], ids=["whole", "in-chunks-of-7"], autouse=True)
+def rows_per_write(request, monkeypatch):
+    """Every round trip as written, and with the tables formatted 7 rows at a time (a chunk
+    boundary every few atoms and bonds)."""
+    if request.param is not None:
+        monkeypatch.setattr(files, "ROWS_PER_WRITE", request.param)
 
 
 def test_data_file_round_trip(tmp_path):

@@ -7,12 +7,11 @@ can colour supports and loads: ``FREE``, ``SUPPORTED``, ``LOADED`` (loaded in an
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from deto_lammps.io.files import atomic_write
+from deto_lammps.io.files import replacing, write_rows
 
 FREE, SUPPORTED, LOADED = 1, 2, 3
 
@@ -50,15 +49,14 @@ def write_dump(
         lo, hi = positions.min(axis=0), positions.max(axis=0)
         pad = 0.5 * max(float((hi - lo).max()), 1.0) * 1e-3 + 1.0
         box = np.array([[lo[a] - pad, hi[a] + pad] for a in range(positions.shape[1])] + [[-0.5, 0.5]] * (3 - positions.shape[1]))
-    out = io.StringIO()
-    out.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ss ss pp\n")
-    for lo, hi in box:
-        out.write(f"{lo:.16g} {hi:.16g}\n")
-    names = " ".join(columns)
-    out.write(f"ITEM: ATOMS id type x y z {names}\n")
-    table = np.column_stack([np.arange(1, n + 1), types, xyz(positions), *columns.values()])
-    np.savetxt(out, table, fmt=["%d", "%d"] + ["%.10g"] * (3 + len(columns)))
-    atomic_write(path, out.getvalue())
+    coordinates = [positions[:, a] for a in range(positions.shape[1])] + [np.zeros(n)] * (3 - positions.shape[1])
+    with replacing(path) as tmp, open(tmp, "w") as out:
+        out.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ss ss pp\n")
+        for lo, hi in box:
+            out.write(f"{lo:.16g} {hi:.16g}\n")
+        out.write(f"ITEM: ATOMS id type x y z {' '.join(columns)}\n")
+        write_rows(out, [np.arange(1, n + 1), types, *coordinates, *columns.values()],
+                   ["%d", "%d"] + ["%.10g"] * (3 + len(columns)))
     return path
 
 

@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from deto_lammps.io.dumps import atom_types as types_of
-from deto_lammps.io.dumps import xyz
-from deto_lammps.io.files import atomic_write
+from deto_lammps.io.files import replacing, write_rows
 from deto_lammps.mechanics.model import Model
 
 
@@ -50,16 +49,14 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
         out.write(f"\nBond Coeffs # {route.bond_style.split()[0]}\n\n")
         out.write(bond_coeff_commands(bond_stiffness[:m], lat.diameter, route=route).replace("bond_coeff ", ""))
     out.write("\nAtoms # bond\n\n")
-    ids = np.arange(1, n + 1)
-    np.savetxt(
-        out,
-        np.column_stack([ids, np.ones(n), types_of(model.fixed, model.force) if atom_types is None else atom_types, xyz(x)]),
-        fmt=["%d", "%d", "%d", "%.16g", "%.16g", "%.16g"],
-    )
-    out.write("\nBonds\n\n")
-    bond_ids = np.arange(1, m + 1)
-    np.savetxt(out, np.column_stack([bond_ids, bond_ids, lat.bonds[:m] + 1]), fmt="%d")
-    atomic_write(path, out.getvalue())
+    types = types_of(model.fixed, model.force) if atom_types is None else atom_types
+    coordinates = [x[:, a] for a in range(lat.dim)] + [np.zeros(n)] * (3 - lat.dim)
+    bond_ids, ends = np.arange(1, m + 1), lat.bonds[:m]
+    with replacing(path) as tmp, open(tmp, "w") as file:
+        file.write(out.getvalue())
+        write_rows(file, [np.arange(1, n + 1), np.ones(n), types, *coordinates], ["%d", "%d", "%d"] + ["%.16g"] * 3)
+        file.write("\nBonds\n\n")
+        write_rows(file, [bond_ids, bond_ids, ends[:, 0] + 1, ends[:, 1] + 1], ["%d"] * 4)
     return path
 
 
