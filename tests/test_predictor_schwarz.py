@@ -120,7 +120,7 @@ def test_a_newton_step_whose_reused_factors_stall_is_solved_on_its_own_parts(rng
     steps = []
     for predictor, reuse in ((shared, stale), (lu, None)):
         energy, grad, e, r, elongation = predictor._potential(x0, k, 1.0)
-        matrix = next(predictor._tangents(k, e, r, elongation))
+        matrix = next(predictor._tangents(predictor._local(k, e, r, elongation)))
         predictor._reuse = reuse
         steps.append(predictor._step(x0, grad, matrix, k, 1.0, energy))
     assert shared._reuse.factors is not stale.factors and shared._reuse.converged == [True]

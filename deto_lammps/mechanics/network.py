@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 
 @dataclass(frozen=True)
@@ -87,14 +86,3 @@ def to_both_ends(bonds: np.ndarray, per_bond: np.ndarray, n: int) -> np.ndarray:
         return np.bincount(bonds[:, 0], per_bond, n) + np.bincount(bonds[:, 1], per_bond, n)
     return np.column_stack([np.bincount(bonds[:, 0], per_bond[:, c], n) + np.bincount(bonds[:, 1], per_bond[:, c], n)
                             for c in range(per_bond.shape[1])])
-
-
-def incidence(bonds: np.ndarray, n: int, mirrors: Mirrors | None = None) -> sp.csr_matrix:
-    """``(N, M)`` +1 at each bond's second particle, -1 at its first: ``incidence @ (T e)`` is
-    ``gradient`` as one sparse product (about 3x faster where it runs every design iteration,
-    equal to rounding)."""
-    m = len(bonds)
-    sign = second_end_sign(m, mirrors)
-    second = np.ones(m) if sign is None else sign
-    return sp.csr_matrix((np.concatenate([second, -np.ones(m)]), (np.concatenate([bonds[:, 1], bonds[:, 0]]), np.tile(np.arange(m), 2))),
-                         shape=(n, m))

@@ -119,7 +119,8 @@ class ElongationTracker:
 
     def __init__(self, law: BondLaw, bonds: np.ndarray):
         self.law = law
-        self.ends = np.ascontiguousarray(bonds[:, 0]), np.ascontiguousarray(bonds[:, 1])
+        # harmonic (every linear law) tracks nothing: no copy of the bonds' ends (9.6 MB at 2e5)
+        self.ends = (None, None) if law.is_linear else (np.ascontiguousarray(bonds[:, 0]), np.ascontiguousarray(bonds[:, 1]))
         self.max_all, self.max_solid = 0.0, 0.0
 
     def add(self, chi: np.ndarray, equilibria) -> None:

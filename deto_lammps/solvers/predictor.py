@@ -81,17 +81,24 @@ class NewtonPredictor:
                   - load * float(np.sum(model.force * u)))
         return energy, grad, e, r, elongation
 
-    def _tangents(self, k, e, r, elongation):
-        """The tangent stiffness (kN/mm, assembled), then that of its axial part alone: the tangent
-        (its miss is quadratic in the nonlinearity), or where that is not positive definite (bonds
-        in compression) the axial part. Of the bonds the assembler takes alone (schwarz: those
-        with an entry in this rank's block). Each matrix is assembled from bond blocks that are
-        freed before it is yielded, so that no (M, dim, dim) array is held beside a factorisation
-        or a multigrid setup (the tangent's and the axial part's were 0.77 GB at 4e6 particles)."""
+    def _local(self, k, e, r, elongation) -> tuple:
+        """The bond geometry the tangent is assembled from (``_potential``'s ``e, r, elongation``
+        and the stiffness ``k``), of the bonds the assembler takes alone: under schwarz, those with
+        an entry in this rank's block, so that the callers drop the whole arrays (~20 MB
+        replicated at 201,420 particles) before the factorisation."""
         if self.solver == "schwarz":
             self.partition()  # restricts the assembler to this rank's block, before any block is built
         bonds = self.assembler.bonds
-        k, e, r, elongation = bonds(k), bonds(e), bonds(r), bonds(elongation)
+        return bonds(k), bonds(e), bonds(r), bonds(elongation)
+
+    def _tangents(self, local: tuple):
+        """The tangent stiffness (kN/mm, assembled) from the ``_local`` geometry, then that of its
+        axial part alone: the tangent (its miss is quadratic in the nonlinearity), or where that is
+        not positive definite (bonds in compression) the axial part. Each matrix is assembled from
+        bond blocks that are freed before it is yielded, so that no (M, dim, dim) array is held
+        beside a factorisation or a multigrid setup (the tangent's and the axial part's were
+        0.77 GB at 4e6 particles)."""
+        k, e, r, elongation = local
         ee = np.einsum("mi,mj->mij", e, e)
         axial = k[:, None, None] * ee
         tangent = axial + (k * elongation / r)[:, None, None] * (np.eye(e.shape[1]) - ee)
@@ -112,9 +119,11 @@ class NewtonPredictor:
             # 201,420 particles the multigrid run's peak); the chord step after these Newton steps
             # takes their factors instead (``correct``)
             self._lu, self._basis, self._age = None, None, 0
-        energy, grad, e, r, elongation = self._potential(x, k, load)
+        energy, grad, *geometry = self._potential(x, k, load)
+        local = self._local(k, *geometry)
+        del geometry
         for _ in range(max_steps):
-            for matrix in self._tangents(k, e, r, elongation):
+            for matrix in self._tangents(local):
                 trial = self._step(x, grad, matrix, k, load, energy)
                 if trial is not None:
                     break
@@ -122,7 +131,10 @@ class NewtonPredictor:
             if trial is None:
                 break
             x, best = trial, trial
-            energy, grad, e, r, elongation = self._potential(x, k, load)
+            del local
+            energy, grad, *geometry = self._potential(x, k, load)
+            local = self._local(k, *geometry)
+            del geometry
             if float(np.linalg.norm(grad.ravel()[self.free])) <= target:
                 break
         return best
@@ -137,13 +149,15 @@ class NewtonPredictor:
             self._reuse = None  # the factors of this equilibrium's Newton steps are no longer needed
 
     def _correct(self, x: np.ndarray, k: np.ndarray, load: float, target: float) -> np.ndarray | None:
-        energy, grad, e, r, elongation = self._potential(x, k, load)
+        energy, grad, *geometry = self._potential(x, k, load)
         g = grad.ravel()[self.free]
         residual = float(np.linalg.norm(g))
         if residual <= target:
             return None
+        local = self._local(k, *geometry)
+        del geometry
         fresh = self._lu is None or self._age >= CHORD_REFRESH
-        if fresh and not self._refactorize(x, k, e, r, elongation):
+        if fresh and not self._refactorize(x, k, local):
             return None
         self._age += 1
         limit = CHORD_MAX_MOVE * self.model.lattice.diameter
@@ -158,13 +172,14 @@ class NewtonPredictor:
                 if float(np.linalg.norm(grad_trial.ravel()[self.free])) < residual and energy_trial < energy:
                     self.chord_steps += 1
                     return trial
-            if fresh or not self._refactorize(x, k, e, r, elongation):
+            if fresh or not self._refactorize(x, k, local):
                 return None
             fresh, self._age = True, 1
 
-    def _refactorize(self, x, k, e, r, elongation) -> bool:
-        """Factorise the tangent at ``x`` for chord steps (its axial part where it is singular)."""
-        for matrix in self._tangents(k, e, r, elongation):
+    def _refactorize(self, x, k, local: tuple) -> bool:
+        """Factorise the tangent at ``x`` (``_local`` geometry there) for chord steps (its axial
+        part where it is singular)."""
+        for matrix in self._tangents(local):
             try:
                 # schwarz: preconditioned by this equilibrium's Newton factors where there are any
                 self._lu = self._factorize(matrix, self._reuse)
@@ -194,8 +209,8 @@ class NewtonPredictor:
             self._lu, self._basis, self._age = None, None, 0
         else:
             x, k = np.asarray(state["positions"]), np.asarray(state["stiffness"])
-            _, _, e, r, elongation = self._potential(x, k, 0.0)
-            self._refactorize(x, k, e, r, elongation)
+            _, _, *geometry = self._potential(x, k, 0.0)
+            self._refactorize(x, k, self._local(k, *geometry))
             self._age = int(state["age"])
         self.commit()
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
 from deto_lammps.mechanics.model import Model
-from deto_lammps.mechanics.network import bond_vectors, incidence, lengths
+from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress, phase
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
@@ -219,14 +219,14 @@ class LammpsEngine(Engine):
                                  "compute deto_any all reduce max v_deto_any_a")
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
         self._displacement = np.zeros_like(model.lattice.positions)  # there too (springs only)
-        self._direction = model.lattice.bond_vectors / model.lattice.diameter  # unit bond vectors there
+        # unit bond vectors there (not the lattice's cached bond_vectors: 9.6 MB more held at 2e5)
+        self._direction = bond_vectors(lattice.positions, lattice.bonds, lattice.mirrors) / lattice.diameter
         self.predictor = None
         if predictor and model.law.is_linear:
             from deto_lammps.solvers.predictor import NewtonPredictor
 
             self.predictor = NewtonPredictor(model, predictor_solver)
         self.predictions = 0
-        self._incidence = None
         self._free_mask = ~model.fixed
         self._coeff_file = self.workdir / "bond_coeffs.in"
         self.bonds_sent = 0
@@ -378,11 +378,11 @@ class LammpsEngine(Engine):
     def _residual(self, bond_stiffness: np.ndarray, load: float) -> float:
         """|dPi/dx| over the free components at the current atom positions, kN (harmonic bonds,
         the springs to ground at the displacements ``_elongations`` kept)."""
-        if self._incidence is None:
-            lattice = self.model.lattice
-            self._incidence = incidence(lattice.bonds, lattice.n_particles, lattice.mirrors)
+        lattice = self.model.lattice
         te = (bond_stiffness * self._elongation)[:, None] * self._direction
-        grad = self._incidence @ te - load * self.model.force
+        # by bincount, not a kept incidence matrix: once per equilibrium, ~10 ms at 201,420
+        # particles, and 15 MB less held on every rank
+        grad = gradient(lattice.bonds, te, lattice.n_particles, lattice.mirrors) - load * self.model.force
         if self.model.springs is not None:
             grad += self.model.spring_gradient(self._displacement)
         return float(np.linalg.norm(grad[self._free_mask]))
