@@ -232,7 +232,14 @@ def test_the_summary_names_the_lammps_of_the_run(tmp_path):
     out = tmp_path / "q"
     main(["run", str(REPO / "cases" / "quick.toml"), "--out", str(out), "--quiet",
           "--set", "optimizer.max_iterations=2", "--set", "output.pictures=false"])
-    assert json.loads((out / "summary.json").read_text())["lammps_version"] == current_build().version
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lammps_version"] == current_build().version
+    # where the time went: the engine's phases, within the run's wall time
+    spent = summary["engine_seconds"]
+    assert set(spent) == {"minimize", "predict", "bond_coeff", "gather", "other"}
+    assert min(spent.values()) >= 0.0 and spent["minimize"] > 0.0
+    assert sum(spent.values()) <= summary["wall_seconds"]
     main(["run", str(REPO / "cases" / "quick.toml"), "--out", str(tmp_path / "n"), "--quiet",
           "--set", "optimizer.max_iterations=2", "--set", "output.pictures=false", "--set", "solver.engine=newton"])
-    assert json.loads((tmp_path / "n" / "summary.json").read_text())["lammps_version"] is None
+    summary = json.loads((tmp_path / "n" / "summary.json").read_text())
+    assert summary["lammps_version"] is None and summary["engine_seconds"] is None

@@ -54,6 +54,11 @@ class Result:
     """summary.json's constraints: kind, load_case, value, limit, unit, holds."""
     law_note: dict | None = None
     """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.law_note``)."""
+    engine_seconds: dict | None = None
+    """LAMMPS engines: seconds of the run (rank 0's, summed over load cases) in ``minimize`` (inside
+    LAMMPS), ``predict`` (the Newton predictor), ``bond_coeff`` (sending the stiffness), ``gather``
+    (positions back) and ``other`` (the rest of the equilibria); the loop's own work is the rest of
+    ``wall_seconds``. A resumed run counts since its resume."""
 
     @property
     def status(self) -> str:
@@ -129,6 +134,7 @@ class Result:
             "law_note": self.law_note,
             "minimizer_iterations": int(sum(r["minimizer_iterations"] for r in self.history)),
             "wall_seconds": self.wall_seconds,
+            "engine_seconds": self.engine_seconds,
             "engine": self.case.solver.engine,
             "lammps_version": self._lammps_version(),
             "deto_lammps_version": __version__,

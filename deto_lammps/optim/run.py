@@ -320,7 +320,7 @@ class Run:
                         problem=problem.reported, c_cases=c_cases, objective=summary_objective,
                         constraints=summary_constraints, law_note=self.elongations.note(
                             self.case.solver.engine, getattr(self.engines[0], "coefficients", "memory") == "memory",
-                            failed=self.error is not None), **extra)
+                            failed=self.error is not None), engine_seconds=self._engine_seconds(), **extra)
         if self.output:
             self.output.summary(result.summary())
             if not self.interrupted and self.case.output.pictures and history:
@@ -329,6 +329,13 @@ class Run:
                 with phase("drawing the pictures"):
                     plot_run(self.output.dir, lattice.diameter, self.case.name)
         return result
+
+    def _engine_seconds(self) -> dict | None:
+        timed = [e.timings for e in self.engines if hasattr(e, "timings")]
+        if not timed:
+            return None
+        return {phase: round(sum(t.get(phase, 0.0) for t in timed), 3)
+                for phase in ("minimize", "predict", "bond_coeff", "gather", "other")}
 
     def _zero_one(self, chi: np.ndarray) -> dict:
         """The 0-1 design (``Problem.zero_one``), its c per load case and its dumps."""
