@@ -5,12 +5,15 @@ seconds per design iteration and the c history's agreement (issue 22's measure).
     python benchmarks/ranks.py --nelx 200 --nely 130 --iterations 5
     python benchmarks/ranks.py --several lu                      # 2 ranks with the LU on every rank
     python benchmarks/ranks.py --nelx 300 --nely 200 --iterations 25 --set output.zero_one=false  # chord steps (~3 min)
+    python benchmarks/ranks.py --case cases/cantilever3d.toml --nelx 150 --nely 58 --nelz 13 --set output.zero_one=false
 
-Each run is ``deto run cases/quick.toml`` scaled to nelx x nely (default settings otherwise: the
+Each run is ``deto run cases/quick.toml`` (or ``--case``) scaled to nelx x nely (x nelz) (default settings otherwise: the
 0-1 evaluation included, pictures off; on several ranks ``solver.predictor_solver = --several``,
 by default ``auto``), in its own process tree (under ``mpiexec -n RANKS`` for
 several ranks). The peak is the largest resident set of any one process (``ru_maxrss`` of the
-children: with mpiexec, of the largest rank). Never run two of these side by side: the ranks
+children: with mpiexec, of the largest rank). "In LAMMPS / predictor / rest" splits the wall time
+by summary.json's ``engine_seconds``: ``minimize`` and ``bond_coeff``, the Newton predictor, and
+everything else (setup, the loop's numpy work, outputs). Never run two of these side by side: the ranks
 share the machine's cores. Writes ranks.csv and prints a Markdown table to paste.
 """
 
@@ -32,10 +35,11 @@ sys.path.insert(0, str(ROOT))
 def run(ranks: int, args, out: Path) -> dict:
     folder = out / f"r{ranks}"
     sets = [f"geometry.nelx={args.nelx}", f"geometry.nely={args.nely}",
+            *([f"geometry.nelz={args.nelz}"] if args.nelz else []),
             f"optimizer.max_iterations={args.iterations}", "output.pictures=false", *args.set]
     if ranks > 1:
         sets.append(f"solver.predictor_solver={args.several}")
-    cmd = [sys.executable, "-m", "deto_lammps.cli", "run", str(ROOT / "cases" / "quick.toml"), "--out", str(folder),
+    cmd = [sys.executable, "-m", "deto_lammps.cli", "run", str(args.case.resolve()), "--out", str(folder),
            "--overwrite", "--quiet"] + [a for s in sets for a in ("--set", s)]
     if ranks > 1:
         cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(ranks)] + cmd
@@ -52,13 +56,15 @@ def run(ranks: int, args, out: Path) -> dict:
     return {"ranks": ranks, "particles": summary.get("n_particles"), "wall_s": round(wall, 1),
             "peak_gb": round(peak * 1024 / 1e9, 3),
             "iteration_s": [round(float(s), 2) for s in history["seconds"]], "c": [float(c) for c in history["c"]],
-            "c_01": summary.get("c_01")}
+            "c_01": summary.get("c_01"), "engine_seconds": summary.get("engine_seconds")}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--nelx", type=int, default=560)
     parser.add_argument("--nely", type=int, default=360)
+    parser.add_argument("--nelz", type=int, default=0, help="3D cases: elements across z (default: the case's)")
+    parser.add_argument("--case", type=Path, default=ROOT / "cases" / "quick.toml")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to deto run")
@@ -74,7 +80,8 @@ def main() -> None:
     rows = []
     for ranks in args.ranks:  # one after the other: never side by side
         point = [sys.executable, __file__, "--one", str(ranks), "--nelx", str(args.nelx), "--nely", str(args.nely),
-                 "--iterations", str(args.iterations), "--out", str(args.out), "--several", args.several]
+                 "--nelz", str(args.nelz), "--case", str(args.case), "--iterations", str(args.iterations),
+                 "--out", str(args.out), "--several", args.several]
         point += [a for s in args.set for a in ("--set", s)]
         done = subprocess.run(point, capture_output=True, text=True)
         if done.returncode != 0:
@@ -88,12 +95,15 @@ def main() -> None:
         for row in rows:
             diff = max(abs(a / b - 1.0) for a, b in zip(row["c"], first["c"]))
             writer.writerow(row | {"c_rel_diff": f"{diff:.2g}"})
-    print("| ranks | peak per rank | of 1 rank's | wall | of 1 rank's | s per design iteration | c history vs 1 rank |")
-    print("|---|---|---|---|---|---|---|")
+    print("| ranks | peak per rank | of 1 rank's | wall | of 1 rank's | s per design iteration | in LAMMPS / predictor / rest | c history vs 1 rank |")
+    print("|---|---|---|---|---|---|---|---|")
     for row in rows:
         diff = max(abs(a / b - 1.0) for a, b in zip(row["c"], first["c"]))
+        spent = row.get("engine_seconds") or {}
+        inside, predict = spent.get("minimize", 0.0) + spent.get("bond_coeff", 0.0), spent.get("predict", 0.0)
+        shares = f"{inside:.1f} / {predict:.1f} / {row['wall_s'] - inside - predict:.1f} s"
         print(f"| {row['ranks']} | {row['peak_gb']} GB | {row['peak_gb'] / first['peak_gb']:.2f} | {row['wall_s']} s | "
-              f"{row['wall_s'] / first['wall_s']:.2f} | {' / '.join(map(str, row['iteration_s']))} | {diff:.1g} |")
+              f"{row['wall_s'] / first['wall_s']:.2f} | {' / '.join(map(str, row['iteration_s']))} | {shares} | {diff:.1g} |")
 
 
 if __name__ == "__main__":
