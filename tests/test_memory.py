@@ -14,10 +14,14 @@ from conftest import beam_toml, cantilever3d_dict
 from deto_lammps.mechanics.lattice import fcc_lattice, hexagonal_lattice, make_lattice
 from deto_lammps.runtime import memory
 from deto_lammps.setup.case import case_from_dict, load_case
+from deto_lammps.setup.problem import resolve_model
+from deto_lammps.solvers.lammps import runtime
 
 DETO = [sys.executable, "-m", "deto_lammps.cli"]
 CASES = Path(__file__).resolve().parents[1] / "cases"
 HUGE = ["--set", "geometry.nelx=100000", "--set", "geometry.nely=100000"]
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("nelx,nely", [(2, 1), (2, 2), (3, 3), (30, 10), (31, 11), (7, 8), (120, 41)])
@@ -45,10 +49,12 @@ def test_a_domain_s_counts_are_an_upper_bound():
     ("lammps", 3, "fire", 29700, 0.372e9), ("lammps", 3, "fire", 99107, 0.954e9),
     ("lammps", 2, "fire", 99875, 0.281e9), ("lammps", 2, "fire", 399750, 0.741e9),
     ("lammps", 2, "amg", 199838, 0.991e9), ("lammps", 2, "amg", 998376, 4.059e9),
-    ("lammps", 2, "amg", 3999200, 15.52e9),
+    ("lammps", 2, "amg", 3999200, 15.52e9), ("lammps", 3, "amg", 112723, 1.584e9),
     ("newton", 2, "lu", 39920, 0.553e9), ("newton", 2, "lu", 99875, 1.318e9), ("newton", 3, "lu", 10050, 0.621e9)])
 def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, measured):
-    """Peaks measured with /usr/bin/time on one-iteration runs (benchmarks/memory.py)."""
+    """Peaks measured with /usr/bin/time on one-iteration runs (benchmarks/memory.py); 3D amg on
+    three iterations (benchmarks/ranks.py --case cases/cantilever3d.toml --nelx 150 --nely 58
+    --nelz 13 --set output.zero_one=false)."""
     estimate = memory.peak_bytes_per_rank(memory.ModelSize(n, 0, dim), engine, held)
     assert measured <= estimate <= 1.35 * measured
 
@@ -198,3 +204,31 @@ def test_releasing_the_free_heap_hands_freed_arrays_back_before_a_factorisation(
     assert kept > before - 64e6  # freed, yet still resident
     assert after < kept - 192e6  # handed back
     del pin
+
+
+def test_multigrid_on_several_ranks_holds_a_part_s_hierarchy_per_rank(monkeypatch):
+    """amg on 2 ranks (solvers/schwarz.py MultigridPart): 1.018 GB per rank measured at 112,723
+    spheres (3 iterations), against 1.584 GB on one rank and 1.489 GB per rank when every rank held
+    the whole hierarchy; without mpi4py every rank still holds the whole one."""
+    size = memory.ModelSize(112723, 0, 3)
+    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: True)
+    shared = memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2)
+    assert 1.018e9 <= shared < memory.peak_bytes_per_rank(size, "lammps", "amg")
+    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: False)
+    assert memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2) == memory.peak_bytes_per_rank(size, "lammps", "amg")
+
+
+@pytest.mark.parametrize("shape,parts", [((560, 360), 2), ((560, 360), 4), ((120, 80), 2), ((150, 58, 13), 2),
+                                         ((150, 58, 13), 4)])
+def test_a_rank_s_part_is_within_its_bound(shape, parts):
+    """schwarz_part_particles bounds the parts SchwarzPartition cuts (the estimate's premise),
+    within 1.1 x in 2D and 1.6 x in 3D (its faces are counted twice)."""
+    from deto_lammps.solvers.predictor import NewtonPredictor
+
+    sets = [f"geometry.{axis}={v}" for axis, v in zip(("nelx", "nely", "nelz"), shape)]
+    model = resolve_model(load_case(REPO / "cases" / ("quick.toml" if len(shape) == 2 else "cantilever3d.toml"), sets))
+    partition = NewtonPredictor(model, "schwarz", shared=True).partition(n_parts=parts)
+    dim = model.lattice.dim
+    largest = max(len(np.unique(columns // dim)) for columns in partition.parts.values())
+    bound = memory.schwarz_part_particles(model.lattice.n_particles, dim, parts)
+    assert largest <= bound <= (1.1 if dim == 2 else 1.6) * largest

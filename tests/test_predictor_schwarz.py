@@ -93,11 +93,13 @@ def test_one_part_is_the_lu(rng):
     assert solve.iterations == [1]
 
 
-def test_schwarz_and_lu_take_the_same_newton_steps(rng):
+@pytest.mark.parametrize("solver", ["schwarz", "amg"])
+def test_schwarz_and_lu_take_the_same_newton_steps(rng, solver):
+    """The parts' LUs (schwarz), or their multigrid hierarchies (amg on several ranks)."""
     model = resolve_model(beam_case(40, 14, force=-2.0))  # a load whose geometric nonlinearity shows
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     x0 = model.lattice.positions
-    shared = NewtonPredictor(model, "schwarz")
+    shared = NewtonPredictor(model, solver, shared=True)
     shared.partition(n_parts=3)
     by_parts = shared.predict(x0, k, 1.0, max_steps=3)
     by_lu = NewtonPredictor(model, "lu").predict(x0, k, 1.0, max_steps=3)
@@ -180,7 +182,8 @@ SCRIPT = textwrap.dedent("""
     model = resolve_model(beam_case(60, 20, force=-2.0))
     k = model.bond_stiffness(np.random.default_rng(3).uniform(0.2, 1.0, model.lattice.n_particles))
     x0 = model.lattice.positions
-    shared = NewtonPredictor(model, "schwarz")
+    shared = NewtonPredictor(model, {solver!r})
+    assert shared.shared
     x = shared.predict(x0, k, 1.0, max_steps=3)
     lu = NewtonPredictor(model, "lu").predict(x0, k, 1.0, max_steps=3)
     every = comm.gather(x)
@@ -196,9 +199,11 @@ SCRIPT = textwrap.dedent("""
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
 @pytest.mark.skipif(not HAS_MPI4PY, reason="no mpi4py: pip install -e '.[mpi]' (.ci/run does)")
-def test_two_ranks_each_factorise_their_part_and_take_the_lu_s_steps_bit_for_bit_alike(tmp_path):
+@pytest.mark.parametrize("solver", ["schwarz", "amg"])
+def test_two_ranks_each_factorise_their_part_and_take_the_lu_s_steps_bit_for_bit_alike(tmp_path, solver):
+    """Each rank its part's LU (schwarz) or multigrid hierarchy (amg)."""
     script = tmp_path / "shared.py"
-    script.write_text(SCRIPT.format(tests=str(Path(__file__).parent)))
+    script.write_text(SCRIPT.format(tests=str(Path(__file__).parent), solver=solver))
     done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
                           env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
     assert done.returncode == 0, done.stderr

@@ -9,12 +9,14 @@ figures in ``PER_PARTICLE`` were fitted to the peaks of one-iteration runs
 
 Every MPI rank holds the whole model today (positions, bonds, the filter), so most of the peak
 per rank does not fall with the number of ranks, and the ranks of one node together need that many
-times the peak. The predictor's LU is the exception on several ranks where it would not fit:
-``schwarz`` (``solvers.schwarz``) has each rank factorise only its part of the tangent.
+times the peak. The predictor is the exception on several ranks: ``schwarz``
+(``solvers.schwarz``) has each rank factorise only its part of the tangent, and ``amg`` has each
+rank hold only its part's multigrid hierarchy.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,17 +40,19 @@ holds to solve with the tangent: ``lu`` a sparse LU (the Newton engine always; L
 ``solver.predictor`` and the harmonic law), ``amg`` a multigrid hierarchy (``AMG_BYTES`` more than
 FIRE alone), ``fire`` nothing. As ``b (N / N_ref) ** e``, fitted through one-iteration runs
 (``python benchmarks/memory.py``): the LU's fill grows faster than N, steeply in 3D."""
-AMG_BYTES = {2: 2.6e3, 3: 20.0e3}
+AMG_BYTES = {2: 2.6e3, 3: 4.0e3}
 """Bytes per particle of the predictor's multigrid hierarchy, the tangent's assembly and CG's
 vectors, above FIRE alone (2D measured, one design iteration: 0.991 GB at 199,838 particles, 4.06 GB
-at 998,376; 3D assumed, 5 x the 2D figure of before the tangent was assembled by chunks, in the
-ratio of the entries per particle of the 3D tangent, 3.6 x, with a margin)."""
-SCHWARZ_REPLICATED_BYTES = {2: 0.2e3, 3: 4.0e3}
-"""Bytes per particle of the whole model that ``schwarz`` holds on every rank above FIRE alone
-besides its part's LU: the tangent blocks of the bonds and the Newton step's vectors (each rank
-assembles only its part's block; 2D fitted: 1.15-1.18 GB on the larger rank at 201,420 particles
-on 2 ranks, 3 design iterations and the 0-1 evaluation; 3D assumed, as before the block alone was
-assembled, in the ratio of the entries per particle of the tangent, 3.6 x)."""
+at 998,376; 3D measured, three design iterations: 1.584 GB at 112,723 spheres, where the figure
+assumed before, 20e3, estimated 3.62 GB)."""
+SCHWARZ_REPLICATED_BYTES = {2: 0.2e3, 3: 0.2e3}
+"""Bytes per particle of the whole model that ``schwarz`` (and ``amg`` on several ranks) holds on
+every rank above FIRE alone besides its part's LU or hierarchy: the Newton step's vectors (each
+rank assembles only its part's block; 2D fitted: 1.15-1.18 GB on the larger rank at 201,420
+particles on 2 ranks, 3 design iterations and the 0-1 evaluation, before the replicated arrays
+were trimmed to 1.05 GB; 3D the same figure: amg's parts measured 1.018 GB per rank at 112,723
+spheres on 2 ranks, where this estimates 1.54 GB, since FIRE's figure counts all of LAMMPS's
+atoms and each rank holds half)."""
 HOLDS = ("lu", "amg", "schwarz", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
@@ -103,26 +107,40 @@ def _per_particle(engine: str, dim: int, holds: str, n: int) -> float:
 
 def schwarz_part_particles(n: int, dim: int, ranks: int) -> int:
     """An upper bound on the particles of one rank's part of the tangent (``solvers.schwarz``):
-    its share n / ranks and SCHWARZ_OVERLAP layers on each of its 2 dim faces."""
+    its share n / ranks and SCHWARZ_OVERLAP layers on its cut faces. Recursive bisection gives a
+    part at most one cut face per level, so ceil(log2 ranks) of them and at most 2 dim; each is
+    counted twice (share^((dim - 1) / dim) is a cube's face, an elongated part's is larger).
+    Measured on 2 / 4 parts: 104,669 / 55,236 particles of 201,420 (bound 107,000 / 59,300),
+    63,525 / 43,073 of 112,723 spheres (bound 85,900 / 65,300)."""
     from deto_lammps.solvers.schwarz import SCHWARZ_OVERLAP
 
-    share = n / max(ranks, 1)
-    return int(min(n, share + 2 * dim * SCHWARZ_OVERLAP * share ** ((dim - 1) / dim)))
+    ranks = max(ranks, 1)
+    share = n / ranks
+    faces = min(2 * dim, 2 * math.ceil(math.log2(ranks)))
+    return int(min(n, share + faces * SCHWARZ_OVERLAP * share ** ((dim - 1) / dim)))
 
 
 def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: int = 1) -> float:
     """Estimated peak resident memory of one rank of a run (bytes); ``holds``: what the LAMMPS
     engine's predictor solves with (``HOLDS``; the exact engines always hold an LU). Only
-    ``schwarz`` depends on ``ranks``: each holds the replicated model (FIRE's figure), the whole
-    tangent (SCHWARZ_REPLICATED_BYTES) and the LU of its own part (the LU's figure above FIRE's, at
-    the part's size)."""
+    ``schwarz`` and ``amg`` on several ranks depend on ``ranks``: each holds the replicated model
+    (FIRE's figure), the tangent's shares (SCHWARZ_REPLICATED_BYTES) and the LU or multigrid
+    hierarchy of its own part (the LU's figure, or AMG_BYTES, above FIRE's, at the part's size)."""
     n = size.n_particles
-    if holds == "schwarz" and engine == "lammps":
+    if engine == "lammps" and (holds == "schwarz" or (holds == "amg" and shares_multigrid(ranks))):
         part = schwarz_part_particles(n, size.dim, ranks)
-        lu = _per_particle(engine, size.dim, "lu", part) - _per_particle(engine, size.dim, "fire", part)
+        held = _per_particle(engine, size.dim, holds if holds == "amg" else "lu", part) - _per_particle(engine, size.dim, "fire", part)
         replicated = _per_particle(engine, size.dim, "fire", n) + MARGIN * SCHWARZ_REPLICATED_BYTES[size.dim]
-        return BASE_BYTES + replicated * n + lu * part
+        return BASE_BYTES + replicated * n + held * part
     return BASE_BYTES + _per_particle(engine, size.dim, holds, n) * n
+
+
+def shares_multigrid(ranks: int) -> bool:
+    """Whether ``amg`` on ``ranks`` ranks shares the tangent out (each rank its part's hierarchy,
+    ``schwarz.MultigridPart``): on several ranks with mpi4py."""
+    from deto_lammps.solvers.lammps.runtime import mpi4py_installed
+
+    return ranks > 1 and mpi4py_installed()
 
 
 def _meminfo_available() -> float | None:
@@ -215,12 +233,14 @@ class MemoryEstimate:
         """One line: counts, the estimated peak per rank, and what the node has."""
         about = "" if self.size.particles_exact else "up to "
         bonds = "" if self.size.bonds_exact else "up to "
+        shared = self.holds == "schwarz" or (self.holds == "amg" and shares_multigrid(self.ranks))
         held = ("" if self.engine != "lammps" else {
-            "lu": ", the predictor by LU", "amg": ", the predictor by AMG", "fire": ", FIRE alone",
+            "lu": ", the predictor by LU", "fire": ", FIRE alone",
+            "amg": f", the predictor by AMG{f' shared between {self.ranks} ranks' if shared else ''}",
             "schwarz": f", the predictor's LU shared between {self.ranks} ranks"}[self.holds])
         text = (f"{about}{self.size.n_particles:,} particles, {bonds}{self.size.n_bonds:,} bonds; estimated peak "
                 f"memory {gb(self.per_rank)} per rank (engine {self.engine}{held}; every rank holds the whole "
-                f"model{'' if self.holds == 'schwarz' else ', the predictor too'})")
+                f"model{'' if shared else ', the predictor too'})")
         if self.ranks > 1:
             text += f", {gb(self.node_total)} for the {self.ranks} ranks of this node"
         if self.available is not None:

@@ -260,7 +260,7 @@ class Solver(Section):
         Field(description="how the predictor solves with the tangent: 'lu' (a sparse LU, exact, on every MPI rank; "
               "its fill grows faster than N: 11 GB at 1e6 particles in 2D, 3.3 GB at 3e4 spheres), 'amg' "
               "(conjugate gradients preconditioned by smoothed-aggregation multigrid, pyamg: memory linear in N, "
-              "slower per solve), 'schwarz' (on several MPI ranks each rank factorises only its part of the "
+              "slower per solve; on several MPI ranks each rank holds only its part's hierarchy), 'schwarz' (on several MPI ranks each rank factorises only its part of the "
               "tangent, and conjugate gradients preconditioned by the parts solve the whole), 'auto' (on several ranks "
               "schwarz once an LU of the whole would take 2 s, about 6e4 particles in 2D; else lu where its "
               "estimated peak fits this node's memory, then schwarz, then amg)"),

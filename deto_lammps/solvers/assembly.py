@@ -243,6 +243,28 @@ def factorize(matrix: sp.csc_matrix):
         return spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
 
+def near_null_space(lattice, free: np.ndarray) -> np.ndarray:
+    """``(len(free), modes)``: the lattice's rigid-body modes on the free components (about its
+    reference positions: near enough for a multigrid hierarchy)."""
+    return np.column_stack([m.ravel()[free] for m in rigid_body_modes(lattice).values()])
+
+
+def multigrid_hierarchy(matrix: sp.csr_matrix, near_null: np.ndarray):
+    """Smoothed-aggregation multigrid (pyamg) of ``matrix`` with the near null space
+    ``near_null`` (rows: the matrix's): the whole tangent's (``AmgSolve``) or a part's
+    (``schwarz.MultigridPart``). A ``runtime.progress`` phase."""
+    import pyamg
+
+    from deto_lammps.runtime.progress import phase
+
+    with phase(f"multigrid setup on {matrix.shape[0]:,} unknowns"):
+        # every connection strong (strength=None: the matrix itself, as "symmetric" with
+        # theta 0 keeps every entry too): the same aggregates and 18 iterations at 201,420
+        # particles, without the scaled copy, so 30 % faster and 25 % less memory to set up
+        return pyamg.smoothed_aggregation_solver(matrix, B=near_null, symmetry="symmetric", strength=None,
+                                                 max_coarse=500)
+
+
 class AmgSolve:
     """A solve with ``matrix`` by conjugate gradients preconditioned with smoothed-aggregation
     algebraic multigrid (pyamg), whose near null space is the rigid-body modes of the lattice on
@@ -254,20 +276,9 @@ class AmgSolve:
     ``runtime.progress`` phases."""
 
     def __init__(self, matrix: sp.spmatrix, lattice, free: np.ndarray, hierarchy=None):
-        from deto_lammps.runtime.progress import phase
-
         self.matrix = sp.csr_matrix(matrix)
         if hierarchy is None:
-            import pyamg
-
-            modes = rigid_body_modes(lattice)
-            near_null = np.column_stack([m.ravel()[free] for m in modes.values()])
-            with phase(f"multigrid setup on {matrix.shape[0]:,} unknowns"):
-                # every connection strong (strength=None: the matrix itself, as "symmetric" with
-                # theta 0 keeps every entry too): the same aggregates and 18 iterations at 201,420
-                # particles, without the scaled copy, so 30 % faster and 25 % less memory to set up
-                hierarchy = pyamg.smoothed_aggregation_solver(self.matrix, B=near_null, symmetry="symmetric",
-                                                              strength=None, max_coarse=500)
+            hierarchy = multigrid_hierarchy(self.matrix, near_null_space(lattice, free))
         self.hierarchy = hierarchy
         """The V-cycle that preconditions CG: this matrix's own, or ``hierarchy`` (another
         ``AmgSolve``'s, of a nearby tangent: the Newton steps of one equilibrium share the first's)."""

@@ -35,7 +35,7 @@ import numpy as np
 
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
-from deto_lammps.solvers.assembly import AmgSolve, StiffnessAssembler, factorize, free_dofs
+from deto_lammps.solvers.assembly import AmgSolve, StiffnessAssembler, factorize, free_dofs, near_null_space
 from deto_lammps.solvers.schwarz import SCHWARZ_CHORD_TOLERANCE, SchwarzPartition, SchwarzSolve
 
 LINEAR_SOLVERS = ("lu", "amg", "schwarz")
@@ -48,11 +48,19 @@ class NewtonPredictor:
     """``predict(x, k, load)``: positions one linear step from ``x`` (N, dim) towards equilibrium
     under ``load`` x the dead loads, or None when the step would not lower the total potential."""
 
-    def __init__(self, model: Model, solver: str = "lu"):
+    def __init__(self, model: Model, solver: str = "lu", shared: bool | None = None):
         if solver not in LINEAR_SOLVERS:
             raise ValueError(f"predictor solver {solver!r}: expected one of {', '.join(LINEAR_SOLVERS)}")
         self.model = model
         self.solver = solver
+        if shared is None:
+            from deto_lammps.solvers.lammps.runtime import mpi4py_installed, world_size
+
+            shared = solver == "schwarz" or (solver == "amg" and world_size() > 1 and mpi4py_installed())
+        self.shared = shared
+        """Whether the tangent is shared out over the ranks' parts (``solvers.schwarz``): always for
+        ``schwarz`` (its parts' LUs), and for ``amg`` on several ranks (its parts' multigrid
+        hierarchies, where each rank held the whole's: no faster on 2 ranks than on one)."""
         self.free = free_dofs(model)
         self.assembler = StiffnessAssembler(model, self.free)
         self.solves = 0
@@ -86,7 +94,7 @@ class NewtonPredictor:
         and the stiffness ``k``), of the bonds the assembler takes alone: under schwarz, those with
         an entry in this rank's block, so that the callers drop the whole arrays (~20 MB
         replicated at 201,420 particles) before the factorisation."""
-        if self.solver == "schwarz":
+        if self.shared:
             self.partition()  # restricts the assembler to this rank's block, before any block is built
         bonds = self.assembler.bonds
         return bonds(k), bonds(e), bonds(r), bonds(elongation)
@@ -162,7 +170,7 @@ class NewtonPredictor:
         self._age += 1
         limit = CHORD_MAX_MOVE * self.model.lattice.diameter
         while True:
-            du = self._lu.solve(-g) if self.solver != "schwarz" else self._lu.solve(-g, SCHWARZ_CHORD_TOLERANCE)
+            du = self._lu.solve(-g, SCHWARZ_CHORD_TOLERANCE) if self.shared else self._lu.solve(-g)
             trial = x.ravel().copy()
             trial[self.free] += du
             trial = trial.reshape(x.shape)
@@ -219,14 +227,15 @@ class NewtonPredictor:
         multigrid-preconditioned CG (``amg``, for models whose LU would not fit in memory), or CG
         over the ranks' parts (``schwarz``: ``matrix`` is this rank's block), whose parts
         (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
-        if self.solver == "schwarz":
-            return SchwarzSolve(matrix, self.partition(), None if reuse is None else reuse.factors)
+        if self.shared:
+            near_null = near_null_space(self.model.lattice, self.free) if self.solver == "amg" and reuse is None else None
+            return SchwarzSolve(matrix, self.partition(), None if reuse is None else reuse.factors, near_null)
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
         return factorize(matrix)
 
     def partition(self, n_parts: int | None = None):
-        """``schwarz``: one part per MPI rank (``n_parts`` parts in this process where there is
+        """Shared solvers: one part per MPI rank (``n_parts`` parts in this process where there is
         one rank, as in tests), cut once from the reference positions of the free components;
         the assembler then keeps the columns of this process's parts alone."""
         if self._partition is None:

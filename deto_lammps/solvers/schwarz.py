@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from deto_lammps.solvers.assembly import factorize
+from deto_lammps.solvers.assembly import factorize, multigrid_hierarchy
 
 SCHWARZ_OVERLAP = 10
 """Layers of the tangent's graph each part grows by. Two parts of the uniform start's tangent took
@@ -139,7 +139,8 @@ class SchwarzSolve:
     Newton steps of one equilibrium share the first one's, so that each costs a CG solve, not a
     factorisation as well."""
 
-    def __init__(self, matrix: sp.spmatrix, partition: SchwarzPartition, factors: dict | None = None):
+    def __init__(self, matrix: sp.spmatrix, partition: SchwarzPartition, factors: dict | None = None,
+                 near_null: np.ndarray | None = None):
         p = self.partition = partition
         held = sp.csc_matrix(matrix)
         del matrix  # the caller's temporary: held once
@@ -153,18 +154,20 @@ class SchwarzSolve:
         all lie in the part (SCHWARZ_OVERLAP >= 1), so that (A_r x_r) on the core is (A x) there,
         every row's sum in the whole matrix's order."""
         del held
-        self.factors = factors if factors is not None else self._factorize_parts(self._blocks, partition)
-        """Each part's LU (by rank): ``matrix``'s own, or ``factors`` of an earlier, nearby tangent."""
+        self.factors = factors if factors is not None else self._factorize_parts(self._blocks, partition, near_null)
+        """Each part's LU (by rank), or with ``near_null`` (the rigid-body modes on every free
+        component, ``assembly.near_null_space``) its ``MultigridPart``: ``matrix``'s own, or
+        ``factors`` of an earlier, nearby tangent."""
         self.iterations: list[int] = []
         self.converged: list[bool] = []
         """Per solve: whether CG reached its tolerance (not: it stagnated, or hit the cap)."""
 
     @staticmethod
-    def _factorize_parts(blocks: dict, partition: SchwarzPartition) -> dict:
+    def _factorize_parts(blocks: dict, partition: SchwarzPartition, near_null: np.ndarray | None = None) -> dict:
         factors, failed = {}, ""
         for r, block in blocks.items():
             try:
-                factors[r] = factorize(block)
+                factors[r] = factorize(block) if near_null is None else MultigridPart(block, near_null[partition.parts[r]])
             except RuntimeError as err:
                 failed = str(err) or "singular"
         if partition.comm is not None:  # every rank raises alike, or none does
@@ -206,6 +209,20 @@ class SchwarzSolve:
         self.iterations.append(done.iterations)
         self.converged.append(done.converged)
         return done.x
+
+
+class MultigridPart:
+    """A part's local solve by one V-cycle of its block's smoothed-aggregation multigrid: additive
+    Schwarz for ``solver.predictor_solver = "amg"`` on several ranks, where each rank then holds
+    its part's hierarchy instead of the whole's (memory linear in its part). The V-cycle's
+    smoothing is symmetric, so the preconditioner stays symmetric positive definite."""
+
+    def __init__(self, block: sp.spmatrix, near_null: np.ndarray):
+        self.hierarchy = multigrid_hierarchy(sp.csr_matrix(block), near_null)
+        self._cycle = self.hierarchy.aspreconditioner(cycle="V")
+
+    def solve(self, g: np.ndarray) -> np.ndarray:
+        return self._cycle.matvec(g)
 
 
 class CGResult(NamedTuple):
