@@ -295,7 +295,7 @@ SCHWARZ_FROM_SECONDS = 2.0
 """On several ranks ``auto`` prefers the parts (``schwarz``) once one LU of the whole tangent would
 take this long (``assembly.factorisation_seconds``: about 6e4 particles in 2D, 7e3 spheres in 3D).
 Measured on 2 ranks against one rank's LU: 0.94 of the time and 0.72 of the memory per rank at
-59,850 particles (25 design iterations), 0.70-0.81 and 0.61-0.62 at 201,420 (3), 0.35 and 0.54 at 999,600
+59,850 particles (25 design iterations), 0.62-0.63 and 0.59 at 201,420 (3), 0.35 and 0.54 at 999,600
 (2); below it the replicated LU costs little and its solve is exact."""
 
 
