@@ -213,7 +213,7 @@ def test_multigrid_on_several_ranks_holds_a_part_s_hierarchy_per_rank(monkeypatc
     size = memory.ModelSize(112723, 0, 3)
     monkeypatch.setattr(runtime, "mpi4py_installed", lambda: True)
     shared = memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2)
-    assert 1.018e9 <= shared < memory.peak_bytes_per_rank(size, "lammps", "amg")
+    assert 1.018e9 <= shared <= 1.35 * 1.018e9 and shared < memory.peak_bytes_per_rank(size, "lammps", "amg")
     monkeypatch.setattr(runtime, "mpi4py_installed", lambda: False)
     assert memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2) == memory.peak_bytes_per_rank(size, "lammps", "amg")
 
@@ -232,3 +232,13 @@ def test_a_rank_s_part_is_within_its_bound(shape, parts):
     largest = max(len(np.unique(columns // dim)) for columns in partition.parts.values())
     bound = memory.schwarz_part_particles(model.lattice.n_particles, dim, parts)
     assert largest <= bound <= (1.1 if dim == 2 else 1.6) * largest
+
+
+def test_fire_alone_shares_lammps_s_atoms_out_among_the_ranks():
+    """3D FIRE alone at 206,955 spheres: 1.79 GB on one rank, 1.07 GB per rank on two (the
+    scaling benchmark); the estimate bounds both, and 2D, whose split is not measured, stays whole."""
+    size = memory.ModelSize(206_955, 0, 3)
+    one, two = (memory.peak_bytes_per_rank(size, "lammps", "fire", ranks=r) for r in (1, 2))
+    assert 1.79e9 <= one <= 1.35 * 1.79e9 and 1.07e9 <= two <= 1.35 * 1.07e9
+    flat = memory.ModelSize(201_420, 0, 2)
+    assert memory.peak_bytes_per_rank(flat, "lammps", "fire", ranks=2) == memory.peak_bytes_per_rank(flat, "lammps", "fire")

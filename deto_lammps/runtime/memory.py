@@ -53,6 +53,11 @@ particles on 2 ranks, 3 design iterations and the 0-1 evaluation, before the rep
 were trimmed to 1.05 GB; 3D the same figure: amg's parts measured 1.018 GB per rank at 112,723
 spheres on 2 ranks, where this estimates 1.54 GB, since FIRE's figure counts all of LAMMPS's
 atoms and each rank holds half)."""
+FIRE_REPLICATED_BYTES = {2: 1.6e3, 3: 1.2e3}
+"""Of FIRE's figure (``PER_PARTICLE``), the bytes per particle every rank holds whatever the
+ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D measured with FIRE alone:
+1.79 GB on one rank and 1.07 GB per rank on two at 206,955 spheres (docs/performance.md, *Three
+dimensions*); 2D taken as all replicated (not measured)."""
 HOLDS = ("lu", "amg", "schwarz", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
@@ -130,9 +135,19 @@ def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: 
     if engine == "lammps" and (holds == "schwarz" or (holds == "amg" and shares_multigrid(ranks))):
         part = schwarz_part_particles(n, size.dim, ranks)
         held = _per_particle(engine, size.dim, holds if holds == "amg" else "lu", part) - _per_particle(engine, size.dim, "fire", part)
-        replicated = _per_particle(engine, size.dim, "fire", n) + MARGIN * SCHWARZ_REPLICATED_BYTES[size.dim]
+        replicated = _fire_per_rank(size.dim, n, ranks) + MARGIN * SCHWARZ_REPLICATED_BYTES[size.dim]
         return BASE_BYTES + replicated * n + held * part
+    if engine == "lammps" and holds == "fire":
+        return BASE_BYTES + _fire_per_rank(size.dim, n, ranks) * n
     return BASE_BYTES + _per_particle(engine, size.dim, holds, n) * n
+
+
+def _fire_per_rank(dim: int, n: int, ranks: int) -> float:
+    """FIRE's bytes per particle (of the whole model) on one of ``ranks`` ranks: the replicated
+    share whole, LAMMPS's share divided among the ranks (FIRE_REPLICATED_BYTES)."""
+    whole = _per_particle("lammps", dim, "fire", n)
+    replicated = min(whole, MARGIN * FIRE_REPLICATED_BYTES[dim])
+    return replicated + (whole - replicated) / max(ranks, 1)
 
 
 def shares_multigrid(ranks: int) -> bool:
