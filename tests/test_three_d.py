@@ -479,3 +479,18 @@ def test_a_large_strain_is_reported_as_measured_not_as_off_the_path():
     worst = int(np.argmax(np.abs(eq.elongation)))
     assert tuple(model.lattice.bonds[worst] + 1) == (int(strain[1]), int(strain[2]))
     assert 100 * abs(eq.elongation[worst]) / model.lattice.diameter == pytest.approx(int(strain[3]), abs=0.5)
+
+
+@pytest.mark.parametrize("case", [cantilever3d_case(6, 4, 3), case_from_dict(beam_dict(12, 6))], ids=["fcc", "hex"])
+def test_lammps_keeps_only_the_bonds_own_neighbours(case, tmp_path):
+    """No pair style, so no 1-3 and 1-4 neighbour lists (special_bonds weights 1.0 there): LAMMPS
+    reports at most the 12 (FCC) or 6 (hex) bonded neighbours per atom, where it had built 137 and
+    36. The equilibrium is the Newton engine's all the same."""
+    model = resolve_model(case)
+    k = model.bond_stiffness(np.full(model.lattice.n_particles, 0.8))
+    with LammpsEngine(model, log=tmp_path / "lammps.log") as engine:
+        eq = engine.solve(k)
+    special = [float(v) for v in re.findall(r"Ave special neighs/atom = (\S+)", (tmp_path / "lammps.log").read_text())]
+    assert special and max(special) <= (12 if model.lattice.dim == 3 else 6)
+    exact = NewtonEngine(model).solve(k)
+    assert np.abs(eq.positions - exact.positions).max() < 1e-3 * np.abs(exact.positions - model.lattice.positions).max()
