@@ -71,7 +71,7 @@ def optimize(
     start = time.perf_counter()
     engines: list[Engine] = []
     own_engines = engine is None
-    output = None
+    output = run = None
     try:
         with phase("setup"):  # its long parts report inside it ("setup: LAMMPS: reading the data file ...")
             problem = build_problem(case)
@@ -84,16 +84,15 @@ def optimize(
             if own_engines:
                 for model in problem.models:
                     engines.append(make_engine(case, model, stops=stops))
+            # The run's goals before its folder: a selector that picks nothing is refused with nothing written
+            run = Run(case, problem, engines, None, stops or NoStops(), start)
             with phase("the run folder"):  # model.data: ~20 s at 1e6 particles
-                output = _open_output(out, case, problem, engines, overwrite, state)
-            run = Run(case, problem, engines, output, stops or NoStops(), start)
-        try:
-            run.iterate(state, progress, callback)
-            return run.finish()
-        finally:
-            for adjoint in run.optimisation.adjoints or []:
-                adjoint.close()
+                run.output = output = _open_output(out, case, problem, engines, overwrite, state)
+        run.iterate(state, progress, callback)
+        return run.finish()
     finally:
+        for adjoint in (run.optimisation.adjoints or []) if run else []:
+            adjoint.close()
         if own_engines:
             for e in engines:
                 e.close()
