@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 from pathlib import Path
@@ -15,8 +16,8 @@ RESUMABLE_OVERRIDES = ("optimizer.max_iterations", "solver.max_iterations", "out
 def add_parser(sub) -> None:
     run = sub.add_parser("run", help="run the optimisation of a case", description="Run DETO on a case file.")
     add_case_arguments(run, optional=True)
-    run.add_argument("--out", type=Path, help="output folder (default: ./<case name>)")
-    run.add_argument("--resume", type=Path, metavar="DIR",
+    run.add_argument("--out", type=_folder, help="output folder (default: ./<case name>)")
+    run.add_argument("--resume", type=_folder, metavar="DIR",
                      help="continue the run in DIR from its last checkpoint (no CASE; --set may only change "
                      "iteration caps and output settings)")
     run.add_argument("--overwrite", action="store_true", help="replace the results in an existing output folder")
@@ -24,6 +25,30 @@ def add_parser(sub) -> None:
                      help="resume the run in --out if it was cut off (checkpoint, not finished), report it if it "
                      "finished, start it otherwise: one command for a batch script that is simply resubmitted")
     run.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+
+
+def _folder(text: str) -> Path:
+    if not text.strip():  # Path("") is the current folder, which a run would fill (or empty with --overwrite)
+        raise argparse.ArgumentTypeError("an empty folder name; name the folder (. for the current one)")
+    return Path(text)
+
+
+def output_folder(args, case) -> Path:
+    """``--out``, or the subfolder of the current folder that the case name names."""
+    return args.out or Path(case.name)
+
+
+def _check_output(out: Path, overwrite: bool) -> None:
+    """A new run's folder, refused before the model is built: not empty (without --overwrite),
+    in use, or not creatable."""
+    from deto_lammps.io.locks import RunLocked
+    from deto_lammps.io.rundir import OutputExistsError, check_output_folder
+    from deto_lammps.solvers.lammps.runtime import world_size
+
+    try:
+        check_output_folder(out, overwrite, probe=world_size() == 1)
+    except (OutputExistsError, RunLocked) as err:
+        raise CommandError(str(err)) from None
 
 
 def print_progress(row: dict) -> None:
@@ -45,7 +70,7 @@ def _continue(args) -> int | None:
     from deto_lammps.io.locks import describe, holder
 
     case = read_case(args.case, args.overrides)
-    out = args.out or Path(case.name)
+    out = output_folder(args, case)
     state, summary = point_state(out)
     if state == "running":
         raise CommandError(f"{out} is in use by {describe(holder(out) or {})}")
@@ -74,11 +99,18 @@ def _check_resume(args) -> None:
     if bad:
         raise CommandError(f"--resume keeps the case of the run; --set may only change "
                            f"{', '.join(RESUMABLE_OVERRIDES)}*, not {', '.join(bad)}")
-    if holder(args.resume) is not None:
-        raise CommandError(f"{args.resume} is in use by {describe(holder(args.resume))}; wait for it to "
-                           "finish or stop it")
-    if not (args.resume / "checkpoint.npz").exists() or not (args.resume / "case.toml").exists():
-        raise CommandError(f"{args.resume} holds no checkpoint to resume (checkpoint.npz and case.toml)")
+    folder = args.resume
+    if not folder.exists():
+        raise CommandError(f"--resume {folder}: {folder} does not exist")
+    if not folder.is_dir():
+        raise CommandError(f"--resume {folder}: {folder} is not a run folder but a file; give the folder "
+                           "of a run (its --out), which holds checkpoint.npz and case.toml")
+    if (current := holder(folder)) is not None:
+        raise CommandError(f"{folder} is in use by {describe(current)}; wait for it to finish or stop it")
+    missing = [name for name in ("checkpoint.npz", "case.toml") if not (folder / name).is_file()]
+    if missing:
+        raise CommandError(f"--resume {folder}: {folder} is not a run folder with a checkpoint to resume: it has no "
+                           f"{' and no '.join(missing)}")
 
 
 def main(args, parser, held_signals=()) -> int:
@@ -94,6 +126,8 @@ def main(args, parser, held_signals=()) -> int:
         _check_resume(args)
         args.case, args.out = args.resume / "case.toml", args.resume
     case = read_case(args.case, args.overrides)
+    if args.resume is None:
+        _check_output(output_folder(args, case), args.overwrite)
     from deto_lammps.cli.check import fits_before_building
     from deto_lammps.runtime.memory import plan, size_of_lattice
     from deto_lammps.setup.problem import build_problem
@@ -114,7 +148,7 @@ def main(args, parser, held_signals=()) -> int:
     from deto_lammps.solvers.lammps.plugin import PluginBuildError
     from deto_lammps.solvers.lammps.runtime import finalize_mpi, world_rank
 
-    out = args.out or Path(case.name)
+    out = output_folder(args, case)
     rank0 = world_rank() == 0
     quiet = args.quiet or not case.output.progress or not rank0
     if not quiet:

@@ -6,6 +6,7 @@ rename), so a reader never sees half a file; history.csv grows a complete row pe
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -19,12 +20,76 @@ from deto_lammps.io.dumps import write_dump
 from deto_lammps.io.files import atomic_write
 from deto_lammps.io.history import HISTORY_COLUMNS, HistoryWriter
 from deto_lammps.io.lammps_data import write_data
-from deto_lammps.io.locks import LOCK, RunLock
+from deto_lammps.io.locks import LOCK, RunLock, RunLocked, describe, holder
 from deto_lammps.mechanics.model import Model
 
 
 class OutputExistsError(FileExistsError):
-    pass
+    """The output folder cannot take a new run: it exists and is not empty (no ``overwrite``)."""
+
+
+class OutputFolderError(OutputExistsError):
+    """The output folder cannot be created or written into (a file, under a file, no permission):
+    refused as an existing folder is, before anything is written."""
+
+
+def _not_empty(directory: Path) -> str | None:
+    """The refusal of a folder that holds files (the lock file aside), else None."""
+    if not any(p.name != LOCK for p in directory.iterdir()):
+        return None
+    hint = " or --resume to continue it" if (directory / CHECKPOINT).exists() else ""
+    return (f"output folder {directory} exists and is not empty; pass --overwrite to replace it{hint}, "
+            "or choose another --out")
+
+
+def check_output_folder(directory: str | Path, overwrite: bool = False, probe: bool = True) -> None:
+    """Whether a new run may write into ``directory``, asked before anything is built or written:
+    ``OutputExistsError`` when it holds files and ``overwrite`` is not given, ``RunLocked`` when
+    another process runs in it, ``OutputFolderError`` when it cannot be created or written into.
+    Writes nothing, except with ``probe``: a missing folder is then created and removed again
+    (only the folders it creates), to know that it can be (a serial run; MPI ranks that probed
+    together would see each other's folders)."""
+    directory = Path(directory)
+    if directory.is_dir():
+        if not os.access(directory, os.W_OK | os.X_OK):
+            raise OutputFolderError(f"cannot write into the output folder {directory}: permission denied")
+        if (current := holder(directory)) is not None:
+            raise RunLocked(f"{directory} is in use by {describe(current)}; wait for it to finish or stop it "
+                            f"(kill -INT {current.get('pid')} saves a checkpoint)")
+        if not overwrite and (refusal := _not_empty(directory)):
+            raise OutputExistsError(refusal)
+        return
+    missing = [directory, *(p for p in directory.parents if not p.is_dir())]
+    existing = missing[-1].parent  # the folder that the missing ones would be created in
+    if blocking := next((p for p in missing if p.exists() or p.is_symlink()), None):
+        raise OutputFolderError(f"cannot create the output folder {directory}: {blocking} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputFolderError(f"cannot create the output folder {directory}: {existing} is not writable "
+                                "(permission denied or a read-only file system)")
+    if not probe:
+        return
+    created = []
+    try:
+        for folder in reversed(missing):
+            folder.mkdir()
+            created.append(folder)
+    except OSError as err:
+        raise OutputFolderError(f"cannot create the output folder {directory}: {_reason(err, directory)}") from None
+    finally:
+        for folder in reversed(created):
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
+
+
+def _reason(err: OSError, directory: Path) -> str:
+    """Why ``directory`` cannot be created, in words: which path is a file, or the system's reason."""
+    if isinstance(err, (FileExistsError, NotADirectoryError)):
+        blocking = next((p for p in (directory, *directory.parents) if p.exists() and not p.is_dir()), None)
+        if blocking is not None:
+            return f"{blocking} is a file"
+    return err.strerror or str(err)
 
 
 class RunOutput:
@@ -49,7 +114,14 @@ class RunOutput:
         self.lock = None
         if not enabled:
             return
-        self.lock = RunLock(self.dir).acquire()  # RunLocked when another live process writes here
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise OutputFolderError(f"cannot create the output folder {self.dir}: {_reason(err, self.dir)}") from None
+        try:
+            self.lock = RunLock(self.dir).acquire()  # RunLocked when another live process writes here
+        except OSError as err:
+            raise OutputFolderError(f"cannot write into the output folder {self.dir}: {err.strerror or err}") from None
         if self.lock.note:
             print(f"deto: note: {self.dir}: {self.lock.note}", file=sys.stderr, flush=True)
         try:
@@ -63,12 +135,8 @@ class RunOutput:
             self.dumps = self.dir / "dumps"
             self._open_history(resume_history)
             return
-        if any(p.name != LOCK for p in self.dir.iterdir()) and not overwrite:
-            hint = " or --resume to continue it" if (self.dir / CHECKPOINT).exists() else ""
-            raise OutputExistsError(
-                f"output folder {self.dir} exists and is not empty; pass --overwrite to replace it{hint}, "
-                "or choose another --out"
-            )
+        if not overwrite and (refusal := _not_empty(self.dir)):
+            raise OutputExistsError(refusal)
         self.dumps = self.dir / "dumps"
         self.dumps.mkdir(parents=True, exist_ok=True)
         for stale in ("summary.json", "history.csv", "design.png", "convergence.png", "stress.png",

@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
@@ -36,6 +36,16 @@ class Case(Section):
                                description="the run's name: its default output folder ./NAME (default: the "
                                "case file's name)")] = "case"
     description: Annotated[str, Field(description="free text, kept in summary.json and case.toml")] = ""
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _a_subfolder(cls, name):
+        """The default output folder ./NAME is a subfolder of the current one: no path separator,
+        not '.' or '..' (the current folder or its parent)."""
+        if isinstance(name, str) and (not re.fullmatch(r"[A-Za-z0-9_.\-]+", name) or not name.strip(".")):
+            raise ValueError("the name is the default output folder ./NAME, a subfolder of the current one: "
+                             "give letters, digits, _ . or - (not only dots, no / or \\)")
+        return name
     geometry: Annotated[Geometry, Field(description="the lattice: its kind (hex 2D, fcc 3D), size and disk "
                                         "diameter D")] = Geometry()
     material: Annotated[Material, Field(description="bond stiffness, penalisation, mass, thickness and the bond "
