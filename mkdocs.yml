@@ -4,7 +4,7 @@ site_name: deto_lammps
 site_description: Discrete Element Topology Optimisation (DETO) driven by LAMMPS
 docs_dir: docs
 site_dir: build/site          # /build/ is ignored by git
-use_directory_urls: true
+use_directory_urls: false   # page.html, not page/: links work from file:// (no server)
 strict: true
 
 theme:
@@ -19,7 +19,15 @@ theme:
     - content.code.copy
 
 plugins:
-  - search                    # material's search: the index is built here, searched in the browser offline
+  - search                    # material's search: the index is built here, searched in the browser
+  - offline                   # material's: the search index inlined as a script, so search works from file://
+
+extra:
+  polyfills:                  # the offline plugin's iframe-worker shim from the repository, not a CDN
+    - javascripts/iframe-worker-shim.js
+
+extra_css:
+  - stylesheets/reference.css # the reference tables' first column: key names never broken mid-word
 
 hooks:
   - docs/gen_reference.py     # generates reference/case-file.md and reference/cli.md from the code
@@ -31,6 +39,7 @@ exclude_docs: |
 markdown_extensions:
   - tables
   - attr_list
+  - md_in_html                # the <div class="reference-keys" markdown> around generated tables
   - admonition
   - toc:
       permalink: true

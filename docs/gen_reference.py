@@ -59,9 +59,19 @@ def _code(text: str) -> str:
     return f"{fence}{pad}{text}{pad}{fence}"
 
 
+# The class of the block around each reference table: docs/stylesheets/reference.css keeps the
+# names in its first column whole (material's `code { word-break: break-word }` would otherwise
+# break a key in a narrow column mid-word, "descriptio" / "n").
+KEY_TABLE_CLASS = "reference-keys"
+
+
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    """A Markdown table inside ``<div class="reference-keys" markdown>`` (md_in_html), blank
+    lines around it so that the table is parsed as Markdown."""
+    lines = [f'<div class="{KEY_TABLE_CLASS}" markdown>', ""]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
+    lines += ["", "</div>"]
     return lines
 
 

@@ -306,10 +306,11 @@ def test_site_builds_strictly(tmp_path):
                           cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
     site = tmp_path / "site"
-    for page in ("reference/case-file/index.html", "reference/cli/index.html", "reference/schema/index.html",
-                 "developer/design-notes/index.html", "validation/paper/index.html"):
+    # page.html, not page/index.html: the site's links work from disk (use_directory_urls: false)
+    for page in ("reference/case-file.html", "reference/cli.html", "reference/schema.html",
+                 "developer/design-notes.html", "validation/paper.html", "search/search_index.js"):
         assert (site / page).exists(), page
-    anchors = (site / "developer/design-notes/index.html").read_text()
+    anchors = (site / "developer/design-notes.html").read_text()
     assert 'id="oc-damping-and-period-2-cycles"' in anchors and 'id="fire-settings"' in anchors
     assert "fonts.googleapis.com" not in (site / "index.html").read_text()
 
