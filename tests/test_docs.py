@@ -331,3 +331,51 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     status, iterations, c = printed.getvalue().split()[-3:]
     assert status == "converged" and int(iterations) > 10 and float(c) > 0
     assert (tmp_path / "runs" / "quick_f05" / "summary.json").exists()
+
+
+# --- (e) the Markdown as Python-Markdown reads it, and the reference tables' key column ------------
+
+def _markdown_lint():
+    spec = importlib.util.spec_from_file_location("deto_docs_check_markdown", ROOT / "docs" / "check_markdown.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_docs_markdown_lint_is_clean():
+    lint = _markdown_lint()
+    found = {str(path.relative_to(ROOT)): lint.lint(path.read_text()) for path in lint.default_files()}
+    assert {path: problems for path, problems in found.items() if problems} == {}
+
+
+def test_markdown_lint_can_fail():
+    lint = _markdown_lint().lint
+    # the objectives page as it was: a 2-space second paragraph, and the next item glued to it
+    two_spaces = "* one\n  more\n\n  a second paragraph\n* two\n"
+    assert [n for n, _ in lint(two_spaces)] == [4]
+    glued = "* one\n\n    a second paragraph\n* two\n"
+    assert [n for n, _ in lint(glued)] == [4]
+    nested = "* one\n  * nested at 2\n* two\n"
+    assert [n for n, _ in lint(nested)] == [2]
+    fine = "* one\n  more\n\n    a second paragraph\n\n* two\n    * nested at 4\n\n```\n  * in code\n```\n"
+    assert lint(fine) == []
+
+
+def test_reference_key_columns_are_kept_whole(gen):
+    """Every generated table sits in the block whose first column the site's CSS keeps unbroken."""
+    for page in (gen.case_file_reference(), gen.cli_reference()):
+        lines = page.splitlines()
+        inside, tables = False, 0
+        for n, line in enumerate(lines):
+            if line == f'<div class="{gen.KEY_TABLE_CLASS}" markdown>':
+                inside = True
+            elif line == "</div>":
+                inside = False
+            elif line.startswith("|") and n + 1 < len(lines) and lines[n + 1].startswith("|---"):
+                tables += 1
+                assert inside, f"a table outside .{gen.KEY_TABLE_CLASS}: {line}"
+        assert tables >= 5
+    css = (ROOT / "docs" / "stylesheets" / "reference.css").read_text()
+    rule = re.search(r"\.%s td:first-child code\s*\{([^}]*)\}" % gen.KEY_TABLE_CLASS, css)
+    assert rule and "white-space: nowrap" in rule.group(1) and "word-break: normal" in rule.group(1)
+    assert "stylesheets/reference.css" in (ROOT / "mkdocs.yml").read_text()
