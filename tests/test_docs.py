@@ -379,3 +379,51 @@ def test_reference_key_columns_are_kept_whole(gen):
     rule = re.search(r"\.%s td:first-child code\s*\{([^}]*)\}" % gen.KEY_TABLE_CLASS, css)
     assert rule and "white-space: nowrap" in rule.group(1) and "word-break: normal" in rule.group(1)
     assert "stylesheets/reference.css" in (ROOT / "mkdocs.yml").read_text()
+
+
+# --- (f) what the shipped cases' comments point to -------------------------------------------------
+
+def _slug(heading: str) -> str:
+    """The anchor mkdocs' toc gives a heading (Python-Markdown's default slugify)."""
+    text = re.sub(r"[`*_]", "", heading).strip().lower()
+    return re.sub(r"[-\s]+", "-", re.sub(r"[^\w\s-]", "", text))
+
+
+def _headings(path: Path) -> tuple[set[str], set[str]]:
+    """(heading texts, their anchors) of a Markdown file, fenced code left out."""
+    text = re.sub(r"^```.*?^```", "", path.read_text(), flags=re.M | re.S)
+    titles = {m.group(1).strip() for m in re.finditer(r"^#{1,6} (.+?)(?: \{#[^}]*\})?$", text, re.M)}
+    anchors = {_slug(t) for t in titles} | set(re.findall(r"\{#([\w-]+)\}", text))
+    return titles, anchors
+
+
+def dangling_pointers(text: str) -> list[str]:
+    """The README sections and docs pages (with anchors) a comment names that do not exist."""
+    readme_titles, readme_anchors = _headings(ROOT / "README.md")
+    missing = []
+    for title in re.findall(r"README(?:\.md)?(?:'s)?,? \"([^\"]+)\"", text):
+        if title not in readme_titles:
+            missing.append(f'README, "{title}"')
+    for anchor in re.findall(r"README\.md#([\w-]+)", text):
+        if anchor not in readme_anchors:
+            missing.append(f"README.md#{anchor}")
+    for path, anchor in re.findall(r"\b(docs/[\w./-]+\.md)(?:#([\w-]+))?", text):
+        if not (ROOT / path).exists():
+            missing.append(path)
+        elif anchor and anchor not in _headings(ROOT / path)[1]:
+            missing.append(f"{path}#{anchor}")
+    return missing
+
+
+def test_case_comments_point_to_what_exists():
+    found = {p.name: dangling_pointers(p.read_text()) for p in sorted((ROOT / "cases").glob("*.toml"))}
+    assert {name: missing for name, missing in found.items() if missing} == {}
+
+
+def test_dangling_pointer_check_can_fail():
+    assert dangling_pointers('# (README, "Three dimensions")') == ['README, "Three dimensions"']
+    assert dangling_pointers('# (README, "Scale")') == []
+    assert dangling_pointers("# docs/part2.md") == ["docs/part2.md"]
+    assert dangling_pointers("# docs/developer/design-notes.md#no-such-heading") == [
+        "docs/developer/design-notes.md#no-such-heading"]
+    assert dangling_pointers("# docs/developer/design-notes.md#oc-damping-and-period-2-cycles") == []
