@@ -172,3 +172,12 @@ def test_objectives_inverter_with_projection_figures(tmp_path):
     assert summary["iterations"] == int(m.group(2)), (summary["iterations"], m.group(2))
     assert agrees(summary["objective"]["value"], m.group(3)), (summary["objective"]["value"], m.group(3))
     assert agrees(summary["objective"]["value_01"], m.group(4)), (summary["objective"]["value_01"], m.group(4))
+
+
+def test_readme_base_case_figures_are_the_tables():
+    """The README's base-case figures are the shipped-cases table's (which the slow test checks)."""
+    particles, iterations = _find(rf"the base case, ({NUMBER}) particles: the exact optimum in (\d+) design "
+                                  r"iterations", README).groups()
+    row = _shipped_cases()["simply_supported"]
+    assert f"{int(particles.replace(',', ''))} particles" in row["size"]
+    assert f"{iterations} iterations" in row["figures"]
