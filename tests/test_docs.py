@@ -306,10 +306,11 @@ def test_site_builds_strictly(tmp_path):
                           cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
     site = tmp_path / "site"
-    for page in ("reference/case-file/index.html", "reference/cli/index.html", "reference/schema/index.html",
-                 "developer/design-notes/index.html", "validation/paper/index.html"):
+    # page.html, not page/index.html: the site's links work from disk (use_directory_urls: false)
+    for page in ("reference/case-file.html", "reference/cli.html", "reference/schema.html",
+                 "developer/design-notes.html", "validation/paper.html", "search/search_index.js"):
         assert (site / page).exists(), page
-    anchors = (site / "developer/design-notes/index.html").read_text()
+    anchors = (site / "developer/design-notes.html").read_text()
     assert 'id="oc-damping-and-period-2-cycles"' in anchors and 'id="fire-settings"' in anchors
     assert "fonts.googleapis.com" not in (site / "index.html").read_text()
 
@@ -330,3 +331,99 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     status, iterations, c = printed.getvalue().split()[-3:]
     assert status == "converged" and int(iterations) > 10 and float(c) > 0
     assert (tmp_path / "runs" / "quick_f05" / "summary.json").exists()
+
+
+# --- (e) the Markdown as Python-Markdown reads it, and the reference tables' key column ------------
+
+def _markdown_lint():
+    spec = importlib.util.spec_from_file_location("deto_docs_check_markdown", ROOT / "docs" / "check_markdown.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_docs_markdown_lint_is_clean():
+    lint = _markdown_lint()
+    found = {str(path.relative_to(ROOT)): lint.lint(path.read_text()) for path in lint.default_files()}
+    assert {path: problems for path, problems in found.items() if problems} == {}
+
+
+def test_markdown_lint_can_fail():
+    lint = _markdown_lint().lint
+    # the objectives page as it was: a 2-space second paragraph, and the next item glued to it
+    two_spaces = "* one\n  more\n\n  a second paragraph\n* two\n"
+    assert [n for n, _ in lint(two_spaces)] == [4]
+    glued = "* one\n\n    a second paragraph\n* two\n"
+    assert [n for n, _ in lint(glued)] == [4]
+    nested = "* one\n  * nested at 2\n* two\n"
+    assert [n for n, _ in lint(nested)] == [2]
+    fine = "* one\n  more\n\n    a second paragraph\n\n* two\n    * nested at 4\n\n```\n  * in code\n```\n"
+    assert lint(fine) == []
+
+
+def test_reference_key_columns_are_kept_whole(gen):
+    """Every generated table sits in the block whose first column the site's CSS keeps unbroken."""
+    for page in (gen.case_file_reference(), gen.cli_reference()):
+        lines = page.splitlines()
+        inside, tables = False, 0
+        for n, line in enumerate(lines):
+            if line == f'<div class="{gen.KEY_TABLE_CLASS}" markdown>':
+                inside = True
+            elif line == "</div>":
+                inside = False
+            elif line.startswith("|") and n + 1 < len(lines) and lines[n + 1].startswith("|---"):
+                tables += 1
+                assert inside, f"a table outside .{gen.KEY_TABLE_CLASS}: {line}"
+        assert tables >= 5
+    css = (ROOT / "docs" / "stylesheets" / "reference.css").read_text()
+    rule = re.search(r"\.%s td:first-child code\s*\{([^}]*)\}" % gen.KEY_TABLE_CLASS, css)
+    assert rule and "white-space: nowrap" in rule.group(1) and "word-break: normal" in rule.group(1)
+    assert "stylesheets/reference.css" in (ROOT / "mkdocs.yml").read_text()
+
+
+# --- (f) what the shipped cases' comments point to -------------------------------------------------
+
+def _slug(heading: str) -> str:
+    """The anchor mkdocs' toc gives a heading (Python-Markdown's default slugify)."""
+    text = re.sub(r"[`*_]", "", heading).strip().lower()
+    return re.sub(r"[-\s]+", "-", re.sub(r"[^\w\s-]", "", text))
+
+
+def _headings(path: Path) -> tuple[set[str], set[str]]:
+    """(heading texts, their anchors) of a Markdown file, fenced code left out."""
+    text = re.sub(r"^```.*?^```", "", path.read_text(), flags=re.M | re.S)
+    titles = {m.group(1).strip() for m in re.finditer(r"^#{1,6} (.+?)(?: \{#[^}]*\})?$", text, re.M)}
+    anchors = {_slug(t) for t in titles} | set(re.findall(r"\{#([\w-]+)\}", text))
+    return titles, anchors
+
+
+def dangling_pointers(text: str) -> list[str]:
+    """The README sections and docs pages (with anchors) a comment names that do not exist."""
+    readme_titles, readme_anchors = _headings(ROOT / "README.md")
+    missing = []
+    for title in re.findall(r"README(?:\.md)?(?:'s)?,? \"([^\"]+)\"", text):
+        if title not in readme_titles:
+            missing.append(f'README, "{title}"')
+    for anchor in re.findall(r"README\.md#([\w-]+)", text):
+        if anchor not in readme_anchors:
+            missing.append(f"README.md#{anchor}")
+    for path, anchor in re.findall(r"\b(docs/[\w./-]+\.md)(?:#([\w-]+))?", text):
+        if not (ROOT / path).exists():
+            missing.append(path)
+        elif anchor and anchor not in _headings(ROOT / path)[1]:
+            missing.append(f"{path}#{anchor}")
+    return missing
+
+
+def test_case_comments_point_to_what_exists():
+    found = {p.name: dangling_pointers(p.read_text()) for p in sorted((ROOT / "cases").glob("*.toml"))}
+    assert {name: missing for name, missing in found.items() if missing} == {}
+
+
+def test_dangling_pointer_check_can_fail():
+    assert dangling_pointers('# (README, "Three dimensions")') == ['README, "Three dimensions"']
+    assert dangling_pointers('# (README, "Scale")') == []
+    assert dangling_pointers("# docs/part2.md") == ["docs/part2.md"]
+    assert dangling_pointers("# docs/developer/design-notes.md#no-such-heading") == [
+        "docs/developer/design-notes.md#no-such-heading"]
+    assert dangling_pointers("# docs/developer/design-notes.md#oc-damping-and-period-2-cycles") == []
