@@ -9,6 +9,7 @@ def entry() -> int:
     from deto_lammps.runtime import threads
 
     threads.share_cores()
+    from deto_lammps.cli.common import quiet_on_closed_stdout
     from deto_lammps.cli.dispatch import entry as cli_entry
 
-    return cli_entry()
+    return quiet_on_closed_stdout(cli_entry)

@@ -12,6 +12,7 @@ from deto_lammps.runtime import threads  # noqa: E402
 
 threads.share_cores()
 
+from deto_lammps.cli.common import quiet_on_closed_stdout  # noqa: E402
 from deto_lammps.cli.dispatch import entry  # noqa: E402  (after the signals are held, before numpy)
 
-sys.exit(entry())
+sys.exit(quiet_on_closed_stdout(entry))

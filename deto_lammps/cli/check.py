@@ -21,8 +21,8 @@ def add_parser(sub) -> None:
     add_case_arguments(check)
     picture = check.add_mutually_exclusive_group()
     picture.add_argument("--picture", type=Path, metavar="PATH",
-                         help="where to write the picture of the scene (PNG; default: CASE_STEM.scene.png in the "
-                         "current directory)")
+                         help="where to write the picture of the scene, in the format its suffix names (.png, .pdf, "
+                         ".svg, ...; default: CASE_STEM.scene.png in the current directory)")
     picture.add_argument("--no-picture", action="store_true", help="write no picture")
     check.add_argument("--ranks", type=int, default=None, metavar="N",
                        help="MPI ranks on one node to estimate the memory for (default: this job's, 1 outside "
@@ -33,6 +33,10 @@ def main(args, parser) -> int:
     from deto_lammps.runtime.memory import plan, size_of_lattice
     from deto_lammps.setup.problem import build_problem
 
+    from deto_lammps.setup.scene import describe_selections, format_selections, selection_entry
+
+    if args.picture is not None:
+        picture_format(args.picture)
     case = read_case(args.case, args.overrides)
     if args.ranks is not None and args.ranks < 1:
         raise CommandError(f"--ranks {args.ranks}: expected a whole number >= 1")
@@ -40,6 +44,7 @@ def main(args, parser) -> int:
         fits_before_building(case, args.ranks)
         problem = build_problem(case)
         memory = plan(case, size_of_lattice(problem.lattice), args.ranks)
+        entries = describe_selections(case, problem.reported)
     except CaseError as err:
         raise CommandError(str(err)) from None
     print(json.dumps(case.to_dict(), indent=2))
@@ -54,9 +59,6 @@ def main(args, parser) -> int:
     if case.geometry.domain:
         shape += f", cut to geometry.domain ({len(case.geometry.domain)} shapes)"
     print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
-    from deto_lammps.setup.scene import describe_selections, format_selections, selection_entry
-
-    entries = describe_selections(case, problem.reported)
     if problem.symmetry is not None:
         half = problem.lattice
         print(f"# modelled: {half.n_particles} particles, {half.n_bonds} bonds ({half.n_regular_bonds} between two "
@@ -87,10 +89,30 @@ def _picture(args, case, problem, entries) -> Path:
 
     path = args.picture if args.picture is not None else Path(f"{args.case.stem}.scene.png")
     title = case.name + (f": {case.description}" if case.description else "")
+    if len(title) > TITLE_LIMIT:  # one line of the picture's width, not a picture as wide as the text
+        title = title[:TITLE_LIMIT - 1].rstrip() + "\u2026"
     try:
         return plot_scene(problem.reported.lattice, entries, path, title)
     except OSError as err:
         raise CommandError(f"cannot write the picture {path}: {err}", EXIT_FAILED) from None
+
+
+TITLE_LIMIT = 120  # characters of the scene's title line
+
+
+def picture_format(path: Path) -> str:
+    """The file format of --picture PATH from its suffix, one matplotlib writes; else a
+    ``CommandError`` (exit 2) listing those it writes."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    # pgf is left out: matplotlib writes it only by running a LaTeX installation
+    writable = sorted(set(FigureCanvasBase.get_supported_filetypes()) - {"pgf"})
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in writable:
+        given = f"suffix {path.suffix!r}" if path.suffix else "no suffix"
+        raise CommandError(f"--picture {path}: {given}; the picture is written as one of "
+                           f"{', '.join('.' + s for s in writable)} (e.g. {path.stem or 'scene'}.png)")
+    return suffix
 
 
 def _lammps_line() -> str:

@@ -44,3 +44,26 @@ def read_case(path: Path, overrides: list[str]) -> Case:
         return load_case(path, overrides)
     except CaseError as err:
         raise CommandError(str(err)) from None
+
+
+EXIT_CLOSED_STDOUT = 128 + 13  # as if stopped by SIGPIPE, like the shell's own commands
+
+
+def quiet_on_closed_stdout(command) -> int:
+    """``command()`` (an exit status), and EXIT_CLOSED_STDOUT without a traceback when whoever
+    reads stdout stops reading (``deto schema | head``). Python turns SIGPIPE into
+    BrokenPipeError; as its documentation recommends (signal, "Note on SIGPIPE"), stdout is
+    pointed at devnull so that the flush at exit does not raise again. The output is flushed
+    here, inside the guard, for the same reason."""
+    import os
+    import sys
+
+    try:
+        status = command()
+        sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_CLOSED_STDOUT

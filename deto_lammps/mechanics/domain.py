@@ -10,6 +10,7 @@ spatial index and is exact for cavities.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +63,7 @@ def read_mesh(path: str | Path, key: str):
     if not path.is_file():
         raise CaseError(f"{key}.mesh = {str(path)!r}: no such file (a path relative to the case file)")
     try:
-        mesh = trimesh.load_mesh(path, process=True)
+        mesh = trimesh.load_mesh(_mesh_bytes(path), file_type=path.suffix.lower().lstrip("."), process=True)
     except Exception as err:  # trimesh raises many kinds for unreadable files
         raise CaseError(f"{key}.mesh = {str(path)!r} cannot be read as a triangle mesh: {err}") from None
     if isinstance(mesh, trimesh.Scene):
@@ -76,6 +77,26 @@ def read_mesh(path: str | Path, key: str):
             f"at {np.round(mesh.vertices[mesh.edges_sorted[edges[0]]][0], 4).tolist() if len(edges) else '?'} mm), "
             "so it has no inside; close it (e.g. fill holes in a mesh editor) and export it again")
     return mesh
+
+
+def _binary_stl(data: bytes) -> bool:
+    """Whether ``data`` is a binary STL: an 80-byte header, a triangle count, 50 bytes a triangle."""
+    return len(data) >= 84 and len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")
+
+
+def _mesh_bytes(path: Path) -> io.BytesIO:
+    """The mesh file as UTF-8 for trimesh. A text mesh (ASCII STL, OBJ) that is not UTF-8, such
+    as an STL whose 'solid' line holds a Latin-1 name, is read as Latin-1 (its numbers are ASCII
+    either way): trimesh would otherwise guess the encoding with charset_normalizer, an optional
+    dependency, and fail where it is not installed. A binary STL passes as it is."""
+    data = path.read_bytes()
+    if path.suffix.lower() == ".stl" and _binary_stl(data):
+        return io.BytesIO(data)
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError:
+        data = data.decode("latin-1").encode("utf-8")
+    return io.BytesIO(data)
 
 
 def inside_mesh(points: np.ndarray, mesh) -> np.ndarray:

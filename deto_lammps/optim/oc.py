@@ -43,14 +43,19 @@ def oc_update(
     if not np.any(drive > 0):
         raise ValueError("all sensitivities are zero: no bond carries load")
     # B_i = (-dc_i/lambda)^damping scales chi_i; these lambdas put every particle on a bound.
-    with np.errstate(divide="ignore"):
-        ratio_up = np.where(drive > 0, drive * (chi / upper) ** (1 / damping), np.inf)
-        ratio_lo = np.where(drive > 0, drive * (chi / lower) ** (1 / damping), 0.0)
-    lo = np.log(ratio_up[drive > 0].min()) - 1.0
-    hi = np.log(ratio_lo.max()) + 1.0
+    # In logarithms: (chi / chi_min)^(1 / damping) overflows a double for chi_min = 1e-9 and
+    # damping below 0.03, and the drive may span hundreds of decades (void bonds hold chi_min^2p k0).
+    active = drive > 0
+    log_drive = np.log(drive[active])
+    log_chi = np.log(chi[active])
+    lo = float(np.min(log_drive + (log_chi - np.log(upper[active])) / damping)) - 1.0
+    hi = float(np.max(log_drive + (log_chi - np.log(lower[active])) / damping)) + 1.0
+    log_drive_all = np.full(len(chi), -np.inf)
+    log_drive_all[active] = log_drive
 
     def candidate(log_lambda: float) -> np.ndarray:
-        return np.clip(chi * (drive / np.exp(log_lambda)) ** damping, lower, upper)
+        with np.errstate(over="ignore"):  # an overflow lands on the upper bound, as it should
+            return np.clip(chi * np.exp(damping * (log_drive_all - log_lambda)), lower, upper)
 
     def excess(log_lambda: float) -> float:
         chi_new = candidate(log_lambda)

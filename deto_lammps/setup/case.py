@@ -9,7 +9,9 @@ anything runs; a bad value raises ``CaseError`` naming the key, the value and wh
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any
@@ -31,11 +33,28 @@ from deto_lammps.setup.sections import (
 )
 
 
+# A case file is a page of settings: the largest shipped one is 3 kB. Read no more than this,
+# so that /dev/zero or a mistyped path to a data file ends in a sentence, not in all memory.
+CASE_FILE_LIMIT = 1 << 20  # bytes
+DESCRIPTION_LIMIT = 1000  # characters: a title for summary.json and the pictures, not a document
+NAME_PATTERN = r"^[A-Za-z0-9_.\-]+$"
+# A load (total force of one entry) or an imposed displacement is refused outside these
+# multiples of its natural scale: the force k0 D that stretches one bond of stiffness k0 by its
+# length D, and D. Above LOAD_MOST k0 D a single bond would carry a million times its length
+# (nothing the bond laws describe; LAMMPS loses its atoms to non-numeric coordinates near
+# 1e300); below LOAD_LEAST k0 D the displacements are under 1e-12 of the positions, below
+# what doubles resolve. An imposed displacement up to DISPLACEMENT_MOST D still needs
+# DISPLACEMENT_MOST / IMPOSED_STEP load steps.
+LOAD_LEAST, LOAD_MOST = 1e-12, 1e6
+DISPLACEMENT_LEAST, DISPLACEMENT_MOST = 1e-12, 1e3
+
+
 class Case(Section):
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$",
+    name: Annotated[str, Field(min_length=1, pattern=NAME_PATTERN,
                                description="the run's name: its default output folder ./NAME (default: the "
                                "case file's name)")] = "case"
-    description: Annotated[str, Field(description="free text, kept in summary.json and case.toml")] = ""
+    description: Annotated[str, Field(max_length=DESCRIPTION_LIMIT, description="free text, kept in summary.json "
+                                      f"and case.toml (at most {DESCRIPTION_LIMIT} characters)")] = ""
     geometry: Annotated[Geometry, Field(description="the lattice: its kind (hex 2D, fcc 3D), size and disk "
                                         "diameter D")] = Geometry()
     material: Annotated[Material, Field(description="bond stiffness, penalisation, mass, thickness and the bond "
@@ -152,6 +171,36 @@ class Case(Section):
         if dim == 3 and "tz" in self.material.model_fields_set:
             problems.append("material.tz: the out-of-plane thickness of a 2D model; a 3D (fcc) model has its own "
                             "thickness, geometry.nelz layers; remove tz")
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    @model_validator(mode="after")
+    def _loads_in_range(self):
+        """Every load and imposed displacement within LOAD_* k0 D and DISPLACEMENT_* D."""
+        k0, d = self.material.k0, self.geometry.D
+        problems = []
+        loads = [(f"loads[{i}]", ld) for i, ld in enumerate(self.loads or [])]
+        loads += [(f"load_cases[{l}].loads[{i}]", ld) for l, lc in enumerate(self.load_cases or [])
+                  for i, ld in enumerate(lc.loads)]
+        for key, load in loads:
+            size = math.hypot(*load.force)
+            if not LOAD_LEAST * k0 * d <= size <= LOAD_MOST * k0 * d:
+                problems.append(
+                    f"{key}.force = {load.force} kN: its magnitude {size:.4g} kN is outside {LOAD_LEAST:g} to "
+                    f"{LOAD_MOST:g} k0 D = {LOAD_LEAST * k0 * d:.4g} to {LOAD_MOST * k0 * d:.4g} kN (k0 D = "
+                    f"{k0 * d:.4g} kN stretches one bond of material.k0 by its length geometry.D); scale the load, "
+                    "k0 or D")
+        moves = [(f"supports[{i}].displacement", s.displacement) for i, s in enumerate(self.supports)]
+        moves += [(f"load_cases[{l}].displacements[{j}].displacement", m.displacement)
+                  for l, lc in enumerate(self.load_cases or []) for j, m in enumerate(lc.displacements)]
+        for key, u in moves:
+            size = math.hypot(*(u or []))
+            if size and not DISPLACEMENT_LEAST * d <= size <= DISPLACEMENT_MOST * d:
+                problems.append(
+                    f"{key} = {u} mm: its magnitude {size:.4g} mm is outside {DISPLACEMENT_LEAST:g} to "
+                    f"{DISPLACEMENT_MOST:g} geometry.D = {DISPLACEMENT_LEAST * d:.4g} to {DISPLACEMENT_MOST * d:.4g} mm "
+                    "(0 holds the component where it is)")
         if problems:
             raise ValueError("; ".join(problems))
         return self
@@ -334,18 +383,54 @@ def case_from_dict(data: dict[str, Any], source: str = "<dict>") -> Case:
 def load_case(path: str | Path, overrides: list[str] | None = None) -> Case:
     """Read a TOML case file, apply ``KEY=VALUE`` overrides, validate. Raises ``CaseError``."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise CaseError(f"cannot read case file {path}: {err}") from None
+    text = read_case_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise CaseError(f"case file {path} is not valid TOML: {err}") from None
+    if "name" not in data and not re.fullmatch(NAME_PATTERN, path.stem):
+        data["name"] = path.stem
+        if not any(parse_override(o)[0] == ["name"] for o in overrides or []):
+            raise CaseError(
+                f"name: the case gives no name, and its default, the case file's name {path.stem!r}, is not a run "
+                "name (letters, digits, '_', '.' and '-' only: it names the output folder); set name = \"...\" in "
+                f"{path} (e.g. name = \"{re.sub(r'[^A-Za-z0-9_.-]+', '_', path.stem).strip('_') or 'case'}\") or "
+                "rename the file")
     data.setdefault("name", path.stem)
     apply_overrides(data, overrides or [])
     _meshes_relative_to(data, path.parent)
     return case_from_dict(data, str(path))
+
+
+def read_case_text(path: Path) -> str:
+    """The text of a case file: a regular file of at most CASE_FILE_LIMIT bytes, UTF-8, read
+    once. Raises ``CaseError`` for anything else (a FIFO, which would block, a device such as
+    /dev/zero, which has no end, a folder, a file too large)."""
+    try:
+        kind = path.stat().st_mode
+    except OSError as err:
+        raise CaseError(f"cannot read case file {path}: {err.strerror or err}") from None
+    if not stat.S_ISREG(kind):
+        what = "a folder" if stat.S_ISDIR(kind) else "a FIFO" if stat.S_ISFIFO(kind) else \
+            "a device" if stat.S_ISCHR(kind) or stat.S_ISBLK(kind) else "a socket" if stat.S_ISSOCK(kind) else "special"
+        raise CaseError(f"case file {path} is not a regular file ({what}): give a TOML file")
+    try:
+        # O_NONBLOCK: should the path have become a FIFO since the stat, opening it does not wait
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as stream:
+            if not stat.S_ISREG(os.fstat(stream.fileno()).st_mode):
+                raise CaseError(f"case file {path} is not a regular file: give a TOML file")
+            raw = stream.read(CASE_FILE_LIMIT + 1)
+    except OSError as err:
+        raise CaseError(f"cannot read case file {path}: {err.strerror or err}") from None
+    if len(raw) > CASE_FILE_LIMIT:
+        raise CaseError(f"case file {path} is larger than {CASE_FILE_LIMIT:,} bytes (1 MiB), the most a case file "
+                        "may hold (a case is a page of settings; meshes go in their own files, geometry.domain)")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise CaseError(f"case file {path} is not UTF-8 text: byte {raw[err.start]:#04x} at offset {err.start} "
+                        "(TOML files are UTF-8)") from None
 
 
 def _meshes_relative_to(data: dict[str, Any], folder: Path) -> None:

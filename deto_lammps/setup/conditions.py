@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from deto_lammps.setup.sections import Box, Circle, Name, Point, Section, Sphere
+from deto_lammps.setup.sections import Box, Circle, Name, Point, Section, Sphere, Vector
 
 # The named points of a 2D (hex) lattice; both lattices also take the face names below.
 NAMED_SELECTORS = (
@@ -115,9 +115,9 @@ class Support(Selector):
               "hinge (2D); in 3D any of x, y, z ('xyz' clamps, 'z' holds a layer in its plane)"),
     ]
     displacement: Annotated[
-        Point | None,
+        Vector | None,
         Field(description="[ux, uy] (2D) or [ux, uy, uz] (3D) in mm imposed on the components this support "
-              "holds (displacement control); a component it does not hold must be 0"),
+              "holds (displacement control; magnitude 0 or 1e-12 D to 1e3 D); a component it does not hold must be 0"),
     ] = None
 
     @model_validator(mode="after")
@@ -132,8 +132,8 @@ class Support(Selector):
 
 
 class Load(Selector):
-    force: Annotated[Point, Field(description="total force [Fx, Fy] (2D) or [Fx, Fy, Fz] (3D) in kN, split evenly "
-                                  "over the selected particles")]
+    force: Annotated[Vector, Field(description="total force [Fx, Fy] (2D) or [Fx, Fy, Fz] (3D) in kN, split evenly "
+                                  "over the selected particles; its magnitude 1e-12 to 1e6 k0 D")]
 
     @model_validator(mode="after")
     def _nonzero(self):
@@ -157,7 +157,7 @@ class ImposedDisplacement(Section):
     """A displacement one load case imposes on a support of the case, instead of the support's own."""
 
     support: Annotated[int, Field(ge=0, description="index of the [[supports]] entry (0-based)")]
-    displacement: Annotated[Point, Field(description="[ux, uy] (2D) or [ux, uy, uz] (3D) in mm on the components "
+    displacement: Annotated[Vector, Field(description="[ux, uy] (2D) or [ux, uy, uz] (3D) in mm on the components "
                                          "that support holds")]
 
 

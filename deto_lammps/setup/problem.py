@@ -167,6 +167,7 @@ def _whole_problem(case: Case, lattice: Lattice, check_rigid: bool) -> Problem:
             if len(on_void):
                 raise CaseError(f"{key} acts on {len(on_void)} particle(s) of a passive void (e.g. atom ID "
                                 f"{on_void[0] + 1}): a void carries no load; move it or shrink the void")
+    _check_objective(case, lattice, models[0].fixed, void)
     opt = case.optimizer
     f = case.volume_fraction
     n_design = n - int(solid.sum()) - int(void.sum())
@@ -187,3 +188,22 @@ def _whole_problem(case: Case, lattice: Lattice, check_rigid: bool) -> Problem:
             "(the volume constraint counts passive particles)")
     return Problem(models, tuple(lc.name for lc in load_cases), np.array([lc.weight for lc in load_cases]),
                    solid, void, f, float(opt.chi_min))
+
+
+def _check_objective(case: Case, lattice: Lattice, fixed: np.ndarray, void: np.ndarray) -> None:
+    """Refuse a displacement objective that picks no particle, or reads a component a support
+    holds or a particle of a passive void: the design cannot move either (the first would
+    'converge' at once with u_out = 0, the second follows no bond that carries load)."""
+    obj = case.objective
+    if obj.kind != "displacement":
+        return
+    picked = select_particles(lattice, obj.selector, "objective")
+    held = picked[fixed[picked, obj.axis]]
+    if len(held):
+        raise CaseError(f"objective reads the {obj.direction} component of atom ID {held[0] + 1} "
+                        f"({len(held)} of its {len(picked)} particle(s) held), which a support holds: its displacement "
+                        "is the support's and no design changes it; move the objective or the support")
+    on_void = picked[void[picked]]
+    if len(on_void):
+        raise CaseError(f"objective reads {len(on_void)} particle(s) of a passive void (e.g. atom ID {on_void[0] + 1}): "
+                        "a void particle follows no bond that carries load; move the objective or shrink the void")

@@ -37,14 +37,31 @@ class Section(BaseModel):
 
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+# The ranges in which the model's arithmetic means something. Lengths (D, tz) from 1 nm to 1 km
+# and coordinates within 1e15 mm, so that squared distances (the neighbour search, the
+# selectors) stay far from overflow and 1e-9 D, the tolerance of every "on the boundary" test,
+# far from underflow. With chi_min >= CHI_MIN_LEAST, p <= 10 and k0 >= 1e-9 kN/mm the void's
+# bond stiffness chi_min^2p k0 stays above 1e-189 kN/mm, a normal double with room for the
+# products of small elongations the sensitivities take.
+LENGTH_RANGE = (1e-6, 1e6)
+COORDINATE_LIMIT = 1e15
+STIFFNESS_RANGE = (1e-9, 1e12)
+MASS_RANGE = (1e-12, 1e12)
+CHI_MIN_LEAST = 1e-9
+Length = Annotated[float, Field(ge=LENGTH_RANGE[0], le=LENGTH_RANGE[1], allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-COORDINATE_LIMIT, le=COORDINATE_LIMIT, allow_inf_nan=False)]
 # Points and vectors have one component per axis of the lattice (2 for hex, 3 for fcc); the
 # case checks that they match (Case._dimensions).
-Point = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=3)]
-Box = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=6)]
-Circle = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
-Sphere = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
+Point = Annotated[list[Coordinate], Field(min_length=2, max_length=3)]
+# Forces and imposed displacements: finite here, their magnitude bounded against k0 D and D by
+# the case (Case._loads_in_range).
+Vector = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=3)]
+Box = Annotated[list[Coordinate], Field(min_length=4, max_length=6)]
+Circle = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+Sphere = Annotated[list[Coordinate], Field(min_length=4, max_length=4)]
 Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
-Vertex = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
+Vertex = Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
 
 DOMAIN_SHAPES = ("box", "circle", "polygon", "sphere", "mesh")
 
@@ -53,7 +70,7 @@ class DomainShape(Section):
     """One shape of the design domain, added to or cut from what the entries before it leave
     (in order; a first entry that cuts cuts from the whole lattice). Coordinates in mm."""
 
-    box: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]] | None,
+    box: Annotated[list[Coordinate] | None,
                    Field(min_length=4, max_length=6, description="[xmin, xmax, ymin, ymax] (2D) or [xmin, xmax, "
                          "ymin, ymax, zmin, zmax] (3D) in mm")] = None
     circle: Annotated[Circle | None, Field(description="[x, y, radius] in mm (2D)")] = None
@@ -103,7 +120,7 @@ class Geometry(Section):
     nelx: Annotated[int, Field(ge=2, description="particles in the long rows (along x)")] = 135
     nely: Annotated[int, Field(ge=1, description="number of rows (along y) in a layer")] = 45
     nelz: Annotated[int, Field(ge=1, description="number of close-packed layers along z (fcc only)")] = 1
-    D: Annotated[PositiveFloat, Field(description="particle diameter = bond rest length, mm")] = 1.0
+    D: Annotated[Length, Field(description="particle diameter = bond rest length, mm (1e-6 to 1e6)")] = 1.0
     domain: Annotated[
         list[DomainShape],
         Field(description="the design domain as shapes added and cut in order ([[geometry.domain]]: box, circle, "
@@ -154,10 +171,12 @@ def plane_of(text: str) -> tuple[int, float | None]:
 
 
 class Material(Section):
-    k0: Annotated[PositiveFloat, Field(description="base bond stiffness, kN/mm")] = 100.0
+    k0: Annotated[float, Field(ge=STIFFNESS_RANGE[0], le=STIFFNESS_RANGE[1], allow_inf_nan=False,
+                               description="base bond stiffness, kN/mm (1e-9 to 1e12)")] = 100.0
     p: Annotated[float, Field(ge=1, le=10, description="penalisation exponent of Eq. 12")] = 2.0
-    m: Annotated[PositiveFloat, Field(description="particle mass, mg")] = 1.0
-    tz: Annotated[PositiveFloat, Field(description="out-of-plane thickness of a 2D (hex) model, mm")] = 1.0
+    m: Annotated[float, Field(ge=MASS_RANGE[0], le=MASS_RANGE[1], allow_inf_nan=False,
+                              description="particle mass, mg (1e-12 to 1e12)")] = 1.0
+    tz: Annotated[Length, Field(description="out-of-plane thickness of a 2D (hex) model, mm (1e-6 to 1e6)")] = 1.0
     law: Annotated[
         Literal[LAW_NAMES],  # type: ignore[valid-type]
         Field(description="bond law U = k g(r - r0) (deto_lammps.laws): " + ", ".join(LAW_NAMES)),
@@ -187,9 +206,10 @@ class Optimizer(Section):
         Union[Literal["off"], PositiveFloat],
         Field(description="filter radius of Eq. 20 in mm, or 'off'"),
     ] = 1.5
-    chi_min: Annotated[float, Field(gt=0, lt=1, description="lower bound of chi")] = 1e-3
+    chi_min: Annotated[float, Field(ge=CHI_MIN_LEAST, lt=1, description="lower bound of chi, 1e-9 to below f (a "
+                                    "void bond's stiffness is chi_min^2p k0)")] = 1e-3
     move: Annotated[float, Field(gt=0, le=1, description="OC move limit on chi per iteration")] = 0.2
-    damping: Annotated[float, Field(gt=0, le=1, description="OC exponent alpha of Eq. 5")] = 0.5
+    damping: Annotated[float, Field(ge=0.01, le=1, description="OC exponent alpha of Eq. 5, 0.01 to 1")] = 0.5
     tol: Annotated[float, Field(gt=0, lt=1, description="stop when max |chi_new - chi_old| <= tol")] = 4e-3
     max_iterations: Annotated[int, Field(ge=1, description="design iterations cap")] = 1000
     method: Annotated[

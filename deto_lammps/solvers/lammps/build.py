@@ -119,7 +119,10 @@ def current_build() -> LammpsBuild:
     preload_mpi()
     import lammps
 
-    lmp = lammps.lammps(cmdargs=["-nocite", "-log", "none", "-screen", "none"])
+    try:
+        lmp = lammps.lammps(cmdargs=["-nocite", "-log", "none", "-screen", "none"])
+    except OSError as err:  # the module imports, but the shared library it dlopens is not there
+        raise UnsupportedLammps(missing_library_message(Path(lammps.__file__).parent, err)) from None
     try:
         tagint, bigint = lmp.extract_setting("tagint"), lmp.extract_setting("bigint")
         sizes = "LAMMPS_SMALLSMALL" if bigint == 4 else "LAMMPS_BIGBIG" if tagint == 8 else "LAMMPS_SMALLBIG"
@@ -136,6 +139,16 @@ def current_build() -> LammpsBuild:
     finally:
         lmp.close()
     return build
+
+
+def missing_library_message(module: Path, err: OSError) -> str:
+    """Why the LAMMPS Python module at ``module`` cannot start LAMMPS (``err``: the dlopen
+    failure) and how to get the library. Debian's and Ubuntu's python3-lammps load
+    liblammps.so, which only their liblammps-dev package installs."""
+    return (f"the LAMMPS Python module {module} cannot load the LAMMPS shared library: {err}. With Debian's or "
+            "Ubuntu's python3-lammps, install liblammps-dev as well (it provides liblammps.so: apt install "
+            "liblammps-dev); or use the lammps wheel instead (pip install lammps); a site build: put the folder "
+            "of liblammps.so on LD_LIBRARY_PATH (docs/guides/site-lammps.md)")
 
 
 def check_supported(build: LammpsBuild) -> None:
