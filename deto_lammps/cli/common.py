@@ -55,7 +55,6 @@ def quiet_on_closed_stdout(command) -> int:
     BrokenPipeError; as its documentation recommends (signal, "Note on SIGPIPE"), stdout is
     pointed at devnull so that the flush at exit does not raise again. The output is flushed
     here, inside the guard, for the same reason."""
-    import os
     import sys
 
     try:
@@ -63,7 +62,19 @@ def quiet_on_closed_stdout(command) -> int:
         sys.stdout.flush()
         return status
     except BrokenPipeError:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
+        drop_stdout()
         return EXIT_CLOSED_STDOUT
+
+
+def drop_stdout() -> None:
+    """Point stdout at devnull after a BrokenPipeError, so that what is still printed (and the
+    flush at exit) goes nowhere instead of raising again: a run whose reader went away can
+    finish and write its results."""
+    import os
+    import sys
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        os.close(devnull)
