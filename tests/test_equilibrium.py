@@ -5,9 +5,11 @@ import pytest
 import scipy.sparse.linalg as spla
 from conftest import beam_case
 
+from deto_lammps.mechanics.potential import Potential
 from deto_lammps.optim.objective import bond_energy, complementary_energy
 from deto_lammps.setup.case import case_from_dict
 from deto_lammps.setup.problem import resolve_model
+from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
 from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -44,9 +46,8 @@ def test_chain_in_series(rng, engine, n):
 
 def _stiffness_bound(model, k, eq, geometric):
     """Smallest eigenvalue of the reduced (tangent) stiffness at ``eq``, kN/mm."""
-    newton = NewtonEngine(model)
-    _, _, r, e, elong = newton._state(eq.positions - model.lattice.positions, k)
-    kt = newton._tangent(k, r, e, elong, geometric).toarray()
+    free = free_dofs(model)
+    kt = Potential(model, free, StiffnessAssembler(model, free)).tangent(eq.positions, k, geometric).toarray()
     return np.linalg.eigvalsh(kt)[0]
 
 
@@ -199,7 +200,7 @@ def test_a_load_spread_over_many_particles(rng):
     np.testing.assert_allclose(eq.positions, NewtonEngine(model).solve(k).positions, atol=1e-7)
 
 
-def test_newton_chord_steps_reach_the_same_equilibrium_with_fewer_factorisations(monkeypatch):
+def test_newton_chord_steps_reach_the_same_equilibrium_with_fewer_factorisations():
     """Warm-started design iterations reuse the last factorised tangent while it contracts the
     residual 10x a step: the equilibria are those of full Newton (both to 1e-10 of the load)."""
     from conftest import beam_case
@@ -212,14 +213,13 @@ def test_newton_chord_steps_reach_the_same_equilibrium_with_fewer_factorisations
     designs = [np.clip(0.6 + 0.02 * np.cumsum(rng.normal(size=(5, model.lattice.n_particles)), axis=0)[i], 0.05, 1)
                for i in range(5)]
 
-    def run():
-        engine = exact.NewtonEngine(model)
+    def run(contraction):
+        engine = exact.NewtonEngine(model, chord_contraction=contraction)
         out = [engine.solve(model.bond_stiffness(chi)).positions for chi in designs]
         return out, engine.factorizations
 
-    chord, n_chord = run()
-    monkeypatch.setattr(exact, "CHORD_CONTRACTION", 0.0)  # no chord step ever qualifies: full Newton
-    full, n_full = run()
+    chord, n_chord = run(exact.CHORD_CONTRACTION)
+    full, n_full = run(None)  # no chord steps: full Newton
     assert n_chord < n_full
     for a, b in zip(chord, full):
         np.testing.assert_allclose(a, b, atol=1e-9)

@@ -108,20 +108,16 @@ def test_a_chord_step_on_an_older_factorisation_lands_near_the_new_equilibrium(r
     assert predictor.factorizations == 2
 
 
-def test_a_chord_step_that_would_move_too_far_is_refused(rng, monkeypatch):
-    """Past CHORD_MAX_MOVE (a tangent factorised for another design can point anywhere where the
-    stiffness changed by orders of magnitude) no step is taken, also after the one retry on a
-    fresh factorisation; within it the same step is taken."""
-    from deto_lammps.solvers import predictor as module
-
+def test_a_chord_step_that_would_move_too_far_is_refused(rng):
+    """Past the move bound (a tangent factorised for another design can point anywhere where the
+    stiffness changed by orders of magnitude) no step is taken, on the tangent nor on its axial
+    part; within it the same step is taken."""
     model, chi, old, k, new = _design_pair(rng)
     distance = np.abs(old - new).max() / model.lattice.diameter
-    monkeypatch.setattr(module, "CHORD_MAX_MOVE", 0.5 * distance)
-    predictor = NewtonPredictor(model)
+    predictor = NewtonPredictor(model, chord_max_move=0.5 * distance)
     assert predictor.correct(old, k, 1.0, 0.0) is None
-    assert predictor.factorizations == 1 and predictor.chord_steps == 0  # fresh already: no retry
-    monkeypatch.setattr(module, "CHORD_MAX_MOVE", 2 * distance)
-    assert predictor.correct(old, k, 1.0, 0.0) is not None
+    assert predictor.factorizations == 2 and predictor.chord_steps == 0  # the tangent, then its axial part
+    assert NewtonPredictor(model, chord_max_move=2 * distance).correct(old, k, 1.0, 0.0) is not None
 
 
 def test_the_chord_state_of_a_checkpoint_gives_the_same_steps(rng):
@@ -141,18 +137,12 @@ def test_lammps_with_chord_steps_stops_closer_to_the_exact_equilibrium(rng):
     """A warm solve of the next design, near enough for no Newton prediction: with the chord step
     FIRE starts so near the exact equilibrium that it ends far nearer than FIRE alone at the same
     tolerance, in a fraction of the steps (measured: 1 step and 4e-8 to 6e-6 mm against 210 and 1e-4 mm)."""
-    from deto_lammps.solvers.lammps import engine as module
-
     model, chi, old, k, new = _design_pair(rng, spread=0.003)  # a start FIRE alone takes ~200 steps from
     runs = {}
     for chord in (True, False):
-        module.CHORD_STEPS = chord
-        try:
-            with LammpsEngine(model, ftol=3e-4) as engine:
-                engine.solve(model.bond_stiffness(chi))
-                runs[chord] = engine.solve(k)
-        finally:
-            module.CHORD_STEPS = True
+        with LammpsEngine(model, ftol=3e-4, chord_steps=chord) as engine:
+            engine.solve(model.bond_stiffness(chi))
+            runs[chord] = engine.solve(k)
     miss = {chord: np.abs(eq.positions - new).max() for chord, eq in runs.items()}
     assert miss[True] < 0.1 * miss[False]
     assert runs[True].iterations < 0.1 * runs[False].iterations

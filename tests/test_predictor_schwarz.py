@@ -115,18 +115,18 @@ def test_a_newton_step_whose_reused_factors_stall_is_solved_on_its_own_parts(rng
     model = resolve_model(beam_case(40, 14, force=-2.0))
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     x0 = model.lattice.positions
-    shared, lu = NewtonPredictor(model, "schwarz"), NewtonPredictor(model, "lu")
+    shared = NewtonPredictor(model, "schwarz")
     shared.partition(n_parts=2)
     identity = SimpleNamespace(solve=lambda g: g)  # factors that precondition nothing: CG stalls
     stale = SimpleNamespace(factors={r: identity for r in shared.partition().parts})
-    steps = []
-    for predictor, reuse in ((shared, stale), (lu, None)):
-        energy, grad, e, r, elongation = predictor._potential(x0, k, 1.0)
-        matrix = next(predictor._tangents(predictor._local(k, e, r, elongation)))
-        predictor._reuse = reuse
-        steps.append(predictor._step(x0, grad, matrix, k, 1.0, energy))
-    assert shared._reuse.factors is not stale.factors and shared._reuse.converged == [True]
-    assert np.abs(steps[0] - steps[1]).max() < 1e-9 * np.abs(steps[1] - x0).max()
+    rhs = -shared.potential.gradient(x0, k).ravel()[shared.free]
+    solver = shared.tangent_solver
+    solver.reuse, solver.keep = stale, True
+    step = solver.factor(shared.potential.tangent(x0, k)).solve(rhs)
+    assert solver.reuse.factors is not stale.factors and solver.reuse.converged == [True]
+    lu = NewtonPredictor(model, "lu")
+    exact = lu.tangent_solver.factor(lu.potential.tangent(x0, k)).solve(rhs)
+    assert np.abs(step - exact).max() < 1e-9 * np.abs(exact).max()
 
 
 def test_auto_shares_the_tangent_out_on_several_ranks_once_its_lu_costs_seconds(monkeypatch):

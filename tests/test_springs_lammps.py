@@ -21,10 +21,12 @@ from deto_lammps.cli import main
 from deto_lammps.errors import CaseError
 from deto_lammps.io.dumps import read_dump
 from deto_lammps.mechanics.network import bond_vectors, lengths
+from deto_lammps.mechanics.potential import Potential
 from deto_lammps.setup.case import case_from_dict, load_case
 from deto_lammps.setup.model import build_model
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers import make_engine
+from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
 from deto_lammps.solvers.exact import NewtonEngine
 from deto_lammps.solvers.lammps import engine as lammps_engine
 from deto_lammps.solvers.lammps.inputs import boundary_conditions, spring_groups
@@ -57,9 +59,9 @@ def both(data, chi_seed=7):
 def smallest_stiffness(model, k, eq) -> float:
     """Smallest eigenvalue of the tangent stiffness on the free components at ``eq`` (springs
     included: they sit on its diagonal), kN/mm."""
-    newton = NewtonEngine(model)
-    _, _, r, e, elong = newton._state(eq.positions - model.lattice.positions, k)
-    return float(np.linalg.eigvalsh(newton._tangent(k, r, e, elong, True).toarray())[0])
+    free = free_dofs(model)
+    tangent = Potential(model, free, StiffnessAssembler(model, free)).tangent(eq.positions, k)
+    return float(np.linalg.eigvalsh(tangent.toarray())[0])
 
 
 def test_the_springs_are_spring_self_fixes_before_the_supports():
@@ -115,16 +117,15 @@ def test_predictor_residual_counts_the_springs():
     the Newton engine's gradient on the free components, springs included; at the Newton
     equilibrium it nearly vanishes (without the springs' term it would be their force)."""
     model, k, exact, lammps = both(mechanism(solver={"predictor": True}))
-    newton = NewtonEngine(model)
+    potential = Potential(model)
     with lammps:
         x = exact.positions + np.random.default_rng(3).normal(0, 1e-3, exact.positions.shape)
         for at in (x, exact.positions):
-            lammps._place(at)
-            _, grad, *_ = newton._state(at - model.lattice.positions, k)
-            expected = np.linalg.norm(grad.reshape(at.shape)[~model.fixed])
-            assert lammps._residual(k, 1.0) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+            lammps.set_positions(at)
+            expected = np.linalg.norm(potential.gradient(at, k)[~model.fixed])
+            assert lammps.residual(k, 1.0) == pytest.approx(expected, rel=1e-9, abs=1e-12)
         springs = np.linalg.norm(model.spring_gradient(exact.positions - model.lattice.positions))
-        assert lammps._residual(k, 1.0) < 1e-9 * springs
+        assert lammps.residual(k, 1.0) < 1e-9 * springs
 
 
 @pytest.mark.versions

@@ -34,8 +34,9 @@ from __future__ import annotations
 import numpy as np
 
 from deto_lammps.mechanics.model import Model
-from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
+from deto_lammps.mechanics.potential import OutOfRange, Potential
 from deto_lammps.solvers.assembly import AmgSolve, StiffnessAssembler, factorize, free_dofs, near_null_space
+from deto_lammps.solvers.newton import Chord, NewtonRules, newton, refactor
 from deto_lammps.solvers.schwarz import SCHWARZ_CHORD_TOLERANCE, SchwarzPartition, SchwarzSolve
 
 LINEAR_SOLVERS = ("lu", "amg", "schwarz")
@@ -44,11 +45,57 @@ CHORD_REFRESH = 14  # chord steps on one factorisation before a fresh one (measu
 CHORD_MAX_MOVE = 0.05  # the largest move of a chord step, in disk diameters D
 
 
-class NewtonPredictor:
-    """``predict(x, k, load)``: positions one linear step from ``x`` (N, dim) towards equilibrium
-    under ``load`` x the dead loads, or None when the step would not lower the total potential."""
+class PredictorSolver:
+    """The predictor's tangent solver (``newton``'s ``factor(K) -> factors``): an LU (``lu``,
+    exact), multigrid-preconditioned CG (``amg``, for models whose LU would not fit in memory),
+    or CG over the ranks' parts (``schwarz``: K is this rank's block).
 
-    def __init__(self, model: Model, solver: str = "lu", shared: bool | None = None):
+    Under amg and schwarz, while ``keep`` is set, each Newton step's factors (parts, hierarchy)
+    become ``reuse``, which preconditions the next factorisation: the later Newton steps of one
+    equilibrium then cost a CG solve each, not a factorisation as well (the tangent moves little
+    between them; CG still solves each step's own)."""
+
+    def __init__(self, predictor: NewtonPredictor):
+        self.predictor = predictor
+        self.reuse = None
+        self.keep = False
+
+    def factor(self, matrix) -> _PredictorFactors:
+        return _PredictorFactors(self, matrix)
+
+
+class _PredictorFactors:
+    def __init__(self, owner: PredictorSolver, matrix):
+        self.owner, self.matrix = owner, matrix
+        self.reused = owner.reuse is not None
+        self.inner = owner.predictor.factorize(matrix, owner.reuse)
+
+    def solve(self, b: np.ndarray, chord: bool = False) -> np.ndarray:
+        if chord:  # a tangent factorised designs ago: an approximation already
+            return self.inner.solve(b, SCHWARZ_CHORD_TOLERANCE) if self.owner.predictor.shared else self.inner.solve(b)
+        du = self.inner.solve(b)
+        if self.reused and not self.inner.converged[-1]:
+            # the earlier step's factors no longer precondition this tangent (a 0-1 design whose
+            # void regions rotated: CG stalled at a residual 100x the LU step's, and the step
+            # after it was refused); drop them first, so that two sets are never held at once
+            self.inner = self.owner.reuse = None
+            self.inner = self.owner.predictor.factorize(self.matrix)
+            du = self.inner.solve(b)
+        self.matrix = None
+        if self.owner.keep:
+            self.owner.reuse = self.inner
+        return du
+
+
+class NewtonPredictor:
+    """``predict(x, k, load)``: positions a few Newton steps from ``x`` (N, dim) towards
+    equilibrium under ``load`` x the dead loads; ``correct``: one chord step. Both run
+    ``solvers.newton`` on the model's ``Potential``, taking each step whole: a Newton step only
+    where it lowers the total potential, a chord step also only where it moves no particle more
+    than ``chord_max_move`` x D and lowers the residual."""
+
+    def __init__(self, model: Model, solver: str = "lu", shared: bool | None = None,
+                 chord_refresh: int = CHORD_REFRESH, chord_max_move: float = CHORD_MAX_MOVE):
         if solver not in LINEAR_SOLVERS:
             raise ValueError(f"predictor solver {solver!r}: expected one of {', '.join(LINEAR_SOLVERS)}")
         self.model = model
@@ -63,170 +110,93 @@ class NewtonPredictor:
         hierarchies, where each rank held the whole's: no faster on 2 ranks than on one)."""
         self.free = free_dofs(model)
         self.assembler = StiffnessAssembler(model, self.free)
+        self.potential = Potential(model, self.free, self.assembler)
+        self.tangent_solver = PredictorSolver(self)
+        self.chord_rules = dict(chord_contraction=1.0, chord_refresh=chord_refresh,
+                                max_move=chord_max_move * model.lattice.diameter)
         self.solves = 0
         self.factorizations = 0
         self.chord_steps = 0
-        self._lu = None  # the tangent that chord steps solve with
-        self._basis: tuple[np.ndarray, np.ndarray] | None = None  # (positions, stiffness) it was factorised at
-        self._age = 0  # chord steps taken on it
-        self._committed: tuple | None = None  # (basis, age) after the last equilibrium that completed
+        self.chord = Chord()  # the tangent that chord steps solve with
+        self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
         self._partition = None  # schwarz: the parts of the free components, built on first use
-        self._reuse = None  # schwarz, amg: the solve whose factors (hierarchy) precondition the next Newton step
 
-    def _potential(self, x: np.ndarray, k: np.ndarray, load: float):
-        """Total potential (J), its gradient (N, dim) and the bond geometry at positions x."""
-        model = self.model
-        bonds, mirrors = model.lattice.bonds, model.lattice.mirrors
-        d = bond_vectors(x, bonds, mirrors)
-        r = lengths(d)
-        elongation = r - model.lattice.diameter
-        e = d / r[:, None]
-        te = model.bond_tension(k, elongation)[:, None] * e
-        n = model.lattice.n_particles
-        u = x - model.lattice.positions
-        grad = gradient(bonds, te, n, mirrors) + model.spring_gradient(u) - load * model.force
-        energy = (float(np.sum(model.bond_energy(k, elongation))) + model.spring_energy(u)
-                  - load * float(np.sum(model.force * u)))
-        return energy, grad, e, r, elongation
-
-    def _local(self, k, e, r, elongation) -> tuple:
-        """The bond geometry the tangent is assembled from (``_potential``'s ``e, r, elongation``
-        and the stiffness ``k``), of the bonds the assembler takes alone: under schwarz, those with
-        an entry in this rank's block, so that the callers drop the whole arrays (~20 MB
-        replicated at 201,420 particles) before the factorisation."""
+    def _run(self, x, k, load, rules, chord=None):
         if self.shared:
             self.partition()  # restricts the assembler to this rank's block, before any block is built
-        bonds = self.assembler.bonds
-        return bonds(k), bonds(e), bonds(r), bonds(elongation)
-
-    def _tangents(self, local: tuple):
-        """The tangent stiffness (kN/mm, assembled) from the ``_local`` geometry, then that of its
-        axial part alone: the tangent (its miss is quadratic in the nonlinearity), or where that is
-        not positive definite (bonds in compression) the axial part. Each matrix is assembled from
-        bond blocks that are freed before it is yielded, so that no (M, dim, dim) array is held
-        beside a factorisation or a multigrid setup (the tangent's and the axial part's were
-        0.77 GB at 4e6 particles)."""
-        k, e, r, elongation = local
-        ee = np.einsum("mi,mj->mij", e, e)
-        axial = k[:, None, None] * ee
-        tangent = axial + (k * elongation / r)[:, None, None] * (np.eye(e.shape[1]) - ee)
-        del ee, axial
-        matrix = self.assembler.matrix(tangent)
-        del tangent
-        yield matrix
-        del matrix
-        yield self.assembler.matrix(k[:, None, None] * np.einsum("mi,mj->mij", e, e))
+        try:
+            return newton(self.potential, x, k, load, rules, self.tangent_solver, chord)
+        except OutOfRange:
+            return None
 
     def predict(self, x: np.ndarray, k: np.ndarray, load: float, target: float = 0.0,
                 max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
-        """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target`` (kN)."""
-        best = None
-        self._reuse = None  # each equilibrium's first Newton step factorises afresh
+        """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target``
+        (kN); None when no step lowers the total potential."""
         if self.solver in ("schwarz", "amg"):
             # the chord's parts (hierarchy) would be held beside the new ones (twice the memory: at
             # 201,420 particles the multigrid run's peak); the chord step after these Newton steps
             # takes their factors instead (``correct``)
-            self._lu, self._basis, self._age = None, None, 0
-        energy, grad, *geometry = self._potential(x, k, load)
-        local = self._local(k, *geometry)
-        del geometry
-        for _ in range(max_steps):
-            for matrix in self._tangents(local):
-                trial = self._step(x, grad, matrix, k, load, energy)
-                if trial is not None:
-                    break
-                self._reuse = None  # a refused step: the next one factorises afresh
-            if trial is None:
-                break
-            x, best = trial, trial
-            del local
-            energy, grad, *geometry = self._potential(x, k, load)
-            local = self._local(k, *geometry)
-            del geometry
-            if float(np.linalg.norm(grad.ravel()[self.free])) <= target:
-                break
-        return best
+            self.chord.drop()
+        solver = self.tangent_solver
+        solver.reuse, solver.keep = None, self.solver in ("schwarz", "amg")  # the first step factorises afresh
+        try:
+            done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=max_steps, line_search=False,
+                                                     chord_contraction=None))
+        finally:
+            solver.keep = False
+        if done is None:
+            return None
+        self.solves += done.solves
+        return done.state.positions if done.steps else None
 
     def correct(self, x: np.ndarray, k: np.ndarray, load: float, target: float) -> np.ndarray | None:
         """One chord step from ``x`` (N, dim) under ``load`` x the dead loads, or None: where the
         residual is already <= ``target`` (kN), or no step lowers residual and potential within
-        CHORD_MAX_MOVE. Refactorises every CHORD_REFRESH steps, and once when a step is refused."""
+        the move bound. Refactorises every ``chord_refresh`` steps, and once when a step is refused
+        (schwarz, amg: preconditioned by this equilibrium's Newton factors where there are any)."""
         try:
-            return self._correct(x, k, load, target)
+            done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=1, line_search=False,
+                                                     **self.chord_rules), self.chord)
         finally:
-            self._reuse = None  # the factors of this equilibrium's Newton steps are no longer needed
-
-    def _correct(self, x: np.ndarray, k: np.ndarray, load: float, target: float) -> np.ndarray | None:
-        energy, grad, *geometry = self._potential(x, k, load)
-        g = grad.ravel()[self.free]
-        residual = float(np.linalg.norm(g))
-        if residual <= target:
+            self.tangent_solver.reuse = None  # the factors of this equilibrium's Newton steps are no longer needed
+        if done is None:
             return None
-        local = self._local(k, *geometry)
-        del geometry
-        fresh = self._lu is None or self._age >= CHORD_REFRESH
-        if fresh and not self._refactorize(x, k, local):
-            return None
-        self._age += 1
-        limit = CHORD_MAX_MOVE * self.model.lattice.diameter
-        while True:
-            du = self._lu.solve(-g, SCHWARZ_CHORD_TOLERANCE) if self.shared else self._lu.solve(-g)
-            trial = x.ravel().copy()
-            trial[self.free] += du
-            trial = trial.reshape(x.shape)
-            if np.all(np.isfinite(du)) and float(np.abs(du).max()) <= limit:
-                with np.errstate(all="ignore"):
-                    energy_trial, grad_trial = self._potential(trial, k, load)[:2]
-                if float(np.linalg.norm(grad_trial.ravel()[self.free])) < residual and energy_trial < energy:
-                    self.chord_steps += 1
-                    return trial
-            if fresh or not self._refactorize(x, k, local):
-                return None
-            fresh, self._age = True, 1
-
-    def _refactorize(self, x, k, local: tuple) -> bool:
-        """Factorise the tangent at ``x`` (``_local`` geometry there) for chord steps (its axial
-        part where it is singular)."""
-        for matrix in self._tangents(local):
-            try:
-                # schwarz: preconditioned by this equilibrium's Newton factors where there are any
-                self._lu = self._factorize(matrix, self._reuse)
-            except RuntimeError:
-                continue
-            self.factorizations += 1
-            self._basis, self._age = (x.copy(), k.copy()), 0
-            return True
-        self._lu, self._basis = None, None
-        return False
+        self.factorizations += done.factorizations
+        self.chord_steps += done.steps
+        return done.state.positions if done.steps else None
 
     def commit(self) -> None:
         """Mark the chord state as that of the last equilibrium that completed (what a checkpoint keeps)."""
-        self._committed = (self._basis, self._age)
+        self._committed = (self.chord.basis, self.chord.age, self.chord.geometric)
 
     def chord_state(self) -> dict | None:
         """The committed chord factorisation's basis: ``positions`` (N, dim) mm, ``stiffness`` (M,)
-        kN/mm and ``age``; None before the first chord step."""
+        kN/mm, ``age`` and ``geometric`` (1: the whole tangent, 0: its axial part); None before
+        the first chord step."""
         if self._committed is None or self._committed[0] is None:
             return None
-        (positions, stiffness), age = self._committed
-        return {"positions": positions, "stiffness": stiffness, "age": age}
+        (positions, stiffness), age, geometric = self._committed
+        return {"positions": positions, "stiffness": stiffness, "age": age, "geometric": int(geometric)}
 
     def restore_chord_state(self, state: dict | None) -> None:
         """Refactorise at a checkpoint's ``chord_state``: the same matrix, so the same steps follow."""
         if state is None:
-            self._lu, self._basis, self._age = None, None, 0
+            self.chord.drop()
         else:
+            if self.shared:
+                self.partition()
             x, k = np.asarray(state["positions"]), np.asarray(state["stiffness"])
-            _, _, *geometry = self._potential(x, k, 0.0)
-            self._refactorize(x, k, self._local(k, *geometry))
-            self._age = int(state["age"])
+            geometric = bool(int(state.get("geometric", 1)))
+            if refactor(self.potential, x, k, self.tangent_solver, self.chord, geometric):
+                self.factorizations += 1
+            self.chord.age = int(state["age"])
         self.commit()
 
-    def _factorize(self, matrix, reuse=None):
-        """The solve with ``matrix`` (the tangent from ``_tangents``): an LU (``lu``, exact),
-        multigrid-preconditioned CG (``amg``, for models whose LU would not fit in memory), or CG
-        over the ranks' parts (``schwarz``: ``matrix`` is this rank's block), whose parts
-        (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
+    def factorize(self, matrix, reuse=None):
+        """The solve with ``matrix`` (the tangent on this process's components): an LU, multigrid-
+        preconditioned CG, or CG over the ranks' parts, whose parts (hierarchy) ``reuse``'s factors
+        precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
         if self.shared:
             near_null = near_null_space(self.model.lattice, self.free) if self.solver == "amg" and reuse is None else None
             return SchwarzSolve(matrix, self.partition(), None if reuse is None else reuse.factors, near_null)
@@ -247,31 +217,3 @@ class NewtonPredictor:
             self._partition = SchwarzPartition(points, self.assembler.pattern(), comm, n_parts=n_parts or 1)
             self.assembler.restrict(self._partition.columns)
         return self._partition
-
-    def _step(self, x, grad, matrix, k, load, energy) -> np.ndarray | None:
-        rhs = -grad.ravel()[self.free]
-        try:
-            solve = self._factorize(matrix, self._reuse)
-            du = solve.solve(rhs)
-            if self._reuse is not None and not solve.converged[-1]:
-                # the earlier step's factors no longer precondition this tangent (a 0-1 design whose
-                # void regions rotated: CG stalled at a residual 100x the LU step's, and the step
-                # after it was refused); drop them first, so that two sets are never held at once
-                solve = self._reuse = None
-                solve = self._factorize(matrix)
-                du = solve.solve(rhs)
-        except RuntimeError:
-            return None  # singular: a mechanism the minimiser may still hold by geometry
-        self.solves += 1
-        # schwarz, amg: the later Newton steps of this equilibrium are preconditioned by these
-        # parts' factors, this hierarchy (the tangent moves little between them; CG still solves
-        # each step's own)
-        self._reuse = solve if self.solver in ("schwarz", "amg") else None
-        if not (np.all(np.isfinite(du)) and du @ grad.ravel()[self.free] < 0):
-            return None
-        trial = x.ravel().copy()
-        trial[self.free] += du
-        trial = trial.reshape(x.shape)
-        with np.errstate(all="ignore"):
-            better = self._potential(trial, k, load)[0] < energy
-        return trial if better else None

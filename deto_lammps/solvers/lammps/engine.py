@@ -22,13 +22,14 @@ import numpy as np
 
 from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
 from deto_lammps.mechanics.model import Model
-from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
+from deto_lammps.mechanics.potential import Potential
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress, phase
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.lammps.build import check_supported, current_build
 from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, render_input
 from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
+from deto_lammps.solvers.newton import LOAD_FLOOR
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, beyond_strain_limit, solve_on_path
 
 # FIRE starts every minimisation at dt and may grow it to tmax * dt. With warm starts most
@@ -48,9 +49,6 @@ STOP_CHECK_EVERY = 50  # minimiser steps between checks for a stop request (fix 
 # depends only on the start and the design, so a resumed run makes the same ones.
 PREDICT_RESIDUAL = 0.1
 PREDICT_TARGET = 3.0  # the predictor stops within this many force tolerances; FIRE settles the rest
-# Near equilibrium, one chord step on a recent factorisation before FIRE (solvers/predictor.py):
-# base case 752 design iterations instead of 1,091, FIRE steps 3,191 instead of 73,555
-CHORD_STEPS = True
 
 
 def _stop_commands(stops) -> str:
@@ -103,9 +101,9 @@ def _warn_text_route(why: str) -> None:
     _warned_text_route = True
 
 
-def fire_timestep(mass: float, k_max: float) -> float:
+def fire_timestep(mass: float, k_max: float, tmax: float = FIRE_TMAX) -> float:
     """FIRE's initial time step (us) so that dtmax = tmax * dt stays stable for k_max (kN/mm)."""
-    return FIRE_SAFETY * 0.5 * np.sqrt(mass / k_max) / FIRE_TMAX
+    return FIRE_SAFETY * 0.5 * np.sqrt(mass / k_max) / tmax
 
 
 def stiffest(model: Model, k_max: float) -> float:
@@ -143,7 +141,12 @@ class LammpsEngine(Engine):
         coefficients: str = "auto",
         predictor: bool = True,
         predictor_solver: str = "lu",
+        chord_steps: bool = True,
+        fire_tmax: float = FIRE_TMAX,
     ):
+        """``chord_steps``: near equilibrium, one chord step on a recent factorisation before FIRE
+        (``solvers.predictor``; base case 752 design iterations instead of 1,091, FIRE steps 3,191
+        instead of 73,555). ``fire_tmax``: FIRE's tmax (``FIRE_TMAX``)."""
         check_group_limit(model)
         check_supported(current_build())  # before anything else: one line on an unsupported LAMMPS
         self.model = model
@@ -158,6 +161,8 @@ class LammpsEngine(Engine):
 
             plugin = resolve_plugin()
         self.min_style = min_style
+        self.chord_steps = chord_steps
+        self.fire_tmax = fire_tmax
         self.force_tol = ftol * model.load_scale
         self.max_iterations = max_iterations
         self.dt = dt
@@ -187,7 +192,7 @@ class LammpsEngine(Engine):
         self.lmp = new_lammps(log=self.log)
         if plugin is not None:
             register_bond_style(self.lmp, plugin)
-        min_modify = f"alpha0 {FIRE_ALPHA0} tmax {FIRE_TMAX}" if min_style == "fire" else ""
+        min_modify = f"alpha0 {FIRE_ALPHA0} tmax {fire_tmax}" if min_style == "fire" else ""
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify, prefer_plugin=prefer_plugin)
         with phase("LAMMPS: reading the data file and the input"):
             self.lmp.commands_string(self.input)
@@ -218,9 +223,8 @@ class LammpsEngine(Engine):
         self.lmp.commands_string("variable deto_any equal 0\nvariable deto_any_a atom v_deto_any\n"
                                  "compute deto_any all reduce max v_deto_any_a")
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
-        self._displacement = np.zeros_like(model.lattice.positions)  # there too (springs only)
-        # unit bond vectors there (not the lattice's cached bond_vectors: 9.6 MB more held at 2e5)
-        self._direction = bond_vectors(lattice.positions, lattice.bonds, lattice.mirrors) / lattice.diameter
+        self.potential = Potential(model)
+        self._at = lattice.positions  # the current atom positions (for ``residual``)
         self.predictor = None
         if predictor and model.law.is_linear:
             from deto_lammps.solvers.predictor import NewtonPredictor
@@ -366,26 +370,14 @@ class LammpsEngine(Engine):
             self._load_scale = scale
 
     def _elongations(self, positions: np.ndarray) -> np.ndarray:
-        """Bond elongations (mm) at ``positions``; keeps the unit bond vectors for ``_residual``."""
-        lattice = self.model.lattice
-        d = bond_vectors(positions, lattice.bonds, lattice.mirrors)
-        r = lengths(d)
-        self._direction = d / r[:, None]
-        if self.model.springs is not None:  # the springs' displacements, for _residual
-            self._displacement = positions - lattice.positions
-        return r - self.r0
+        """Bond elongations (mm) at ``positions``, which ``residual`` then takes as the atoms'."""
+        self._at = positions
+        return self.potential.geometry(positions, check=False).elongation
 
-    def _residual(self, bond_stiffness: np.ndarray, load: float) -> float:
-        """|dPi/dx| over the free components at the current atom positions, kN (harmonic bonds,
-        the springs to ground at the displacements ``_elongations`` kept)."""
-        lattice = self.model.lattice
-        te = (bond_stiffness * self._elongation)[:, None] * self._direction
-        # by bincount, not a kept incidence matrix: once per equilibrium, ~10 ms at 201,420
-        # particles, and 15 MB less held on every rank
-        grad = gradient(lattice.bonds, te, lattice.n_particles, lattice.mirrors) - load * self.model.force
-        if self.model.springs is not None:
-            grad += self.model.spring_gradient(self._displacement)
-        return float(np.linalg.norm(grad[self._free_mask]))
+    def residual(self, bond_stiffness: np.ndarray, load: float) -> float:
+        """|dPi/dx| over the components no support holds at the atoms' current positions, kN (the
+        model's ``Potential``: bonds, springs to ground, ``load`` x the dead loads)."""
+        return float(np.linalg.norm(self.potential.gradient(self._at, bond_stiffness, load)[self._free_mask]))
 
     def _predict(self, bond_stiffness: np.ndarray, load: float) -> None:
         """Move the atoms to the Newton predictor's start when the current one is far from
@@ -393,15 +385,16 @@ class LammpsEngine(Engine):
         if self.predictor is None:
             return
         t0 = time.perf_counter()
-        tol = self.force_tol * max(load, 1e-300)
-        if self._residual(bond_stiffness, load) > PREDICT_RESIDUAL * self.model.load_scale * max(load, 1e-300):
+        scale = max(load, LOAD_FLOOR)
+        tol = self.force_tol * scale
+        if self.residual(bond_stiffness, load) > PREDICT_RESIDUAL * self.model.load_scale * scale:
             # to within a few force tolerances: FIRE then only settles what the steps left
             with phase("predictor: Newton steps"):  # its factorisations report inside it
                 start = self.predictor.predict(self._positions(), bond_stiffness, load, PREDICT_TARGET * tol)
             if start is not None:
                 self._place(start)
                 self.predictions += 1
-        if CHORD_STEPS:
+        if self.chord_steps:
             with phase("predictor: chord step"):
                 start = self.predictor.correct(self._positions(), bond_stiffness, load, tol)
             if start is not None:
@@ -456,7 +449,7 @@ class LammpsEngine(Engine):
             tangent = np.concatenate([tangent[:self.model.lattice.n_regular_bonds],
                                       2.0 * tangent[self.model.lattice.n_regular_bonds:]])
         k_max = stiffest(self.model, float(tangent.max()))
-        dt = fire_timestep(self.model.mass, k_max) if self.dt == "auto" else float(self.dt)
+        dt = fire_timestep(self.model.mass, k_max, self.fire_tmax) if self.dt == "auto" else float(self.dt)
         if dt != self.last_dt:
             lmp.command(f"timestep {dt:.10g}")
             self.last_dt = dt
