@@ -60,12 +60,13 @@ def newton_step_seconds(path: Path, size: str, law: str, repeat: int = 30) -> fl
     model = resolve_model(case)
     engine = NewtonEngine(model)
     k = model.bond_stiffness(np.full(model.lattice.n_particles, case.optimizer.f))
-    u = np.zeros_like(model.lattice.positions)
+    x = model.lattice.positions
+    potential = engine.potential
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        _, grad, r, e, elong = engine._state(u, k)
-        factorize(engine._tangent(k, r, e, elong, True)).solve(-grad[engine.free])
+        state = potential.state(x, k)
+        factorize(potential.tangent_of(potential.local(state.geometry))).solve(-state.gradient.ravel()[engine.free])
         best = min(best, time.perf_counter() - t0)
     return best
 

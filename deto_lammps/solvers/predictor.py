@@ -25,7 +25,8 @@ step is taken only where it lowers both the force residual and the total potenti
 particle further than CHORD_MAX_MOVE x D: a tangent factorised for another design can point far
 off where the stiffness has changed by orders of magnitude since (a step of 11.6 mm was measured
 without the bound, into another equilibrium with c 14 % lower). A refused step is tried once
-more on a fresh factorisation. The factorisation a run relies on is part of its checkpoint
+more on a fresh factorisation (on its axial part where the tangent's step is refused too). Both
+kinds of step are ``solvers.newton``'s, on the model's ``mechanics.potential.Potential``. The factorisation a run relies on is part of its checkpoint
 (``chord_state``), so a resumed run takes the same steps. Lengths mm, forces kN, stiffness kN/mm.
 """
 

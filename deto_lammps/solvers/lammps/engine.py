@@ -157,74 +157,39 @@ class LammpsEngine(Engine):
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
         if self.route.plugin:
-            from deto_lammps.solvers.lammps.plugin import register_bond_style, resolve_plugin
+            from deto_lammps.solvers.lammps.plugin import resolve_plugin
 
             plugin = resolve_plugin()
         self.min_style = min_style
-        self.chord_steps = chord_steps
-        self.fire_tmax = fire_tmax
+        self.chord_steps, self.fire_tmax = chord_steps, fire_tmax
         self.force_tol = ftol * model.load_scale
         self.max_iterations = max_iterations
         self.dt = dt
         self.warm_start = warm_start
-        self._tmp = None
-        if workdir is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="deto_lammps_")
-            workdir = self._tmp.name
-        self.workdir = Path(workdir)
+        self._tmp = None if workdir is not None else tempfile.TemporaryDirectory(prefix="deto_lammps_")
+        self.workdir = Path(workdir if workdir is not None else self._tmp.name)
         self.data_file = self.workdir / "model.data"
-        lattice = model.lattice
-        # LAMMPS reads a data file (read_data) and an include file on rank 0 alone and broadcasts
-        # what it reads, so the other ranks need not write them (N copies on N ranks: 39 s and
-        # ~1 GB of text each at 4e6 particles). read_data checks on every rank that its file is
-        # readable, so they leave an empty one at their own path.
-        self.writes_files = world_rank() == 0
-        if self.writes_files:
-            with phase(f"LAMMPS: writing the data file ({lattice.n_particles:,} atoms, {lattice.n_regular_bonds:,} bonds)"):
-                write_data(self.data_file, model)
-        else:
-            self.data_file.write_text("")
+        self._write_data_file()
         # without a log of its own the engine logs into its work folder: set_log moves it later
         self.log = Path(log) if log else self.workdir / "lammps.log"
         self._log_offset = 0
         self._seen_warnings: set[str] = set()
         self.retries = 0
-        self.lmp = new_lammps(log=self.log)
-        if plugin is not None:
-            register_bond_style(self.lmp, plugin)
         min_modify = f"alpha0 {FIRE_ALPHA0} tmax {fire_tmax}" if min_style == "fire" else ""
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify, prefer_plugin=prefer_plugin)
-        with phase("LAMMPS: reading the data file and the input"):
-            self.lmp.commands_string(self.input)
-        # a thermo line every THERMO_EVERY steps, flushed, for MinimizerProgress (short solves print none)
-        self.lmp.commands_string(f"thermo {THERMO_EVERY}\nthermo_modify flush yes")
+        self._start_lammps(plugin)
         self.report_progress = world_rank() == 0
         self.progress_options: dict = {}
         """Keyword arguments of progress.MinimizerProgress (after, every, out), e.g. for tests."""
-        natoms = self.lmp.get_natoms()
-        if natoms != model.lattice.n_particles:
-            raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
-        self.r0 = model.lattice.diameter
         self.last_dt = None
         self._stress_defined = False
         self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
         self._load_scale = 1.0
         self._imposed_scale = 0.0  # the atoms start on the lattice: no displacement imposed yet
         self._solved = False
-        self._halt = model.law.saturates
-        self._halt_fix = (f"fix deto_halt all halt 20 bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} "
-                          "error continue message no")
-        if self._halt:
-            self.lmp.command(self._halt_fix)
-        if self.stops.folder is not None:
-            self.lmp.commands_string(_stop_commands(self.stops))
-        # an equal-style variable, redefined per call: internal variables need
-        # lammps.set_internal_variable, which the Python modules before 2024 do not have
-        self.lmp.commands_string("variable deto_any equal 0\nvariable deto_any_a atom v_deto_any\n"
-                                 "compute deto_any all reduce max v_deto_any_a")
         self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
         self.potential = Potential(model)
-        self._at = lattice.positions  # the current atom positions (for ``residual``)
+        self._at = model.lattice.positions  # the current atom positions (for ``residual``)
         self.predictor = None
         if predictor and model.law.is_linear:
             from deto_lammps.solvers.predictor import NewtonPredictor
@@ -236,6 +201,47 @@ class LammpsEngine(Engine):
         self.bonds_sent = 0
         self.timings: dict[str, float] = defaultdict(float)
         """Seconds spent per phase, summed over calls: bond_coeff, predict (Newton steps), minimize, gather, other."""
+
+    def _write_data_file(self) -> None:
+        """LAMMPS reads a data file (read_data) and an include file on rank 0 alone and broadcasts
+        what it reads, so the other ranks need not write them (N copies on N ranks: 39 s and ~1 GB
+        of text each at 4e6 particles). read_data checks on every rank that its file is readable,
+        so they leave an empty one at their own path."""
+        lattice = self.model.lattice
+        self.writes_files = world_rank() == 0
+        if self.writes_files:
+            with phase(f"LAMMPS: writing the data file ({lattice.n_particles:,} atoms, {lattice.n_regular_bonds:,} bonds)"):
+                write_data(self.data_file, self.model)
+        else:
+            self.data_file.write_text("")
+
+    def _start_lammps(self, plugin) -> None:
+        """The LAMMPS instance with ``self.input`` read, the halt, stop and reduction fixes defined."""
+        model = self.model
+        self.lmp = new_lammps(log=self.log)
+        if plugin is not None:
+            from deto_lammps.solvers.lammps.plugin import register_bond_style
+
+            register_bond_style(self.lmp, plugin)
+        with phase("LAMMPS: reading the data file and the input"):
+            self.lmp.commands_string(self.input)
+        # a thermo line every THERMO_EVERY steps, flushed, for MinimizerProgress (short solves print none)
+        self.lmp.commands_string(f"thermo {THERMO_EVERY}\nthermo_modify flush yes")
+        natoms = self.lmp.get_natoms()
+        if natoms != model.lattice.n_particles:
+            raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
+        self.r0 = model.lattice.diameter
+        self._halt = model.law.saturates
+        self._halt_fix = (f"fix deto_halt all halt 20 bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} "
+                          "error continue message no")
+        if self._halt:
+            self.lmp.command(self._halt_fix)
+        if self.stops.folder is not None:
+            self.lmp.commands_string(_stop_commands(self.stops))
+        # an equal-style variable, redefined per call: internal variables need
+        # lammps.set_internal_variable, which the Python modules before 2024 do not have
+        self.lmp.commands_string("variable deto_any equal 0\nvariable deto_any_a atom v_deto_any\n"
+                                 "compute deto_any all reduce max v_deto_any_a")
 
     def _positions(self) -> np.ndarray:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
