@@ -26,7 +26,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="deto",
         description="Discrete Element Topology Optimisation driven by LAMMPS. Units: mm, mg, us, kN (energy J).",
         epilog="Exit status: 0 converged, 1 ran but did not converge or failed, 2 bad input or a folder in use, "
-        "128+N stopped by signal N (130 Ctrl-C, 143 SIGTERM, 138 SIGUSR1), resumable with deto run --resume DIR.",
+        "128+N stopped by signal N (130 Ctrl-C, 143 SIGTERM, 138 SIGUSR1), resumable with deto run --resume DIR. "
+        "An internal error (a bug) also exits with 1, one line on stderr naming deto-crash.txt (in the run "
+        "folder, else the current directory), which holds the traceback to report; DETO_DEBUG=1 shows the "
+        "traceback instead.",
     )
     p.add_argument("--version", action="version", version=f"deto_lammps {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -68,9 +71,16 @@ def _main(argv: list[str] | None) -> int:
 
 def entry() -> int:
     """The console script (via ``console.entry``): ``main`` without a traceback for a Ctrl-C
-    outside a run's iterations."""
+    outside a run's iterations, nor for a bug (cli/crash.py; ``main`` itself lets both through)."""
     try:
         return main()
     except KeyboardInterrupt:
         print("deto: interrupted (SIGINT) before a design iteration finished; nothing to resume", file=sys.stderr)
         return 128 + signal.SIGINT
+    except Exception as err:
+        from deto_lammps.cli import crash
+
+        if crash.debugging():
+            raise
+        print(crash.report(err, sys.argv), file=sys.stderr)
+        return EXIT_FAILED
