@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deto_lammps.errors import CaseError
 from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import bond_vectors, gradient, lengths
@@ -105,7 +106,12 @@ def _warn_text_route(why: str) -> None:
 
 def fire_timestep(mass: float, k_max: float) -> float:
     """FIRE's initial time step (us) so that dtmax = tmax * dt stays stable for k_max (kN/mm)."""
-    return FIRE_SAFETY * 0.5 * np.sqrt(mass / k_max) / FIRE_TMAX
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        dt = FIRE_SAFETY * 0.5 * np.sqrt(np.float64(mass) / np.float64(k_max)) / FIRE_TMAX
+    if not (np.isfinite(dt) and dt > 0):  # a stiffness that underflows (material.k0 = 5e-324)
+        raise CaseError(f"the stiffest bond, {k_max:g} kN/mm, with particle mass {mass:g} mg, leaves FIRE no "
+                        "finite time step: raise material.k0 (kN/mm), or give solver.dt (us)")
+    return float(dt)
 
 
 def stiffest(model: Model, k_max: float) -> float:
