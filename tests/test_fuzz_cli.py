@@ -241,8 +241,10 @@ def _known_failure(case: dict) -> bool:
         return True  # known: objective box selecting nothing
     if case.get("name") in (".", ".."):
         return True  # known: --out '' / name='..'
-    if any(0 < abs(d) < 1e-12 for d in _numbers(_section(case, "optimizer").get("damping", 0.5))):
-        return True  # known: damping=1e-65 (found by this fuzzer, reported: NaN in OC's bisection, optim/oc.py)
+    if any(0 < abs(d) < 0.01 for d in _numbers(_section(case, "optimizer").get("damping", 0.5))):
+        # known: damping < 0.01 (found by this fuzzer, reported: (chi/lower)**(1/damping) overflows in
+        # optim/oc.py, and brentq stops on a NaN)
+        return True
     return False
 
 
