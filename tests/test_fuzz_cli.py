@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 import tomli_w
 from conftest import beam_dict
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from deto_lammps.cli.dispatch import main
@@ -212,42 +212,6 @@ def _case(changes: list) -> dict:
     return _apply_all(copy.deepcopy(BASE), changes)
 
 
-def _numbers(value) -> list[float]:
-    """Every number in a value (lists and tables included), for the known failures below."""
-    if isinstance(value, bool):
-        return []
-    if isinstance(value, (int, float)):
-        return [float(value)]
-    items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else []
-    return [x for item in items for x in _numbers(item)]
-
-
-def _section(case: dict, name: str) -> dict:
-    return case.get(name) if isinstance(case.get(name), dict) else {}
-
-
-def _known_failure(case: dict) -> bool:
-    """Cases that meet a failure already being fixed elsewhere; each line goes when its fix lands."""
-    diameter = _numbers(_section(case, "geometry").get("D", 1.0))
-    if any(not 1e-3 <= abs(d) <= 1e3 for d in diameter if math.isfinite(d)):
-        return True  # known: D=1e300/1e-300
-    loads = [case.get("loads")] + [c.get("loads") for c in case.get("load_cases") or [] if isinstance(c, dict)] \
-        if isinstance(case.get("load_cases"), list) else [case.get("loads")]
-    if any(abs(f) > 1e6 for f in _numbers(loads) if math.isfinite(f)):
-        return True  # known: loads 1e300
-    if any(0 < abs(c) < 1e-12 for c in _numbers(_section(case, "optimizer").get("chi_min", 0.001))):
-        return True  # known: chi_min=1e-300
-    if "box" in _section(case, "objective"):
-        return True  # known: objective box selecting nothing
-    if case.get("name") in (".", ".."):
-        return True  # known: --out '' / name='..'
-    if any(0 < abs(d) < 0.01 for d in _numbers(_section(case, "optimizer").get("damping", 0.5))):
-        # known: damping < 0.01 (found by this fuzzer, reported: (chi/lower)**(1/damping) overflows in
-        # optim/oc.py, and brentq stops on a NaN)
-        return True
-    return False
-
-
 def _override(change) -> str | None:
     """A change as a ``--set KEY=VALUE`` (None where TOML has no inline form for it)."""
     path, value = change
@@ -322,7 +286,6 @@ REACHED = {"run": 0, "ran": 0}
 @given(st.lists(CHANGE, max_size=4), st.lists(CHANGE, max_size=1))
 def test_check_ends_in_an_exit_status(changes, overrides):
     case = _case(changes)
-    assume(not _known_failure(_apply_all(copy.deepcopy(case), overrides)))  # the case as --set leaves it
     _command(case, overrides, "check")
 
 
@@ -351,7 +314,6 @@ def test_run_ends_in_an_exit_status(changes):
     if isinstance(solver, dict) and type(solver.get("max_iterations", FIRE_CAP + 1)) is int \
             and solver.get("max_iterations", FIRE_CAP + 1) > FIRE_CAP:
         solver["max_iterations"] = FIRE_CAP  # an equilibrium that never meets a tiny ftol stops soon
-    assume(not _known_failure(case))
     code = _command(case, [], "run")
     REACHED["run"] += 1
     REACHED["ran"] += code in (0, 1)
