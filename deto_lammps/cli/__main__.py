@@ -1,17 +1,9 @@
-"""``python -m deto_lammps.cli``: a batch system's signals are held before the imports (see
-runtime/early_signals.py), the cores shared between MPI ranks before numpy loads
-(runtime/threads.py), then the command line runs."""
+"""``python -m deto_lammps.cli``: the ``deto`` console script (``deto_lammps.console``): a batch
+system's signals held before the imports, the cores shared between MPI ranks before numpy
+loads, a Ctrl-C at any point ended in one line, then the command line runs."""
 
 import sys
 
-from deto_lammps.runtime import early_signals
-
-early_signals.hold()
-
-from deto_lammps.runtime import threads  # noqa: E402
-
-threads.share_cores()
-
-from deto_lammps.cli.dispatch import entry  # noqa: E402  (after the signals are held, before numpy)
+from deto_lammps.console import entry
 
 sys.exit(entry())

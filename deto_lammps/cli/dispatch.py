@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     if threading.current_thread() is not threading.main_thread():
         return _main(argv)
-    handlers = {signum: signal.getsignal(signum) for signum in early_signals.SIGNALS}
+    handlers = {signum: signal.getsignal(signum) for signum in (*early_signals.SIGNALS, signal.SIGINT)}
     try:
         return _main(argv)
     finally:  # called in-process (tests, scripts): leave the caller's handlers as they were
@@ -72,5 +72,4 @@ def entry() -> int:
     try:
         return main()
     except KeyboardInterrupt:
-        print("deto: interrupted (SIGINT) before a design iteration finished; nothing to resume", file=sys.stderr)
-        return 128 + signal.SIGINT
+        return early_signals.interrupted()

@@ -4,11 +4,13 @@ A batch system may send its warning (``--signal=B:USR1@N``) or a quick ``scancel
 run listens for signals (``interrupts.StopRequests``, set up once LAMMPS is imported and the
 model built); their default action would kill the process with nothing written. ``hold()``
 records them instead, and the run replays them as stop requests when it starts listening.
+A Ctrl-C before then ends the process with one line (``interrupted``), never a traceback.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 
 SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
@@ -36,3 +38,13 @@ def release() -> None:
                 signal.signal(signum, signal.SIG_DFL)
     held.clear()
     _installed = False
+
+
+def interrupted() -> int:
+    """Report a Ctrl-C that reached the top of ``deto`` (a KeyboardInterrupt: the run was not yet
+    listening for signals) in one line; returns its exit status, 130."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut this report
+    print("deto: interrupted (SIGINT) before a design iteration began; no run folder was changed",
+          file=sys.stderr, flush=True)
+    return 128 + signal.SIGINT
