@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 from pathlib import Path
 
 from deto_lammps.cli.common import EXIT_FAILED, EXIT_OK, CommandError, add_case_arguments, read_case
@@ -50,9 +51,7 @@ def _continue(args) -> int | None:
     if state == "running":
         raise CommandError(f"{out} is in use by {describe(holder(out) or {})}")
     if state == "finished":
-        print(f"deto: {out} holds a finished run ({summary.get('status')}, {summary.get('iterations')} iterations); "
-              "nothing to continue", file=sys.stderr)
-        return EXIT_OK if summary.get("converged") else EXIT_FAILED
+        return _report_finished(out, summary, "continue")
     if state == "resumable":
         started = read_case(out / "case.toml", []).to_dict()
         given = case.to_dict()
@@ -64,6 +63,39 @@ def _continue(args) -> int | None:
         args.overrides = [o for o in args.overrides if o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
     elif state == "new":
         args.overwrite = True  # whatever is there has no checkpoint: nothing to keep
+    return None
+
+
+def _report_finished(out: Path, summary: dict, verb: str) -> int:
+    """One line for a folder whose run finished; the finished run's own exit status."""
+    status, iterations = summary.get("status"), summary.get("iterations")
+    more = (f"; --resume {out} --set optimizer.max_iterations=N (more than {iterations}) continues it"
+            if status == "max_iterations" and verb == "resume" else "")
+    print(f"deto: {out} holds a finished run ({status}, {iterations} iterations); nothing to {verb}{more}",
+          file=sys.stderr)
+    return EXIT_OK if summary.get("converged") else EXIT_FAILED
+
+
+def _finished_summary(folder: Path, case) -> dict | None:
+    """summary.json of the run in ``folder`` when a resume with ``case`` has nothing to do: the
+    run converged, or ended at a cap that ``case`` does not raise, and its checkpoint is of that
+    end (not of a later resume that was cut off); None otherwise (the resume then reads and
+    checks the checkpoint itself)."""
+    import json
+
+    import numpy as np
+
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+        with np.load(folder / "checkpoint.npz", allow_pickle=False) as data:
+            iteration = int(data["iteration"])
+    except Exception:  # noqa: BLE001  no summary, or a damaged file: the resume says what is wrong
+        return None
+    if not isinstance(summary, dict) or summary.get("iterations") != iteration:
+        return None
+    status = summary.get("status")
+    if status == "converged" or (status == "max_iterations" and case.optimizer.max_iterations <= iteration):
+        return summary
     return None
 
 
@@ -94,6 +126,8 @@ def main(args, parser, held_signals=()) -> int:
         _check_resume(args)
         args.case, args.out = args.resume / "case.toml", args.resume
     case = read_case(args.case, args.overrides)
+    if args.resume is not None and (summary := _finished_summary(args.resume, case)) is not None:
+        return _report_finished(args.resume, summary, "resume")  # a finished run stays as it is
     from deto_lammps.cli.check import fits_before_building
     from deto_lammps.runtime.memory import plan, size_of_lattice
     from deto_lammps.setup.problem import build_problem
@@ -107,6 +141,7 @@ def main(args, parser, held_signals=()) -> int:
     if memory.changed:  # the run's case.toml says so too, and a resume keeps it
         case = read_case(args.case, [*args.overrides, *memory.overrides])
 
+    from deto_lammps.io.checkpoints import CheckpointError
     from deto_lammps.io.locks import RunLocked
     from deto_lammps.io.rundir import OutputExistsError
     from deto_lammps.optim.run import optimize
@@ -133,14 +168,10 @@ def main(args, parser, held_signals=()) -> int:
                 stops.request(signum)
             result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
                               resume=args.resume is not None, stops=stops)
-    except (OutputExistsError, RunLocked, CaseError) as err:  # CaseError: what an engine cannot run
+    except (OutputExistsError, RunLocked, CaseError, CheckpointError) as err:  # CaseError: what an engine cannot run
         raise CommandError(str(err)) from None
     except OSError as err:  # a file that cannot be written: the checkpoint and summary stay whole
-        if err.filename is None:
-            raise
-        raise CommandError(f"cannot write {err.filename}: {err.strerror or err}; the files written before "
-                           f"(checkpoint.npz, history.csv) are whole: fix the cause and continue with "
-                           f"deto run --resume {out}", EXIT_FAILED) from None
+        raise CommandError(_unwritten(err, out, args), EXIT_FAILED) from None
     except PluginBuildError as err:
         raise CommandError(str(err), EXIT_FAILED) from None
     except Exception as err:
@@ -149,6 +180,8 @@ def main(args, parser, held_signals=()) -> int:
         # LAMMPS stopped on one rank; the others cannot go on with it, and mpiexec ends them
         raise CommandError(_lammps_abort(err, out), EXIT_FAILED) from None
     finalize_mpi()  # every rank has its result and rank 0 has written its files: end together
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the results are written: a Ctrl-C now only cuts the report
     if result.interrupted:
         stop = result.interrupted
         if rank0:
@@ -156,6 +189,8 @@ def main(args, parser, held_signals=()) -> int:
             saved = (f"checkpoint.npz holds design iteration {last} (the last row of history.csv)" if last
                      else "no design iteration had finished (checkpoint.npz restarts from the first)")
             how = "at once" if stop.immediate else "at the end of a design iteration"
+            if stop.during:
+                how = f"during {stop.during}, which a resume does again"
             print(f"deto: {case.name} stopped by {signal.Signals(stop.signum).name} {how}; {saved}; "
                   f"continue with: deto run --resume {out}", file=sys.stderr, flush=True)
         return stop.exit_code
@@ -183,6 +218,25 @@ def main(args, parser, held_signals=()) -> int:
     return EXIT_OK if result.converged else EXIT_FAILED
 
 
+
+
+def _unwritten(err: OSError, out: Path, args) -> str:
+    """What an OSError while writing the run's output means and what to do: resume where a
+    checkpoint exists, redraw where only the pictures are missing, start again otherwise."""
+    from deto_lammps.optim.run import PicturesUnwritten
+
+    what = err.filename or (f"the pictures in {out}" if isinstance(err, PicturesUnwritten) else f"a file in {out}")
+    why = err.strerror or str(err) or type(err).__name__
+    if isinstance(err, PicturesUnwritten):
+        todo = f"the results (summary.json, final.dump) are whole: fix the cause and draw them with deto plot {out}"
+    elif (Path(out) / "checkpoint.npz").exists():
+        todo = ("the files written before (checkpoint.npz, history.csv) are whole: fix the cause and continue with "
+                f"deto run --resume {out}")
+    else:
+        case = args.case if args.resume is None else "CASE"
+        todo = (f"no checkpoint.npz was written yet: fix the cause and start again with "
+                f"deto run {case} --out {out} --overwrite")
+    return f"cannot write {what}: {why}; {todo}"
 
 
 def _lammps_abort(err: Exception, out: Path) -> str:

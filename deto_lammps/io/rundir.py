@@ -87,10 +87,11 @@ class RunOutput:
 
     def checkpoint(self, iteration: int, next_chi: np.ndarray, positions: np.ndarray, history: list[dict],
                    elapsed: float, solver_states: list[dict | None] | None = None,
-                   law_elongation: np.ndarray | None = None, optimizer_state: dict | None = None) -> None:
+                   law_elongation: np.ndarray | None = None, optimizer_state: dict | None = None,
+                   final: dict | None = None) -> None:
         if self.enabled:
             save_checkpoint(self.dir, iteration, next_chi, positions, self._history_json(history), elapsed,
-                            solver_states, law_elongation, optimizer_state)
+                            solver_states, law_elongation, optimizer_state, final)
 
     def history_row(self, row: dict[str, Any]) -> None:
         if self._history is None:

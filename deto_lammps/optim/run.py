@@ -18,14 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from deto_lammps.io.checkpoints import CHECKPOINT, load_checkpoint
+from deto_lammps.io.checkpoints import CHECKPOINT, CheckpointError, Layout, load_checkpoint
 from deto_lammps.io.locks import RunLocked
 from deto_lammps.io.rundir import OutputExistsError, RunOutput
 from deto_lammps.mechanics.reactions import support_reactions
 from deto_lammps.mechanics.stress import bond_strain, equilibrium_stress_volume, stress_columns, tributary_volume
 from deto_lammps.optim.goals import HOLDS_TOLERANCE, UNITS, history_columns, is_posed
 from deto_lammps.optim.law_note import ElongationTracker
-from deto_lammps.optim.loop import DesignError, DesignStep, design_iteration, evaluate_all, optimisation_of
+from deto_lammps.optim.loop import DesignError, DesignStep, Evaluation, design_iteration, evaluate_all, optimisation_of
 from deto_lammps.optim.objective import external_work
 from deto_lammps.optim.oc import CYCLE_WINDOW, period_two_cycle
 from deto_lammps.optim.projection import grey_fraction
@@ -55,8 +55,11 @@ def optimize(
     """Run DETO on a case. Writes to ``out`` when given (rank 0 only); returns the Result.
 
     ``resume=True`` continues the run in ``out`` from its last checkpoint (``checkpoint.npz``,
-    written every ``output.checkpoint_every`` iterations): same design sequence as a run that
-    was never interrupted.
+    written every ``output.checkpoint_every`` iterations and whenever the design iterations
+    end: at convergence, the cap, a stop or a failure): same design sequence as a run that was
+    never interrupted. A checkpoint of a run whose design iterations are over (converged, or
+    at a cap that is not raised) finishes it: 0-1 design, final dumps, summary, pictures.
+    A damaged checkpoint raises ``CheckpointError`` before any engine starts.
 
     ``engine``: the engine to use, or one per load case (default: ``make_engine`` for each).
 
@@ -75,7 +78,7 @@ def optimize(
     try:
         with phase("setup"):  # its long parts report inside it ("setup: LAMMPS: reading the data file ...")
             problem = build_problem(case)
-            state = _resume_state(out, problem) if resume else None
+            state = _resume_state(out, problem, case) if resume else None
             if state:
                 start -= state["elapsed"]
             engines = _engines_for(problem, engine)
@@ -139,6 +142,11 @@ class Run:
                                                  [None] * len(self.engines)):
                     e.set_positions(positions)
                     e.restore_solver_state(solver)
+            final = state.get("final")
+            if final is not None and (final["step"]["converged"] or state["iteration"] >= opt.max_iterations):
+                self._restore_final(final)  # nothing left to iterate: the run only finishes
+                return
+        iteration = first - 1
         for iteration in range(first, opt.max_iterations + 1):
             t0 = time.perf_counter()
             try:
@@ -146,31 +154,58 @@ class Run:
                     step = design_iteration(self.problem, self.engines, self.optimisation, self.chi)
             except EquilibriumError as err:
                 self.error = f"design iteration {iteration}: {err}"
-                break
+                self._checkpoint(iteration - 1)  # a resume tries this iteration again
+                return
             except DesignError as err:
                 self._relay_warnings(iteration)
                 self.error = f"design iteration {iteration}: {err}"
-                break
+                self._checkpoint(iteration - 1)
+                return
             except RunInterrupted as stop:  # stopped at once: this iteration is dropped, the last one kept
                 self.interrupted = stop
                 self._checkpoint(iteration - 1)
-                break
+                return
             self._relay_warnings(iteration)
             self.last = step
             self._record(iteration, step, t0, progress, callback)
             # a posed problem converges only where its constraints hold (MMA may end outside them)
             met = step.change <= opt.tol and all(
                 v <= limit * (1 + HOLDS_TOLERANCE) for v, limit in zip(step.constraints, self.optimisation.goals.limits))
-            if not self.optimisation.updater.advance_beta(met) and met:  # projection: only at beta_max
-                self.converged = True
-                break
+            self.converged = not self.optimisation.updater.advance_beta(met) and met  # projection: only at beta_max
             self.chi, self.positions = step.chi_next, [eq.positions for eq in step.evaluation.equilibria]
+            if self.converged:
+                break
             stop_now = self.engines[0].stop_requested()  # the same answer on every MPI rank
-            if stop_now or (out.checkpoint_every and iteration % out.checkpoint_every == 0):
-                self._checkpoint(iteration)
             if stop_now:
                 self.interrupted = RunInterrupted(self.stops.signum or signal.SIGINT, immediate=False)
                 break
+            if iteration < opt.max_iterations and out.checkpoint_every and iteration % out.checkpoint_every == 0:
+                self._checkpoint(iteration)
+        if iteration >= first:  # converged, at the cap or stopped after an iteration: the last one is kept
+            self._checkpoint(iteration, final=self.converged or iteration >= opt.max_iterations)
+
+    def _restore_final(self, final: dict) -> None:
+        """The last design iteration of a checkpoint whose design iterations are over, as the
+        run had it when it ended (``save_checkpoint``'s ``final``)."""
+        step = final["step"]
+        eqs = tuple(Equilibrium(p, e, int(i), float(r), bool(s)) for p, e, i, r, s in zip(
+            self.positions, final["elongation"], final["iterations"], final["residual"], final["small_displacement"]))
+        evaluation = Evaluation(final["chi"], eqs, (), tuple(step["c_cases"]), step["c"], 0.0)
+        self.last = DesignStep(evaluation, np.zeros(0), self.chi, float("nan"), step["objective"],
+                               tuple(step["constraints"]))
+        self.converged, self.cycle_since = bool(step["converged"]), step.get("cycle_since")
+
+    def _final_state(self) -> dict:
+        """What a resume needs of the last design iteration to finish the run (``_restore_final``)."""
+        ev = self.last.evaluation
+        eqs = ev.equilibria
+        return {"chi": ev.chi, "elongation": np.stack([eq.elongation for eq in eqs]),
+                "residual": np.array([eq.residual for eq in eqs], dtype=float),
+                "iterations": np.array([eq.iterations for eq in eqs], dtype=np.int64),
+                "small_displacement": np.array([eq.small_displacement for eq in eqs], dtype=bool),
+                "step": {"c": ev.c, "c_cases": list(ev.c_cases), "objective": self.last.objective,
+                         "constraints": list(self.last.constraints), "converged": self.converged,
+                         "cycle_since": self.cycle_since}}
 
     def _record(self, iteration: int, step: DesignStep, t0: float, progress, callback) -> None:
         """The history row of one design iteration, the cycle watch, its dump, progress and callback."""
@@ -204,7 +239,10 @@ class Run:
         self.elongations.add(ev.chi, eqs)
         self._watch_cycle(iteration)
         if self.output:
-            self.output.history_row(row)
+            try:
+                self.output.history_row(row)
+            except OSError as err:  # a write to an open file names none
+                raise OSError(err.errno, err.strerror, err.filename or str(self.output.dir / "history.csv")) from err
             every = self.case.output.dump_every
             if every and (iteration == 1 or iteration % every == 0):
                 self._dump(f"dumps/iter_{iteration:06d}.dump", iteration, ev.chi, eqs)
@@ -240,17 +278,20 @@ class Run:
                 where = f", load case {name!r}" if self.several else ""
                 print(f"deto: LAMMPS, design iteration {iteration}{where}: {line}", file=sys.stderr, flush=True)
 
-    def _checkpoint(self, iteration: int) -> None:
+    def _checkpoint(self, iteration: int, final: bool = False) -> None:
+        """checkpoint.npz after design iteration ``iteration``; ``final``: the design iterations
+        are over, and it keeps the last one's design and equilibria for the finish."""
         if self.output:
             with phase("writing checkpoint.npz"):
-                self._write_checkpoint(iteration)
+                self._write_checkpoint(iteration, final)
 
-    def _write_checkpoint(self, iteration: int) -> None:
+    def _write_checkpoint(self, iteration: int, final: bool = False) -> None:
         if self.output:
             self.output.checkpoint(iteration, self.chi, np.stack(self.positions), self.history,
                                    time.perf_counter() - self.start, [e.solver_state() for e in self.engines],
                                    law_elongation=self.elongations.state(),
-                                   optimizer_state=self.optimisation.updater.state())
+                                   optimizer_state=self.optimisation.updater.state(),
+                                   final=self._final_state() if final else None)
 
     def _whole(self, chi: np.ndarray, eqs) -> tuple[np.ndarray, list]:
         """A design and its equilibria as the whole structure's (a half model's unfolded)."""
@@ -324,11 +365,17 @@ class Run:
         if self.output:
             self.output.summary(result.summary())
             if not self.interrupted and self.case.output.pictures and history:
-                from deto_lammps.io.pictures import plot_run
-
-                with phase("drawing the pictures"):
-                    plot_run(self.output.dir, lattice.diameter, self.case.name)
+                self._pictures()
         return result
+
+    def _pictures(self) -> None:
+        from deto_lammps.io.pictures import plot_run
+
+        try:
+            with phase("drawing the pictures"):
+                plot_run(self.output.dir, self.problem.lattice.diameter, self.case.name)
+        except OSError as err:
+            raise PicturesUnwritten(err.errno, err.strerror or str(err), err.filename) from err
 
     def _engine_seconds(self) -> dict | None:
         timed = [e.timings for e in self.engines if hasattr(e, "timings")]
@@ -353,8 +400,10 @@ class Run:
                 evaluation = evaluate_all(self.problem, self.engines, chi_01)
         except EquilibriumError as err:
             return out | {"error_01": str(err)}
-        except RunInterrupted:
-            return out | {"error_01": "interrupted before its equilibrium was found"}
+        except RunInterrupted as stop:  # the checkpoint holds the last design iteration: a resume finishes
+            stop.during = "the 0-1 evaluation"
+            self.interrupted = stop
+            return out
         self.elongations.add(chi_01, evaluation.equilibria)
         if self.output:
             self._dumps_of_each("final_01", len(self.history), chi_01, evaluation.equilibria)
@@ -400,6 +449,12 @@ class Run:
                 "little); output.zero_one = false skips it")
 
 
+class PicturesUnwritten(OSError):
+    """The pictures of a run could not be written (``filename`` is None where PIL or matplotlib
+    do not name it); the results before them (summary.json, the final dumps) are whole, and
+    ``deto plot DIR`` draws them again."""
+
+
 def reaction_column_names(names, n_supports: int, axes: str = "xy") -> list[str]:
     """History columns of the support reactions: reaction_S_x, reaction_S_y (, reaction_S_z) per
     [[supports]] entry S (0-based), suffixed _NAME per load case when there are several."""
@@ -419,13 +474,20 @@ def reaction_columns(problem: Problem, chi: np.ndarray, eqs, n_supports: int) ->
     return out
 
 
-def _resume_state(out, problem: Problem) -> dict:
+def _resume_state(out, problem: Problem, case: Case) -> dict:
+    """The checkpoint in ``out``, checked against the problem (``CheckpointError`` when it cannot
+    be resumed from): read before any engine starts."""
     if out is None or not (Path(out) / CHECKPOINT).exists():
         raise FileNotFoundError(f"nothing to resume: {out}/{CHECKPOINT} does not exist")
-    state = load_checkpoint(Path(out))
-    if len(state["positions"]) != len(problem.names):
-        raise ValueError(f"{out}/{CHECKPOINT} holds {len(state['positions'])} load case(s), the case has "
-                         f"{len(problem.names)}: it belongs to another case")
+    lattice = problem.lattice
+    state = load_checkpoint(Path(out), Layout(len(problem.initial_chi()), len(problem.names), lattice.n_particles,
+                                              lattice.dim, lattice.n_bonds))
+    cap = case.optimizer.max_iterations
+    if state["final"] is None and state["iteration"] >= cap:
+        raise CheckpointError(f"{out}/{CHECKPOINT} holds design iteration {state['iteration']}, at the cap "
+                              f"(optimizer.max_iterations = {cap}), without the design it evaluated (it was written "
+                              f"by an earlier version): --set optimizer.max_iterations={state['iteration'] + 1} "
+                              "or more continues it")
     return state
 
 

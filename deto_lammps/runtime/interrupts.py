@@ -34,10 +34,11 @@ SOFT, HARD = "soft", "hard"
 
 
 class RunInterrupted(Exception):
-    """A run stopped by a signal; ``signum`` the first signal received."""
+    """A run stopped by a signal; ``signum`` the first signal received; ``during``: what it
+    stopped other than a design iteration (``"the 0-1 evaluation"``), or None."""
 
-    def __init__(self, signum: int, immediate: bool):
-        self.signum, self.immediate = signum, immediate
+    def __init__(self, signum: int, immediate: bool, during: str | None = None):
+        self.signum, self.immediate, self.during = signum, immediate, during
         super().__init__(f"stopped by {signal.Signals(signum).name}")
 
     @property
