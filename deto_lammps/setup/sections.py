@@ -297,7 +297,8 @@ class Output(Section):
     dump_every: Annotated[int, Field(ge=0, description="write a dump every N design iterations (0: final only)")] = 50
     progress: Annotated[bool, Field(description="print one line per design iteration")] = True
     checkpoint_every: Annotated[
-        int, Field(ge=0, description="write checkpoint.npz every N design iterations for --resume (0: never)")
+        int, Field(ge=0, description="write checkpoint.npz every N design iterations for --resume (0: only where "
+                   "the design iterations end or stop)")
     ] = 10
     stress: Annotated[bool, Field(description="add per-particle stress (GPa) to the dumps and a stress map")] = False
     zero_one: Annotated[
