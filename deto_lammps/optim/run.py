@@ -203,9 +203,9 @@ class Run:
                 "residual": np.array([eq.residual for eq in eqs], dtype=float),
                 "iterations": np.array([eq.iterations for eq in eqs], dtype=np.int64),
                 "small_displacement": np.array([eq.small_displacement for eq in eqs], dtype=bool),
-                "step": {"c": ev.c, "c_cases": list(ev.c_cases), "objective": self.last.objective,
-                         "constraints": list(self.last.constraints), "converged": self.converged,
-                         "cycle_since": self.cycle_since}}
+                "step": {"c": float(ev.c), "c_cases": [float(c) for c in ev.c_cases],
+                         "objective": float(self.last.objective), "converged": self.converged,
+                         "constraints": [float(v) for v in self.last.constraints], "cycle_since": self.cycle_since}}
 
     def _record(self, iteration: int, step: DesignStep, t0: float, progress, callback) -> None:
         """The history row of one design iteration, the cycle watch, its dump, progress and callback."""
