@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 import tomli_w
@@ -18,6 +20,40 @@ def pytest_runtest_call(item):
         if isinstance(err, PluginBuildError) and current_build().version < PLUGIN_TESTED_SINCE:
             pytest.skip(str(err).split(";")[0])
         raise
+
+
+# --- the README's `pytest` leaves the slow tests to CI ---------------------------------------------
+# A bare `pytest` (no test paths, no -m) deselects the tests marked `slow` and says how many; .ci/run
+# runs them next with `pytest -m slow`. Naming tests (`pytest tests/test_x.py`, a node id), any -m
+# expression (`-m slow`, `-m versions`, `-m "not slow"`) or DETO_ALL_TESTS=1 selects as pytest
+# always does. A hook rather than `addopts = "-m 'not slow'"`: a -m on the command line replaces the
+# one in addopts, so `pytest -m versions` would bring the slow tests back anyway, and
+# `pytest tests/test_slurm.py` would silently deselect the file's own tests.
+ALL_TESTS_VARIABLE = "DETO_ALL_TESTS"
+_SLOW_LEFT_OUT = pytest.StashKey[int]()
+
+
+def _leaves_slow_tests_out(config) -> bool:
+    named = config.args_source == pytest.Config.ArgsSource.ARGS
+    return not (named or config.option.markexpr or os.environ.get(ALL_TESTS_VARIABLE, "") not in ("", "0"))
+
+
+def pytest_collection_modifyitems(config, items):
+    if not _leaves_slow_tests_out(config):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]
+    config.stash[_SLOW_LEFT_OUT] = len(slow)
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    left_out = config.stash.get(_SLOW_LEFT_OUT, 0)
+    if left_out:
+        terminalreporter.write_line(
+            f"{left_out} slow tests not run: CI runs them after this (.ci/run: pytest -m slow); "
+            f"{ALL_TESTS_VARIABLE}=1 pytest runs every test (docs/developer/testing.md)")
 
 
 def beam_dict(nelx=12, nely=5, force=-1.0, fixes=("xy", "y"), **sections):

@@ -32,10 +32,19 @@ def _slurm_up() -> str | None:
     return None
 
 
-pytestmark = pytest.mark.skipif(_slurm_up() is not None, reason=_slurm_up() or "")
+pytestmark = [pytest.mark.skipif(_slurm_up() is not None, reason=_slurm_up() or ""), pytest.mark.slow]
 
-SLOW = beam_toml(36, 12, force=-1.0, name="job", optimizer={"max_iterations": 300}, solver={"ftol": 1e-6},
-                 output={"pictures": False, "checkpoint_every": 1000, "dump_every": 0})
+# No test here depends on how fast the machine is. The runs never converge (tol = 1e-9: on this
+# beam max |dchi| stays above 3.7e-3 through 300 iterations, measured), so a run ends at its cap
+# (300: the test stops it at 8, or 1,000,000) or by a signal; a job's time limit is lowered by the
+# test once the run is under way; jobs that must run on get an hour, so that their USR1@300
+# warning cannot come while the test watches them.
+OUTPUT = {"pictures": False, "checkpoint_every": 1000, "dump_every": 0}
+SLOW = beam_toml(36, 12, force=-1.0, name="job", optimizer={"max_iterations": 300, "tol": 1e-9},
+                 solver={"ftol": 1e-6}, output=OUTPUT)
+ENDLESS = beam_toml(36, 12, force=-1.0, name="job", optimizer={"max_iterations": 1_000_000, "tol": 1e-9},
+                    solver={"ftol": 1e-6}, output=OUTPUT)
+HOUR = "#SBATCH --time=01:00:00\n"
 
 
 def readme_recipe(case: Path, out: Path, ntasks: int = 2, extra: str = "") -> str:
@@ -78,19 +87,28 @@ def wait_gone(job: str, timeout: float = 300) -> None:
     raise AssertionError(f"job {job} still in the queue after {timeout} s")
 
 
-def wait_rows(history: Path, n: int, timeout: float = 240) -> None:
+def wait_rows(history: Path, n: int, timeout: float = 600) -> None:
+    """Wait until ``history`` holds ``n`` design iterations (``timeout`` only guards against a hang)."""
     deadline = time.time() + timeout
     while time.time() < deadline:
         if history.exists() and history.stat().st_size and len(history.read_text().splitlines()) > n:
             return
-        time.sleep(0.5)
+        time.sleep(0.1)
     raise AssertionError(f"{history} did not reach {n} rows")
+
+
+def run_seconds(job: str) -> int:
+    """How long the job has been running (``scontrol show job``'s RunTime, [days-]hh:mm:ss)."""
+    text = subprocess.run(["scontrol", "show", "job", "-o", job], capture_output=True, text=True).stdout
+    days, _, clock = re.search(r"RunTime=(\S+)", text).group(1).rpartition("-")
+    hours, minutes, seconds = (int(v) for v in clock.split(":"))
+    return ((int(days or 0) * 24 + hours) * 60 + minutes) * 60 + seconds
 
 
 def test_scancel_then_resubmitted_recipe_continues(tmp_path):
     case, out = tmp_path / "job.toml", tmp_path / "run"
     case.write_text(SLOW)
-    job = sbatch(readme_recipe(case, out), tmp_path)
+    job = sbatch(readme_recipe(case, out, extra=HOUR), tmp_path)
     wait_rows(out / "history.csv", 8)
     subprocess.run(["scancel", "--full", "--signal=TERM", job], check=True)
     wait_gone(job)
@@ -100,35 +118,42 @@ def test_scancel_then_resubmitted_recipe_continues(tmp_path):
     assert stopped == int(read_history(out / "history.csv")["iteration"][-1]) >= 8
     log = (tmp_path / f"slurm-{job}.out").read_text()
     assert "Traceback" not in log and "continue with: deto run --resume" in log
-    again = sbatch(readme_recipe(case, out), tmp_path)  # the same script, resubmitted
-    wait_gone(again, 600)
+    again = sbatch(readme_recipe(case, out, extra=HOUR), tmp_path)  # the same script, resubmitted
+    wait_gone(again, 1800)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] in ("converged", "max_iterations"), summary
+    assert summary["status"] == "max_iterations", summary
     history = read_history(out / "history.csv")
-    assert list(history["iteration"]) == list(range(1, len(history["iteration"]) + 1))
-    assert len(history["iteration"]) > stopped
-    third = sbatch(readme_recipe(case, out), tmp_path)
+    assert list(history["iteration"]) == list(range(1, 301))
+    third = sbatch(readme_recipe(case, out, extra=HOUR), tmp_path)
     wait_gone(third)
     assert "holds a finished run" in (tmp_path / f"slurm-{third}.out").read_text()
 
 
 def test_time_limit_with_a_warning_signal_leaves_a_resumable_folder(tmp_path):
-    """--time 1 minute, USR1 50 s ahead (SLURM may send it up to a minute early): the run ends
-    its iteration and checkpoints before the limit; the resubmitted script continues."""
+    """A time limit that arrives while the run is under way: once it has made 3 iterations the
+    test lowers the job's limit to 1-2 minutes ahead (scontrol update TimeLimit), so SLURM sends
+    the USR1 warning 50 s ahead (or up to a minute earlier) and SIGTERM at the limit. The run ends
+    its iteration on USR1 (or, on SIGTERM, keeps its last finished one) and checkpoints; the
+    resubmitted script continues from it. The run cannot end by itself, so however fast or slow
+    its iterations are, the outcome is the same."""
     case, out = tmp_path / "job.toml", tmp_path / "run"
-    case.write_text(SLOW.replace("max_iterations = 300", "max_iterations = 2000").replace("ftol = 1e-06", "ftol = 1e-09"))
-    script = readme_recipe(case, out, extra="#SBATCH --time=00:01:00\n").replace("USR1@300", "USR1@50")
-    job = sbatch(script, tmp_path)
-    wait_gone(job, 240)
+    case.write_text(ENDLESS)
+    job = sbatch(readme_recipe(case, out, extra="#SBATCH --time=00:30:00\n").replace("USR1@300", "USR1@50"), tmp_path)
+    wait_rows(out / "history.csv", 3)
+    limit = run_seconds(job) // 60 + 2
+    subprocess.run(["scontrol", "update", f"JobId={job}", f"TimeLimit={limit}"], check=True)
+    wait_gone(job, 600)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["interrupted_by"] in ("SIGUSR1", "SIGTERM"), summary
-    assert load_checkpoint(out)["iteration"] == int(read_history(out / "history.csv")["iteration"][-1])
+    stopped = int(read_history(out / "history.csv")["iteration"][-1])
+    assert load_checkpoint(out)["iteration"] == stopped >= 3
     assert "Traceback" not in (tmp_path / f"slurm-{job}.out").read_text()
-    again = sbatch(readme_recipe(case, out, extra="#SBATCH --time=00:01:00\n").replace("USR1@300", "USR1@50"),
-                   tmp_path)
-    wait_rows(out / "history.csv", len(read_history(out / "history.csv")["iteration"]) + 2)
+    again = sbatch(readme_recipe(case, out, extra=HOUR), tmp_path)
+    wait_rows(out / "history.csv", stopped + 1)
     subprocess.run(["scancel", again])
     wait_gone(again)
+    history = read_history(out / "history.csv")
+    assert list(history["iteration"]) == list(range(1, len(history["iteration"]) + 1)), "continued, not restarted"
 
 
 def test_sweep_on_slurm_workers(tmp_path):
