@@ -2,6 +2,7 @@
 run's set-up, the predictor's factorisations, the 0-1 evaluation; rank 0 alone."""
 
 import io
+import re
 import time
 
 import numpy as np
@@ -34,14 +35,23 @@ def lines_of(out) -> list[str]:
     return [line for line in out.getvalue().splitlines() if line]
 
 
+def wait_for_reports(out, prefix: str, count: int, timeout: float = 120.0) -> None:
+    """Until ``count`` lines of ``out`` start with ``prefix``: the phase lasts as long as the
+    watcher needs, not a fixed time (``timeout`` only guards against a hang)."""
+    deadline = time.perf_counter() + timeout
+    while sum(line.startswith(prefix) for line in lines_of(out)) < count:
+        assert time.perf_counter() < deadline, lines_of(out)
+        time.sleep(0.01)
+
+
 def test_a_phase_reports_once_past_its_threshold_and_says_how_long_it_took():
     out = io.StringIO()
     with phase("work", after=0.05, every=0.05, out=out) as p:
-        time.sleep(0.4)
+        wait_for_reports(out, "deto: work in progress", 2)
     lines = lines_of(out)
     assert lines[0].startswith("deto: work in progress, ") and lines[0].endswith(" s"), lines
     assert sum(line.startswith("deto: work in progress") for line in lines) >= 2, lines
-    assert lines[-1].startswith("deto: work took ") and p.seconds >= 0.4
+    assert lines[-1].startswith("deto: work took ") and p.seconds >= 0.05 * 2
     time.sleep(0.15)  # the watcher saw the end: nothing more
     assert lines_of(out) == lines
 
@@ -88,7 +98,7 @@ def test_nested_phases_prefix_their_reports_and_the_outer_one_stays_quiet_meanwh
     out = Stamped()
     with phase("outer", after=0.05, every=0.1, out=out):
         with phase("inner", after=0.0, every=0.03, out=out):
-            time.sleep(0.4)
+            wait_for_reports(out, "deto: outer: inner in progress", 3)
             say("a note", out=out)
     lines = [line for _, line in out.lines]
     inner = [line for line in lines if line.startswith("deto: outer: inner in progress")]
@@ -133,7 +143,8 @@ def test_the_watcher_reports_during_a_factorisation(monkeypatch):
     factorize(matrix)
     t1 = time.perf_counter()
     n = f"{matrix.shape[0]:,}"
-    during = [t for t, line in out.lines if line == f"deto: factorising the tangent of {n} unknowns in progress, 0 s"]
+    during = [t for t, line in out.lines if re.fullmatch(f"deto: factorising the tangent of {n} unknowns in progress, "
+                                                         r"\d+ s", line)]
     assert out.lines[0][1] == f"deto: factorising the tangent of {n} unknowns (about 0 s)"
     assert len([t for t in during if t < t1 - 0.01]) >= 2, (t1 - t0, out.lines)
 
@@ -157,7 +168,9 @@ def test_a_run_reports_each_phase(tmp_path, capsys, monkeypatch):
     case = tmp_path / "p.toml"
     case.write_text(beam_toml(16, 6, name="p", optimizer={"max_iterations": 3}, output={"pictures": False}))
     assert main(["run", str(case), "--out", str(tmp_path / "p"), "--quiet"]) == 1
-    err = capsys.readouterr().err
+    # how long each phase took depends on the machine: "took 0 s" on an idle one, more under load
+    err = re.sub(r"took \d+ s\b", "took 0 s", capsys.readouterr().err)
+    err = re.sub(r"took up to \d+ s\b", "took up to 0 s", err)
     for line in ("deto: setup: building the lattice took 0 s",
                  "deto: setup: supports, loads and passive regions on 93 particles took 0 s",
                  "deto: setup: LAMMPS: writing the data file (93 atoms, 237 bonds) took 0 s",
