@@ -85,3 +85,4 @@ nav:
       - Driving LAMMPS from Python: developer/lammps.md
       - Design notes: developer/design-notes.md
       - Documentation: developer/documentation.md
+      - Testing: developer/testing.md

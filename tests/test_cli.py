@@ -155,7 +155,7 @@ def test_shipped_cases_are_valid(name, tmp_path):
 def test_readme_commands_are_what_ci_runs():
     readme = (ROOT / "README.md").read_text()
     ci = (ROOT / ".ci" / "run").read_text()
-    test_command = readme.split("Run the tests:")[1].split("```bash\n")[1].split("\n")[0]
+    test_command = readme.split("Run the tests")[1].split("```bash\n")[1].split("\n")[0]
     assert test_command in ci
 
 

@@ -39,7 +39,11 @@ def check_cell(result):
         assert CLEAR_ERRORS.search(result.error), result.error
 
 
-@pytest.mark.parametrize("cell", [c for c in MATRIX if "beyond the domain" not in c])
+SLOW_CELLS = ("rmin 10 D (a third of the domain)", "f 0.05")  # the longest cells: .ci/run runs them after pytest
+
+
+@pytest.mark.parametrize("cell", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CELLS else c
+                                  for c in MATRIX if "beyond the domain" not in c])
 def test_extreme_cell(cell):
     overrides = SMALL if cell != "lattice 3 x 2" else SMALL[2:]
     result = optimize(load_case(ROOT / "cases" / "quick.toml", overrides + MATRIX[cell]))
@@ -78,6 +82,7 @@ def test_tiny_load_keeps_relative_precision():
     assert c_lammps == pytest.approx(c_exact, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_island_cut_off_from_the_supports_floats_without_harm(rng):
     """An unloaded solid island inside void (held only by chi_min^2p k0 bonds) must not stop
     either engine, and both must agree on the loaded structure."""

@@ -1,5 +1,6 @@
 """Fuzzing the case loader: no input may end in a traceback, only a Case or a CaseError."""
 
+import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -54,6 +55,7 @@ def _no_traceback(path):
         assert str(err)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(case_dicts)
 def test_structured_cases(tmp_path, data):
@@ -65,6 +67,7 @@ def test_structured_cases(tmp_path, data):
     _no_traceback(path)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.text(max_size=300))
 def test_arbitrary_text(tmp_path, text):
@@ -73,6 +76,7 @@ def test_arbitrary_text(tmp_path, text):
     _no_traceback(path)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.text(max_size=40), max_size=4))
 def test_arbitrary_overrides(overrides):

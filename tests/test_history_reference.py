@@ -27,7 +27,8 @@ def _recorder():
 
 
 @pytest.mark.versions
-@pytest.mark.parametrize("name", sorted(REFERENCE))
+# base50 (the paper's 135 x 45 beam, 50 iterations) is paper-sized: it runs in .ci/run after the README's pytest
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "base50" else n for n in sorted(REFERENCE)])
 def test_history_is_the_recorded_one(name):
     recorder = _recorder()
     got = recorder.record(*recorder.RUNS[name])

@@ -41,6 +41,23 @@ def wait_for_iteration(proc, n):
     raise AssertionError(f"the run ended before iteration {n}: {proc.stderr.read()[-2000:]}")
 
 
+def wait_until_caught(proc, signum, timeout=120.0):
+    """Until ``proc`` has a handler for ``signum`` (Linux: the SigCgt mask of /proc/PID/status):
+    from then on the signal cannot kill it, however slowly the interpreter started."""
+    mask = 1 << (signum - 1)
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            status = Path(f"/proc/{proc.pid}/status").read_text()
+        except FileNotFoundError:  # it ended meanwhile
+            break
+        caught = next(line for line in status.splitlines() if line.startswith("SigCgt:"))
+        if int(caught.split()[1], 16) & mask:
+            return
+        time.sleep(0.001)
+    raise AssertionError(f"PID {proc.pid} never caught {signal.Signals(signum).name}")
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The same case run without interruption."""
@@ -80,39 +97,40 @@ def resume_matches(folder: Path, reference):
 
 @pytest.mark.parametrize("signum,count,immediate", [
     (signal.SIGINT, 1, False),     # Ctrl-C: the iteration under way is finished
-    (signal.SIGINT, 2, True),      # Ctrl-C twice: at once
+    pytest.param(signal.SIGINT, 2, True, marks=pytest.mark.slow),  # Ctrl-C twice: at once
     (signal.SIGTERM, 1, True),     # scancel, the time limit: at once
-    (signal.SIGUSR1, 1, False),    # #SBATCH --signal=USR1@...: ahead of the limit
+    pytest.param(signal.SIGUSR1, 1, False, marks=pytest.mark.slow),  # #SBATCH --signal=USR1@...: ahead of the limit
 ])
 def test_signal_leaves_a_folder_that_resumes_bit_for_bit(tmp_path, reference, signum, count, immediate):
     (tmp_path / "sig.toml").write_text(CASE)
     folder = tmp_path / "run"
     proc = start(["run", str(tmp_path / "sig.toml"), "--out", str(folder)])
     wait_for_iteration(proc, 5)
-    t0 = time.perf_counter()
     for _ in range(count):
         proc.send_signal(signum)
         time.sleep(0.02)
-    _, err = proc.communicate(timeout=60)
-    assert time.perf_counter() - t0 < 10
+    _, err = proc.communicate(timeout=120)  # only against a hang: the run obeyed if it stopped short of its cap
     check_interrupted(folder, proc, err, signum, immediate)
+    assert load_checkpoint(folder)["iteration"] < 40
     resume_matches(folder, reference)
 
 
+@pytest.mark.slow
 def test_second_process_on_a_folder_is_refused_and_a_stale_lock_taken_over(tmp_path):
-    # long enough that the first run is still going while two more processes start (~2 s each)
     (tmp_path / "sig.toml").write_text(CASE.replace("max_iterations = 40", "max_iterations = 400"))
     folder = tmp_path / "run"
     first = start(["run", str(tmp_path / "sig.toml"), "--out", str(folder)])
     wait_for_iteration(first, 2)
+    first.send_signal(signal.SIGSTOP)  # alive and holding the folder, however long the next two take to start
     second = subprocess.run(DETO + ["run", "--resume", str(folder)], capture_output=True, text=True)
     assert second.returncode == 2
     assert f"is in use by PID {first.pid} on " in second.stderr and "since" in second.stderr
     again = subprocess.run(DETO + ["run", str(tmp_path / "sig.toml"), "--out", str(folder), "--overwrite"],
                            capture_output=True, text=True)
     assert again.returncode == 2 and "is in use by" in again.stderr  # --overwrite does not beat a live run
-    first.send_signal(signal.SIGINT)
-    first.communicate(timeout=60)
+    first.send_signal(signal.SIGINT)  # pending while stopped, acted on as it continues
+    first.send_signal(signal.SIGCONT)
+    first.communicate(timeout=120)
     # a crash: SIGKILL leaves the lock behind; the next run takes it over with a note
     stopped_at = load_checkpoint(folder)["iteration"]
     crash = start(["run", "--resume", str(folder)])
@@ -150,6 +168,7 @@ def test_output_that_cannot_be_written_names_the_file_and_keeps_the_checkpoint(t
 
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_signal_to_mpiexec_stops_every_rank(tmp_path, signum):
     (tmp_path / "sig.toml").write_text(CASE)
@@ -172,17 +191,20 @@ def test_signal_to_mpiexec_stops_every_rank(tmp_path, signum):
     assert (summary["status"], summary["iterations"], summary["error"]) == ("max_iterations", 40, None)
 
 
+@pytest.mark.slow
 def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
     (tmp_path / "base.toml").write_text(CASE)
     (tmp_path / "s.toml").write_text('case = "base.toml"\n[grid]\n"optimizer.f" = [0.5, 0.55, 0.6]\n')
     out = tmp_path / "out"
     proc = start(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "2"])
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # only against a hang
     while time.time() < deadline:  # wait until a case is well under way
         rows = [len(read_history(h)["iteration"]) for h in out.glob("*/history.csv") if h.stat().st_size > 200]
         if rows and max(rows) >= 5:
             break
         time.sleep(0.2)
+    else:
+        raise AssertionError("no case of the sweep reached 5 iterations")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err
@@ -204,8 +226,8 @@ def test_a_warning_signal_before_the_run_listens_is_kept(tmp_path):
     (tmp_path / "sig.toml").write_text(CASE)
     folder = tmp_path / "run"
     proc = start(["run", str(tmp_path / "sig.toml"), "--out", str(folder), "--quiet"])
-    time.sleep(0.3)  # inside the imports: the run's own signal handling is not set up yet
-    assert not folder.exists()
+    wait_until_caught(proc, signal.SIGUSR1)  # held, first thing the process does: before the imports
+    assert not folder.exists()  # the run's own signal handling is not set up yet
     proc.send_signal(signal.SIGUSR1)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGUSR1, err

@@ -218,8 +218,10 @@ def test_multigrid_on_several_ranks_holds_a_part_s_hierarchy_per_rank(monkeypatc
     assert memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2) == memory.peak_bytes_per_rank(size, "lammps", "amg")
 
 
-@pytest.mark.parametrize("shape,parts", [((560, 360), 2), ((560, 360), 4), ((120, 80), 2), ((150, 58, 13), 2),
-                                         ((150, 58, 13), 4)])
+@pytest.mark.parametrize("shape,parts", [pytest.param((560, 360), 2, marks=pytest.mark.slow),
+                                         pytest.param((560, 360), 4, marks=pytest.mark.slow), ((120, 80), 2),
+                                         pytest.param((150, 58, 13), 2, marks=pytest.mark.slow),
+                                         pytest.param((150, 58, 13), 4, marks=pytest.mark.slow), ((40, 16, 6), 2)])
 def test_a_rank_s_part_is_within_its_bound(shape, parts):
     """schwarz_part_particles bounds the parts SchwarzPartition cuts (the estimate's premise),
     within 1.1 x in 2D and 1.6 x in 3D (its faces are counted twice)."""

@@ -16,6 +16,7 @@ from deto_lammps.io.dumps import read_dump
 from deto_lammps.io.history import read_history
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
+pytestmark = pytest.mark.slow  # every test here runs on 2 MPI ranks: after the README's pytest, in .ci/run
 CASE = beam_toml(20, 7, force=-0.5, name="mpi", optimizer={"max_iterations": 15}, solver={"ftol": 1e-8},
                  output={"dump_every": 5, "stress": True, "pictures": False})
 

@@ -320,6 +320,7 @@ def inverter_oc(tmp_path_factory):
     return optimize(case, out=out), out
 
 
+@pytest.mark.slow
 def test_inverter_oc_reproduces_the_published_cycle(inverter_oc):
     """Published (an independent exact code): u_out = +0.0022 mm at the uniform start; after 400
     iterations it alternates about -0.0121 / -0.0110 mm, never meeting the stop rule. The
@@ -347,6 +348,7 @@ def test_inverter_oc_reproduces_the_published_cycle(inverter_oc):
 
 # --- 5. MMA against OC ------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_mma_matches_oc_on_the_quick_beam():
     """cases/quick.toml's beam (30 x 10, f = 0.6), Newton: MMA's final c within 0.5 % of OC's."""
     runs = {}
@@ -363,6 +365,7 @@ def test_mma_matches_oc_on_the_quick_beam():
     assert mma.constraints[0]["kind"] == "volume" and mma.constraints[0]["holds"], mma.constraints
 
 
+@pytest.mark.slow
 def test_mma_inverter_converges_beyond_ocs_best(inverter_oc):
     """The same 40 x 20 inverter by MMA (move 0.1, tol 1e-2): converges, with u_out at least as
     negative as the best OC reached in its 400 iterations."""
@@ -421,6 +424,7 @@ def test_resume_with_mma_is_bit_for_bit(tmp_path, projection):
 
 # --- 7. projection reaches black and white ----------------------------------------------------
 
+@pytest.mark.slow
 def test_projection_reaches_black_and_white(tmp_path):
     """A 20 x 8 beam, density filter, MMA: with projection (beta 1 -> 32, doubled every 20
     iterations or when the design meets tol) the final grey fraction is below 0.05, without it
@@ -485,6 +489,7 @@ def _check_min_volume(run, c_star):
     assert constraint["kind"] == "compliance" and constraint["limit"] == c_star and constraint["holds"], why
 
 
+@pytest.mark.slow
 def test_minimum_volume_recovers_the_volume_of_a_compliance_optimum():
     """The density filter (exact sensitivities): OC's c* at f = 0.5, then min volume s.t. c <= c*
     by MMA from f = 0.6: the volume fraction comes back to 0.5."""

@@ -24,11 +24,13 @@ def test_more_material_gives_a_stiffer_design():
     assert c[0] > c[1] > c[2]
 
 
+@pytest.mark.slow
 def test_a_wide_filter_costs_stiffness():
     """Fig. 10: c at rmin = 3D lies above c at rmin = 1.5D."""
     assert run("quick.toml", "optimizer.rmin=3.0").c > run("quick.toml", "optimizer.rmin=1.5").c
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("force,expect_differ", [(0.01, False), (3.0, True)])
 def test_hinges_and_rollers_differ_only_under_large_load(force, expect_differ):
     """Sect. 4.5 on a 45 x 15 lattice: at a load small enough for linear theory the central-axis

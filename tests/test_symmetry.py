@@ -233,6 +233,7 @@ def test_stress_dump_of_a_half_run_is_the_whole_structures(tmp_path):
         np.testing.assert_allclose(half[name], whole[name], atol=1e-9 * np.abs(whole[name]).max())
 
 
+@pytest.mark.slow
 def test_half_model_on_two_mpi_ranks_matches_serial(tmp_path):
     import os
     import subprocess

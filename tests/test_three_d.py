@@ -386,6 +386,7 @@ def test_slab_one_layer_thick_reproduces_the_2d_beam(tmp_path):
     assert r3.c_01 == pytest.approx(r2.c_01, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_3d_run_writes_3d_dumps_pictures_and_resumes_bit_for_bit(tmp_path):
     from deto_lammps.io.dumps import read_dump
     from deto_lammps.optim.run import optimize
