@@ -45,9 +45,11 @@ LMP_VERSION, LMP_PACKAGES = lmp_build()
 plugin_laws = pytest.mark.skipif("PLUGIN" not in LMP_PACKAGES, reason=f"{LMP} has no PLUGIN package")
 
 
-def plugin_law(law: str):
+def plugin_law(law: str, *marks):
     """A law parameter that needs bond_style deto skips where the lmp cannot load plugins."""
-    return law if law in ("harmonic", "morse") else pytest.param(law, marks=plugin_laws)
+    if law in ("harmonic", "morse"):
+        return pytest.param(law, marks=list(marks)) if marks else law
+    return pytest.param(law, marks=[plugin_laws, *marks])
 
 
 def equilibrium_dump(folder):
@@ -119,7 +121,7 @@ def test_exported_input_reproduces_c_serial(tmp_path, law):
 @pytest.mark.versions
 @needs_lmp
 @needs_mpiexec
-@pytest.mark.parametrize("law", ["harmonic", plugin_law("tanh")])
+@pytest.mark.parametrize("law", ["harmonic", plugin_law("tanh", pytest.mark.slow)])
 def test_exported_input_runs_on_two_ranks(tmp_path, law):
     run = run_case(tmp_path, "e_mpi", material={"law": law, "a": 10.0}, **COMMON)
     summary = json.loads((run / "summary.json").read_text())
@@ -221,7 +223,7 @@ def test_export_under_displacement_control_imposes_the_displacement(tmp_path, la
 
 @needs_lmp
 # the version matrix runs harmonic only: tanh from rest to ftol 1e-7 takes 90 s of FIRE in 3D
-@pytest.mark.parametrize("law", [pytest.param("harmonic", marks=pytest.mark.versions), plugin_law("tanh")])
+@pytest.mark.parametrize("law", [pytest.param("harmonic", marks=pytest.mark.versions), plugin_law("tanh", pytest.mark.slow)])
 def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
     """A 3D (fcc) design exported runs in plain LAMMPS (dimension 3, no enforce2d) to the run's c,
     and its data file and dump carry z and uz."""
@@ -251,7 +253,9 @@ def test_export_of_a_3d_design_reproduces_c(tmp_path, law):
 
 @pytest.mark.versions
 @needs_lmp
-@pytest.mark.parametrize("law", ["harmonic", "tanh", "exp-compression-soft"])
+# the tabulated nonlinear laws take FIRE minutes to settle: after the README's pytest, in .ci/run
+@pytest.mark.parametrize("law", ["harmonic", pytest.param("tanh", marks=pytest.mark.slow),
+                                 pytest.param("exp-compression-soft", marks=pytest.mark.slow)])
 def test_bond_table_route_runs_without_the_plugin(tmp_path, law):
     """--bond-table writes the law as bond_style table: no plugin load, so it runs on a LAMMPS
     without the PLUGIN package (Debian's), and prints the c of the design's exact equilibrium

@@ -100,6 +100,7 @@ def test_period_two_cycle_is_told_from_a_damped_oscillation():
     assert not period_two_cycle(cycling[:5], [0.2] * 5, move=0.2)  # too short to tell
 
 
+@pytest.mark.slow
 def test_cantilever_cycle_is_reported_and_smaller_damping_converges():
     """docs/developer/design-notes.md, *OC damping and period-2 cycles*: with p = 2 and damping 0.5 a cantilever falls into a period-2 cycle at the
     move limit; damping 0.3 converges to a lower c."""

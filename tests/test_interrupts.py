@@ -185,7 +185,8 @@ def test_signal_to_mpiexec_stops_every_rank(tmp_path, signum):
     checkpoint = load_checkpoint(folder)
     assert checkpoint["iteration"] == int(read_history(folder / "history.csv")["iteration"][-1])
     done = subprocess.run([str(MPIEXEC), "-n", "2"] + DETO + ["run", "--resume", str(folder), "--quiet"],
-                          capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+                          capture_output=True, text=True, timeout=1800, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    # (the timeout only guards against a hang: on 2 cores shared with other jobs this resume took over 600 s)
     assert done.returncode == 1, done.stderr  # resumed to the cap of 40 iterations, as the serial reference
     summary = json.loads((folder / "summary.json").read_text())
     assert (summary["status"], summary["iterations"], summary["error"]) == ("max_iterations", 40, None)

@@ -64,6 +64,7 @@ def test_shipped_sweeps_are_valid(name):
     assert len(load_sweep(ROOT / "sweeps" / name).points) >= 3
 
 
+@pytest.mark.slow
 def test_four_cases_on_a_local_dask_cluster(tmp_path):
     """Issue 6: a 4-case sweep on a LocalCluster, one failing case recorded without stopping the
     others, and an instant re-run that submits nothing."""
@@ -94,6 +95,7 @@ def test_four_cases_on_a_local_dask_cluster(tmp_path):
     assert "4 of 4 cases already finished" in messages[-1]
 
 
+@pytest.mark.slow
 def test_sweep_of_a_3d_case(tmp_path):
     """A sweep over a 3D (fcc) case: each point a 3D run, designs.png from their z mid-planes."""
     import tomli_w
