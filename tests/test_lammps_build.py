@@ -230,8 +230,9 @@ def test_the_summary_names_the_lammps_of_the_run(tmp_path):
     from deto_lammps.cli import main
 
     out = tmp_path / "q"
+    # no 0-1 evaluation: after 2 iterations its design has the load on void, and FIRE runs to its cap
     main(["run", str(REPO / "cases" / "quick.toml"), "--out", str(out), "--quiet",
-          "--set", "optimizer.max_iterations=2", "--set", "output.pictures=false"])
+          "--set", "optimizer.max_iterations=2", "--set", "output.pictures=false", "--set", "output.zero_one=false"])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["lammps_version"] == current_build().version
     # where the time went: the engine's phases, within the run's wall time

@@ -183,6 +183,7 @@ def _exported_run(tmp_path, law="harmonic"):
     return run
 
 
+@pytest.mark.slow
 @pytest.mark.versions
 @needs_lmp
 def test_exported_input_with_springs_reproduces_the_equilibrium(tmp_path):
@@ -223,6 +224,7 @@ def test_exported_input_with_springs_reproduces_the_equilibrium(tmp_path):
         assert two == pytest.approx(c, rel=1e-6)
 
 
+@pytest.mark.slow
 @needs_lmp
 def test_exported_input_with_springs_runs_on_the_sites_lmp(tmp_path):
     """The same input on Debian's LAMMPS 29 Sep 2021 (/usr/bin/lmp), where it is installed and is
