@@ -259,7 +259,6 @@ def test_tiny_load_reproduces_the_harmonic_optimum():
         np.testing.assert_allclose(result.chi, reference.chi, atol=1e-3)
 
 
-@pytest.mark.slow
 def test_saturating_design_beyond_its_limit_stops_with_a_clear_message(tmp_path):
     """tanh, a = 40 at 1 kN on the quick beam: the uniform start saturates near 0.6^4 100/40 kN
     per bond. The run must stop on the first design, name the law, a, the load and the limit."""

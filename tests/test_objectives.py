@@ -348,7 +348,6 @@ def test_inverter_oc_reproduces_the_published_cycle(inverter_oc):
 
 # --- 5. MMA against OC ------------------------------------------------------------------------
 
-@pytest.mark.slow
 def test_mma_matches_oc_on_the_quick_beam():
     """cases/quick.toml's beam (30 x 10, f = 0.6), Newton: MMA's final c within 0.5 % of OC's."""
     runs = {}
