@@ -111,6 +111,7 @@ def main(args, parser, held_signals=()) -> int:
     from deto_lammps.io.rundir import OutputExistsError
     from deto_lammps.optim.run import optimize
     from deto_lammps.runtime.interrupts import StopRequests
+    from deto_lammps.runtime.terminal import iteration_progress
     from deto_lammps.solvers.lammps.plugin import PluginBuildError
     from deto_lammps.solvers.lammps.runtime import finalize_mpi, world_rank
 
@@ -128,10 +129,10 @@ def main(args, parser, held_signals=()) -> int:
     if memory.estimate.tight and rank0:
         print(f"deto: warning: {memory.estimate.describe()}: the run may not fit", file=sys.stderr, flush=True)
     try:
-        with StopRequests() as stops:
+        with StopRequests() as stops, iteration_progress(case, print_progress, quiet, stops) as progress:
             for signum in held_signals:
                 stops.request(signum)
-            result = optimize(case, out=out, overwrite=args.overwrite, progress=None if quiet else print_progress,
+            result = optimize(case, out=out, overwrite=args.overwrite, progress=progress,
                               resume=args.resume is not None, stops=stops)
     except (OutputExistsError, RunLocked, CaseError) as err:  # CaseError: what an engine cannot run
         raise CommandError(str(err)) from None
