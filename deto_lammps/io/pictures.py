@@ -214,27 +214,96 @@ def _plot_deformed_3d(d: dict, names: list[str], png, diameter: float, title: st
     return Path(png)
 
 
-def plot_convergence(history_csv: str | Path, png: str | Path, title: str = "") -> Path:
-    h = read_history(history_csv)
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
-    cases = [k for k in h if k.startswith("c_")]
-    # under displacement control c = F.u - U_tot is negative (-U_tot without dead loads): plot -c
-    sign, label = (-1.0, "-c = U_tot - F.u (J)") if np.all(h["c"] < 0) else (1.0, "c = U* (J)")
-    ax.plot(h["iteration"], sign * h["c"], color="C0", label=label.split(" (")[0])
-    for j, k in enumerate(cases):
-        ax.plot(h["iteration"], sign * h[k], color="C0", lw=0.8, ls=("--", ":", "-.")[j % 3], label=f"{k} (load case)")
-    if cases:
-        ax.legend(fontsize=8, loc="upper right")
-    ax.set_xlabel("design iteration")
-    ax.set_ylabel(label, color="C0")
-    if np.all(sign * h["c"] > 0):
+def _goals_beside(history_csv: Path) -> dict:
+    """summary.json's ``objective`` and ``constraints`` in the folder of ``history_csv`` ({} without one)."""
+    import json
+
+    summary = history_csv.parent / "summary.json"
+    try:
+        data = json.loads(summary.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {key: data[key] for key in ("objective", "constraints") if data.get(key) is not None}
+
+
+def _response_label(response: dict) -> tuple[str, str]:
+    """(axis label, unit as printed) of an objective or constraint of summary.json."""
+    kind, unit = response.get("kind"), response.get("unit", "")
+    if kind == "displacement":
+        axis = response.get("direction")
+        name = f"output displacement u_{axis}" if axis else "output displacement"
+    else:
+        name = {"compliance": "c", "volume": "volume fraction"}.get(kind, str(kind))
+    return (f"{name} ({unit})" if unit and unit != "1" else name), ("" if unit in ("", "1") else f" {unit}")
+
+
+def convergence_figure(history: dict, goals: dict | None = None, title: str = ""):
+    """The convergence figure of a history (``read_history``'s columns) as a matplotlib Figure.
+
+    The paper's problem (no ``objective`` column): c in J, and the volume fraction on a second
+    axis against its limit. A posed problem (``objective`` and ``constraint_N`` columns; ``goals``:
+    summary.json's ``objective`` and ``constraints``, kinds and units and limits): the objective the
+    run optimises in its unit (a mechanism's output displacement in mm, the volume fraction, c in
+    J), and below it one panel per constraint, its value against a horizontal line at its limit."""
+    goals = goals or {}
+    h, it = history, history["iteration"]
+    limits = [c.get("limit") for c in goals.get("constraints") or []]
+    if "objective" not in h:
+        fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+        cases = [k for k in h if k.startswith("c_")]
+        # under displacement control c = F.u - U_tot is negative (-U_tot without dead loads): plot -c
+        sign, label = (-1.0, "-c = U_tot - F.u (J)") if np.all(h["c"] < 0) else (1.0, "c = U* (J)")
+        ax.plot(it, sign * h["c"], color="C0", label=label.split(" (")[0])
+        for j, k in enumerate(cases):
+            ax.plot(it, sign * h[k], color="C0", lw=0.8, ls=("--", ":", "-.")[j % 3], label=f"{k} (load case)")
+        if cases:
+            ax.legend(fontsize=8, loc="upper right")
+        ax.set_xlabel("design iteration")
+        ax.set_ylabel(label, color="C0")
+        if np.all(sign * h["c"] > 0):
+            ax.set_yscale("log")
+        ax2 = ax.twinx()
+        ax2.plot(it, h["volume_fraction"], color="C1", label="volume fraction")
+        if limits and limits[0] is not None:
+            ax2.axhline(limits[0], color="C1", ls="--", lw=0.8, label="limit")
+        ax2.set_ylabel("volume fraction", color="C1")
+        ax2.set_ylim(0, 1)
+        ax.set_title(title or f"final c = {h['c'][-1]:.5g} J after {int(it[-1])} iterations")
+        fig.tight_layout()
+        return fig
+    n_constraints = len([k for k in h if k.startswith("constraint_")])
+    objective = goals.get("objective") or {"kind": "objective", "unit": ""}
+    label, unit = _response_label(objective)
+    fig, axes = plt.subplots(1 + n_constraints, 1, sharex=True, figsize=(7, 3 + 2 * n_constraints), dpi=120,
+                             squeeze=False)
+    ax = axes[0, 0]
+    goal = objective.get("goal")
+    ax.plot(it, h["objective"], color="C0", label=f"objective ({goal})" if goal else "objective")
+    ax.set_ylabel(label)
+    ax.legend(fontsize=8, loc="best")
+    if objective.get("kind") == "compliance" and np.all(h["objective"] > 0):
         ax.set_yscale("log")
-    ax2 = ax.twinx()
-    ax2.plot(h["iteration"], h["volume_fraction"], color="C1")
-    ax2.set_ylabel("volume fraction", color="C1")
-    ax2.set_ylim(0, 1)
-    ax.set_title(title or f"final c = {h['c'][-1]:.5g} J after {int(h['iteration'][-1])} iterations")
+    for i in range(n_constraints):
+        cax = axes[1 + i, 0]
+        spec = (goals.get("constraints") or [])[i] if i < len(goals.get("constraints") or []) else {}
+        c_label, _ = _response_label(spec) if spec else (f"constraints[{i}]", "")
+        cax.plot(it, h[f"constraint_{i}"], color=f"C{1 + i}", label=f"constraints[{i}]")
+        if spec.get("limit") is not None:
+            cax.axhline(spec["limit"], color="k", ls="--", lw=0.8, label=f"limit {spec['limit']:.4g}")
+        cax.set_ylabel(c_label)
+        cax.legend(fontsize=8, loc="best")
+    axes[-1, 0].set_xlabel("design iteration")
+    name = label.split(" (")[0]
+    ax.set_title(title or f"final {name} = {h['objective'][-1]:.5g}{unit} after {int(it[-1])} iterations")
     fig.tight_layout()
+    return fig
+
+
+def plot_convergence(history_csv: str | Path, png: str | Path, title: str = "", goals: dict | None = None) -> Path:
+    """convergence.png of a history.csv (``convergence_figure``); ``goals`` default: the
+    summary.json beside it."""
+    history_csv = Path(history_csv)
+    fig = convergence_figure(read_history(history_csv), _goals_beside(history_csv) if goals is None else goals, title)
     fig.savefig(png)
     plt.close(fig)
     return Path(png)
