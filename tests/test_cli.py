@@ -138,7 +138,10 @@ def test_malformed_toml_exits_2(tmp_path, capsys):
 def test_bad_override_exits_2(small_case, capsys):
     assert main(["check", str(small_case), "--set", "optimizer.chi_min=2"]) == 2
     assert "optimizer.chi_min" in capsys.readouterr().err
-    assert main(["check", str(small_case), "--set", "nonsense"]) == 2
+    with pytest.raises(SystemExit) as stop:  # no '=': argparse says the form, as for any malformed argument
+        main(["check", str(small_case), "--set", "nonsense"])
+    assert stop.value.code == 2
+    assert "--set takes KEY=VALUE" in capsys.readouterr().err
 
 
 def test_console_script_help():

@@ -22,13 +22,24 @@ class CommandError(Exception):
         self.code = code
 
 
+class _KeyValue(argparse._AppendAction):
+    """``--set KEY=VALUE``, repeatable. ``--set optimizer.f 0.5`` would leave ``0.5`` over, which
+    argparse reports as an unrecognised argument of the whole command line: say the form instead."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if "=" not in values:
+            raise argparse.ArgumentError(self, f"--set takes KEY=VALUE, e.g. --set optimizer.f=0.5; got {values!r} "
+                                               f"without '=' (write --set {values}=VALUE, no spaces around '=')")
+        super().__call__(parser, namespace, values, option_string)
+
+
 def add_case_arguments(sp: argparse.ArgumentParser, optional: bool = False) -> None:
     sp.add_argument("case", type=Path, nargs="?" if optional else None,
                     help="case file (TOML), e.g. cases/quick.toml (2D) or cases/cantilever3d.toml (3D)")
     sp.add_argument(
         "--set",
         dest="overrides",
-        action="append",
+        action=_KeyValue,
         default=[],
         metavar="KEY=VALUE",
         help="override a case value, e.g. --set optimizer.f=0.5 --set geometry.nelx=45 "

@@ -8,13 +8,15 @@ anything runs; a bad value raises ``CaseError`` naming the key, the value and wh
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
@@ -258,6 +260,29 @@ class Case(Section):
         return None if self.optimizer.rmin == "off" else float(self.optimizer.rmin)
 
 
+def _model_in(annotation) -> type[BaseModel] | None:
+    """The table (a pydantic model) a field's type holds, through list, Optional and unions."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        if (model := _model_in(arg)) is not None:
+            return model
+    return None
+
+
+def _keys_beside(parts: list) -> list[str]:
+    """The keys the table that holds the last of ``parts`` (an error's location) takes."""
+    model: type[BaseModel] = Case
+    for part in parts[:-1]:
+        if isinstance(part, int) or part not in model.model_fields:  # a list index, a union branch
+            continue
+        inner = _model_in(model.model_fields[part].annotation)
+        if inner is None:
+            return []
+        model = inner
+    return list(model.model_fields)
+
+
 def _format_errors(err: ValidationError, source: str) -> str:
     """One line per offending key; the branches of a union (e.g. 'off' or a number) merged."""
     by_key: dict[str, list[str]] = {}
@@ -267,7 +292,9 @@ def _format_errors(err: ValidationError, source: str) -> str:
         parts = [p for p in e["loc"] if isinstance(p, int) or re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", str(p))]
         key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".") or "<top level>"
         if e["type"] == "extra_forbidden":
-            msg = "unknown key (check the spelling: deto schema lists every key, and so does the case-file reference of the documentation)"
+            guess = difflib.get_close_matches(str(parts[-1]), _keys_beside(parts), n=1) if parts else []
+            msg = (f"unknown key{f'; did you mean {guess[0]!r}?' if guess else ''} (check the spelling: deto schema "
+                   "lists every key, and so does the case-file reference of the documentation)")
         elif e["type"] == "missing":
             msg = "required key is missing"
         else:

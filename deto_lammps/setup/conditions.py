@@ -4,6 +4,8 @@ passive regions. Coordinates in mm, forces in kN (which particles a selector pic
 
 from __future__ import annotations
 
+import difflib
+import itertools
 import re
 from typing import Annotated, Literal
 
@@ -33,6 +35,11 @@ FACE_PATTERN = r"^[xyz](min|max|mid)(-[xyz](min|max|mid)){0,2}$"
 
 
 SELECTOR_KEYS = ("select", "at", "box", "circle", "sphere")
+# every name select takes, for a guess at a misspelt one: the named points and the faces, edges
+# and corners with their axes in order
+_SIDES = [[f"{axis}{side}" for side in ("min", "max", "mid")] for axis in "xyz"]
+SELECTOR_NAMES = (*NAMED_SELECTORS, *("-".join(tokens) for axes in ((0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2))
+                                      for tokens in itertools.product(*(_SIDES[a] for a in axes))))
 
 
 def face_tokens(name: str) -> list[str] | None:
@@ -69,8 +76,10 @@ class Selector(Section):
                 f"select is one of {', '.join(NAMED_SELECTORS)} or a face such as 'xmin' or 'xmax-ymin'"
             )
         if self.select is not None and self.select not in NAMED_SELECTORS and face_tokens(self.select) is None:
+            guess = difflib.get_close_matches(self.select, SELECTOR_NAMES, n=1)
             raise ValueError(
-                f"select = {self.select!r} is not a name: use one of {', '.join(NAMED_SELECTORS)} (2D), or a face, "
+                f"select = {self.select!r} is not a name{f' (did you mean {guess[0]!r}?)' if guess else ''}: use one "
+                f"of {', '.join(NAMED_SELECTORS)} (2D), or a face, "
                 "edge or corner such as 'xmin', 'xmax-ymin', 'xmax-ymin-zmid' (axis x, y or z + min, max or mid, "
                 "each axis at most once, joined by '-')")
         if self.box is not None:
