@@ -45,13 +45,16 @@ def test_only_the_recent_trend_counts():
     assert iterations_left_by_trend(changes, 1e-6, window=10) == _brute_force(changes[-1], 0.5, 1e-6)
 
 
-@pytest.mark.parametrize("changes", [[0.1, 0.1, 0.1, 0.1], [0.01, 0.02, 0.04], [0.5, 0.1], [0.0, 0.0, 0.0]])
+@pytest.mark.parametrize("changes", [[0.1, 0.1, 0.1, 0.1], [0.01, 0.02, 0.04], [0.5, 0.1]])
 def test_no_trend_without_a_decrease(changes):
     assert iterations_left_by_trend(changes, 1e-3) is None
 
 
 def test_below_the_tolerance_nothing_is_left():
     assert iterations_left_by_trend([0.4, 0.2, 0.1, 0.001], 0.5) == 0
+    assert iterations_left_by_trend([0.1, 0.05, 0.2, 0.009], 0.01) == 0  # the last meets tol, the fit does not
+    assert iterations_left_by_trend([0.0, 0.0, 0.0], 1e-3) == 0
+    assert iterations_left([0.1, 0.05, 0.2, 0.009], 0.01, iteration=4, cap=100) == (0, "trend")
 
 
 def test_the_sooner_of_the_trend_and_the_cap():

@@ -37,9 +37,11 @@ def iterations_left_by_trend(changes: Sequence[float], tol: float, window: int =
     """Design iterations after the last of ``changes`` (max|dchi| per iteration, oldest first)
     until the change is <= ``tol``, where a line through log(change) against the iteration, fitted
     to the last ``window`` changes, meets log(tol). Exact for a geometric decay c_i = c_0 r^i:
-    the smallest k with c_last r^k <= tol. 0 when the fitted change is at or below ``tol``
-    already; None when there is no trend to follow (fewer than 3 positive changes, or a change
+    the smallest k with c_last r^k <= tol. 0 when the last change or the fitted one is at or
+    below ``tol`` already; None when there is no trend to follow (fewer than 3 positive changes, or a change
     that does not decrease)."""
+    if len(changes) and changes[-1] <= tol:  # met: what holds the run on is not the change
+        return 0
     recent = np.asarray(changes[-window:], dtype=float)
     recent = recent[np.isfinite(recent) & (recent > 0)]
     if len(recent) < 3 or not tol > 0:
@@ -152,8 +154,8 @@ class LiveLine:
             parts.append(f"{self.ended}, {duration(elapsed)} elapsed")
         else:
             left, why = iterations_left(self.changes, self.tol, it, self.cap)
-            if left == 0 and why == "cap":
-                parts.append("at the iteration cap")
+            if left == 0:
+                parts.append("at the iteration cap" if why == "cap" else "max|dchi| at tol")
             else:
                 reason = "trend of max|dchi| to tol" if why == "trend" else "iteration cap"
                 eta = f", {_seconds(left / rate)}" if rate else ""
