@@ -175,8 +175,8 @@ class LiveLine:
         total = self.cap
         if self.row is not None and not self.ended:
             total = done + iterations_left(self.changes, self.tol, done, self.cap)[0]
-        elif self.ended:
-            total = max(done, 1)
+        elif self.ended == "finished":
+            total = max(done, 1)  # a stopped or failed run keeps its bar against the cap
         grid.add_row(ProgressBar(total=max(total, 1), completed=done, width=20), Text(self.text()))
         return grid
 
