@@ -169,6 +169,21 @@ def test_schema_into_a_closed_pipe_is_quiet():
     assert status.strip() in ("0", "141")
 
 
+
+def test_a_run_whose_reader_goes_away_finishes_and_writes_its_results(tmp_path):
+    """deto run ... | head: the progress lines go nowhere once the pipe closes, and the run still
+    writes summary.json (it stopped at the first line, without it, before)."""
+    path = tmp_path / "beam.toml"
+    path.write_text(beam_toml(10, 4, optimizer={"max_iterations": 8}, output={"pictures": False}))
+    proc = subprocess.Popen([sys.executable, "-m", "deto_lammps.cli", "run", str(path), "--out", str(tmp_path / "r")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc.stdout.readline()
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait() in (0, 1), err
+    assert "Traceback" not in err, err
+    assert (tmp_path / "r" / "summary.json").exists()
+
 def test_python3_lammps_without_its_library_says_what_to_install(monkeypatch):
     import lammps
 
@@ -231,3 +246,17 @@ def test_an_ascii_stl_with_a_latin1_name_loads_without_charset_normalizer(tmp_pa
     binary = tmp_path / "binary.stl"
     binary.write_bytes(trimesh.Trimesh(mesh.vertices, mesh.faces).export(file_type="stl"))
     assert len(read_mesh(binary, "geometry.domain[0]").faces) == 4
+
+
+
+@pytest.mark.parametrize("a", ["5e-324", "1e-7", "1e7"])
+def test_a_bond_law_parameter_outside_its_range_is_refused(tmp_path, capsys, a):
+    """Found by the CLI fuzzer: tanh with a = 5e-324 ended in LAMMPS's 'Non-numeric atom coords'
+    and in the exact engine's overflow, both tracebacks."""
+    path = tmp_path / "beam.toml"
+    path.write_text(beam_toml(10, 4))
+    law = ["--set", "material.law='tanh'", "--set", f"material.a={a}"]
+    for command in (["check", str(path), "--no-picture"], ["run", str(path), "--out", str(tmp_path / "never")]):
+        assert main(command + law) == 2
+        assert "material.a" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()

@@ -8,7 +8,7 @@ import sys
 import threading
 from pathlib import Path
 
-from deto_lammps.cli.common import EXIT_FAILED, EXIT_OK, CommandError, add_case_arguments, read_case
+from deto_lammps.cli.common import EXIT_FAILED, EXIT_OK, CommandError, add_case_arguments, drop_stdout, read_case
 from deto_lammps.setup.case import CaseError
 
 RESUMABLE_OVERRIDES = ("optimizer.max_iterations", "solver.max_iterations", "output.")
@@ -56,12 +56,13 @@ def print_progress(row: dict) -> None:
     # a posed problem (a mechanism, minimum volume, MMA) shows its objective; beta with projection
     objective = f"objective = {row['objective']:.6e}  " if "objective" in row else ""
     beta = f"beta = {row['beta']:g}  " if "beta" in row else ""
-    print(
-        f"it {row['iteration']:5d}  {objective}c = {row['c']:.6e} J  V = {row['volume_fraction']:.4f}  {beta}"
-        f"max|dchi| = {row['max_change']:.4f}  min_it = {row['minimizer_iterations']:6d}  "
-        f"{row['seconds']:.2f} s",
-        flush=True,
-    )
+    line = (f"it {row['iteration']:5d}  {objective}c = {row['c']:.6e} J  V = {row['volume_fraction']:.4f}  {beta}"
+            f"max|dchi| = {row['max_change']:.4f}  min_it = {row['minimizer_iterations']:6d}  "
+            f"{row['seconds']:.2f} s")
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:  # whoever read the lines went away (deto run ... | head): the run goes on
+        drop_stdout()
 
 
 def _continue(args) -> int | None:

@@ -49,6 +49,10 @@ COORDINATE_LIMIT = 1e15
 STIFFNESS_RANGE = (1e-9, 1e12)
 MASS_RANGE = (1e-12, 1e12)
 CHI_MIN_LEAST = 1e-9
+# A bond law's parameter a (1/mm) sets the elongation 1/a at which it departs from linear: a length
+# of the same range as D, so that g(delta) ~ f(a delta)/a neither overflows (a -> 0) nor saturates
+# within round-off of the rest length (a -> inf).
+NONLINEARITY_RANGE = (1 / LENGTH_RANGE[1], 1 / LENGTH_RANGE[0])
 Length = Annotated[float, Field(ge=LENGTH_RANGE[0], le=LENGTH_RANGE[1], allow_inf_nan=False)]
 Coordinate = Annotated[float, Field(ge=-COORDINATE_LIMIT, le=COORDINATE_LIMIT, allow_inf_nan=False)]
 # Points and vectors have one component per axis of the lattice (2 for hex, 3 for fcc); the
@@ -182,8 +186,9 @@ class Material(Section):
         Field(description="bond law U = k g(r - r0) (deto_lammps.laws): " + ", ".join(LAW_NAMES)),
     ] = "harmonic"
     a: Annotated[
-        PositiveFloat | None,
-        Field(description="nonlinearity parameter of the bond law, 1/mm: the law departs from linear at |r - r0| ~ 1/a"),
+        Annotated[float, Field(ge=NONLINEARITY_RANGE[0], le=NONLINEARITY_RANGE[1], allow_inf_nan=False)] | None,
+        Field(description="nonlinearity parameter of the bond law, 1e-6 to 1e6 1/mm: the law departs from linear "
+              "at |r - r0| ~ 1/a"),
     ] = None
 
     @model_validator(mode="after")
