@@ -76,6 +76,8 @@ def entry() -> int:
         return main()
     except KeyboardInterrupt:
         return early_signals.interrupted()
+    except BrokenPipeError:  # the reader of stdout went away: console.entry ends quietly (141)
+        raise
     except Exception as err:
         from deto_lammps.cli import crash
 
