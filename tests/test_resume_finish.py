@@ -128,3 +128,16 @@ def test_a_stop_during_the_0_1_evaluation_is_a_stop_that_a_resume_finishes(tmp_p
     assert main(["run", "--resume", str(out), "--quiet"]) == 1
     same_run(out, reference)
     assert (out / "design_01.png").exists()
+
+
+def test_an_mma_run_with_passive_particles_resumes(tmp_path):
+    """MMA's state holds one value per design particle, not per particle: a checkpoint of a case
+    with a passive region was refused as corrupt, so such a run could never be continued."""
+    text = beam_toml(12, 5, name="holed", optimizer={"method": "mma", "max_iterations": 3},
+                     output={"pictures": False, "zero_one": False, "dump_every": 0})
+    text += '\n[[passive]]\ncircle = [5.0, 2.0, 1.2]\nvalue = "void"\n'
+    (tmp_path / "holed.toml").write_text(text)
+    out = tmp_path / "run"
+    assert main(["run", str(tmp_path / "holed.toml"), "--out", str(out), "--quiet"]) == 1
+    assert main(["run", "--resume", str(out), "--quiet", "--set", "optimizer.max_iterations=5"]) == 1
+    assert summary(out)["iterations"] == 5

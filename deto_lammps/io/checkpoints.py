@@ -25,13 +25,15 @@ class CheckpointError(ValueError):
 
 class Layout(NamedTuple):
     """What a case's checkpoint holds: ``chi`` design variables (one per modelled particle),
-    ``cases`` load cases of ``particles`` positions in ``dim`` axes, ``bonds`` bonds."""
+    ``cases`` load cases of ``particles`` positions in ``dim`` axes, ``bonds`` bonds, and
+    ``design`` particles that are not passive (MMA's state holds one value per design particle)."""
 
     chi: int
     cases: int
     particles: int
     dim: int
     bonds: int
+    design: int | None = None
 
 
 class HistoryJson:
@@ -131,7 +133,11 @@ def _state(data: dict[str, np.ndarray], layout: Layout | None) -> dict[str, Any]
     for key in (k for k in data if k.startswith(("updater_", "mma_"))):
         optimizer_state[key] = _real(data, key, integer=key == "mma_iteration")
         if key.startswith("mma_") and key != "mma_iteration":
-            _shape(optimizer_state[key], key, next_chi.shape, "one per design variable")
+            if layout is not None and layout.design is not None:
+                _shape(optimizer_state[key], key, (layout.design,), "one per design particle")
+            elif optimizer_state[key].ndim != 1 or len(optimizer_state[key]) > len(next_chi):
+                raise CheckpointError(f"{key} has shape {optimizer_state[key].shape}, not one value per design "
+                                      "particle")
     return {
         "iteration": iteration,
         "next_chi": next_chi,

@@ -476,11 +476,9 @@ def reaction_columns(problem: Problem, chi: np.ndarray, eqs, n_supports: int) ->
 def _resume_state(out, problem: Problem, case: Case) -> dict:
     """The checkpoint in ``out``, checked against the problem (``CheckpointError`` when it cannot
     be resumed from): read before any engine starts."""
-    if out is None or not (Path(out) / CHECKPOINT).exists():
-        raise FileNotFoundError(f"nothing to resume: {out}/{CHECKPOINT} does not exist")
     lattice = problem.lattice
     state = load_checkpoint(Path(out), Layout(len(problem.initial_chi()), len(problem.names), lattice.n_particles,
-                                              lattice.dim, lattice.n_bonds))
+                                              lattice.dim, lattice.n_bonds, int(problem.design.sum())))
     cap = case.optimizer.max_iterations
     if state["final"] is None and state["iteration"] >= cap:
         raise CheckpointError(f"{out}/{CHECKPOINT} holds design iteration {state['iteration']}, at the cap "
