@@ -21,14 +21,19 @@ def debugging() -> bool:
 
 def report(err: BaseException, argv: list[str]) -> str:
     """Write the crash file for ``err`` and return the one line for stderr."""
+    from deto_lammps.io.files import atomic_write
+    from deto_lammps.solvers.lammps.runtime import world_rank
+
     text = _crash_text(err, argv)
+    rank = world_rank()  # under MPI every rank that fails writes its own file, whole
+    name = CRASH_FILE if rank == 0 else CRASH_FILE.replace(".txt", f".rank{rank}.txt")
     written = None
     for folder in (_command_folder(argv[1:]), Path(".")):
         if folder is None:
             continue
         try:
-            path = folder / CRASH_FILE
-            path.write_text(text, encoding="utf-8", errors="replace")
+            path = folder / name
+            atomic_write(path, text.encode("utf-8", "replace").decode("utf-8"))
             written = path.absolute()
             break
         except OSError:

@@ -23,7 +23,7 @@ import numpy as np
 from deto_lammps.errors import CaseError
 from deto_lammps.io.lammps_data import bond_coeff_commands, write_data
 from deto_lammps.mechanics.model import Model
-from deto_lammps.mechanics.potential import Potential
+from deto_lammps.mechanics.potential import OutOfRange, Potential
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress, phase
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
@@ -389,7 +389,11 @@ class LammpsEngine(Engine):
     def residual(self, bond_stiffness: np.ndarray, load: float) -> float:
         """|dPi/dx| over the components no support holds at the atoms' current positions, kN (the
         model's ``Potential``: bonds, springs to ground, ``load`` x the dead loads)."""
-        return float(np.linalg.norm(self.potential.gradient(self._at, bond_stiffness, load)[self._free_mask]))
+        try:
+            gradient = self.potential.gradient(self._at, bond_stiffness, load)
+        except OutOfRange as err:  # bonded atoms on top of each other, or a law past its range
+            raise EquilibriumError(f"LAMMPS left a state the bond law cannot take: {err}") from None
+        return float(np.linalg.norm(gradient[self._free_mask]))
 
     def _predict(self, bond_stiffness: np.ndarray, load: float) -> None:
         """Move the atoms to the Newton predictor's start when the current one is far from
