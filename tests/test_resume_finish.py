@@ -141,3 +141,29 @@ def test_an_mma_run_with_passive_particles_resumes(tmp_path):
     assert main(["run", str(tmp_path / "holed.toml"), "--out", str(out), "--quiet"]) == 1
     assert main(["run", "--resume", str(out), "--quiet", "--set", "optimizer.max_iterations=5"]) == 1
     assert summary(out)["iterations"] == 5
+
+
+def test_continue_with_a_higher_cap_continues_a_capped_run(tmp_path, case, reference):
+    """--continue --set optimizer.max_iterations=N on a run that ended at its cap resumes it (as
+    --resume does), instead of reporting it finished or refusing it as another case."""
+    out = tmp_path / "run"
+    assert main(["run", case, "--out", str(out), "--quiet", "--set", "optimizer.max_iterations=4"]) == 1
+    assert main(["run", case, "--out", str(out), "--quiet", "--continue",
+                 "--set", "optimizer.max_iterations=4"]) == 1  # finished at that cap: nothing to do
+    assert summary(out)["iterations"] == 4
+    assert main(["run", case, "--out", str(out), "--quiet", "--continue",
+                 "--set", "optimizer.max_iterations=12"]) == 1
+    same_run(out, reference)
+
+
+def test_a_summary_older_than_the_checkpoint_is_no_end(tmp_path, case):
+    """A resume cut off (SIGKILL) after it passed the iteration its folder's summary.json reports
+    leaves that summary behind: the folder is resumable, not finished, for --continue and sweeps."""
+    from deto_lammps.apps.sweeps import point_state
+
+    first, longer = tmp_path / "first", tmp_path / "longer"
+    assert main(["run", case, "--out", str(first), "--quiet", "--set", "optimizer.max_iterations=4"]) == 1
+    assert main(["run", case, "--out", str(longer), "--quiet", "--set", "optimizer.max_iterations=6"]) == 1
+    assert point_state(first)[0] == "finished"
+    (first / "checkpoint.npz").write_bytes((longer / "checkpoint.npz").read_bytes())  # as a cut-off resume leaves it
+    assert point_state(first)[0] == "resumable"

@@ -73,15 +73,14 @@ def _continue(args) -> int | None:
 
     case = read_case(args.case, args.overrides)
     out = output_folder(args, case)
-    state, summary = point_state(out)
+    state, summary = point_state(out, case.optimizer.max_iterations)
     if state == "running":
         raise CommandError(f"{out} is in use by {describe(holder(out) or {})}")
     if state == "finished":
         return _report_finished(out, summary, "continue")
     if state == "resumable":
-        started = read_case(out / "case.toml", []).to_dict()
-        given = case.to_dict()
-        differ = [k for k in given if k not in ("output", "name") and given[k] != started.get(k)]
+        started, given = _kept(read_case(out / "case.toml", []).to_dict()), _kept(case.to_dict())
+        differ = [k for k in given if given[k] != started.get(k)]
         if differ:
             raise CommandError(f"{out} was started from another case ({', '.join(differ)} differ); "
                                "--overwrite without --continue starts it anew")
@@ -90,6 +89,16 @@ def _continue(args) -> int | None:
     elif state == "new":
         args.overwrite = True  # whatever is there has no checkpoint: nothing to keep
     return None
+
+
+def _kept(case: dict) -> dict:
+    """A case as a resume keeps it: without what --set may change on a resume (the caps, output)."""
+    kept = {k: dict(v) if isinstance(v, dict) else v for k, v in case.items() if k not in ("output", "name")}
+    for key in RESUMABLE_OVERRIDES:
+        section, _, name = key.partition(".")
+        if name and isinstance(kept.get(section), dict):
+            kept[section].pop(name, None)
+    return kept
 
 
 def _report_finished(out: Path, summary: dict, verb: str) -> int:
@@ -104,23 +113,12 @@ def _report_finished(out: Path, summary: dict, verb: str) -> int:
 
 def _finished_summary(folder: Path, case) -> dict | None:
     """summary.json of the run in ``folder`` when a resume with ``case`` has nothing to do: the
-    run converged, or ended at a cap that ``case`` does not raise, and its checkpoint is of that
-    end (not of a later resume that was cut off); None otherwise (the resume then reads and
-    checks the checkpoint itself)."""
-    import json
+    run converged, or ended at a cap that ``case`` does not raise (``apps.sweeps.point_state``);
+    None otherwise (a failed run is tried again; the resume reads and checks the checkpoint)."""
+    from deto_lammps.apps.sweeps import point_state
 
-    import numpy as np
-
-    try:
-        summary = json.loads((folder / "summary.json").read_text())
-        with np.load(folder / "checkpoint.npz", allow_pickle=False) as data:
-            iteration = int(data["iteration"])
-    except Exception:  # noqa: BLE001  no summary, or a damaged file: the resume says what is wrong
-        return None
-    if not isinstance(summary, dict) or summary.get("iterations") != iteration:
-        return None
-    status = summary.get("status")
-    if status == "converged" or (status == "max_iterations" and case.optimizer.max_iterations <= iteration):
+    state, summary = point_state(folder, case.optimizer.max_iterations)
+    if state == "finished" and summary.get("status") in ("converged", "max_iterations"):
         return summary
     return None
 

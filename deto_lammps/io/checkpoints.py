@@ -91,6 +91,16 @@ def load_checkpoint(directory: Path, layout: Layout | None = None) -> dict[str, 
         raise CheckpointError(f"{path} is truncated or corrupt ({err}): start again with --overwrite") from None
 
 
+def checkpoint_iteration(directory: Path) -> int | None:
+    """The design iteration ``directory``'s checkpoint holds, without reading the rest of it;
+    None when there is none or it cannot be read (``load_checkpoint`` then says why)."""
+    try:
+        with np.load(Path(directory) / CHECKPOINT, allow_pickle=False) as data:
+            return int(data["iteration"])
+    except Exception:  # noqa: BLE001  no file, or a damaged one
+        return None
+
+
 def _arrays(path: Path) -> dict[str, np.ndarray]:
     """Every array of the file, read whole (a damaged byte fails the zip's CRC-32 as it is read)."""
     if not path.exists():
