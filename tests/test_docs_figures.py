@@ -181,3 +181,34 @@ def test_readme_base_case_figures_are_the_tables():
     row = _shipped_cases()["simply_supported"]
     assert f"{int(particles.replace(',', ''))} particles" in row["size"]
     assert f"{iterations} iterations" in row["figures"]
+
+
+EXPORT = ROOT / "docs" / "guides" / "export.md"
+
+
+@pytest.mark.slow
+def test_export_guide_figures(tmp_path):
+    """The base case's run and its exports at the run's ftol, 1e-5 and 1e-6, as export.md quotes."""
+    import os
+    import subprocess
+    import sys
+
+    m = _find(rf"default preset: (\d+) iterations, c = ({NUMBER}) J\) the exported input at the run's `ftol` "
+              rf"\(3e-4\) prints c = ({NUMBER}) J .*?`deto export DIR --ftol 1e-5` c = ({NUMBER}) J .*?"
+              rf"`--ftol 1e-6` c = ({NUMBER}) J", EXPORT)
+    iterations, c_run, c_default, c_5, c_6 = m.groups()
+    summary = _run("simply_supported", tmp_path)
+    assert summary["iterations"] == int(iterations) and agrees(summary["c"], c_run), summary["c"]
+    lmp = Path(sys.executable).parent / "lmp"
+    if not lmp.exists():
+        pytest.skip(f"no lmp beside {sys.executable}")
+    from deto_lammps.cli import main
+
+    for ftol, quoted in ((None, c_default), ("1e-5", c_5), ("1e-6", c_6)):
+        folder = tmp_path / f"export_{ftol}"
+        assert main(["export", str(tmp_path / "simply_supported"), "--out", str(folder)]
+                    + (["--ftol", ftol] if ftol else [])) == 0
+        done = subprocess.run([str(lmp), "-in", "in.design", "-log", "none"], cwd=folder, capture_output=True,
+                              text=True, timeout=1200, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        c = float(re.search(r"^deto: c = (\S+) J$", done.stdout, re.M).group(1))
+        assert agrees(c, quoted), (ftol, c, quoted)
