@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -188,3 +189,61 @@ def test_load_cases_cross_evaluation():
     _check([(100 * cross["fraction_differing"], differ), (a, together_on_cases), (100 * (a / own_a - 1), worse_a),
             (own_a, cases_on_cases), (b, cases_on_together), (100 * (b / own_b - 1), worse_b),
             (own_b, together_on_together)])
+
+
+# --- bond-laws.md: the threshold tables, benchmarks/results/law_note/ -----------------------------
+
+BOND_LAWS = GUIDES / "bond-laws.md"
+
+
+def _law_note(path: str) -> dict[tuple[str, float], dict[str, str]]:
+    with open(RESULTS / "law_note" / path, newline="") as f:
+        return {(row["size"], row["law"], float(row["a"])): row for row in csv.DictReader(f)}
+
+
+def _table_rows(path: Path, first_cell: str, cells: int) -> list[list[str]]:
+    """The rows of ``path``'s tables whose first cell matches ``first_cell``, with ``cells`` cells."""
+    rows = [[cell.strip().strip("`*") for cell in line.strip().strip("|").split("|")]
+            for line in path.read_text().splitlines() if line.startswith("|")]
+    return [row for row in rows if len(row) == cells and re.fullmatch(first_cell, row[0])]
+
+
+def test_bond_laws_quick_beam_table():
+    _find(r"The beam of `cases/quick\.toml`, 1190 particles \(60 x 20\) and 295 \(30 x 10\):", BOND_LAWS)
+    note = _law_note("law_note.csv")
+    rows = _table_rows(BOND_LAWS, r"tanh|exp-tension-soft|exp-compression-soft|sinh|morse", 10)
+    assert len(rows) == 18, rows
+    pairs = []
+    for law, a, *cells in rows:
+        for size, (x, deviation, dc, differs) in (("60x20", cells[:4]), ("30x10", cells[4:])):
+            row = note[(size, law, float(a))]
+            pairs += [(float(row["x_all"]), x), (float(row["dev_all"]), deviation), (float(row["rel_dc"]), dc),
+                      (float(row["d01"]), differs)]
+    assert {int(row["n"]) for row in note.values() if row["size"] == "60x20"} == {1190}
+    assert {int(row["n"]) for row in note.values() if row["size"] == "30x10"} == {295}
+    _check(pairs)
+
+
+def test_bond_laws_base_case_and_cantilever_table():
+    base, cantilever = _law_note("base_case/law_note.csv"), _law_note("cantilever_displacement/law_note.csv")
+    particles, harmonic, cantilever_particles, cantilever_harmonic = _find(
+        r"The base case \(135 x 45, (\d+) particles; harmonic: (\d+) design iterations\) and the "
+        r"displacement-controlled cantilever \(`cases/cantilever_displacement\.toml`, (\d+) particles; "
+        r"harmonic: (\d+)\)", BOND_LAWS).groups()
+    assert {int(row["n"]) for row in base.values()} == {int(particles)}
+    assert {int(row["n"]) for row in cantilever.values()} == {int(cantilever_particles)}
+    # harmonic is the reference; its iteration count is what the laws that keep its path run
+    assert str(harmonic) in {row["iterations"] for row in base.values()}
+    assert str(cantilever_harmonic) in {row["iterations"] for row in cantilever.values()}
+    rows = _table_rows(BOND_LAWS, r"base|cantilever", 9)
+    assert len(rows) == 12, rows
+    pairs = []
+    for case, law, a, x, deviation, solid, dc, differs, iterations in rows:
+        note, size = (base, "135x45") if case == "base" else (cantilever, "case")
+        row = note[(size, law, float(a))]
+        count, _, share = differs.partition(" (")
+        pairs += [(float(row["x_all"]), x), (float(row["dev_all"]), deviation), (float(row["dev_solid"]), solid),
+                  (float(row["rel_dc"]), dc), (float(row["d01"]), count), (float(row["iterations"]), iterations)]
+        if share:
+            pairs.append((100 * float(row["d01"]) / float(row["n"]), share.removesuffix(" %)")))
+    _check(pairs)
