@@ -212,3 +212,33 @@ def test_export_guide_figures(tmp_path):
                               text=True, timeout=1200, env={**os.environ, "OMP_NUM_THREADS": "1"})
         c = float(re.search(r"^deto: c = (\S+) J$", done.stdout, re.M).group(1))
         assert agrees(c, quoted), (ftol, c, quoted)
+
+
+LOAD_CASES = ROOT / "docs" / "guides" / "load-cases-and-passive-regions.md"
+
+
+def _load_case_rows() -> dict[tuple[str, str], tuple[str, str, str]]:
+    """{(case, engine): (iterations, c, c_01)} from the table under '## Measured' (a row with an empty
+    case cell is the row above's case on another engine)."""
+    section = LOAD_CASES.read_text().split("## Measured", 1)[1].split("\n## ", 1)[0]
+    rows, case = {}, None
+    for line in section.splitlines():
+        m = re.match(rf"\|([^|]*)\| (\w+) \| (\d+) \| ({NUMBER}) \| ({NUMBER}) \|", line)
+        if m:
+            named = re.match(r"\s*`(\w+)`", m.group(1))
+            case = named.group(1) if named else (m.group(1).strip() or case)
+            rows[(case, m.group(2))] = m.group(3, 4, 5)
+    return rows
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["hole_and_pads", "simply_supported"])
+def test_load_cases_guide_lammps_rows(name, tmp_path):
+    rows = _load_case_rows()
+    assert (name, "lammps") in rows, f"{LOAD_CASES.relative_to(ROOT)} has no lammps row for {name}: {sorted(rows)}"
+    iterations, c, c_01 = rows[(name, "lammps")]
+    summary = _run(name, tmp_path, ["solver.engine=lammps"])
+    assert summary["status"] == "converged"
+    assert summary["iterations"] == int(iterations), (summary["iterations"], iterations)
+    assert agrees(summary["c"], c), (summary["c"], c)
+    assert agrees(summary["c_01"], c_01), (summary["c_01"], c_01)
