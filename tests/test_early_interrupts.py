@@ -76,3 +76,16 @@ def test_ctrl_c_before_the_run_listens_is_one_line(tmp_path, mode, target):
     lines = [line for line in err.splitlines() if line.strip()]
     assert lines == ["deto: interrupted (SIGINT) before a design iteration began; no run folder was changed"], err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_ctrl_c_outside_a_run_does_not_claim_no_folder_changed(monkeypatch, capsys):
+    """deto export / sweep / plot may have written files when the Ctrl-C came."""
+    from deto_lammps.runtime import early_signals
+
+    monkeypatch.setattr(sys, "argv", ["deto", "export", "runs/ss"])
+    handler = signal.getsignal(signal.SIGINT)
+    try:
+        assert early_signals.interrupted() == 130
+    finally:  # it ignores a second Ctrl-C while it reports
+        signal.signal(signal.SIGINT, handler)
+    assert capsys.readouterr().err == "deto: interrupted (SIGINT) during deto export\n"

@@ -45,6 +45,8 @@ def interrupted() -> int:
     listening for signals) in one line; returns its exit status, 130."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut this report
-    print("deto: interrupted (SIGINT) before a design iteration began; no run folder was changed",
-          file=sys.stderr, flush=True)
+    command = next((a for a in sys.argv[1:] if not a.startswith("-")), "run")
+    where = ("before a design iteration began; no run folder was changed" if command == "run"
+             else f"during deto {command}")  # sweep, export, plot, curve may have written files
+    print(f"deto: interrupted (SIGINT) {where}", file=sys.stderr, flush=True)
     return 128 + signal.SIGINT
