@@ -66,13 +66,13 @@ def test_resume_of_a_finished_run_changes_nothing(tmp_path, case, capsys, cap, c
     assert main(["run", case, "--out", str(out), *args, "--set", f"output.checkpoint_every={min(cap, 21)}"]) == code
     before = hashes(out)
     capsys.readouterr()
-    assert main(["run", "--resume", str(out), "--quiet"]) == code
+    assert main(["run", "--resume", str(out), "--quiet"]) == 0  # nothing to do, and nothing went wrong
     assert hashes(out) == before
     err = capsys.readouterr().err
     iterations = summary(out)["iterations"]
     assert f"deto: {out} holds a finished run ({summary(out)['status']}, {iterations} iterations); nothing to resume" \
         in err
-    assert main(["run", "--resume", str(out), "--quiet", "--set", f"optimizer.max_iterations={iterations}"]) == code
+    assert main(["run", "--resume", str(out), "--quiet", "--set", f"optimizer.max_iterations={iterations}"]) == 0
     assert hashes(out) == before
 
 

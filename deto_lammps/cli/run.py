@@ -102,13 +102,14 @@ def _kept(case: dict) -> dict:
 
 
 def _report_finished(out: Path, summary: dict, verb: str) -> int:
-    """One line for a folder whose run finished; the finished run's own exit status."""
+    """One line for a folder whose run finished. A resume had nothing to do: 0; --continue reports
+    the finished run's own status (0 converged, 1 not), as a batch script that resubmits it reads it."""
     status, iterations = summary.get("status"), summary.get("iterations")
     more = (f"; --resume {out} --set optimizer.max_iterations=N (more than {iterations}) continues it"
             if status == "max_iterations" and verb == "resume" else "")
     print(f"deto: {out} holds a finished run ({status}, {iterations} iterations); nothing to {verb}{more}",
           file=sys.stderr)
-    return EXIT_OK if summary.get("converged") else EXIT_FAILED
+    return EXIT_OK if verb == "resume" or summary.get("converged") else EXIT_FAILED
 
 
 def _finished_summary(folder: Path, case) -> dict | None:
