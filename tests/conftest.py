@@ -1,4 +1,6 @@
+import importlib.util
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -108,3 +110,12 @@ def cantilever3d_dict(nelx=8, nely=4, nelz=3, force=-1.0, **sections):
 
 def cantilever3d_case(nelx=8, nely=4, nelz=3, force=-1.0, **sections):
     return case_from_dict(cantilever3d_dict(nelx, nely, nelz, force, **sections))
+
+
+def docs_script(name: str):
+    """``docs/NAME.py`` (a build or check script, not a package module) loaded as a module."""
+    path = Path(__file__).resolve().parent.parent / "docs" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"deto_docs_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

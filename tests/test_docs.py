@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import docs_script
 
 ROOT = Path(__file__).resolve().parent.parent
 README_LIMIT = 10_240
@@ -25,10 +26,7 @@ TEST_COMMAND = 'python3 -m venv .venv && . .venv/bin/activate && pip install -e 
 
 
 def _generator():
-    spec = importlib.util.spec_from_file_location("deto_docs_gen_reference", ROOT / "docs" / "gen_reference.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docs_script("gen_reference")
 
 
 @pytest.fixture(scope="module")
@@ -336,10 +334,7 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
 # --- (e) the Markdown as Python-Markdown reads it, and the reference tables' key column ------------
 
 def _markdown_lint():
-    spec = importlib.util.spec_from_file_location("deto_docs_check_markdown", ROOT / "docs" / "check_markdown.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docs_script("check_markdown")
 
 
 def test_docs_markdown_lint_is_clean():

@@ -13,15 +13,13 @@ import re
 from pathlib import Path
 
 import pytest
+from conftest import docs_script
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _check_site():
-    spec = importlib.util.spec_from_file_location("deto_docs_check_site", ROOT / "docs" / "check_site.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docs_script("check_site")
 
 
 @pytest.fixture(scope="module")
