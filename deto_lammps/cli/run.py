@@ -69,13 +69,13 @@ def _continue(args) -> int | None:
     """``deto run CASE --out DIR --continue``: turn the arguments into a resume when DIR holds a
     run that was cut off; return an exit status when there is nothing to run."""
     from deto_lammps.apps.sweeps import point_state
-    from deto_lammps.io.locks import describe, holder
+    from deto_lammps.io.locks import UNKNOWN, holder, in_use
 
     case = read_case(args.case, args.overrides)
     out = output_folder(args, case)
     state, summary = point_state(out, case.optimizer.max_iterations)
     if state == "running":
-        raise CommandError(f"{out} is in use by {describe(holder(out) or {})}")
+        raise CommandError(in_use(out, holder(out) or UNKNOWN))
     if state == "finished":
         return _report_finished(out, summary, "continue")
     if state == "resumable":
@@ -125,7 +125,7 @@ def _finished_summary(folder: Path, case) -> dict | None:
 
 
 def _check_resume(args) -> None:
-    from deto_lammps.io.locks import describe, holder
+    from deto_lammps.io.locks import holder, in_use
 
     bad = [o for o in args.overrides if not o.split("=")[0].strip().startswith(RESUMABLE_OVERRIDES)]
     if bad:
@@ -138,7 +138,7 @@ def _check_resume(args) -> None:
         raise CommandError(f"--resume {folder}: {folder} is not a run folder but a file; give the folder "
                            "of a run (its --out), which holds checkpoint.npz and case.toml")
     if (current := holder(folder)) is not None:
-        raise CommandError(f"{folder} is in use by {describe(current)}; wait for it to finish or stop it")
+        raise CommandError(in_use(folder, current))
     missing = [name for name in ("checkpoint.npz", "case.toml") if not (folder / name).is_file()]
     if missing:
         raise CommandError(f"--resume {folder}: {folder} is not a run folder with a checkpoint to resume: it has no "

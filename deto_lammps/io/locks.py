@@ -101,6 +101,12 @@ def describe(info: dict) -> str:
             f"({info.get('command')})")
 
 
+def in_use(directory: str | Path, info: dict) -> str:
+    """The refusal of a folder that the process ``info`` names holds."""
+    return (f"{directory} is in use by {describe(info)}; wait for it to finish or stop it "
+            f"(kill -INT {info.get('pid')} saves a checkpoint)")
+
+
 class RunLock:
     """Context manager holding ``DIR/.deto.lock``; ``note`` says when a lock left by a process
     that is gone was taken over, or when the file system cannot lock."""
@@ -128,9 +134,7 @@ class RunLock:
                 if not self._is_still(locked):
                     continue  # its holder ended and deleted it meanwhile: try the new one
                 if _settled(current):
-                    raise RunLocked(
-                        f"{self.dir} is in use by {describe(current)}; wait for it to finish or stop it "
-                        f"(kill -INT {current.get('pid')} saves a checkpoint)") from None
+                    raise RunLocked(in_use(self.dir, current)) from None
                 time.sleep(0.005)  # just locked by a process that has not written its name yet, or probed
                 continue
             except OSError as err:
@@ -150,7 +154,7 @@ class RunLock:
             os.pwrite(fd, json.dumps(mine).encode(), 0)
             self._fd = fd
             return self
-        raise RunLocked(f"{self.dir} is in use by {describe(current or UNKNOWN)}; wait for it to finish or stop it")
+        raise RunLocked(in_use(self.dir, current or UNKNOWN))
 
     def _is_still(self, locked: os.stat_result) -> bool:
         """Whether ``self.path`` is still the file ``locked`` (its holder deletes it as it ends)."""

@@ -20,7 +20,7 @@ from deto_lammps.io.dumps import write_dump
 from deto_lammps.io.files import atomic_write
 from deto_lammps.io.history import HISTORY_COLUMNS, HistoryWriter
 from deto_lammps.io.lammps_data import write_data
-from deto_lammps.io.locks import LOCK, RunLock, RunLocked, describe, holder
+from deto_lammps.io.locks import LOCK, RunLock, RunLocked, holder, in_use
 from deto_lammps.mechanics.model import Model
 
 
@@ -54,8 +54,7 @@ def check_output_folder(directory: str | Path, overwrite: bool = False, probe: b
         if not os.access(directory, os.W_OK | os.X_OK):
             raise OutputFolderError(f"cannot write into the output folder {directory}: permission denied")
         if (current := holder(directory)) is not None:
-            raise RunLocked(f"{directory} is in use by {describe(current)}; wait for it to finish or stop it "
-                            f"(kill -INT {current.get('pid')} saves a checkpoint)")
+            raise RunLocked(in_use(directory, current))
         if not overwrite and (refusal := _not_empty(directory)):
             raise OutputExistsError(refusal)
         return
