@@ -6,7 +6,7 @@ import pytest
 from conftest import beam_case, cantilever3d_case
 
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.assembly import AMG_TOLERANCE, AmgSolve
+from deto_lammps.solvers.tangent import AMG_TOLERANCE, AmgSolve
 from deto_lammps.solvers.exact import LinearEngine
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 from deto_lammps.solvers.predictor import NewtonPredictor

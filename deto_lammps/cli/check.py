@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
 
 
 def main(args, parser) -> int:
-    from deto_lammps.runtime.memory import plan, size_of_lattice
+    from deto_lammps.runtime.memory import plan, predictor_choice, size_of_lattice
     from deto_lammps.setup.problem import build_problem
 
     from deto_lammps.setup.scene import describe_selections, format_selections, selection_entry
@@ -71,6 +71,9 @@ def main(args, parser) -> int:
     print(f"# memory: {memory.estimate.describe()}", file=sys.stderr)
     if memory.changed:
         print(f"# memory: a run would go so: {memory.note()}", file=sys.stderr)
+    choice = predictor_choice(case, memory)
+    if choice is not None:
+        print(f"# predictor: {choice}", file=sys.stderr)
     if memory.estimate.tight:
         print("# memory: the estimate is above 80 % of what this node has available: the run may not fit",
               file=sys.stderr)

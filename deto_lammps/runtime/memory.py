@@ -9,9 +9,10 @@ figures in ``PER_PARTICLE`` were fitted to the peaks of one-iteration runs
 
 Every MPI rank holds the whole model today (positions, bonds, the filter), so most of the peak
 per rank does not fall with the number of ranks, and the ranks of one node together need that many
-times the peak. The predictor is the exception on several ranks: ``schwarz``
-(``solvers.schwarz``) has each rank factorise only its part of the tangent, and ``amg`` has each
-rank hold only its part's multigrid hierarchy.
+times the peak. The predictor is the exception on several ranks: ``petsc`` and ``mumps``
+(``solvers.tangent``) have PETSc hold each rank's rows of the tangent and their share of the
+hierarchy (factors), ``schwarz`` (``solvers.schwarz``) has each rank factorise only its part of
+the tangent, and ``amg`` has each rank hold only its part's multigrid hierarchy.
 """
 
 from __future__ import annotations
@@ -58,7 +59,17 @@ FIRE_REPLICATED_BYTES = {2: 1.6e3, 3: 1.2e3}
 ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D measured with FIRE alone:
 1.79 GB on one rank and 1.07 GB per rank on two at 206,955 spheres (docs/performance.md, *Three
 dimensions*); 2D taken as all replicated (not measured)."""
-HOLDS = ("lu", "amg", "schwarz", "fire")
+PETSC_REPLICATED_BYTES = {2: 0.9e3, 3: 2.2e3}
+"""Bytes per particle of the whole model that ``petsc`` and ``mumps`` hold on every rank above
+FIRE alone: the whole tangent in scipy form (every rank assembles it today), its assembly pattern
+and the Newton step's vectors (estimated from the tangent's entries, ~28 a particle in 2D, ~117 in
+3D, at 12 bytes each and the pattern's slots; not measured)."""
+PETSC_BYTES = {2: 1.8e3, 3: 4.0e3}
+"""Bytes per particle that PETSc holds for ``petsc`` (the tangent's rows, GAMG's hierarchy, CG's
+vectors), divided among the ranks. 2D measured on our tangents at 402,837 unknowns (201,420
+particles): 0.31-0.37 GB per rank on 1 and on 2 ranks, the larger figure here; 3D taken as
+``AMG_BYTES``'s (not measured)."""
+HOLDS = ("lu", "amg", "petsc", "mumps", "schwarz", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
 LATTICE_BYTES = 400.0
@@ -132,6 +143,13 @@ def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: 
     (FIRE's figure), the tangent's shares (SCHWARZ_REPLICATED_BYTES) and the LU or multigrid
     hierarchy of its own part (the LU's figure, or AMG_BYTES, above FIRE's, at the part's size)."""
     n = size.n_particles
+    if engine == "lammps" and holds in ("petsc", "mumps"):
+        replicated = _fire_per_rank(size.dim, n, ranks) + MARGIN * PETSC_REPLICATED_BYTES[size.dim]
+        if holds == "petsc":
+            held = MARGIN * PETSC_BYTES[size.dim]
+        else:  # MUMPS's factors: about SuperLU's fill, shared out
+            held = _per_particle(engine, size.dim, "lu", n) - _per_particle(engine, size.dim, "fire", n)
+        return BASE_BYTES + replicated * n + held * n / max(ranks, 1)
     if engine == "lammps" and (holds == "schwarz" or (holds == "amg" and shares_multigrid(ranks))):
         part = schwarz_part_particles(n, size.dim, ranks)
         held = _per_particle(engine, size.dim, holds if holds == "amg" else "lu", part) - _per_particle(engine, size.dim, "fire", part)
@@ -252,7 +270,10 @@ class MemoryEstimate:
         held = ("" if self.engine != "lammps" else {
             "lu": ", the predictor by LU", "fire": ", FIRE alone",
             "amg": f", the predictor by AMG{f' shared between {self.ranks} ranks' if shared else ''}",
+            "petsc": f", the predictor by PETSc's GAMG and CG{f' shared between {self.ranks} ranks' if self.ranks > 1 else ''}",
+            "mumps": f", the predictor by MUMPS{f' shared between {self.ranks} ranks' if self.ranks > 1 else ''}",
             "schwarz": f", the predictor's LU shared between {self.ranks} ranks"}[self.holds])
+        shared = shared or (self.holds in ("petsc", "mumps") and self.ranks > 1)
         text = (f"{about}{self.size.n_particles:,} particles, {bonds}{self.size.n_bonds:,} bonds; estimated peak "
                 f"memory {gb(self.per_rank)} per rank (engine {self.engine}{held}; every rank holds the whole "
                 f"model{'' if shared else ', the predictor too'})")
@@ -315,13 +336,15 @@ Measured on 2 ranks against one rank's LU: 0.94 of the time and 0.72 of the memo
 
 
 def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
-    """``solver.predictor_solver = "auto"``'s order: on several ranks the parts first once an LU of
-    the whole costs SCHWARZ_FROM_SECONDS, else the LU on every rank first (then the parts, where it
-    would not fit); then multigrid."""
+    """``solver.predictor_solver = "auto"``'s order: on several ranks PETSc (``petsc``) where
+    petsc4py is installed, else the parts first once an LU of the whole costs SCHWARZ_FROM_SECONDS,
+    else the LU on every rank first (then the parts, where it would not fit); then multigrid."""
     from deto_lammps.solvers.assembly import factorisation_seconds
-
     from deto_lammps.solvers.lammps.runtime import mpi4py_installed
+    from deto_lammps.solvers.tangent import petsc_installed
 
+    if ranks >= 2 and petsc_installed():
+        return ["petsc", "lu", "amg"]
     if ranks < 2 or not mpi4py_installed():  # the parts' collectives need mpi4py (the mpi extra)
         return ["lu", "amg"]
     costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= SCHWARZ_FROM_SECONDS
@@ -352,6 +375,8 @@ class MemoryPlan:
 
     def note(self) -> str:
         what = {"amg": "the predictor solves by multigrid (solver.predictor_solver = 'amg')",
+                "petsc": "the predictor solves by PETSc's GAMG and CG over the ranks (solver.predictor_solver = 'petsc')",
+                "mumps": "the predictor solves by MUMPS over the ranks (solver.predictor_solver = 'mumps')",
                 "schwarz": "the predictor's tangent is shared out between the ranks (solver.predictor_solver = "
                            "'schwarz'; each rank factorises its part)",
                 "fire": "solver.predictor turned off"}[self.estimate.holds]
@@ -371,6 +396,7 @@ def plan(case, size: ModelSize, ranks: int | None = None) -> MemoryPlan:
             if i == 0:
                 return MemoryPlan(est)
             change = {"amg": ("solver.predictor_solver=amg",), "schwarz": ("solver.predictor_solver=schwarz",),
+                      "petsc": ("solver.predictor_solver=petsc",), "mumps": ("solver.predictor_solver=mumps",),
                       "lu": ("solver.predictor_solver=lu",), "fire": ("solver.predictor=false",)}[est.holds]
             return MemoryPlan(est, change, estimates[0])
     raise ModelTooLarge(estimates[-1].refusal(case.geometry))
@@ -414,3 +440,32 @@ def _malloc_trim():
         except (OSError, AttributeError):
             _TRIM.append(None)
     return _TRIM[0]
+
+
+def predictor_choice(case, plan: MemoryPlan) -> str | None:
+    """What the LAMMPS engine's predictor solves with, and why, in one line (``deto check``);
+    None where no predictor runs (another engine, ``solver.predictor`` off, a nonlinear law)."""
+    from deto_lammps.solvers.tangent import PETSC_INSTALL, petsc_installed
+
+    held, ranks = plan.estimate.holds, plan.estimate.ranks
+    if case.solver.engine != "lammps" or held == "fire" and not plan.changed:
+        return None
+    name = {"lu": "SuperLU on every rank", "amg": "pyamg's smoothed aggregation and CG, serial",
+            "petsc": "PETSc's CG with GAMG, the tangent's rows shared out between the ranks",
+            "mumps": "PETSc's MUMPS Cholesky, the tangent's rows shared out between the ranks",
+            "schwarz": "CG over each rank's LU of its part", "fire": "none (FIRE alone)"}[held]
+    asked = case.solver.predictor_solver
+    if plan.changed:
+        why = "what the case asks would not fit in memory (above)"
+    elif asked != "auto":
+        why = f"solver.predictor_solver = '{asked}'"
+    elif held == "petsc":
+        why = f"auto on {ranks} ranks with petsc4py installed"
+    elif ranks > 1:
+        why = (f"auto on {ranks} ranks without petsc4py: every rank solves the whole tangent; to share it out, "
+               f"{PETSC_INSTALL}" if not petsc_installed() else f"auto on {ranks} ranks")
+    elif held == "lu":
+        why = "auto on one rank: the LU's estimated peak fits this node's memory"
+    else:
+        why = "auto: the LU's estimated peak would not fit this node's memory"
+    return f"{held} ({name}): {why}"

@@ -13,6 +13,7 @@ projection of the relative displacement on the undeformed bond).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,18 +143,36 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
 
 
 def predictor_solver(case, model) -> str:
-    """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` shares the
-    tangent out (``schwarz``) on several MPI ranks once an LU of it would take seconds, else takes
-    ``lu``; whichever of them first fits this node's memory, else ``amg``."""
-    from deto_lammps.solvers.lammps.runtime import MPI4PY_MISSING, mpi4py_installed, world_size
+    """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` takes
+    PETSc (``petsc``) on several MPI ranks where petsc4py is installed, else ``lu`` (the parts,
+    ``schwarz``, once an LU of it would take seconds and mpi4py is installed); whichever of them
+    first fits this node's memory, else ``amg``. Raises CaseError where the case asks for a solver
+    this environment lacks, saying what installs it; on several ranks without a distributed
+    solver rank 0 says so once, with the line that installs one."""
+    from deto_lammps.errors import CaseError
+    from deto_lammps.solvers.lammps.runtime import MPI4PY_MISSING, mpi4py_installed, world_rank, world_size
+    from deto_lammps.solvers.tangent import DISTRIBUTED, PETSC_INSTALL, PETSC_MISSING, has_mumps, petsc_installed
 
     asked = case.solver.predictor_solver
     if asked == "schwarz" and world_size() > 1 and not mpi4py_installed():
-        from deto_lammps.errors import CaseError
-
         raise CaseError(MPI4PY_MISSING)
+    if asked in DISTRIBUTED and not petsc_installed():
+        raise CaseError(PETSC_MISSING.format(asked=asked))
+    if asked == "mumps" and not has_mumps():
+        raise CaseError("solver.predictor_solver = 'mumps': the installed PETSc has no MUMPS (configure PETSc with "
+                        "--download-mumps --download-scalapack, which needs a Fortran compiler); or set "
+                        "solver.predictor_solver = 'petsc'")
     if asked != "auto":
         return asked
     from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
 
-    return predictor_holds(size_of_lattice(model.lattice), world_size())
+    held = predictor_holds(size_of_lattice(model.lattice), world_size())
+    if world_size() > 1 and held not in (*DISTRIBUTED, "schwarz") and world_rank() == 0 and not _SAID:
+        _SAID.append(True)
+        print(f"deto: note: the predictor's tangent is solved whole on each of the {world_size()} ranks "
+              f"(solver.predictor_solver = '{held}'): no distributed solver is installed; {PETSC_INSTALL}",
+              file=sys.stderr, flush=True)
+    return held
+
+
+_SAID: list = []

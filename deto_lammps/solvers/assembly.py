@@ -9,10 +9,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from deto_lammps.mechanics.model import Model
-from deto_lammps.mechanics.rigid_modes import harmless_translations, rigid_body_modes, rigid_modes_free
+from deto_lammps.mechanics.rigid_modes import harmless_translations, rigid_modes_free
 
-AMG_TOLERANCE = 1e-8  # relative residual of the conjugate gradients (the Newton step's, not the equilibrium's)
-AMG_MAX_ITERATIONS = 300
 ASSEMBLY_CHUNK = 1 << 16  # bonds whose entries are assembled at a time (8 MB of temporaries in 2D)
 
 
@@ -241,64 +239,6 @@ def factorize(matrix: sp.csc_matrix):
     release_free_heap()  # so that the factors do not land above the freed arrays glibc still holds
     with phase(f"factorising the tangent of {n:,} unknowns", estimate=factorisation_seconds(n, dim)):
         return spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-
-
-def near_null_space(lattice, free: np.ndarray) -> np.ndarray:
-    """``(len(free), modes)``: the lattice's rigid-body modes on the free components (about its
-    reference positions: near enough for a multigrid hierarchy)."""
-    return np.column_stack([m.ravel()[free] for m in rigid_body_modes(lattice).values()])
-
-
-def multigrid_hierarchy(matrix: sp.csr_matrix, near_null: np.ndarray):
-    """Smoothed-aggregation multigrid (pyamg) of ``matrix`` with the near null space
-    ``near_null`` (rows: the matrix's): the whole tangent's (``AmgSolve``) or a part's
-    (``schwarz.MultigridPart``). A ``runtime.progress`` phase."""
-    import pyamg
-
-    from deto_lammps.runtime.progress import phase
-
-    with phase(f"multigrid setup on {matrix.shape[0]:,} unknowns"):
-        # every connection strong (strength=None: the matrix itself, as "symmetric" with
-        # theta 0 keeps every entry too): the same aggregates and 18 iterations at 201,420
-        # particles, without the scaled copy, so 30 % faster and 25 % less memory to set up
-        return pyamg.smoothed_aggregation_solver(matrix, B=near_null, symmetry="symmetric", strength=None,
-                                                 max_coarse=500)
-
-
-class AmgSolve:
-    """A solve with ``matrix`` by conjugate gradients preconditioned with smoothed-aggregation
-    algebraic multigrid (pyamg), whose near null space is the rigid-body modes of the lattice on
-    the free components (about its reference positions: near enough for the hierarchy): the
-    stand-in for ``factorize`` where an LU's fill would not fit in memory (the hierarchy holds
-    about 1.5 x the matrix). ``solve(rhs)`` has ``factorize(...).solve``'s meaning, to a relative
-    residual of AMG_TOLERANCE; a solve that does not get there returns its last iterate (the
-    predictor's tests refuse a step that does not lower the potential). Setup and solves are
-    ``runtime.progress`` phases."""
-
-    def __init__(self, matrix: sp.spmatrix, lattice, free: np.ndarray, hierarchy=None):
-        self.matrix = sp.csr_matrix(matrix)
-        if hierarchy is None:
-            hierarchy = multigrid_hierarchy(self.matrix, near_null_space(lattice, free))
-        self.hierarchy = hierarchy
-        """The V-cycle that preconditions CG: this matrix's own, or ``hierarchy`` (another
-        ``AmgSolve``'s, of a nearby tangent: the Newton steps of one equilibrium share the first's)."""
-        self.iterations: list[int] = []
-        self.converged: list[bool] = []
-        """Per solve: whether CG reached AMG_TOLERANCE within AMG_MAX_ITERATIONS."""
-
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
-        from pyamg.krylov import cg
-
-        from deto_lammps.runtime.progress import phase
-
-        residuals: list[float] = []
-        # what hierarchy.solve(rhs, accel="cg") does, with this matrix whichever hierarchy it has
-        with phase(f"conjugate gradients on {self.matrix.shape[0]:,} unknowns"):
-            x, info = cg(self.matrix, rhs, tol=AMG_TOLERANCE, maxiter=AMG_MAX_ITERATIONS,
-                         M=self.hierarchy.aspreconditioner(cycle="V"), residuals=residuals)
-        self.iterations.append(len(residuals) - 1)
-        self.converged.append(info == 0)
-        return x
 
 
 def solve_spd(matrix: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:

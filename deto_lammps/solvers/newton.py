@@ -15,9 +15,8 @@ A step solves K du = -dPi/dx on the free components with a tangent stiffness K:
   falls enough (backtracking); without, it is taken whole within ``max_move`` or refused.
 
 Convergence is judged on the true residual |dPi/dx| <= ``tolerance``. The linear algebra is a
-*tangent solver* (``factor(K) -> factors``, ``factors.solve(b, chord)``): the LU here,
-multigrid-preconditioned CG (``assembly.AmgSolve``) and CG over the MPI ranks' parts
-(``schwarz.SchwarzSolve``) through the predictor's solver. Lengths mm, forces kN, energies J.
+*tangent solver* (``factor(K) -> factors``, ``factors.solve(b, chord)``; ``solvers.tangent``):
+the LU by default, the predictor's ``solver.predictor_solver`` through its solver. Lengths mm, forces kN, energies J.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ import numpy as np
 
 from deto_lammps.mechanics.potential import OutOfRange, Potential, State
 from deto_lammps.runtime.interrupts import HARD, RunInterrupted
-from deto_lammps.solvers.assembly import factorize
+from deto_lammps.solvers.tangent import LuSolver
 
 LOAD_FLOOR = 1e-300
 """The least load fraction that scales a force tolerance: at load 0 a tolerance of 0 would ask
@@ -100,23 +99,6 @@ class NewtonResult:
     factorizations: int = 0
     solves: int = 0
     """Solves of a Newton step (fresh factors)."""
-
-
-class LuFactors:
-    """A sparse LU's ``solve(b, chord)`` (the same solve for a chord step)."""
-
-    def __init__(self, matrix):
-        self.lu = factorize(matrix)
-
-    def solve(self, b: np.ndarray, chord: bool = False) -> np.ndarray:
-        return self.lu.solve(b)
-
-
-class LuSolver:
-    """The tangent solver by sparse LU (``assembly.factorize``): exact."""
-
-    def factor(self, matrix) -> LuFactors:
-        return LuFactors(matrix)
 
 
 @dataclass

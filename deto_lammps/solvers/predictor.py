@@ -36,22 +36,26 @@ import numpy as np
 
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.potential import OutOfRange, Potential
-from deto_lammps.solvers.assembly import AmgSolve, StiffnessAssembler, factorize, free_dofs, near_null_space
+from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs
 from deto_lammps.solvers.newton import Chord, NewtonRules, newton, refactor
 from deto_lammps.solvers.schwarz import SCHWARZ_CHORD_TOLERANCE, SchwarzPartition, SchwarzSolve
+from deto_lammps.solvers.tangent import DISTRIBUTED, TANGENT_SOLVERS, AmgSolve, PetscSolve, RowLayout, near_null_space
 
-LINEAR_SOLVERS = ("lu", "amg", "schwarz")
+LINEAR_SOLVERS = (*TANGENT_SOLVERS, "schwarz")
+ITERATIVE = ("amg", "petsc", "schwarz")
+"""The solvers whose Newton steps of one equilibrium share the first step's preconditioner."""
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
 CHORD_REFRESH = 14  # chord steps on one factorisation before a fresh one (measured: docs/performance.md)
 CHORD_MAX_MOVE = 0.05  # the largest move of a chord step, in disk diameters D
 
 
 class PredictorSolver:
-    """The predictor's tangent solver (``newton``'s ``factor(K) -> factors``): an LU (``lu``,
-    exact), multigrid-preconditioned CG (``amg``, for models whose LU would not fit in memory),
+    """The predictor's tangent solver (``newton``'s ``factor(K) -> factors``, ``solvers.tangent``):
+    an LU (``lu``, exact), multigrid-preconditioned CG (``amg``, for models whose LU would not fit
+    in memory), PETSc's GAMG-preconditioned CG or MUMPS over the ranks' rows (``petsc``, ``mumps``),
     or CG over the ranks' parts (``schwarz``: K is this rank's block).
 
-    Under amg and schwarz, while ``keep`` is set, each Newton step's factors (parts, hierarchy)
+    Under amg, petsc and schwarz, while ``keep`` is set, each Newton step's factors (parts, hierarchy)
     become ``reuse``, which preconditions the next factorisation: the later Newton steps of one
     equilibrium then cost a CG solve each, not a factorisation as well (the tangent moves little
     between them; CG still solves each step's own)."""
@@ -73,7 +77,9 @@ class _PredictorFactors:
 
     def solve(self, b: np.ndarray, chord: bool = False) -> np.ndarray:
         if chord:  # a tangent factorised designs ago: an approximation already
-            return self.inner.solve(b, SCHWARZ_CHORD_TOLERANCE) if self.owner.predictor.shared else self.inner.solve(b)
+            if self.owner.predictor.shared:
+                return self.inner.solve(b, SCHWARZ_CHORD_TOLERANCE)
+            return self.inner.solve(b, chord=True) if self.owner.predictor.solver in DISTRIBUTED else self.inner.solve(b)
         du = self.inner.solve(b)
         if self.reused and not self.inner.converged[-1]:
             # the earlier step's factors no longer precondition this tangent (a 0-1 design whose
@@ -121,6 +127,7 @@ class NewtonPredictor:
         self.chord = Chord()  # the tangent that chord steps solve with
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
         self._partition = None  # schwarz: the parts of the free components, built on first use
+        self._layout = None  # petsc, mumps: the ranks' rows, built on first use
 
     def _run(self, x, k, load, rules, chord=None):
         if self.shared:
@@ -134,13 +141,13 @@ class NewtonPredictor:
                 max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target``
         (kN); None when no step lowers the total potential."""
-        if self.solver in ("schwarz", "amg"):
+        if self.solver in ITERATIVE:
             # the chord's parts (hierarchy) would be held beside the new ones (twice the memory: at
             # 201,420 particles the multigrid run's peak); the chord step after these Newton steps
             # takes their factors instead (``correct``)
             self.chord.drop()
         solver = self.tangent_solver
-        solver.reuse, solver.keep = None, self.solver in ("schwarz", "amg")  # the first step factorises afresh
+        solver.reuse, solver.keep = None, self.solver in ITERATIVE  # the first step factorises afresh
         try:
             done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=max_steps, line_search=False,
                                                      chord_contraction=None))
@@ -155,7 +162,7 @@ class NewtonPredictor:
         """One chord step from ``x`` (N, dim) under ``load`` x the dead loads, or None: where the
         residual is already <= ``target`` (kN), or no step lowers residual and potential within
         the move bound. Refactorises every ``chord_refresh`` steps, and once when a step is refused
-        (schwarz, amg: preconditioned by this equilibrium's Newton factors where there are any)."""
+        (schwarz, amg, petsc: preconditioned by this equilibrium's Newton factors where there are any)."""
         try:
             done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=1, line_search=False,
                                                      **self.chord_rules), self.chord)
@@ -196,14 +203,28 @@ class NewtonPredictor:
 
     def factorize(self, matrix, reuse=None):
         """The solve with ``matrix`` (the tangent on this process's components): an LU, multigrid-
-        preconditioned CG, or CG over the ranks' parts, whose parts (hierarchy) ``reuse``'s factors
-        precondition when given (a ``SchwarzSolve``, an ``AmgSolve``)."""
+        preconditioned CG, PETSc's CG or MUMPS over the ranks' rows, or CG over the ranks' parts,
+        whose parts (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an
+        ``AmgSolve``, a ``PetscSolve``)."""
+        if self.solver in DISTRIBUTED:
+            near_null = near_null_space(self.model.lattice, self.free) if reuse is None else None
+            return PetscSolve(matrix, self.layout(), near_null, reuse, direct=self.solver == "mumps")
         if self.shared:
             near_null = near_null_space(self.model.lattice, self.free) if self.solver == "amg" and reuse is None else None
             return SchwarzSolve(matrix, self.partition(), None if reuse is None else reuse.factors, near_null)
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
         return factorize(matrix)
+
+    def layout(self) -> RowLayout:
+        """petsc, mumps: the rows of the tangent each MPI rank holds in PETSc, built once."""
+        if self._layout is None:
+            from deto_lammps.solvers.tangent import load_petsc
+
+            lattice = self.model.lattice
+            particle = self.free // lattice.dim
+            self._layout = RowLayout(lattice.positions[particle], particle, load_petsc().COMM_WORLD.tompi4py())
+        return self._layout
 
     def partition(self, n_parts: int | None = None):
         """Shared solvers: one part per MPI rank (``n_parts`` parts in this process where there is

@@ -28,7 +28,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from deto_lammps.solvers.assembly import factorize, multigrid_hierarchy
+from deto_lammps.solvers.assembly import factorize
+from deto_lammps.solvers.tangent import multigrid_hierarchy
 
 SCHWARZ_OVERLAP = 10
 """Layers of the tangent's graph each part grows by. Two parts of the uniform start's tangent took
