@@ -54,9 +54,14 @@ def test_the_petsc_solve_is_the_direct_solution(dim, kind):
     matrix = predictor.potential.tangent(x0, k)
     rhs = -predictor.potential.gradient(x0, k).ravel()[predictor.free]
     solve = predictor.factorize(matrix)
-    solve.tolerance = 1e-14  # the solution, not the residual, to 1e-8: the 0-1 tangents' condition is ~1e7
+    solve.tolerance = 1e-14  # the solution, not the residual, to 1e-8
     x, exact = solve.solve(rhs), spla.spsolve(matrix.tocsc(), rhs)
-    assert np.linalg.norm(x - exact) <= 1e-8 * np.linalg.norm(exact)
+    error = x - exact
+    # in the energy norm: the 0-1 design's solid islands, held by void bonds 1e-12 as stiff, float
+    # by ~1e-6 of the displacement in either solve (the LU's residual is 3e-13 of |b| too)
+    assert np.sqrt(error @ (matrix @ error)) <= 1e-8 * np.sqrt(exact @ (matrix @ exact))
+    if kind == "uniform":
+        assert np.linalg.norm(error) <= 1e-8 * np.linalg.norm(exact)
     assert solve.converged == [True] and 1 < solve.iterations[0] < 100  # GAMG, not a direct solve
     assert solve.layout.local == len(rhs)  # one rank: all the rows
 
@@ -84,7 +89,9 @@ def test_a_chord_step_by_petsc_is_the_lu_s(rng):
     assert np.abs(steps["petsc"] - steps["lu"]).max() < 1e-7 * np.abs(steps["lu"] - x0).max()
 
 
-RUN = beam_toml(20, 7, force=-0.5, name="petsc", optimizer={"max_iterations": 8}, solver={"ftol": 1e-8},
+# a loose force tolerance, so that FIRE leaves the predictor's steps as they are: FIRE alone takes
+# 865-4,390 steps an iteration here and ends with c 3e-5 off the predictor's history
+RUN = beam_toml(40, 14, force=-0.5, name="petsc", optimizer={"max_iterations": 8}, solver={"ftol": 1e-5},
                 output={"dump_every": 0, "pictures": False, "zero_one": False})
 
 
@@ -97,8 +104,11 @@ def deto_run(tmp_path, name, solver, ranks=1):
         command = [str(MPIEXEC), "-n", str(ranks)] + command
     done = subprocess.run(command, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
                           timeout=600)
-    assert done.returncode == 1, done.stderr[-3000:]  # 8 iterations: not converged, by design
-    return read_history(tmp_path / name / "history.csv")["c"]
+    assert done.returncode == 1 and "did NOT converge" in done.stderr, done.stderr[-3000:]  # 8 iterations, by design
+    assert "MPI routine" not in done.stderr  # PETSc ended before MPI
+    history = read_history(tmp_path / name / "history.csv")
+    assert history["minimizer_iterations"].max() <= 2  # the predictor's steps, FIRE one step to confirm them
+    return history["c"]
 
 
 def test_a_short_run_by_petsc_follows_the_lu_s_c_history(tmp_path):
@@ -155,12 +165,17 @@ def test_two_ranks_each_hold_their_rows_and_take_the_lu_s_steps_bit_for_bit_alik
 
 
 @needs_mpiexec
-@pytest.mark.slow
 def test_a_run_by_petsc_on_two_ranks_follows_one_rank_s_c_history(tmp_path):
     needs_petsc()
     one, two = deto_run(tmp_path, "one", "petsc"), deto_run(tmp_path, "two", "petsc", ranks=2)
     assert len(one) == len(two) == 8
     np.testing.assert_allclose(two, one, rtol=1e-9)
+
+
+def test_petsc4py_loads_on_lammps_s_mpi_here():
+    """What deto check's probe finds in this environment (PETSc built on the mpich wheel's MPI)."""
+    needs_petsc()
+    assert tangent.petsc_mpi_mismatch() is None
 
 
 def test_mumps_where_petsc_has_it_is_the_direct_solution(rng):
@@ -186,6 +201,7 @@ def _dict(nelx, nely, **solver):
 
 def test_auto_takes_petsc_on_several_ranks_where_petsc4py_is_installed(monkeypatch):
     monkeypatch.setattr(tangent, "petsc_installed", lambda: True)
+    monkeypatch.setattr(tangent, "petsc_mpi_mismatch", lambda: None)
     monkeypatch.setattr(memory, "available_bytes", lambda: 1e12)
     small, big = memory.ModelSize(2_000, 6_000, 2), memory.ModelSize(201_420, 602_000, 2)
     assert memory.predictor_preference(small, 2) == ["petsc", "lu", "amg"]

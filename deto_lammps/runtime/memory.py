@@ -468,4 +468,10 @@ def predictor_choice(case, plan: MemoryPlan) -> str | None:
         why = "auto on one rank: the LU's estimated peak fits this node's memory"
     else:
         why = "auto: the LU's estimated peak would not fit this node's memory"
+    if held in ("petsc", "mumps"):
+        from deto_lammps.solvers.tangent import petsc_mpi_mismatch
+
+        mismatch = petsc_mpi_mismatch()
+        if mismatch is not None:
+            why += f"; but {mismatch}"
     return f"{held} ({name}): {why}"

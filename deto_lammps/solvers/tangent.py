@@ -257,7 +257,7 @@ class PetscSolve:
             self.preconditioner = reuse.preconditioner
             ksp.setPC(reuse.ksp.getPC())
             ksp.setOperators(self.matrix, self.preconditioner)
-            ksp.setReusePreconditioner(True)
+            ksp.getPC().setReusePreconditioner(True)
         else:
             self.preconditioner = self.matrix
             ksp.setOperators(self.matrix)
@@ -325,7 +325,7 @@ class PetscSolve:
         self.iterations.append(int(ksp.getIterationNumber()))
         self.converged.append(reason > 0)
         failed = PETSc.KSP.ConvergedReason
-        if reason in (failed.DIVERGED_INDEFINITE_PC, failed.DIVERGED_INDEFINITE_MAT, failed.DIVERGED_PC_FAILED,
+        if reason in (failed.DIVERGED_INDEFINITE_PC, failed.DIVERGED_INDEFINITE_MAT, failed.DIVERGED_PCSETUP_FAILED,
                       failed.DIVERGED_NANORINF, failed.DIVERGED_BREAKDOWN):
             raise RuntimeError(f"PETSc's {'MUMPS' if self.direct else 'CG'} solve failed ({_reason_name(reason, PETSc)})")
         du = layout.gather(x.getArray())
@@ -341,3 +341,39 @@ class PetscSolve:
 def _reason_name(reason: int, PETSc) -> str:
     names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
     return names.get(reason, str(reason))
+
+
+_PROBE = """
+import re, sys
+from deto_lammps.solvers.tangent import load_petsc
+load_petsc()
+found = set()
+for line in open("/proc/self/maps"):
+    path = line.split()[-1]
+    if re.search(r"/libmpi(ch)?\\.so", path):
+        found.add(path)
+print("\\n".join(sorted(found)))
+"""
+
+
+def petsc_mpi_mismatch() -> str | None:
+    """Why petsc4py cannot share a process with LAMMPS here, or None where it can: loaded (in a
+    child process: a mismatch may crash it) after LAMMPS's libmpi, it must load no other MPI
+    library. Linux (``/proc/self/maps``); elsewhere None."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if not Path("/proc/self/maps").exists():
+        return None
+    done = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
+        return f"petsc4py does not load beside LAMMPS's MPI ({last})"
+    libraries = sorted({Path(p).resolve() for p in done.stdout.split()})
+    if len(libraries) > 1:
+        return ("petsc4py runs on another MPI than LAMMPS (" + ", ".join(map(str, libraries)) + "): build PETSc "
+                "against LAMMPS's MPI (docs/guides/mpi-and-clusters.md)")
+    return None

@@ -132,4 +132,7 @@ def finalize_mpi() -> None:
     writing its outputs, was killed by the rank that had nothing left to write."""
     if _library is None or world_size() < 2 or not hasattr(_library, "lammps_mpi_finalize"):
         return
+    petsc = sys.modules.get("petsc4py.PETSc")
+    if petsc is not None and not petsc.Sys.isFinalized():  # its own end at exit would call MPI after MPI's
+        petsc._finalize()
     _library.lammps_mpi_finalize()
