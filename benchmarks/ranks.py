@@ -68,7 +68,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to deto run")
-    parser.add_argument("--several", default="auto", choices=["auto", "schwarz", "lu", "amg"],
+    parser.add_argument("--several", default="auto", choices=["auto", "petsc", "mumps", "lu", "amg"],
                         help="solver.predictor_solver on several ranks (default: auto)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "ranks")
     parser.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)

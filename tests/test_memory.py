@@ -15,7 +15,7 @@ from deto_lammps.mechanics.lattice import fcc_lattice, hexagonal_lattice, make_l
 from deto_lammps.runtime import memory
 from deto_lammps.setup.case import case_from_dict, load_case
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.lammps import runtime
+from deto_lammps.solvers import tangent
 
 DETO = [sys.executable, "-m", "deto_lammps.cli"]
 CASES = Path(__file__).resolve().parents[1] / "cases"
@@ -57,17 +57,6 @@ def test_the_estimate_bounds_the_measured_peaks_closely(engine, dim, held, n, me
     --nelz 13 --set output.zero_one=false)."""
     estimate = memory.peak_bytes_per_rank(memory.ModelSize(n, 0, dim), engine, held)
     assert measured <= estimate <= 1.35 * measured
-
-
-@pytest.mark.parametrize("n,low,high", [(201420, 1.150e9, 1.177e9), (999600, 5.618e9, 5.618e9)])
-def test_the_estimate_bounds_a_rank_s_peak_with_the_tangent_shared_out(n, low, high):
-    """2 ranks, the predictor's parts (solvers/schwarz.py), the larger rank's peak: 1.15-1.18 GB
-    at 201,420 particles (benchmarks/ranks.py, 3 iterations and the 0-1 evaluation), where one
-    rank with the whole LU peaks at 1.92 GB; 5.62 GB at 999,600 (2 iterations), against 10.32."""
-    size = memory.ModelSize(n, 0, 2)
-    estimate = memory.peak_bytes_per_rank(size, "lammps", "schwarz", ranks=2)
-    assert high <= estimate <= 1.35 * low
-    assert estimate < memory.peak_bytes_per_rank(size, "lammps", "lu", ranks=2)
 
 
 @pytest.mark.parametrize("command", ["check", "run"])
@@ -146,6 +135,7 @@ def _budget_between(n, low, high):
     ("amg", ("amg", "lu"), ("amg", ())),
 ])
 def test_a_predictor_that_cannot_fit_gives_way_not_the_run(monkeypatch, asked, budget, expected):
+    monkeypatch.setattr(tangent, "petsc_installed", lambda: False)  # auto's fallback without PETSc: pyamg
     case = case_from_dict({**beam_dict_sized(1000, 600), "solver": {"predictor_solver": asked}})
     size = memory.size_of(case.geometry)
     monkeypatch.setattr(memory, "available_bytes", lambda: _budget_between(size.n_particles, *budget))
@@ -206,34 +196,12 @@ def test_releasing_the_free_heap_hands_freed_arrays_back_before_a_factorisation(
     del pin
 
 
-def test_multigrid_on_several_ranks_holds_a_part_s_hierarchy_per_rank(monkeypatch):
-    """amg on 2 ranks (solvers/schwarz.py MultigridPart): 1.018 GB per rank measured at 112,723
-    spheres (3 iterations), against 1.584 GB on one rank and 1.489 GB per rank when every rank held
-    the whole hierarchy; without mpi4py every rank still holds the whole one."""
+def test_multigrid_on_several_ranks_holds_the_whole_hierarchy_on_each():
+    """pyamg is serial: on 2 ranks each holds the whole hierarchy, as one rank does (1.489 GB per
+    rank measured at 112,723 spheres when every rank held it, against 1.584 GB on one)."""
     size = memory.ModelSize(112723, 0, 3)
-    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: True)
-    shared = memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2)
-    assert 1.018e9 <= shared <= 1.35 * 1.018e9 and shared < memory.peak_bytes_per_rank(size, "lammps", "amg")
-    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: False)
-    assert memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=2) == memory.peak_bytes_per_rank(size, "lammps", "amg")
-
-
-@pytest.mark.parametrize("shape,parts", [pytest.param((560, 360), 2, marks=pytest.mark.slow),
-                                         pytest.param((560, 360), 4, marks=pytest.mark.slow), ((120, 80), 2),
-                                         pytest.param((150, 58, 13), 2, marks=pytest.mark.slow),
-                                         pytest.param((150, 58, 13), 4, marks=pytest.mark.slow), ((40, 16, 6), 2)])
-def test_a_rank_s_part_is_within_its_bound(shape, parts):
-    """schwarz_part_particles bounds the parts SchwarzPartition cuts (the estimate's premise),
-    within 1.1 x in 2D and 1.6 x in 3D (its faces are counted twice)."""
-    from deto_lammps.solvers.predictor import NewtonPredictor
-
-    sets = [f"geometry.{axis}={v}" for axis, v in zip(("nelx", "nely", "nelz"), shape)]
-    model = resolve_model(load_case(REPO / "cases" / ("quick.toml" if len(shape) == 2 else "cantilever3d.toml"), sets))
-    partition = NewtonPredictor(model, "schwarz", shared=True).partition(n_parts=parts)
-    dim = model.lattice.dim
-    largest = max(len(np.unique(columns // dim)) for columns in partition.parts.values())
-    bound = memory.schwarz_part_particles(model.lattice.n_particles, dim, parts)
-    assert largest <= bound <= (1.1 if dim == 2 else 1.6) * largest
+    one, two = (memory.peak_bytes_per_rank(size, "lammps", "amg", ranks=r) for r in (1, 2))
+    assert one == two >= 1.489e9
 
 
 def test_fire_alone_shares_lammps_s_atoms_out_among_the_ranks():

@@ -20,7 +20,6 @@ from deto_lammps.runtime import memory
 from deto_lammps.setup.case import CaseError, case_from_dict
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers import predictor_solver, tangent
-from deto_lammps.solvers.lammps import runtime
 from deto_lammps.solvers.predictor import NewtonPredictor
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
@@ -205,6 +204,7 @@ def test_auto_takes_petsc_on_several_ranks_where_petsc4py_is_installed(monkeypat
     monkeypatch.setattr(memory, "available_bytes", lambda: 1e12)
     small, big = memory.ModelSize(2_000, 6_000, 2), memory.ModelSize(201_420, 602_000, 2)
     assert memory.predictor_preference(small, 2) == ["petsc", "lu", "amg"]
+    assert memory.predictor_preference(small, 1) == ["lu", "petsc", "amg"]  # one rank: PETSc where no LU fits
     assert memory.predictor_holds(big, 2) == "petsc" and memory.predictor_holds(big, 1) == "lu"
     case = case_from_dict(_dict(220, 118))
     plan = memory.plan(case, big, 2)
@@ -219,7 +219,6 @@ def test_auto_takes_petsc_on_several_ranks_where_petsc4py_is_installed(monkeypat
 
 def test_without_petsc4py_several_ranks_say_what_installs_it(monkeypatch, capsys):
     monkeypatch.setattr(tangent, "petsc_installed", lambda: False)
-    monkeypatch.setattr(runtime, "mpi4py_installed", lambda: False)
     monkeypatch.setattr(memory, "available_bytes", lambda: 1e12)
     big = memory.ModelSize(201_420, 602_000, 2)
     assert memory.predictor_preference(big, 2) == ["lu", "amg"]

@@ -11,13 +11,11 @@ Every MPI rank holds the whole model today (positions, bonds, the filter), so mo
 per rank does not fall with the number of ranks, and the ranks of one node together need that many
 times the peak. The predictor is the exception on several ranks: ``petsc`` and ``mumps``
 (``solvers.tangent``) have PETSc hold each rank's rows of the tangent and their share of the
-hierarchy (factors), ``schwarz`` (``solvers.schwarz``) has each rank factorise only its part of
-the tangent, and ``amg`` has each rank hold only its part's multigrid hierarchy.
+hierarchy (factors).
 """
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,14 +44,6 @@ AMG_BYTES = {2: 2.6e3, 3: 4.0e3}
 vectors, above FIRE alone (2D measured, one design iteration: 0.991 GB at 199,838 particles, 4.06 GB
 at 998,376; 3D measured, three design iterations: 1.584 GB at 112,723 spheres, where the figure
 assumed before, 20e3, estimated 3.62 GB)."""
-SCHWARZ_REPLICATED_BYTES = {2: 0.2e3, 3: 0.2e3}
-"""Bytes per particle of the whole model that ``schwarz`` (and ``amg`` on several ranks) holds on
-every rank above FIRE alone besides its part's LU or hierarchy: the Newton step's vectors (each
-rank assembles only its part's block; 2D fitted: 1.15-1.18 GB on the larger rank at 201,420
-particles on 2 ranks, 3 design iterations and the 0-1 evaluation, before the replicated arrays
-were trimmed to 1.05 GB; 3D the same figure: amg's parts measured 1.018 GB per rank at 112,723
-spheres on 2 ranks, where this estimates 1.54 GB, since FIRE's figure counts all of LAMMPS's
-atoms and each rank holds half)."""
 FIRE_REPLICATED_BYTES = {2: 1.6e3, 3: 1.2e3}
 """Of FIRE's figure (``PER_PARTICLE``), the bytes per particle every rank holds whatever the
 ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D measured with FIRE alone:
@@ -69,7 +59,7 @@ PETSC_BYTES = {2: 1.8e3, 3: 4.0e3}
 vectors), divided among the ranks. 2D measured on our tangents at 402,837 unknowns (201,420
 particles): 0.31-0.37 GB per rank on 1 and on 2 ranks, the larger figure here; 3D taken as
 ``AMG_BYTES``'s (not measured)."""
-HOLDS = ("lu", "amg", "petsc", "mumps", "schwarz", "fire")
+HOLDS = ("lu", "amg", "petsc", "mumps", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
 LATTICE_BYTES = 400.0
@@ -121,27 +111,13 @@ def _per_particle(engine: str, dim: int, holds: str, n: int) -> float:
     return MARGIN * (b * (max(n, 1) / n_ref) ** e + (AMG_BYTES[dim] if holds == "amg" else 0.0))
 
 
-def schwarz_part_particles(n: int, dim: int, ranks: int) -> int:
-    """An upper bound on the particles of one rank's part of the tangent (``solvers.schwarz``):
-    its share n / ranks and SCHWARZ_OVERLAP layers on its cut faces. Recursive bisection gives a
-    part at most one cut face per level, so ceil(log2 ranks) of them and at most 2 dim; each is
-    counted twice (share^((dim - 1) / dim) is a cube's face, an elongated part's is larger).
-    Measured on 2 / 4 parts: 104,669 / 55,236 particles of 201,420 (bound 107,000 / 59,300),
-    63,525 / 43,073 of 112,723 spheres (bound 85,900 / 65,300)."""
-    from deto_lammps.solvers.schwarz import SCHWARZ_OVERLAP
-
-    ranks = max(ranks, 1)
-    share = n / ranks
-    faces = min(2 * dim, 2 * math.ceil(math.log2(ranks)))
-    return int(min(n, share + faces * SCHWARZ_OVERLAP * share ** ((dim - 1) / dim)))
-
-
 def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: int = 1) -> float:
     """Estimated peak resident memory of one rank of a run (bytes); ``holds``: what the LAMMPS
-    engine's predictor solves with (``HOLDS``; the exact engines always hold an LU). Only
-    ``schwarz`` and ``amg`` on several ranks depend on ``ranks``: each holds the replicated model
-    (FIRE's figure), the tangent's shares (SCHWARZ_REPLICATED_BYTES) and the LU or multigrid
-    hierarchy of its own part (the LU's figure, or AMG_BYTES, above FIRE's, at the part's size)."""
+    engine's predictor solves with (``HOLDS``; the exact engines always hold an LU). ``petsc``
+    and ``mumps`` hold the replicated model (FIRE's figure on ``ranks`` ranks), the whole tangent
+    on every rank (PETSC_REPLICATED_BYTES) and their share of what PETSc holds (PETSC_BYTES, or
+    the LU's fill for MUMPS's factors); FIRE shares LAMMPS's atoms out; the rest does not depend
+    on ``ranks``."""
     n = size.n_particles
     if engine == "lammps" and holds in ("petsc", "mumps"):
         replicated = _fire_per_rank(size.dim, n, ranks) + MARGIN * PETSC_REPLICATED_BYTES[size.dim]
@@ -150,11 +126,6 @@ def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: 
         else:  # MUMPS's factors: about SuperLU's fill, shared out
             held = _per_particle(engine, size.dim, "lu", n) - _per_particle(engine, size.dim, "fire", n)
         return BASE_BYTES + replicated * n + held * n / max(ranks, 1)
-    if engine == "lammps" and (holds == "schwarz" or (holds == "amg" and shares_multigrid(ranks))):
-        part = schwarz_part_particles(n, size.dim, ranks)
-        held = _per_particle(engine, size.dim, holds if holds == "amg" else "lu", part) - _per_particle(engine, size.dim, "fire", part)
-        replicated = _fire_per_rank(size.dim, n, ranks) + MARGIN * SCHWARZ_REPLICATED_BYTES[size.dim]
-        return BASE_BYTES + replicated * n + held * part
     if engine == "lammps" and holds == "fire":
         return BASE_BYTES + _fire_per_rank(size.dim, n, ranks) * n
     return BASE_BYTES + _per_particle(engine, size.dim, holds, n) * n
@@ -166,14 +137,6 @@ def _fire_per_rank(dim: int, n: int, ranks: int) -> float:
     whole = _per_particle("lammps", dim, "fire", n)
     replicated = min(whole, MARGIN * FIRE_REPLICATED_BYTES[dim])
     return replicated + (whole - replicated) / max(ranks, 1)
-
-
-def shares_multigrid(ranks: int) -> bool:
-    """Whether ``amg`` on ``ranks`` ranks shares the tangent out (each rank its part's hierarchy,
-    ``schwarz.MultigridPart``): on several ranks with mpi4py."""
-    from deto_lammps.solvers.lammps.runtime import mpi4py_installed
-
-    return ranks > 1 and mpi4py_installed()
 
 
 def _meminfo_available() -> float | None:
@@ -266,14 +229,12 @@ class MemoryEstimate:
         """One line: counts, the estimated peak per rank, and what the node has."""
         about = "" if self.size.particles_exact else "up to "
         bonds = "" if self.size.bonds_exact else "up to "
-        shared = self.holds == "schwarz" or (self.holds == "amg" and shares_multigrid(self.ranks))
+        shared = self.holds in ("petsc", "mumps") and self.ranks > 1
+        between = f" shared between {self.ranks} ranks" if shared else ""
         held = ("" if self.engine != "lammps" else {
-            "lu": ", the predictor by LU", "fire": ", FIRE alone",
-            "amg": f", the predictor by AMG{f' shared between {self.ranks} ranks' if shared else ''}",
-            "petsc": f", the predictor by PETSc's GAMG and CG{f' shared between {self.ranks} ranks' if self.ranks > 1 else ''}",
-            "mumps": f", the predictor by MUMPS{f' shared between {self.ranks} ranks' if self.ranks > 1 else ''}",
-            "schwarz": f", the predictor's LU shared between {self.ranks} ranks"}[self.holds])
-        shared = shared or (self.holds in ("petsc", "mumps") and self.ranks > 1)
+            "lu": ", the predictor by LU", "fire": ", FIRE alone", "amg": ", the predictor by AMG",
+            "petsc": f", the predictor by PETSc's GAMG and CG{between}",
+            "mumps": f", the predictor by MUMPS{between}"}[self.holds])
         text = (f"{about}{self.size.n_particles:,} particles, {bonds}{self.size.n_bonds:,} bonds; estimated peak "
                 f"memory {gb(self.per_rank)} per rank (engine {self.engine}{held}; every rank holds the whole "
                 f"model{'' if shared else ', the predictor too'})")
@@ -314,9 +275,8 @@ def ensure_fits(size: ModelSize, engine: str, ranks: int | None = None, geometry
 
 def holds(case, size: ModelSize | None = None, ranks: int = 1) -> list[str]:
     """What a run of ``case`` may hold to solve with the tangent, preferred first: the exact
-    engines an LU; LAMMPS's predictor (harmonic law only) an LU, on several ranks its parts
-    (``schwarz``), a multigrid hierarchy (``solver.predictor_solver``), and FIRE alone as the last
-    resort."""
+    engines an LU; LAMMPS's predictor (harmonic law only) what ``solver.predictor_solver`` names
+    (``auto``: ``predictor_preference``), and FIRE alone as the last resort."""
     if case.solver.engine != "lammps":
         return ["lu"]
     if not case.solver.predictor or case.material.law != "harmonic":
@@ -327,28 +287,16 @@ def holds(case, size: ModelSize | None = None, ranks: int = 1) -> list[str]:
     return [asked, "fire"]
 
 
-SCHWARZ_FROM_SECONDS = 2.0
-"""On several ranks ``auto`` prefers the parts (``schwarz``) once one LU of the whole tangent would
-take this long (``assembly.factorisation_seconds``: about 6e4 particles in 2D, 7e3 spheres in 3D).
-Measured on 2 ranks against one rank's LU: 0.94 of the time and 0.72 of the memory per rank at
-59,850 particles (25 design iterations), 0.62-0.63 and 0.59 at 201,420 (3), 0.35 and 0.54 at 999,600
-(2); below it the replicated LU costs little and its solve is exact."""
-
-
 def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
-    """``solver.predictor_solver = "auto"``'s order: on several ranks PETSc (``petsc``) where
-    petsc4py is installed, else the parts first once an LU of the whole costs SCHWARZ_FROM_SECONDS,
-    else the LU on every rank first (then the parts, where it would not fit); then multigrid."""
-    from deto_lammps.solvers.assembly import factorisation_seconds
-    from deto_lammps.solvers.lammps.runtime import mpi4py_installed
+    """``solver.predictor_solver = "auto"``'s order. Where petsc4py is installed: on several ranks
+    PETSc first (its solve's memory and work divide among them; the LU on every rank does not),
+    on one the LU, then PETSc (GAMG set up and solved in 1.7-2.8 s where pyamg took 17-29 s at
+    119,550 unknowns, benchmarks/tangent_solvers.py), then pyamg. Without it the LU, then pyamg."""
     from deto_lammps.solvers.tangent import petsc_installed
 
-    if ranks >= 2 and petsc_installed():
-        return ["petsc", "lu", "amg"]
-    if ranks < 2 or not mpi4py_installed():  # the parts' collectives need mpi4py (the mpi extra)
+    if not petsc_installed():
         return ["lu", "amg"]
-    costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= SCHWARZ_FROM_SECONDS
-    return (["schwarz", "lu"] if costly else ["lu", "schwarz"]) + ["amg"]
+    return ["petsc", "lu", "amg"] if ranks >= 2 else ["lu", "petsc", "amg"]
 
 
 def predictor_holds(size: ModelSize, ranks: int) -> str:
@@ -377,8 +325,6 @@ class MemoryPlan:
         what = {"amg": "the predictor solves by multigrid (solver.predictor_solver = 'amg')",
                 "petsc": "the predictor solves by PETSc's GAMG and CG over the ranks (solver.predictor_solver = 'petsc')",
                 "mumps": "the predictor solves by MUMPS over the ranks (solver.predictor_solver = 'mumps')",
-                "schwarz": "the predictor's tangent is shared out between the ranks (solver.predictor_solver = "
-                           "'schwarz'; each rank factorises its part)",
                 "fire": "solver.predictor turned off"}[self.estimate.holds]
         return (f"{what}: its LU would need {gb(self.asked.per_rank)} per rank ({gb(self.asked.node_total)} on "
                 f"this node, which has {gb(self.asked.available)}); this run needs {gb(self.estimate.per_rank)} "
@@ -395,7 +341,7 @@ def plan(case, size: ModelSize, ranks: int | None = None) -> MemoryPlan:
         if est.fits:
             if i == 0:
                 return MemoryPlan(est)
-            change = {"amg": ("solver.predictor_solver=amg",), "schwarz": ("solver.predictor_solver=schwarz",),
+            change = {"amg": ("solver.predictor_solver=amg",),
                       "petsc": ("solver.predictor_solver=petsc",), "mumps": ("solver.predictor_solver=mumps",),
                       "lu": ("solver.predictor_solver=lu",), "fire": ("solver.predictor=false",)}[est.holds]
             return MemoryPlan(est, change, estimates[0])
@@ -453,21 +399,22 @@ def predictor_choice(case, plan: MemoryPlan) -> str | None:
     name = {"lu": "SuperLU on every rank", "amg": "pyamg's smoothed aggregation and CG, serial",
             "petsc": "PETSc's CG with GAMG, the tangent's rows shared out between the ranks",
             "mumps": "PETSc's MUMPS Cholesky, the tangent's rows shared out between the ranks",
-            "schwarz": "CG over each rank's LU of its part", "fire": "none (FIRE alone)"}[held]
+            "fire": "none (FIRE alone)"}[held]
     asked = case.solver.predictor_solver
     if plan.changed:
         why = "what the case asks would not fit in memory (above)"
     elif asked != "auto":
         why = f"solver.predictor_solver = '{asked}'"
-    elif held == "petsc":
+    elif held == "petsc" and ranks > 1:
         why = f"auto on {ranks} ranks with petsc4py installed"
     elif ranks > 1:
         why = (f"auto on {ranks} ranks without petsc4py: every rank solves the whole tangent; to share it out, "
-               f"{PETSC_INSTALL}" if not petsc_installed() else f"auto on {ranks} ranks")
+               f"{PETSC_INSTALL}" if not petsc_installed() else f"auto on {ranks} ranks: PETSc's estimated peak "
+               "would not fit this node's memory")
     elif held == "lu":
         why = "auto on one rank: the LU's estimated peak fits this node's memory"
     else:
-        why = "auto: the LU's estimated peak would not fit this node's memory"
+        why = "auto on one rank: the LU's estimated peak would not fit this node's memory"
     if held in ("petsc", "mumps"):
         from deto_lammps.solvers.tangent import petsc_mpi_mismatch
 

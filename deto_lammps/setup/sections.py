@@ -281,18 +281,16 @@ class Solver(Section):
               "design iterations, 3,191 FIRE steps; without: 995 iterations, 147,267 steps)"),
     ] = True
     predictor_solver: Annotated[
-        Literal["auto", "lu", "amg", "petsc", "mumps", "schwarz"],
+        Literal["auto", "lu", "amg", "petsc", "mumps"],
         Field(description="how the predictor solves with the tangent: 'lu' (a sparse LU, exact, on every MPI rank; "
               "its fill grows faster than N: 11 GB at 1e6 particles in 2D, 3.3 GB at 3e4 spheres), 'amg' "
               "(conjugate gradients preconditioned by smoothed-aggregation multigrid, pyamg: memory linear in N, "
-              "slower per solve; on several MPI ranks each rank holds only its part's hierarchy), 'petsc' (PETSc "
+              "slower per solve, serial: on several MPI ranks each rank holds the whole hierarchy), 'petsc' (PETSc "
               "through petsc4py: conjugate gradients preconditioned by GAMG with the rigid-body modes, the tangent's "
               "rows shared out between the MPI ranks, so its memory and work divide), 'mumps' (PETSc's MUMPS "
-              "Cholesky over the ranks, exact, where PETSc has MUMPS), 'schwarz' (on several MPI ranks each rank "
-              "factorises only its part of the tangent, and conjugate gradients preconditioned by the parts solve "
-              "the whole), 'auto' (on several ranks petsc where petsc4py is installed, else schwarz once an LU of "
-              "the whole would take 2 s, about 6e4 particles in 2D; else lu where its estimated peak fits this "
-              "node's memory, then schwarz, then amg); deto check says which and why"),
+              "Cholesky over the ranks, exact, where PETSc has MUMPS), 'auto' (on several ranks petsc where "
+              "petsc4py is installed; else lu where its estimated peak fits this node's memory, then petsc where "
+              "installed, then amg); deto check says which and why"),
     ] = "auto"
     bond_coefficients: Annotated[
         Literal["auto", "memory", "text"],

@@ -144,18 +144,15 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
 
 def predictor_solver(case, model) -> str:
     """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` takes
-    PETSc (``petsc``) on several MPI ranks where petsc4py is installed, else ``lu`` (the parts,
-    ``schwarz``, once an LU of it would take seconds and mpi4py is installed); whichever of them
-    first fits this node's memory, else ``amg``. Raises CaseError where the case asks for a solver
+    PETSc (``petsc``) on several MPI ranks where petsc4py is installed, else ``lu``; whichever of
+    ``memory.predictor_preference`` first fits this node's memory, else ``amg``. Raises CaseError where the case asks for a solver
     this environment lacks, saying what installs it; on several ranks without a distributed
     solver rank 0 says so once, with the line that installs one."""
     from deto_lammps.errors import CaseError
-    from deto_lammps.solvers.lammps.runtime import MPI4PY_MISSING, mpi4py_installed, world_rank, world_size
+    from deto_lammps.solvers.lammps.runtime import world_rank, world_size
     from deto_lammps.solvers.tangent import DISTRIBUTED, PETSC_INSTALL, PETSC_MISSING, has_mumps, petsc_installed
 
     asked = case.solver.predictor_solver
-    if asked == "schwarz" and world_size() > 1 and not mpi4py_installed():
-        raise CaseError(MPI4PY_MISSING)
     if asked in DISTRIBUTED and not petsc_installed():
         raise CaseError(PETSC_MISSING.format(asked=asked))
     if asked == "mumps" and not has_mumps():
@@ -167,7 +164,7 @@ def predictor_solver(case, model) -> str:
     from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
 
     held = predictor_holds(size_of_lattice(model.lattice), world_size())
-    if world_size() > 1 and held not in (*DISTRIBUTED, "schwarz") and world_rank() == 0 and not _SAID:
+    if world_size() > 1 and held not in DISTRIBUTED and world_rank() == 0 and not _SAID:
         _SAID.append(True)
         print(f"deto: note: the predictor's tangent is solved whole on each of the {world_size()} ranks "
               f"(solver.predictor_solver = '{held}'): no distributed solver is installed; {PETSC_INSTALL}",

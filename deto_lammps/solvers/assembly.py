@@ -30,7 +30,7 @@ def free_dofs(model: Model) -> np.ndarray:
 class StiffnessAssembler:
     """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call.
     ``restrict(columns)`` keeps only the block of some free components: what one MPI rank's part
-    of the tangent needs (``solvers.schwarz``)."""
+    of the tangent will need once each rank assembles only its rows."""
 
     def __init__(self, model: Model, free: np.ndarray):
         from deto_lammps.runtime.progress import phase

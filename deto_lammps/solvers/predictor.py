@@ -12,9 +12,9 @@ residual is within a few force tolerances, and FIRE settles the rest. Each step 
 factorisation (SuperLU), replicated on every MPI rank: its cost against FIRE's is measured in
 benchmarks/large_2d.py and docs/performance.md. Where the LU's fill would not fit in memory
 (``solver.predictor_solver``, runtime/memory.py) the same steps are solved by multigrid-
-preconditioned conjugate gradients (``assembly.AmgSolve``), memory linear in N. On several MPI
-ranks ``schwarz`` shares the work out instead (``solvers.schwarz``): each rank factorises only
-its part of the tangent, and CG preconditioned by those parts solves the whole.
+preconditioned conjugate gradients (``tangent.AmgSolve``), memory linear in N. On several MPI
+ranks ``petsc`` shares the work out instead (``tangent.PetscSolve``): PETSc holds each rank's
+rows of the tangent, and CG preconditioned by GAMG solves the whole.
 
 Near equilibrium (every later design iteration) the engine takes one *chord step* instead:
 the same Newton step on a tangent factorised up to CHORD_REFRESH design iterations earlier,
@@ -36,13 +36,13 @@ import numpy as np
 
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.potential import OutOfRange, Potential
-from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs
+from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
 from deto_lammps.solvers.newton import Chord, NewtonRules, newton, refactor
-from deto_lammps.solvers.schwarz import SCHWARZ_CHORD_TOLERANCE, SchwarzPartition, SchwarzSolve
-from deto_lammps.solvers.tangent import DISTRIBUTED, TANGENT_SOLVERS, AmgSolve, PetscSolve, RowLayout, near_null_space
+from deto_lammps.solvers.tangent import (DISTRIBUTED, TANGENT_SOLVERS, AmgSolve, LuFactors, PetscSolve, RowLayout,
+                                         near_null_space)
 
-LINEAR_SOLVERS = (*TANGENT_SOLVERS, "schwarz")
-ITERATIVE = ("amg", "petsc", "schwarz")
+LINEAR_SOLVERS = TANGENT_SOLVERS
+ITERATIVE = ("amg", "petsc")
 """The solvers whose Newton steps of one equilibrium share the first step's preconditioner."""
 PREDICTOR_STEPS = 3  # Newton steps at most: from a linear start, quadratic convergence needs two
 CHORD_REFRESH = 14  # chord steps on one factorisation before a fresh one (measured: docs/performance.md)
@@ -52,11 +52,10 @@ CHORD_MAX_MOVE = 0.05  # the largest move of a chord step, in disk diameters D
 class PredictorSolver:
     """The predictor's tangent solver (``newton``'s ``factor(K) -> factors``, ``solvers.tangent``):
     an LU (``lu``, exact), multigrid-preconditioned CG (``amg``, for models whose LU would not fit
-    in memory), PETSc's GAMG-preconditioned CG or MUMPS over the ranks' rows (``petsc``, ``mumps``),
-    or CG over the ranks' parts (``schwarz``: K is this rank's block).
+    in memory), or PETSc's GAMG-preconditioned CG or MUMPS over the ranks' rows (``petsc``,
+    ``mumps``).
 
-    Under amg, petsc and schwarz, while ``keep`` is set, each Newton step's factors (parts, hierarchy)
-    become ``reuse``, which preconditions the next factorisation: the later Newton steps of one
+    Under amg and petsc, while ``keep`` is set, each Newton step's factors (its hierarchy) become ``reuse``, which preconditions the next factorisation: the later Newton steps of one
     equilibrium then cost a CG solve each, not a factorisation as well (the tangent moves little
     between them; CG still solves each step's own)."""
 
@@ -77,9 +76,7 @@ class _PredictorFactors:
 
     def solve(self, b: np.ndarray, chord: bool = False) -> np.ndarray:
         if chord:  # a tangent factorised designs ago: an approximation already
-            if self.owner.predictor.shared:
-                return self.inner.solve(b, SCHWARZ_CHORD_TOLERANCE)
-            return self.inner.solve(b, chord=True) if self.owner.predictor.solver in DISTRIBUTED else self.inner.solve(b)
+            return self.inner.solve(b, chord=True)
         du = self.inner.solve(b)
         if self.reused and not self.inner.converged[-1]:
             # the earlier step's factors no longer precondition this tangent (a 0-1 design whose
@@ -101,20 +98,12 @@ class NewtonPredictor:
     where it lowers the total potential, a chord step also only where it moves no particle more
     than ``chord_max_move`` x D and lowers the residual."""
 
-    def __init__(self, model: Model, solver: str = "lu", shared: bool | None = None,
+    def __init__(self, model: Model, solver: str = "lu",
                  chord_refresh: int = CHORD_REFRESH, chord_max_move: float = CHORD_MAX_MOVE):
         if solver not in LINEAR_SOLVERS:
             raise ValueError(f"predictor solver {solver!r}: expected one of {', '.join(LINEAR_SOLVERS)}")
         self.model = model
         self.solver = solver
-        if shared is None:
-            from deto_lammps.solvers.lammps.runtime import mpi4py_installed, world_size
-
-            shared = solver == "schwarz" or (solver == "amg" and world_size() > 1 and mpi4py_installed())
-        self.shared = shared
-        """Whether the tangent is shared out over the ranks' parts (``solvers.schwarz``): always for
-        ``schwarz`` (its parts' LUs), and for ``amg`` on several ranks (its parts' multigrid
-        hierarchies, where each rank held the whole's: no faster on 2 ranks than on one)."""
         self.free = free_dofs(model)
         self.assembler = StiffnessAssembler(model, self.free)
         self.potential = Potential(model, self.free, self.assembler)
@@ -126,12 +115,9 @@ class NewtonPredictor:
         self.chord_steps = 0
         self.chord = Chord()  # the tangent that chord steps solve with
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
-        self._partition = None  # schwarz: the parts of the free components, built on first use
         self._layout = None  # petsc, mumps: the ranks' rows, built on first use
 
     def _run(self, x, k, load, rules, chord=None):
-        if self.shared:
-            self.partition()  # restricts the assembler to this rank's block, before any block is built
         try:
             return newton(self.potential, x, k, load, rules, self.tangent_solver, chord)
         except OutOfRange:
@@ -142,7 +128,7 @@ class NewtonPredictor:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target``
         (kN); None when no step lowers the total potential."""
         if self.solver in ITERATIVE:
-            # the chord's parts (hierarchy) would be held beside the new ones (twice the memory: at
+            # the chord's hierarchy would be held beside the new one (twice the memory: at
             # 201,420 particles the multigrid run's peak); the chord step after these Newton steps
             # takes their factors instead (``correct``)
             self.chord.drop()
@@ -162,7 +148,7 @@ class NewtonPredictor:
         """One chord step from ``x`` (N, dim) under ``load`` x the dead loads, or None: where the
         residual is already <= ``target`` (kN), or no step lowers residual and potential within
         the move bound. Refactorises every ``chord_refresh`` steps, and once when a step is refused
-        (schwarz, amg, petsc: preconditioned by this equilibrium's Newton factors where there are any)."""
+        (amg, petsc: preconditioned by this equilibrium's Newton factors where there are any)."""
         try:
             done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=1, line_search=False,
                                                      **self.chord_rules), self.chord)
@@ -192,8 +178,6 @@ class NewtonPredictor:
         if state is None:
             self.chord.drop()
         else:
-            if self.shared:
-                self.partition()
             x, k = np.asarray(state["positions"]), np.asarray(state["stiffness"])
             geometric = bool(int(state.get("geometric", 1)))
             if refactor(self.potential, x, k, self.tangent_solver, self.chord, geometric):
@@ -202,19 +186,16 @@ class NewtonPredictor:
         self.commit()
 
     def factorize(self, matrix, reuse=None):
-        """The solve with ``matrix`` (the tangent on this process's components): an LU, multigrid-
-        preconditioned CG, PETSc's CG or MUMPS over the ranks' rows, or CG over the ranks' parts,
-        whose parts (hierarchy) ``reuse``'s factors precondition when given (a ``SchwarzSolve``, an
-        ``AmgSolve``, a ``PetscSolve``)."""
+        """The solve (``solvers.tangent``: ``solve(b, chord)``) with ``matrix``, the whole tangent
+        on the free components: an LU, multigrid-preconditioned CG, or PETSc's CG or MUMPS over
+        the ranks' rows, whose hierarchy ``reuse``'s (an ``AmgSolve``, a ``PetscSolve``)
+        preconditions when given."""
         if self.solver in DISTRIBUTED:
             near_null = near_null_space(self.model.lattice, self.free) if reuse is None else None
             return PetscSolve(matrix, self.layout(), near_null, reuse, direct=self.solver == "mumps")
-        if self.shared:
-            near_null = near_null_space(self.model.lattice, self.free) if self.solver == "amg" and reuse is None else None
-            return SchwarzSolve(matrix, self.partition(), None if reuse is None else reuse.factors, near_null)
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
-        return factorize(matrix)
+        return LuFactors(matrix)
 
     def layout(self) -> RowLayout:
         """petsc, mumps: the rows of the tangent each MPI rank holds in PETSc, built once."""
@@ -225,17 +206,3 @@ class NewtonPredictor:
             particle = self.free // lattice.dim
             self._layout = RowLayout(lattice.positions[particle], particle, load_petsc().COMM_WORLD.tompi4py())
         return self._layout
-
-    def partition(self, n_parts: int | None = None):
-        """Shared solvers: one part per MPI rank (``n_parts`` parts in this process where there is
-        one rank, as in tests), cut once from the reference positions of the free components;
-        the assembler then keeps the columns of this process's parts alone."""
-        if self._partition is None:
-            from deto_lammps.solvers.lammps.runtime import world_comm
-
-            lattice = self.model.lattice
-            points = lattice.positions[self.free // lattice.dim]
-            comm = world_comm()
-            self._partition = SchwarzPartition(points, self.assembler.pattern(), comm, n_parts=n_parts or 1)
-            self.assembler.restrict(self._partition.columns)
-        return self._partition

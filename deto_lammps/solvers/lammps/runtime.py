@@ -99,9 +99,8 @@ def world_size() -> int:
     return 1
 
 
-MPI4PY_MISSING = ("the predictor's tangent shared between MPI ranks (solver.predictor_solver = 'schwarz') needs "
-                  "mpi4py: pip install 'deto_lammps[mpi]' (with a lammps wheel from 2025 on, or a site LAMMPS built "
-                  "with the MPI mpi4py loads), or set solver.predictor_solver = 'lu'")
+MPI4PY_MISSING = ("the MPI ranks' collectives need mpi4py: pip install 'deto_lammps[mpi]' (with a lammps wheel "
+                  "from 2025 on, or a site LAMMPS built with the MPI mpi4py loads)")
 
 
 def mpi4py_installed() -> bool:
