@@ -94,9 +94,9 @@ RUN = beam_toml(40, 14, force=-0.5, name="petsc", optimizer={"max_iterations": 8
                 output={"dump_every": 0, "pictures": False, "zero_one": False})
 
 
-def deto_run(tmp_path, name, solver, ranks=1):
+def deto_run(tmp_path, name, solver, ranks=1, text=RUN, column="c"):
     case = tmp_path / "petsc.toml"
-    case.write_text(RUN)
+    case.write_text(text)
     command = [sys.executable, "-m", "deto_lammps.cli", "run", str(case), "--quiet", "--out", str(tmp_path / name),
                "--set", f"solver.predictor_solver='{solver}'"]
     if ranks > 1:
@@ -107,7 +107,7 @@ def deto_run(tmp_path, name, solver, ranks=1):
     assert "MPI routine" not in done.stderr  # PETSc ended before MPI
     history = read_history(tmp_path / name / "history.csv")
     assert history["minimizer_iterations"].max() <= 2  # the predictor's steps, FIRE one step to confirm them
-    return history["c"]
+    return history[column]
 
 
 def test_a_short_run_by_petsc_follows_the_lu_s_c_history(tmp_path):
@@ -115,6 +115,18 @@ def test_a_short_run_by_petsc_follows_the_lu_s_c_history(tmp_path):
     by_lu, by_petsc = deto_run(tmp_path, "lu", "lu"), deto_run(tmp_path, "petsc", "petsc")
     assert len(by_lu) == len(by_petsc) == 8
     np.testing.assert_allclose(by_petsc, by_lu, rtol=1e-9)
+
+
+def test_a_mechanism_by_petsc_follows_the_lu_s_history(tmp_path):
+    """An inverter (springs to ground, MMA, void bonds 1e-12 as stiff): the Newton steps of one
+    equilibrium are preconditioned by the first one's hierarchy, which turned indefinite for a
+    later tangent; that step is solved on its own hierarchy, not handed to FIRE (85,524 and 144,905
+    FIRE steps in two iterations, the objective 4e-4 off the LU's)."""
+    from test_mpi import INVERTER
+
+    needs_petsc()
+    by_lu, by_petsc = (deto_run(tmp_path, s, s, text=INVERTER, column="objective") for s in ("lu", "petsc"))
+    np.testing.assert_allclose(by_petsc, by_lu, rtol=1e-7)
 
 
 needs_mpiexec = pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this "
@@ -203,8 +215,9 @@ def test_auto_takes_petsc_on_several_ranks_where_petsc4py_is_installed(monkeypat
     monkeypatch.setattr(tangent, "petsc_mpi_mismatch", lambda: None)
     monkeypatch.setattr(memory, "available_bytes", lambda: 1e12)
     small, big = memory.ModelSize(2_000, 6_000, 2), memory.ModelSize(201_420, 602_000, 2)
-    assert memory.predictor_preference(small, 2) == ["petsc", "lu", "amg"]
-    assert memory.predictor_preference(small, 1) == ["lu", "petsc", "amg"]  # one rank: PETSc where no LU fits
+    assert memory.predictor_preference(big, 2) == ["petsc", "lu", "amg"]
+    assert memory.predictor_preference(small, 2) == ["lu", "petsc", "amg"]  # an LU of it takes a few ms
+    assert memory.predictor_preference(big, 1) == ["lu", "petsc", "amg"]  # one rank: PETSc where no LU fits
     assert memory.predictor_holds(big, 2) == "petsc" and memory.predictor_holds(big, 1) == "lu"
     case = case_from_dict(_dict(220, 118))
     plan = memory.plan(case, big, 2)

@@ -287,16 +287,28 @@ def holds(case, size: ModelSize | None = None, ranks: int = 1) -> list[str]:
     return [asked, "fire"]
 
 
+PETSC_FROM_SECONDS = 2.0
+"""On several ranks ``auto`` prefers PETSc once one LU of the whole tangent would take this long
+(``assembly.factorisation_seconds``: about 6e4 particles in 2D, 7e3 spheres in 3D); below it the
+LU on every rank costs little and its step is exact, also on an indefinite tangent, where CG
+falls back on the tangent's positive semi-definite part. The threshold the Schwarz solver that
+PETSc replaced was measured to pay from (0.94 of one rank's time and 0.72 of its memory per
+rank on 2 ranks at 59,850 particles)."""
+
+
 def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
     """``solver.predictor_solver = "auto"``'s order. Where petsc4py is installed: on several ranks
-    PETSc first (its solve's memory and work divide among them; the LU on every rank does not),
-    on one the LU, then PETSc (GAMG set up and solved in 1.7-2.8 s where pyamg took 17-29 s at
-    119,550 unknowns, benchmarks/tangent_solvers.py), then pyamg. Without it the LU, then pyamg."""
+    PETSc first once an LU of the whole costs PETSC_FROM_SECONDS (its solve's memory and work
+    divide among the ranks; the LU on every rank does not), else the LU first, then PETSc; on one
+    rank the LU, then PETSc (GAMG set up and solved in 1.7-2.8 s where pyamg took 17-29 s at
+    119,550 unknowns, benchmarks/tangent_solvers.py); then pyamg. Without it the LU, then pyamg."""
+    from deto_lammps.solvers.assembly import factorisation_seconds
     from deto_lammps.solvers.tangent import petsc_installed
 
     if not petsc_installed():
         return ["lu", "amg"]
-    return ["petsc", "lu", "amg"] if ranks >= 2 else ["lu", "petsc", "amg"]
+    costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= PETSC_FROM_SECONDS
+    return (["petsc", "lu"] if ranks >= 2 and costly else ["lu", "petsc"]) + ["amg"]
 
 
 def predictor_holds(size: ModelSize, ranks: int) -> str:
@@ -406,15 +418,18 @@ def predictor_choice(case, plan: MemoryPlan) -> str | None:
     elif asked != "auto":
         why = f"solver.predictor_solver = '{asked}'"
     elif held == "petsc" and ranks > 1:
-        why = f"auto on {ranks} ranks with petsc4py installed"
-    elif ranks > 1:
+        why = (f"auto on {ranks} ranks with petsc4py installed, a model whose LU would take "
+               f"{PETSC_FROM_SECONDS:g} s or more")
+    elif ranks > 1 and not petsc_installed():
         why = (f"auto on {ranks} ranks without petsc4py: every rank solves the whole tangent; to share it out, "
-               f"{PETSC_INSTALL}" if not petsc_installed() else f"auto on {ranks} ranks: PETSc's estimated peak "
-               "would not fit this node's memory")
+               f"{PETSC_INSTALL}")
+    elif ranks > 1 and held == "lu":
+        why = (f"auto on {ranks} ranks: a model whose LU takes under {PETSC_FROM_SECONDS:g} s, exact and cheap on "
+               "every rank (solver.predictor_solver = 'petsc' shares it out)")
     elif held == "lu":
         why = "auto on one rank: the LU's estimated peak fits this node's memory"
     else:
-        why = "auto on one rank: the LU's estimated peak would not fit this node's memory"
+        why = "auto: the LU's estimated peak would not fit this node's memory"
     if held in ("petsc", "mumps"):
         from deto_lammps.solvers.tangent import petsc_mpi_mismatch
 

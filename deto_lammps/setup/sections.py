@@ -289,8 +289,9 @@ class Solver(Section):
               "through petsc4py: conjugate gradients preconditioned by GAMG with the rigid-body modes, the tangent's "
               "rows shared out between the MPI ranks, so its memory and work divide), 'mumps' (PETSc's MUMPS "
               "Cholesky over the ranks, exact, where PETSc has MUMPS), 'auto' (on several ranks petsc where "
-              "petsc4py is installed; else lu where its estimated peak fits this node's memory, then petsc where "
-              "installed, then amg); deto check says which and why"),
+              "petsc4py is installed once an LU of the whole would take 2 s, about 6e4 particles in 2D; else lu "
+              "where its estimated peak fits this node's memory, then petsc where installed, then amg); deto "
+              "check says which and why"),
     ] = "auto"
     bond_coefficients: Annotated[
         Literal["auto", "memory", "text"],

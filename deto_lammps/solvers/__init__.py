@@ -144,8 +144,9 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
 
 def predictor_solver(case, model) -> str:
     """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` takes
-    PETSc (``petsc``) on several MPI ranks where petsc4py is installed, else ``lu``; whichever of
-    ``memory.predictor_preference`` first fits this node's memory, else ``amg``. Raises CaseError where the case asks for a solver
+    PETSc (``petsc``) on several MPI ranks where petsc4py is installed and the model's LU would
+    take seconds, else ``lu``; whichever of ``memory.predictor_preference`` first fits this node's
+    memory, else ``amg``. Raises CaseError where the case asks for a solver
     this environment lacks, saying what installs it; on several ranks without a distributed
     solver rank 0 says so once, with the line that installs one."""
     from deto_lammps.errors import CaseError
@@ -164,7 +165,7 @@ def predictor_solver(case, model) -> str:
     from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
 
     held = predictor_holds(size_of_lattice(model.lattice), world_size())
-    if world_size() > 1 and held not in DISTRIBUTED and world_rank() == 0 and not _SAID:
+    if world_size() > 1 and not petsc_installed() and world_rank() == 0 and not _SAID:
         _SAID.append(True)
         print(f"deto: note: the predictor's tangent is solved whole on each of the {world_size()} ranks "
               f"(solver.predictor_solver = '{held}'): no distributed solver is installed; {PETSC_INSTALL}",

@@ -77,8 +77,14 @@ class _PredictorFactors:
     def solve(self, b: np.ndarray, chord: bool = False) -> np.ndarray:
         if chord:  # a tangent factorised designs ago: an approximation already
             return self.inner.solve(b, chord=True)
-        du = self.inner.solve(b)
-        if self.reused and not self.inner.converged[-1]:
+        try:
+            du = self.inner.solve(b)
+            stale = self.reused and not self.inner.converged[-1]
+        except RuntimeError:  # the earlier hierarchy, indefinite for this tangent
+            if not self.reused:
+                raise
+            stale = True
+        if stale:
             # the earlier step's factors no longer precondition this tangent (a 0-1 design whose
             # void regions rotated: CG stalled at a residual 100x the LU step's, and the step
             # after it was refused); drop them first, so that two sets are never held at once

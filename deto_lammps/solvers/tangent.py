@@ -253,14 +253,9 @@ class PetscSolve:
         del matrix
         self.ksp = ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(OPTIONS_PREFIX)
-        if reuse is not None:  # its set-up hierarchy, with this tangent as the operator
-            self.preconditioner = reuse.preconditioner
-            ksp.setPC(reuse.ksp.getPC())
-            ksp.setOperators(self.matrix, self.preconditioner)
-            ksp.getPC().setReusePreconditioner(True)
-        else:
-            self.preconditioner = self.matrix
-            ksp.setOperators(self.matrix)
+        ksp.setOperators(self.matrix)
+        self.source = self if reuse is None else reuse.source
+        """The solve whose GAMG hierarchy preconditions this one: itself, or ``reuse``'s source."""
         pc = ksp.getPC()
         if direct:
             ksp.setType("preonly")
@@ -276,6 +271,10 @@ class PetscSolve:
                 for key, value in GAMG_OPTIONS.items():
                     if not options.hasName(OPTIONS_PREFIX + key):
                         options[OPTIONS_PREFIX + key] = value
+            else:  # the earlier hierarchy applied as it stands: sharing its PC object with this
+                # operator made the V-cycle mix the two tangents (indefinite on a 0-1 design)
+                pc.setType("python")
+                pc.setPythonContext(_Hierarchy(self.source.ksp.getPC()))
         ksp.setTolerances(rtol=PETSC_TOLERANCE, atol=0.0, max_it=PETSC_MAX_ITERATIONS)
         ksp.setFromOptions()
         what = "MUMPS factorisation" if direct else "GAMG setup"
@@ -336,6 +335,16 @@ class PetscSolve:
     def destroy(self) -> None:
         self.ksp.destroy()
         self.matrix.destroy()
+
+
+class _Hierarchy:
+    """An earlier solve's set-up preconditioner as a PCPYTHON context: y = M^-1 x."""
+
+    def __init__(self, pc):
+        self.pc = pc
+
+    def apply(self, pc, x, y) -> None:
+        self.pc.apply(x, y)
 
 
 def _reason_name(reason: int, PETSc) -> str:
