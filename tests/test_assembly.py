@@ -96,9 +96,9 @@ def test_the_pattern_from_particle_pairs_is_the_entry_sort_s(name, monkeypatch):
 
 
 @pytest.mark.parametrize("name", [*CASES, "cantilever3d.toml"])
-def test_a_restricted_pattern_assembles_the_same_bits_in_the_block_it_keeps(name, monkeypatch):
-    """What one MPI rank of the shared predictor holds (``restrict``): the block of some free
-    components of the whole tangent, bit for bit, from the blocks of the bonds that reach them alone."""
+def test_a_restricted_pattern_assembles_the_same_bits_in_the_rows_it_keeps(name, monkeypatch):
+    """What one MPI rank holds of the distributed tangent (``restrict``): some rows of the whole
+    tangent, every column, bit for bit, from the blocks of the bonds that reach them alone."""
     from pathlib import Path
 
     model, free, blocks, whole = _random_blocks(load_case(Path(__file__).parents[1] / "cases" / name), 5)
@@ -119,10 +119,16 @@ def test_a_restricted_pattern_assembles_the_same_bits_in_the_block_it_keeps(name
         touches = ((dofs >= 0) & reached[np.maximum(dofs, 0)]).any(axis=1)
         np.testing.assert_array_equal(part.active, np.flatnonzero(touches))  # exactly the bonds that reach them
         mine = part.matrix(part.bonds(blocks))
-        expected = whole[columns][:, columns]
-        assert mine.shape == (len(columns), len(columns))
+        # the whole's columns, bit for bit, read as rows: its rows up to the order in which a
+        # mirror bond's four blocks add into an entry of a particle bonded to its own image
+        expected = whole[:, columns].T.tocsr()
+        expected.sort_indices()
+        assert mine.shape == (len(columns), len(free)) and mine.format == "csr"
         np.testing.assert_array_equal(mine.indptr, expected.indptr)
         np.testing.assert_array_equal(mine.indices, expected.indices)
         np.testing.assert_array_equal(mine.data, expected.data)
+        rows = whole.tocsr()[columns]
+        rows.sort_indices()
+        np.testing.assert_allclose(mine.data, rows.data, rtol=0, atol=1e-14 * abs(whole).max())
         with pytest.raises(ValueError, match="bond blocks for a pattern of"):
             part.matrix(blocks)

@@ -29,16 +29,15 @@ def free_dofs(model: Model) -> np.ndarray:
 
 class StiffnessAssembler:
     """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call.
-    ``restrict(columns)`` keeps only the block of some free components: what one MPI rank's part
-    of the tangent will need once each rank assembles only its rows."""
+    ``restrict(rows)`` keeps only some rows: what one MPI rank holds of the distributed tangent."""
 
     def __init__(self, model: Model, free: np.ndarray):
         from deto_lammps.runtime.progress import phase
 
-        self.columns: np.ndarray | None = None
-        """The free components whose rows and columns ``matrix`` assembles (sorted); None: all."""
+        self.rows: np.ndarray | None = None
+        """The free components whose rows ``matrix`` assembles (sorted); None: all."""
         self.active: np.ndarray | None = None
-        """The bonds with an entry in that block (sorted); None: every bond."""
+        """The bonds with an entry in those rows (sorted); None: every bond."""
         with phase(f"the sparse pattern of the stiffness on {len(free):,} unknowns"):  # ~8 s at 1e6 particles
             self._build(model, free)
 
@@ -123,31 +122,33 @@ class StiffnessAssembler:
         return sp.csc_matrix((np.ones(len(self.indices)), self.indices, self.indptr), shape=self._shape())
 
     def _shape(self) -> tuple[int, int]:
-        return (self.n, self.n) if self.columns is None else (len(self.columns), len(self.columns))
+        return (self.n, self.n) if self.rows is None else (len(self.rows), self.n)
 
-    def restrict(self, columns: np.ndarray) -> None:
-        """From now on assemble only the rows and columns ``columns`` (sorted indices of free
-        components): ``matrix`` returns that ``(len(columns), len(columns))`` block of the whole,
-        every entry with the bits of the same entry of the whole, from the blocks of the bonds
-        ``active`` alone. Run once per pattern; the pattern held shrinks in proportion."""
-        if self.columns is not None:
+    def restrict(self, rows: np.ndarray) -> None:
+        """From now on assemble only the rows ``rows`` (sorted indices of free components) of the
+        tangent, every column: what one MPI rank holds of the distributed tangent (PETSc's rows,
+        ``solvers.tangent.RowLayout``). ``matrix`` then returns that ``(len(rows), n)`` block as
+        CSR, from the blocks of the bonds ``active`` alone. The tangent is symmetric, so its rows
+        ``rows`` are the pattern's columns ``rows`` (CSC), kept as they are: every entry has the
+        bits of the whole's entry across the diagonal (the same up to round-off: a mirror bond's
+        four blocks add into a particle bonded to its own image in another order). Run once per pattern; the pattern held shrinks in
+        proportion."""
+        if self.rows is not None:
             raise RuntimeError("the stiffness pattern is restricted already")
-        columns = np.asarray(columns, dtype=np.int64)
-        if len(columns) == self.n and np.array_equal(columns, np.arange(self.n)):
+        rows = np.asarray(rows, dtype=np.int64)
+        if len(rows) == self.n and np.array_equal(rows, np.arange(self.n)):
             return
         held = np.zeros(self.n, dtype=bool)
-        held[columns] = True
+        held[rows] = True
         indptr = self.indptr.astype(np.int64)
-        kept = np.repeat(held, np.diff(indptr)) & held[self.indices]  # every entry of the whole: in the block?
+        kept = np.repeat(held, np.diff(indptr))  # every entry of the whole: in a held column?
         before = np.zeros(len(kept) + 1, dtype=np.int64)
         np.cumsum(kept, out=before[1:])
         new_of_old = (before[1:] - 1).astype(np.int32)  # an entry's place in the block, where kept
-        new_indptr = np.zeros(len(columns) + 1, dtype=np.int64)
-        new_indptr[1:] = before[indptr[columns + 1]] - before[indptr[columns]]
+        new_indptr = np.zeros(len(rows) + 1, dtype=np.int64)
+        new_indptr[1:] = before[indptr[rows + 1]] - before[indptr[rows]]
         np.cumsum(new_indptr, out=new_indptr)
         del before
-        renumber = np.full(self.n, -1, dtype=np.int64)
-        renumber[columns] = np.arange(len(columns))
         keep, slot = self.keep, self.slot
         active = np.zeros(len(keep), dtype=bool)
         at = out = 0
@@ -169,13 +170,13 @@ class StiffnessAssembler:
         self.slot = slot[:out].copy()
         if self.signs is not None:
             self.signs = self.signs[:out].copy()
-        self.indices = renumber[self.indices[kept]].astype(np.int32)
+        self.indices = self.indices[kept]
         if self.spring_slots is not None:
             inside = kept[self.spring_slots]
             self.spring_slots = new_of_old[self.spring_slots[inside]]
             self.spring_values = self.spring_values[inside]
         self.indptr = new_indptr.astype(np.int32)
-        self.columns = columns
+        self.rows = rows
 
     def bonds(self, values: np.ndarray) -> np.ndarray:
         """The entries of a per-bond array ``values`` (M, ...) that ``matrix`` takes: those of the
@@ -185,8 +186,8 @@ class StiffnessAssembler:
     def matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
         """``blocks`` (M, dim, dim) per-bond stiffness; assembles [[B, -B], [-B, B]] on free dofs,
         and the model's springs to ground on the diagonal. Where the pattern is restricted,
-        ``blocks`` holds the ``active`` bonds' alone (``bonds(blocks)``) and the matrix is the block
-        of the ``columns``."""
+        ``blocks`` holds the ``active`` bonds' alone (``bonds(blocks)``) and the matrix is the
+        ``rows`` of the whole, as CSR."""
         sign = np.array([[1, -1], [-1, 1]])
         if len(blocks) != len(self.keep):
             raise ValueError(f"{len(blocks)} bond blocks for a pattern of {len(self.keep)} bonds")
@@ -206,6 +207,8 @@ class StiffnessAssembler:
             start = stop
         if self.spring_slots is not None:
             data[self.spring_slots] += self.spring_values
+        if self.rows is not None:  # the columns ``rows`` of the symmetric whole, read as its rows
+            return sp.csr_matrix((data, self.indices, self.indptr), shape=self._shape())
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self._shape())
 
 

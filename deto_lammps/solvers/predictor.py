@@ -121,7 +121,9 @@ class NewtonPredictor:
         self.chord_steps = 0
         self.chord = Chord()  # the tangent that chord steps solve with
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
-        self._layout = None  # petsc, mumps: the ranks' rows, built on first use
+        self._layout = None  # petsc, mumps: the ranks' rows
+        if solver in DISTRIBUTED and self.layout().size > 1:
+            self.assembler.restrict(self.layout().rows)  # each rank assembles its rows of the tangent alone
 
     def _run(self, x, k, load, rules, chord=None):
         try:

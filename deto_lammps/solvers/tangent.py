@@ -17,9 +17,10 @@ semi-definite part. The solvers, chosen by ``solver.predictor_solver``:
 * ``mumps``: PETSc's MUMPS Cholesky (LDL^T), exact and distributed, where the PETSc at hand was
   built with MUMPS (``has_mumps``; the PyPI build without Fortran has not).
 
-Every rank calls ``factor`` and ``solve`` with the whole tangent (scipy, kN/mm) and the whole
-right-hand side (kN), and gets the whole solution (mm) back, the same bits on every rank; PETSc
-holds only its rank's rows. Stiffness kN/mm, forces kN, displacements mm.
+Every rank calls ``factor`` with the whole tangent (scipy, kN/mm), or under ``petsc`` and
+``mumps`` on several ranks with its rows ``RowLayout.rows`` alone (``StiffnessAssembler.restrict``),
+and ``solve`` with the whole right-hand side (kN), and gets the whole solution (mm) back, the
+same bits on every rank; PETSc holds only its rank's rows. Stiffness kN/mm, forces kN, displacements mm.
 """
 
 from __future__ import annotations
@@ -231,8 +232,8 @@ class RowLayout:
 
 
 class PetscSolve:
-    """``solve(rhs, chord)`` with ``matrix`` (the whole tangent on the free components, scipy,
-    kN/mm, the same on every rank) by PETSc over the ranks of ``layout``, each holding its rows:
+    """``solve(rhs, chord)`` with ``matrix`` (the tangent on the free components, scipy, kN/mm:
+    the whole, the same on every rank, or this rank's rows ``layout.rows``) by PETSc over the ranks of ``layout``, each holding its rows:
     conjugate gradients preconditioned by GAMG (``GAMG_OPTIONS``, the rigid-body modes
     ``near_null`` (n, modes) as its near null space) to an unpreconditioned relative residual of
     PETSC_TOLERANCE (PETSC_CHORD_TOLERANCE for a chord step), or with ``direct`` MUMPS's Cholesky
@@ -288,8 +289,11 @@ class PetscSolve:
 
     @staticmethod
     def _distributed(matrix: sp.spmatrix, layout: RowLayout, PETSc, comm):
-        """This rank's rows of ``matrix`` in PETSc's numbering, as an MPIAIJ (SeqAIJ) matrix."""
-        rows = sp.csr_matrix(matrix)[layout.rows] if layout.size > 1 else sp.csr_matrix(matrix)
+        """This rank's rows of ``matrix`` (the whole tangent, or its rows ``layout.rows`` alone) in
+        PETSc's numbering, as an MPIAIJ (SeqAIJ) matrix."""
+        if layout.size > 1 and matrix.shape[0] == layout.n:
+            matrix = sp.csr_matrix(matrix)[layout.rows]
+        rows = sp.csr_matrix(matrix)
         rows = sp.csr_matrix((rows.data, layout.renumber[rows.indices], rows.indptr), shape=rows.shape)
         rows.sort_indices()
         int_type = PETSc.IntType
