@@ -57,7 +57,7 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
     from deto_lammps.optim.oc import oc_update
     from deto_lammps.setup.problem import resolve_model
     from deto_lammps.solvers.lammps.engine import LammpsEngine
-    from deto_lammps.solvers.lammps.runtime import world_rank
+    from deto_lammps.runtime.comm import world
 
     case, nely, nelz = _case(nelx, lattice)
     t0 = time.perf_counter()
@@ -108,7 +108,7 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
     numpy_loop = time.perf_counter() - t4
     engine.close()
     return {
-        "rank": world_rank(), "lattice": lattice, "nelx": nelx, "nely": nely, "nelz": nelz,
+        "rank": world().Get_rank(), "lattice": lattice, "nelx": nelx, "nely": nely, "nelz": nelz,
         "n_particles": model.lattice.n_particles,
         "n_bonds": model.lattice.n_bonds,
         "setup_model_filter_s": t1 - t0, "setup_lammps_s": t2 - t1,

@@ -16,7 +16,7 @@ import numpy as np
 
 from deto_lammps.setup.case import case_from_dict
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.lammps.runtime import world_rank, world_size
+from deto_lammps.runtime.comm import world
 from deto_lammps.solvers.predictor import NewtonPredictor
 
 
@@ -43,7 +43,7 @@ def main() -> None:
     parser.add_argument("--solvers", default="lu,amg,petsc")
     args = parser.parse_args()
     model = beam(args.nelx, args.nely, args.nelz)
-    solvers = [s for s in args.solvers.split(",") if world_size() == 1 or s in ("petsc", "mumps")]
+    solvers = [s for s in args.solvers.split(",") if world().Get_size() == 1 or s in ("petsc", "mumps")]
     for kind in ("uniform", "0-1"):
         k = model.bond_stiffness(design(model, kind))
         exact = None
@@ -61,8 +61,8 @@ def main() -> None:
                 exact = du
             miss = "" if exact is None else f" error/|du| {np.linalg.norm(du - exact) / np.linalg.norm(exact):.1e}"
             iterations = getattr(solve, "iterations", None)
-            if world_rank() == 0:
-                print(f"{kind:8s} {name:6s} ranks {world_size()} unknowns {len(rhs):,}: setup {t1 - t0:.2f} s, "
+            if world().Get_rank() == 0:
+                print(f"{kind:8s} {name:6s} ranks {world().Get_size()} unknowns {len(rhs):,}: setup {t1 - t0:.2f} s, "
                       f"solve {t2 - t1:.2f} s{'' if not iterations else f', {iterations[0]} iterations'}{miss}",
                       flush=True)
 

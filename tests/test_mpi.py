@@ -147,7 +147,6 @@ def test_two_ranks_run_a_mechanism_by_mma_as_one(tmp_path):
 SLOW_RANK0 = """
 import sys, time
 from deto_lammps.optim import law_note
-from deto_lammps.solvers.lammps.runtime import world_rank
 def slow_note(note):  # rank 0 alone speaks after the run, here for 3 s
     time.sleep(3)
     return "rank 0 spoke to the end"

@@ -139,8 +139,8 @@ SCRIPT = textwrap.dedent("""
     from conftest import beam_case
     from deto_lammps.setup.problem import resolve_model
     from deto_lammps.solvers.predictor import NewtonPredictor
-    from deto_lammps.solvers.lammps.runtime import world_comm
-    comm = world_comm()
+    from deto_lammps.runtime.comm import world
+    comm = world()
     model = resolve_model(beam_case(60, 20, force=-2.0))
     k = model.bond_stiffness(np.random.default_rng(3).uniform(0.2, 1.0, model.lattice.n_particles))
     x0 = model.lattice.positions
@@ -239,9 +239,16 @@ def test_without_petsc4py_several_ranks_say_what_installs_it(monkeypatch, capsys
     why = memory.predictor_choice(case, memory.plan(case, big, 2))
     assert why.startswith("lu (SuperLU on every rank): auto on 2 ranks without petsc4py")
     assert "pip install petsc" in why
-    monkeypatch.setenv("PMI_SIZE", "2")
     monkeypatch.setattr("deto_lammps.solvers._SAID", [])
-    assert predictor_solver(case, resolve_model(case)) == "lu"
+
+    class TwoRanks:  # rank 0 of 2 (the communicator is what says how many ranks share the run)
+        def Get_size(self):
+            return 2
+
+        def Get_rank(self):
+            return 0
+
+    assert predictor_solver(case, resolve_model(case), TwoRanks()) == "lu"
     assert "no distributed solver is installed" in capsys.readouterr().err
     for asked in ("petsc", "mumps"):
         case = case_from_dict(_dict(20, 8, predictor_solver=asked))

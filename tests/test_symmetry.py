@@ -5,6 +5,7 @@ lattice by hand; outputs of the whole; every refusal."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -234,6 +235,7 @@ def test_stress_dump_of_a_half_run_is_the_whole_structures(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("mpi4py") is None, reason="several MPI ranks need mpi4py (the mpi extra)")
 def test_half_model_on_two_mpi_ranks_matches_serial(tmp_path):
     import os
     import subprocess

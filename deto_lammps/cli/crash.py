@@ -22,10 +22,8 @@ def debugging() -> bool:
 def report(err: BaseException, argv: list[str]) -> str:
     """Write the crash file for ``err`` and return the one line for stderr."""
     from deto_lammps.io.files import atomic_write
-    from deto_lammps.solvers.lammps.runtime import world_rank
-
     text = _crash_text(err, argv)
-    rank = world_rank()  # under MPI every rank that fails writes its own file, whole
+    rank = _rank()  # under MPI every rank that fails writes its own file, whole
     name = CRASH_FILE if rank == 0 else CRASH_FILE.replace(".txt", f".rank{rank}.txt")
     written = None
     for folder in (_command_folder(argv[1:]), Path(".")):
@@ -111,3 +109,13 @@ def _command_folder(args: list[str]) -> Path | None:
     except (Exception, SystemExit):
         pass
     return None
+
+
+def _rank() -> int:
+    """This process's rank on its communicator, 0 where that cannot be told (the crash may be MPI's)."""
+    try:
+        from deto_lammps.runtime.comm import world
+
+        return int(world().Get_rank())
+    except Exception:  # noqa: BLE001 - a crash report must not fail on the way
+        return 0

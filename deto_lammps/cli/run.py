@@ -39,15 +39,14 @@ def output_folder(args, case) -> Path:
     return args.out or Path(case.name)
 
 
-def _check_output(out: Path, overwrite: bool) -> None:
+def _check_output(out: Path, overwrite: bool, comm) -> None:
     """A new run's folder, refused before the model is built: not empty (without --overwrite),
     in use, or not creatable."""
     from deto_lammps.io.locks import RunLocked
     from deto_lammps.io.rundir import OutputExistsError, check_output_folder
-    from deto_lammps.solvers.lammps.runtime import world_size
 
     try:
-        check_output_folder(out, overwrite, probe=world_size() == 1)
+        check_output_folder(out, overwrite, probe=comm.Get_size() == 1)
     except (OutputExistsError, RunLocked) as err:
         raise CommandError(str(err)) from None
 
@@ -146,8 +145,13 @@ def _check_resume(args) -> None:
 
 
 def main(args, parser, held_signals=()) -> int:
+    from deto_lammps.runtime.comm import several_ranks_without_mpi4py, world
+
     if (args.case is None) == (args.resume is None):
         parser.error("run: give a CASE file, or --resume DIR (not both)")
+    if why := several_ranks_without_mpi4py():
+        raise CommandError(why)
+    comm = world()  # the run's one communicator: LAMMPS, PETSc and the loop's agreements run on it
     if args.continue_:
         if args.resume is not None:
             parser.error("run: --continue goes with a CASE file (and --out), not with --resume")
@@ -161,7 +165,7 @@ def main(args, parser, held_signals=()) -> int:
     if args.resume is not None and (summary := _finished_summary(args.resume, case)) is not None:
         return _report_finished(args.resume, summary, "resume")  # a finished run stays as it is
     if args.resume is None:
-        _check_output(output_folder(args, case), args.overwrite)
+        _check_output(output_folder(args, case), args.overwrite, comm)
     from deto_lammps.cli.check import fits_before_building
     from deto_lammps.runtime.memory import plan, size_of_lattice
     from deto_lammps.setup.problem import build_problem
@@ -182,10 +186,10 @@ def main(args, parser, held_signals=()) -> int:
     from deto_lammps.runtime.interrupts import StopRequests
     from deto_lammps.runtime.terminal import iteration_progress
     from deto_lammps.solvers.lammps.plugin import PluginBuildError
-    from deto_lammps.solvers.lammps.runtime import finalize_mpi, world_rank
+    from deto_lammps.solvers.lammps.runtime import finalize_mpi
 
     out = output_folder(args, case)
-    rank0 = world_rank() == 0
+    rank0 = comm.Get_rank() == 0
     quiet = args.quiet or not case.output.progress or not rank0
     if not quiet:
         lat = problem.reported.lattice
@@ -202,7 +206,7 @@ def main(args, parser, held_signals=()) -> int:
             for signum in held_signals:
                 stops.request(signum)
             result = optimize(case, out=out, overwrite=args.overwrite, progress=progress,
-                              resume=args.resume is not None, stops=stops)
+                              resume=args.resume is not None, stops=stops, comm=comm)
     except (OutputExistsError, RunLocked, CaseError, CheckpointError) as err:  # CaseError: what an engine cannot run
         raise CommandError(str(err)) from None
     except OSError as err:  # a file that cannot be written: the checkpoint and summary stay whole

@@ -39,7 +39,7 @@ from deto_lammps.setup.problem import Problem, build_problem
 from deto_lammps.setup.symmetry import unfold_equilibrium
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from deto_lammps.solvers.assembly import factorisation_seconds
-from deto_lammps.solvers.lammps.runtime import world_rank
+from deto_lammps.runtime.comm import any_rank, world
 
 
 def optimize(
@@ -51,6 +51,7 @@ def optimize(
     callback: Callable[[dict, np.ndarray, Equilibrium], None] | None = None,
     resume: bool = False,
     stops=None,
+    comm=None,
 ) -> Result:
     """Run DETO on a case. Writes to ``out`` when given (rank 0 only); returns the Result.
 
@@ -70,7 +71,11 @@ def optimize(
     ``stops`` (``runtime.interrupts.StopRequests``): signals that stop the run, at the end of the
     iteration or at once; the run then checkpoints its last finished iteration and returns a
     Result with ``interrupted`` set.
+
+    ``comm``: the communicator of the run's MPI ranks (``runtime.comm``; default its ``world()``),
+    handed to the engines it makes; rank 0 writes, and every stop and refusal is agreed on it.
     """
+    comm = comm if comm is not None else world()
     start = time.perf_counter()
     engines: list[Engine] = []
     own_engines = engine is None
@@ -86,11 +91,11 @@ def optimize(
             # in use, or not empty) can be agreed by all ranks instead of leaving them waiting in LAMMPS.
             if own_engines:
                 for model in problem.models:
-                    engines.append(make_engine(case, model, stops=stops))
+                    engines.append(make_engine(case, model, stops=stops, comm=comm))
             # The run's goals before its folder: a selector that picks nothing is refused with nothing written
-            run = Run(case, problem, engines, None, stops or NoStops(), start)
+            run = Run(case, problem, engines, None, stops or NoStops(), start, comm)
             with phase("the run folder"):  # model.data: ~20 s at 1e6 particles
-                run.output = output = _open_output(out, case, problem, engines, overwrite, state)
+                run.output = output = _open_output(out, case, problem, engines, overwrite, state, comm)
         run.iterate(state, progress, callback)
         return run.finish()
     finally:
@@ -107,10 +112,11 @@ class Run:
     """A run between its design iterations: what they leave behind, and when it stops."""
 
     def __init__(self, case: Case, problem: Problem, engines: list[Engine], output: RunOutput | None, stops,
-                 start: float):
+                 start: float, comm=None):
         self.case, self.problem, self.engines, self.output, self.stops = case, problem, engines, output, stops
         self.start = start
-        self.rank0 = world_rank() == 0
+        self.comm = comm if comm is not None else world()
+        self.rank0 = self.comm.Get_rank() == 0
         self.several = len(problem.names) > 1
         self.optimisation = optimisation_of(case, problem)
         self.posed = is_posed(case)
@@ -174,7 +180,7 @@ class Run:
             self.chi, self.positions = step.chi_next, [eq.positions for eq in step.evaluation.equilibria]
             if self.converged:
                 break
-            stop_now = self.engines[0].stop_requested()  # the same answer on every MPI rank
+            stop_now = any_rank(self.comm, self.stops.requested())  # the same answer on every MPI rank
             if stop_now:
                 self.interrupted = RunInterrupted(self.stops.signum or signal.SIGINT, immediate=False)
                 break
@@ -499,12 +505,12 @@ def _engines_for(problem: Problem, engine) -> list[Engine]:
 
 
 def _open_output(out, case: Case, problem: Problem, engines: list[Engine], overwrite: bool,
-                 state: dict | None) -> RunOutput | None:
+                 state: dict | None, comm) -> RunOutput | None:
     """The run folder (rank 0 writes, the other ranks hold a disabled one), refused on every MPI
     rank when rank 0 refuses it (not empty, or in use); the engines' logs moved into it."""
     if out is None:
         return None
-    names, rank0 = problem.names, world_rank() == 0
+    names, rank0 = problem.names, comm.Get_rank() == 0
     output, refused = None, None
     try:
         output = RunOutput(out, case, problem.reported.model, overwrite=overwrite, enabled=rank0,
@@ -515,7 +521,7 @@ def _open_output(out, case: Case, problem: Problem, engines: list[Engine], overw
                            atom_types=problem.reported.atom_types)
     except (OutputExistsError, RunLocked) as err:
         refused = err
-    if engines[0].any_rank(refused is not None):
+    if any_rank(comm, refused is not None):
         if output:
             output.close()
         raise refused or RunLocked(f"{out}: refused by MPI rank 0 (its message says why)")

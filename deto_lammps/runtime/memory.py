@@ -179,9 +179,9 @@ def ranks_on_this_node() -> int:
     for var in ("MPI_LOCALNRANKS", "OMPI_COMM_WORLD_LOCAL_SIZE", "PMI_LOCAL_SIZE"):
         if var in os.environ:
             return max(1, int(os.environ[var]))
-    from deto_lammps.solvers.lammps.runtime import world_size
+    from deto_lammps.runtime.comm import world
 
-    return world_size()
+    return world().Get_size()
 
 
 def gb(n_bytes: float) -> str:

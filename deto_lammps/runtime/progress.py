@@ -61,15 +61,15 @@ def thermo_rows(text: str) -> list[tuple[int, float]]:
     return rows
 
 
-_is_rank0: bool | None = None  # this process's answer, once (reading the environment costs ~9 us)
+_is_rank0: bool | None = None  # this process's answer, once
 
 
 def _rank0() -> bool:
     global _is_rank0
     if _is_rank0 is None:
-        from deto_lammps.solvers.lammps.runtime import world_rank  # stdlib only: no import cycle
+        from deto_lammps.runtime.comm import is_root
 
-        _is_rank0 = world_rank() == 0
+        _is_rank0 = is_root()
     return _is_rank0
 
 

@@ -113,9 +113,10 @@ class Engine:
         self.close()
 
 
-def make_engine(case, model, log=None, stops=None) -> Engine:
+def make_engine(case, model, log=None, stops=None, comm=None) -> Engine:
     """The engine a case asks for (``solver.engine``); ``log``: LAMMPS log file path; ``stops``:
-    the run's ``interrupts.StopRequests``."""
+    the run's ``interrupts.StopRequests``; ``comm``: the run's communicator (``runtime.comm``,
+    default its ``world()``)."""
     s = case.solver
     if s.engine == "lammps":
         from deto_lammps.solvers.lammps.engine import LammpsEngine
@@ -133,7 +134,8 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
             stops=stops,
             coefficients=s.bond_coefficients,
             predictor=s.predictor,
-            predictor_solver=predictor_solver(case, model),
+            predictor_solver=predictor_solver(case, model, comm),
+            comm=comm,
         )
     from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 
@@ -142,7 +144,7 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
     return NewtonEngine(model, warm_start=s.warm_start, load_steps=case.load_steps, stops=stops)
 
 
-def predictor_solver(case, model) -> str:
+def predictor_solver(case, model, comm=None) -> str:
     """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` takes
     PETSc (``petsc``) on several MPI ranks where petsc4py is installed and the model's LU would
     take seconds, else ``lu``; whichever of ``memory.predictor_preference`` first fits this node's
@@ -150,7 +152,7 @@ def predictor_solver(case, model) -> str:
     this environment lacks, saying what installs it; on several ranks without a distributed
     solver rank 0 says so once, with the line that installs one."""
     from deto_lammps.errors import CaseError
-    from deto_lammps.solvers.lammps.runtime import world_rank, world_size
+    from deto_lammps.runtime.comm import world
     from deto_lammps.solvers.tangent import DISTRIBUTED, PETSC_INSTALL, PETSC_MISSING, has_mumps, petsc_installed
 
     asked = case.solver.predictor_solver
@@ -164,10 +166,12 @@ def predictor_solver(case, model) -> str:
         return asked
     from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
 
-    held = predictor_holds(size_of_lattice(model.lattice), world_size())
-    if world_size() > 1 and not petsc_installed() and world_rank() == 0 and not _SAID:
+    comm = comm if comm is not None else world()
+    ranks = comm.Get_size()
+    held = predictor_holds(size_of_lattice(model.lattice), ranks)
+    if ranks > 1 and not petsc_installed() and comm.Get_rank() == 0 and not _SAID:
         _SAID.append(True)
-        print(f"deto: note: the predictor's tangent is solved whole on each of the {world_size()} ranks "
+        print(f"deto: note: the predictor's tangent is solved whole on each of the {ranks} ranks "
               f"(solver.predictor_solver = '{held}'): no distributed solver is installed; {PETSC_INSTALL}",
               file=sys.stderr, flush=True)
     return held

@@ -105,11 +105,15 @@ class NewtonPredictor:
     than ``chord_max_move`` x D and lowers the residual."""
 
     def __init__(self, model: Model, solver: str = "lu",
-                 chord_refresh: int = CHORD_REFRESH, chord_max_move: float = CHORD_MAX_MOVE):
+                 chord_refresh: int = CHORD_REFRESH, chord_max_move: float = CHORD_MAX_MOVE, comm=None):
         if solver not in LINEAR_SOLVERS:
             raise ValueError(f"predictor solver {solver!r}: expected one of {', '.join(LINEAR_SOLVERS)}")
+        from deto_lammps.runtime.comm import world
+
         self.model = model
         self.solver = solver
+        self.comm = comm if comm is not None else world()
+        """The ranks that share the tangent under petsc and mumps (``runtime.comm``)."""
         self.free = free_dofs(model)
         self.assembler = StiffnessAssembler(model, self.free)
         self.potential = Potential(model, self.free, self.assembler)
@@ -208,9 +212,7 @@ class NewtonPredictor:
     def layout(self) -> RowLayout:
         """petsc, mumps: the rows of the tangent each MPI rank holds in PETSc, built once."""
         if self._layout is None:
-            from deto_lammps.solvers.tangent import load_petsc
-
             lattice = self.model.lattice
             particle = self.free // lattice.dim
-            self._layout = RowLayout(lattice.positions[particle], particle, load_petsc().COMM_WORLD.tompi4py())
+            self._layout = RowLayout(lattice.positions[particle], particle, self.comm)
         return self._layout

@@ -74,21 +74,25 @@ def petsc_installed() -> bool:
     return importlib.util.find_spec("petsc4py") is not None
 
 
-def load_petsc():
-    """petsc4py's ``PETSc``, initialised on the MPI the lammps wheel loads: that libmpi first
-    (libpetsc's RUNPATH may name the venv it was built in), then mpi4py where installed, so that
-    ``PETSc.COMM_WORLD`` is mpi4py's ``COMM_WORLD``."""
-    from deto_lammps.solvers.lammps.runtime import mpi4py_installed, preload_mpi
+def load_petsc(comm=None):
+    """petsc4py's ``PETSc``, initialised on the process's communicator (``runtime.comm``: ``comm``,
+    default its ``world()``), so that PETSc's world is the one LAMMPS and the loop run on: the
+    wheel's libmpi first (libpetsc's RUNPATH may name the venv it was built in), then mpi4py where
+    installed. The first call initialises; later ones return the module."""
+    from deto_lammps.runtime.comm import Serial, world
 
-    preload_mpi()
-    if mpi4py_installed():
-        from mpi4py import MPI  # noqa: F401  (initialises MPI before PETSc does)
+    comm = comm if comm is not None else world()
     import petsc4py
 
-    petsc4py.init()
+    if not _PETSC_STARTED:
+        petsc4py.init(comm=None if isinstance(comm, Serial) else comm)
+        _PETSC_STARTED.append(True)
     from petsc4py import PETSc
 
     return PETSc
+
+
+_PETSC_STARTED: list = []
 
 
 def has_mumps() -> bool:
@@ -247,9 +251,9 @@ class PetscSolve:
                  reuse: PetscSolve | None = None, direct: bool = False):
         from deto_lammps.runtime.progress import phase
 
-        PETSc = self.PETSc = load_petsc()
+        PETSc = self.PETSc = load_petsc(layout.comm)
         self.layout, self.direct = layout, direct
-        comm = PETSc.COMM_WORLD if layout.size > 1 else PETSc.COMM_SELF
+        comm = PETSc.Comm(layout.comm) if layout.size > 1 else PETSc.COMM_SELF
         self.matrix = self._distributed(matrix, layout, PETSc, comm)
         del matrix
         self.ksp = ksp = PETSc.KSP().create(comm)

@@ -114,13 +114,15 @@ def probe(lmp) -> tuple[str, ...]:
 def current_build() -> LammpsBuild:
     """Describe the LAMMPS the ``lammps`` module loads (one short-lived instance; collective
     under MPI, like every LAMMPS instance: call it on every rank)."""
-    from deto_lammps.solvers.lammps.runtime import preload_mpi
+    from deto_lammps.runtime.comm import Serial, preload_mpi, world
 
     preload_mpi()
+    comm = world()
     import lammps
 
     try:
-        lmp = lammps.lammps(cmdargs=["-nocite", "-log", "none", "-screen", "none"])
+        args = ["-nocite", "-log", "none", "-screen", "none"]
+        lmp = lammps.lammps(cmdargs=args) if isinstance(comm, Serial) else lammps.lammps(cmdargs=args, comm=comm)
     except OSError as err:  # the module imports, but the shared library it dlopens is not there
         raise UnsupportedLammps(missing_library_message(Path(lammps.__file__).parent, err)) from None
     try:

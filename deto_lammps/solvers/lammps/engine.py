@@ -29,7 +29,8 @@ from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress, phase
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.lammps.build import check_supported, current_build
 from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, render_input
-from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
+from deto_lammps.runtime.comm import any_rank, world
+from deto_lammps.solvers.lammps.runtime import new_lammps
 from deto_lammps.solvers.newton import LOAD_FLOOR
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, beyond_strain_limit, solve_on_path
 
@@ -94,7 +95,7 @@ _warned_text_route = False
 
 def _warn_text_route(why: str) -> None:
     global _warned_text_route
-    if not _warned_text_route and world_rank() == 0:
+    if not _warned_text_route and world().Get_rank() == 0:
         import sys
 
         print(f"deto_lammps: bond stiffness goes to LAMMPS as text (slower; solver.bond_coefficients = 'text'): "
@@ -149,11 +150,15 @@ class LammpsEngine(Engine):
         predictor_solver: str = "lu",
         chord_steps: bool = True,
         fire_tmax: float = FIRE_TMAX,
+        comm=None,
     ):
         """``chord_steps``: near equilibrium, one chord step on a recent factorisation before FIRE
         (``solvers.predictor``; base case 752 design iterations instead of 1,091, FIRE steps 3,191
-        instead of 73,555). ``fire_tmax``: FIRE's tmax (``FIRE_TMAX``)."""
+        instead of 73,555). ``fire_tmax``: FIRE's tmax (``FIRE_TMAX``). ``comm``: the communicator
+        LAMMPS, the predictor's PETSc and the engine's agreements run on (``runtime.comm``;
+        default its ``world()``)."""
         check_group_limit(model)
+        self.comm = comm if comm is not None else world()
         check_supported(current_build())  # before anything else: one line on an unsupported LAMMPS
         self.model = model
         self.stops = stops or NoStops()
@@ -184,7 +189,7 @@ class LammpsEngine(Engine):
         min_modify = f"alpha0 {FIRE_ALPHA0} tmax {fire_tmax}" if min_style == "fire" else ""
         self.input = render_input(model, self.data_file, min_style, dmax, min_modify, prefer_plugin=prefer_plugin)
         self._start_lammps(plugin)
-        self.report_progress = world_rank() == 0
+        self.report_progress = self.comm.Get_rank() == 0
         self.progress_options: dict = {}
         """Keyword arguments of progress.MinimizerProgress (after, every, out), e.g. for tests."""
         self.last_dt = None
@@ -200,7 +205,7 @@ class LammpsEngine(Engine):
         if predictor and model.law.is_linear:
             from deto_lammps.solvers.predictor import NewtonPredictor
 
-            self.predictor = NewtonPredictor(model, predictor_solver)
+            self.predictor = NewtonPredictor(model, predictor_solver, comm=self.comm)
         self.predictions = 0
         self._free_mask = ~model.fixed
         self._coeff_file = self.workdir / "bond_coeffs.in"
@@ -214,7 +219,7 @@ class LammpsEngine(Engine):
         of text each at 4e6 particles). read_data checks on every rank that its file is readable,
         so they leave an empty one at their own path."""
         lattice = self.model.lattice
-        self.writes_files = world_rank() == 0
+        self.writes_files = self.comm.Get_rank() == 0
         if self.writes_files:
             with phase(f"LAMMPS: writing the data file ({lattice.n_particles:,} atoms, {lattice.n_regular_bonds:,} bonds)"):
                 write_data(self.data_file, self.model)
@@ -224,7 +229,7 @@ class LammpsEngine(Engine):
     def _start_lammps(self, plugin) -> None:
         """The LAMMPS instance with ``self.input`` read, the halt, stop and reduction fixes defined."""
         model = self.model
-        self.lmp = new_lammps(log=self.log)
+        self.lmp = new_lammps(log=self.log, comm=self.comm)
         if plugin is not None:
             from deto_lammps.solvers.lammps.plugin import register_bond_style
 
@@ -246,8 +251,6 @@ class LammpsEngine(Engine):
             self.lmp.commands_string(_stop_commands(self.stops))
         # an equal-style variable, redefined per call: internal variables need
         # lammps.set_internal_variable, which the Python modules before 2024 do not have
-        self.lmp.commands_string("variable deto_any equal 0\nvariable deto_any_a atom v_deto_any\n"
-                                 "compute deto_any all reduce max v_deto_any_a")
 
     def _positions(self) -> np.ndarray:
         # gather_atoms orders by atom ID on every rank, whatever the domain decomposition
@@ -359,22 +362,12 @@ class LammpsEngine(Engine):
         self.log = path
 
     def any_rank(self, flag: bool) -> bool:
-        """Whether ``flag`` holds on any MPI rank: a max over the atoms of all ranks (collective)."""
-        from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR
-
-        self.lmp.commands_string(f"variable deto_any equal {1 if flag else 0}\nuncompute deto_any\ncompute deto_any all reduce max v_deto_any_a")
-        return self.lmp.extract_compute("deto_any", LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR) > 0.5
+        """Whether ``flag`` holds on any MPI rank (collective, on the engine's communicator)."""
+        return any_rank(self.comm, flag)
 
     def stop_requested(self, level: str = SOFT) -> bool:
-        """Whether any MPI rank was asked to stop (a reduction in LAMMPS: collective)."""
-        if self.stops.folder is None:
-            return False
-        from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR
-
-        # extract_compute returns a value cached for the current step: define the compute anew
-        name = f"deto_stop_{level}"
-        self.lmp.commands_string(f"uncompute {name}\ncompute {name} all reduce max v_{name}_a")
-        return self.lmp.extract_compute(name, LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR) > 0.5
+        """Whether any MPI rank was asked to stop (collective, on the engine's communicator)."""
+        return any_rank(self.comm, self.stops.requested(level))
 
     def _set_load_scale(self, scale: float) -> None:
         if scale != self._load_scale:
