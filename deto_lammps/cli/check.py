@@ -30,6 +30,7 @@ def add_parser(sub) -> None:
 
 
 def main(args, parser) -> int:
+    from deto_lammps.runtime.comm import MPI4PY_MISSING, mpi4py_installed
     from deto_lammps.runtime.memory import plan, predictor_choice, size_of_lattice
     from deto_lammps.setup.problem import build_problem
 
@@ -74,6 +75,8 @@ def main(args, parser) -> int:
     choice = predictor_choice(case, memory)
     if choice is not None:
         print(f"# predictor: {choice}", file=sys.stderr)
+    if (ranks := memory.estimate.ranks) > 1 and not mpi4py_installed():
+        print(f"# ranks: a run on {ranks} MPI ranks is refused here: {MPI4PY_MISSING}", file=sys.stderr)
     if memory.estimate.tight:
         print("# memory: the estimate is above 80 % of what this node has available: the run may not fit",
               file=sys.stderr)

@@ -79,8 +79,9 @@ def load_petsc(comm=None):
     default its ``world()``), so that PETSc's world is the one LAMMPS and the loop run on: the
     wheel's libmpi first (libpetsc's RUNPATH may name the venv it was built in), then mpi4py where
     installed. The first call initialises; later ones return the module."""
-    from deto_lammps.runtime.comm import Serial, world
+    from deto_lammps.runtime.comm import Serial, preload_mpi, world
 
+    preload_mpi()
     comm = comm if comm is not None else world()
     import petsc4py
 
