@@ -255,13 +255,21 @@ class PetscSolve:
         PETSc = self.PETSc = load_petsc(layout.comm)
         self.layout, self.direct = layout, direct
         comm = PETSc.Comm(layout.comm) if layout.size > 1 else PETSc.COMM_SELF
+        if layout.size > 1:
+            # petsc4py does not destroy a parallel object when Python drops it (destroying is
+            # collective, and the ranks drop theirs at different moments): it keeps it for a
+            # collective clean-up, here, where every rank arrives. Without it every dropped
+            # hierarchy stayed: +0.3 GB per rank and design iteration at 201,420 particles
+            PETSc.garbage_cleanup(comm)
         self.matrix = self._distributed(matrix, layout, PETSc, comm)
         del matrix
         self.ksp = ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(OPTIONS_PREFIX)
         ksp.setOperators(self.matrix)
-        self.source = self if reuse is None else reuse.source
-        """The solve whose GAMG hierarchy preconditions this one: itself, or ``reuse``'s source."""
+        self._source = None if reuse is None else reuse.source
+        """``reuse``'s source, or None for this solve's own hierarchy (not ``self``: a reference
+        cycle kept every hierarchy alive until Python's cyclic collector ran, which at 201,420
+        particles on 2 ranks let several pile up)."""
         pc = ksp.getPC()
         if direct:
             ksp.setType("preonly")
@@ -291,6 +299,11 @@ class PetscSolve:
         self.iterations: list[int] = []
         self.converged: list[bool] = []
         """Per solve: whether it reached its tolerance within PETSC_MAX_ITERATIONS."""
+
+    @property
+    def source(self) -> PetscSolve:
+        """The solve whose GAMG hierarchy preconditions this one: itself, or ``reuse``'s source."""
+        return self if self._source is None else self._source
 
     @staticmethod
     def _distributed(matrix: sp.spmatrix, layout: RowLayout, PETSc, comm):
