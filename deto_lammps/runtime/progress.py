@@ -32,6 +32,8 @@ import threading
 import time
 from pathlib import Path
 
+from deto_lammps.runtime.ranks import world_rank
+
 THERMO_EVERY = 1000  # minimiser steps between thermo lines in the log
 PROGRESS_AFTER = 10.0  # seconds of one minimisation or phase before it reports
 PROGRESS_EVERY = 10.0  # seconds between reports
@@ -67,8 +69,6 @@ _is_rank0: bool | None = None  # this process's answer, once (reading the enviro
 def _rank0() -> bool:
     global _is_rank0
     if _is_rank0 is None:
-        from deto_lammps.solvers.lammps.runtime import world_rank  # stdlib only: no import cycle
-
         _is_rank0 = world_rank() == 0
     return _is_rank0
 

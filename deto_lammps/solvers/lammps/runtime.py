@@ -13,6 +13,8 @@ import os
 import sys
 from pathlib import Path
 
+from deto_lammps.runtime.ranks import world_rank, world_size  # noqa: F401  (world_rank: named here by its callers)
+
 _preloaded = False
 _library = None  # the ctypes handle of the first LAMMPS library loaded, for finalize_mpi
 
@@ -81,22 +83,6 @@ def new_lammps(log: str | os.PathLike | None = None, screen: bool = False):
     lmp = lammps(cmdargs=args)
     _library = _library or lmp.lib
     return lmp
-
-
-def world_rank() -> int:
-    """MPI rank of this process (0 when not under mpiexec), without importing mpi4py."""
-    for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "MPI_LOCALRANKID"):
-        if var in os.environ:
-            return int(os.environ[var])
-    return 0
-
-
-def world_size() -> int:
-    """Number of MPI ranks of this job (1 when not under mpiexec)."""
-    for var in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
-        if var in os.environ:
-            return int(os.environ[var])
-    return 1
 
 
 MPI4PY_MISSING = ("the MPI ranks' collectives need mpi4py: pip install 'deto_lammps[mpi]' (with a lammps wheel "
