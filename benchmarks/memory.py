@@ -1,5 +1,5 @@
 """Peak memory per rank of one-iteration runs, against the estimate that ``deto check`` prints and
-that refuses a run that cannot fit (deto_lammps/runtime/memory.py).
+that refuses a run that cannot fit (deto_lammps/solvers/memory.py).
 
     python benchmarks/memory.py --sizes 40000 100000 --dims 2     # the 2D rows (about 10 min)
     python benchmarks/memory.py --sizes 10000 30000 --dims 3      # the 3D rows (the 3D LU: 3.3 GB, 8 min at 3e4)
@@ -38,7 +38,7 @@ def shape(n: int, dim: int) -> dict[str, int]:
 
 
 def measure(n: int, dim: int, engine: str, holds: str, ranks: int, out: Path) -> dict:
-    from deto_lammps.runtime import memory
+    from deto_lammps.solvers import memory
     from deto_lammps.setup.case import load_case
 
     case_file = ROOT / "cases" / ("quick.toml" if dim == 2 else "beam3d.toml")

@@ -12,10 +12,10 @@ import pytest
 from conftest import beam_toml, cantilever3d_dict
 
 from deto_lammps.mechanics.lattice import fcc_lattice, hexagonal_lattice, make_lattice
-from deto_lammps.runtime import memory
+from deto_lammps.runtime import heap
 from deto_lammps.setup.case import case_from_dict, load_case
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers import tangent
+from deto_lammps.solvers import memory, tangent
 
 DETO = [sys.executable, "-m", "deto_lammps.cli"]
 CASES = Path(__file__).resolve().parents[1] / "cases"
@@ -179,7 +179,7 @@ def _resident_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-@pytest.mark.skipif(not Path("/proc/self/statm").exists() or memory._malloc_trim() is None,
+@pytest.mark.skipif(not Path("/proc/self/statm").exists() or heap._malloc_trim() is None,
                     reason="needs glibc's malloc_trim and /proc")
 def test_releasing_the_free_heap_hands_freed_arrays_back_before_a_factorisation():
     """256 MB of 64 kB arrays (below glibc's mmap threshold: on the heap) freed under one that
@@ -189,7 +189,7 @@ def test_releasing_the_free_heap_hands_freed_arrays_back_before_a_factorisation(
     before = _resident_bytes()
     del arrays
     kept = _resident_bytes()
-    memory.release_free_heap()
+    heap.release_free_heap()
     after = _resident_bytes()
     assert kept > before - 64e6  # freed, yet still resident
     assert after < kept - 192e6  # handed back

@@ -16,7 +16,7 @@ import scipy.sparse.linalg as spla
 from conftest import beam_case, beam_toml, cantilever3d_case
 
 from deto_lammps.io.history import read_history
-from deto_lammps.runtime import memory
+from deto_lammps.solvers import memory
 from deto_lammps.setup.case import CaseError, case_from_dict
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers import predictor_solver, tangent

@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
 
 
 def main(args, parser) -> int:
-    from deto_lammps.runtime.memory import plan, predictor_choice, size_of_lattice
+    from deto_lammps.solvers.memory import plan, predictor_choice, size_of_lattice
     from deto_lammps.setup.problem import build_problem
 
     from deto_lammps.setup.scene import describe_selections, format_selections, selection_entry
@@ -137,7 +137,7 @@ def _lammps_line() -> str:
 def fits_before_building(case, ranks: int | None = None) -> None:
     """Refuse (``ModelTooLarge``) a case whose model cannot fit in this node's memory, from its
     counts alone, before anything is allocated."""
-    from deto_lammps.runtime.memory import ensure_lattice_fits, plan, size_of
+    from deto_lammps.solvers.memory import ensure_lattice_fits, plan, size_of
 
     if case.geometry.domain:
         ensure_lattice_fits(case.geometry)

@@ -163,7 +163,7 @@ def main(args, parser, held_signals=()) -> int:
     if args.resume is None:
         _check_output(output_folder(args, case), args.overwrite)
     from deto_lammps.cli.check import fits_before_building
-    from deto_lammps.runtime.memory import plan, size_of_lattice
+    from deto_lammps.solvers.memory import plan, size_of_lattice
     from deto_lammps.setup.problem import build_problem
 
     try:

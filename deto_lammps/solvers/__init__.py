@@ -143,7 +143,7 @@ def make_engine(case, model, log=None, stops=None) -> Engine:
 
 
 def predictor_solver(case, model) -> str:
-    """``solver.predictor_solver`` resolved (``runtime.memory.predictor_holds``): ``auto`` takes
+    """``solver.predictor_solver`` resolved (``solvers.memory.predictor_holds``): ``auto`` takes
     PETSc (``petsc``) on several MPI ranks where petsc4py is installed and the model's LU would
     take seconds, else ``lu``; whichever of ``memory.predictor_preference`` first fits this node's
     memory, else ``amg``. Raises CaseError where the case asks for a solver
@@ -162,7 +162,7 @@ def predictor_solver(case, model) -> str:
                         "solver.predictor_solver = 'petsc'")
     if asked != "auto":
         return asked
-    from deto_lammps.runtime.memory import predictor_holds, size_of_lattice
+    from deto_lammps.solvers.memory import predictor_holds, size_of_lattice
 
     held = predictor_holds(size_of_lattice(model.lattice), world_size())
     if world_size() > 1 and not petsc_installed() and world_rank() == 0 and not _SAID:

@@ -234,7 +234,7 @@ def factorize(matrix: sp.csc_matrix):
     (SuperLU releases the GIL), and one whose estimate passes it says so first. The lattice's
     dimension is read from the pattern: a hex 2D row holds ~14 entries (6 neighbours and itself,
     2 components), an FCC 3D row ~39."""
-    from deto_lammps.runtime.memory import release_free_heap
+    from deto_lammps.runtime.heap import release_free_heap
     from deto_lammps.runtime.progress import phase
 
     n = matrix.shape[0]

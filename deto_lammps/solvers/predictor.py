@@ -11,7 +11,7 @@ ones converge quadratically. The LAMMPS engine takes up to PREDICTOR_STEPS of th
 residual is within a few force tolerances, and FIRE settles the rest. Each step is one sparse
 factorisation (SuperLU), replicated on every MPI rank: its cost against FIRE's is measured in
 benchmarks/large_2d.py and docs/performance.md. Where the LU's fill would not fit in memory
-(``solver.predictor_solver``, runtime/memory.py) the same steps are solved by multigrid-
+(``solver.predictor_solver``, solvers/memory.py) the same steps are solved by multigrid-
 preconditioned conjugate gradients (``tangent.AmgSolve``), memory linear in N. On several MPI
 ranks ``petsc`` shares the work out instead (``tangent.PetscSolve``): PETSc holds each rank's
 rows of the tangent, and CG preconditioned by GAMG solves the whole.

@@ -22,6 +22,9 @@ from pathlib import Path
 
 from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.lattice import particle_count
+from deto_lammps.runtime.ranks import world_size
+from deto_lammps.solvers import tangent  # by module: the tests replace its petsc_installed
+from deto_lammps.solvers.assembly import factorisation_seconds
 
 BASE_BYTES = 150e6
 """Python, numpy, scipy and a LAMMPS instance before any model (measured: 120-160 MB)."""
@@ -179,8 +182,6 @@ def ranks_on_this_node() -> int:
     for var in ("MPI_LOCALNRANKS", "OMPI_COMM_WORLD_LOCAL_SIZE", "PMI_LOCAL_SIZE"):
         if var in os.environ:
             return max(1, int(os.environ[var]))
-    from deto_lammps.solvers.lammps.runtime import world_size
-
     return world_size()
 
 
@@ -305,10 +306,7 @@ def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
     divide among the ranks; the LU on every rank does not), else the LU first, then PETSc; on one
     rank the LU, then PETSc (GAMG set up and solved in 1.7-2.8 s where pyamg took 17-29 s at
     119,550 unknowns, benchmarks/tangent_solvers.py); then pyamg. Without it the LU, then pyamg."""
-    from deto_lammps.solvers.assembly import factorisation_seconds
-    from deto_lammps.solvers.tangent import petsc_installed
-
-    if not petsc_installed():
+    if not tangent.petsc_installed():
         return ["lu", "amg"]
     costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= PETSC_FROM_SECONDS
     return (["petsc", "lu"] if ranks >= 2 and costly else ["lu", "petsc"]) + ["amg"]
@@ -376,38 +374,9 @@ def ensure_lattice_fits(geometry) -> None:
             f"{', nelz' if size.dim == 3 else ''}")
 
 
-def release_free_heap() -> None:
-    """Hand the free pages of the C heap back to the system (glibc's ``malloc_trim(0)``): called
-    before a factorisation, the largest allocation of a run. glibc keeps memory that numpy has
-    freed (the setup's transients, the last iteration's arrays) resident, and the factors would
-    then be allocated above it. Measured at 201,420 particles (3 design iterations and the 0-1
-    evaluation, python benchmarks/ranks.py): the peak fell from 1.97-1.99 to 1.92 GB on one rank,
-    for about 2 ms a call; on two ranks, which free less before their parts' factorisations, it
-    stayed at 1.18 GB. Does nothing where the C library has no malloc_trim."""
-    trim = _malloc_trim()
-    if trim is not None:
-        trim(0)
-
-
-_TRIM: list = []
-
-
-def _malloc_trim():
-    if not _TRIM:
-        import ctypes
-
-        try:  # the C library this process already runs on
-            _TRIM.append(ctypes.CDLL(None).malloc_trim)
-        except (OSError, AttributeError):
-            _TRIM.append(None)
-    return _TRIM[0]
-
-
 def predictor_choice(case, plan: MemoryPlan) -> str | None:
     """What the LAMMPS engine's predictor solves with, and why, in one line (``deto check``);
     None where no predictor runs (another engine, ``solver.predictor`` off, a nonlinear law)."""
-    from deto_lammps.solvers.tangent import PETSC_INSTALL, petsc_installed
-
     held, ranks = plan.estimate.holds, plan.estimate.ranks
     if case.solver.engine != "lammps" or held == "fire" and not plan.changed:
         return None
@@ -423,9 +392,9 @@ def predictor_choice(case, plan: MemoryPlan) -> str | None:
     elif held == "petsc" and ranks > 1:
         why = (f"auto on {ranks} ranks with petsc4py installed, a model whose LU would take "
                f"{PETSC_FROM_SECONDS:g} s or more")
-    elif ranks > 1 and not petsc_installed():
+    elif ranks > 1 and not tangent.petsc_installed():
         why = (f"auto on {ranks} ranks without petsc4py: every rank solves the whole tangent; to share it out, "
-               f"{PETSC_INSTALL}")
+               f"{tangent.PETSC_INSTALL}")
     elif ranks > 1 and held == "lu":
         why = (f"auto on {ranks} ranks: a model whose LU takes under {PETSC_FROM_SECONDS:g} s, exact and cheap on "
                "every rank (solver.predictor_solver = 'petsc' shares it out)")
@@ -434,9 +403,7 @@ def predictor_choice(case, plan: MemoryPlan) -> str | None:
     else:
         why = "auto: the LU's estimated peak would not fit this node's memory"
     if held in ("petsc", "mumps"):
-        from deto_lammps.solvers.tangent import petsc_mpi_mismatch
-
-        mismatch = petsc_mpi_mismatch()
+        mismatch = tangent.petsc_mpi_mismatch()
         if mismatch is not None:
             why += f"; but {mismatch}"
     return f"{held} ({name}): {why}"
