@@ -19,8 +19,9 @@ def debugging() -> bool:
     return os.environ.get("DETO_DEBUG", "").strip() not in ("", "0")
 
 
-def report(err: BaseException, argv: list[str]) -> str:
-    """Write the crash file for ``err`` and return the one line for stderr."""
+def report(err: BaseException, argv: list[str], build_parser) -> str:
+    """Write the crash file for ``err`` and return the one line for stderr; ``build_parser``:
+    the command line's parser factory (``dispatch.build_parser``), to find the command's folder."""
     from deto_lammps.io.files import atomic_write
     from deto_lammps.solvers.lammps.runtime import world_rank
 
@@ -28,7 +29,7 @@ def report(err: BaseException, argv: list[str]) -> str:
     rank = world_rank()  # under MPI every rank that fails writes its own file, whole
     name = CRASH_FILE if rank == 0 else CRASH_FILE.replace(".txt", f".rank{rank}.txt")
     written = None
-    for folder in (_command_folder(argv[1:]), Path(".")):
+    for folder in (_command_folder(argv[1:], build_parser), Path(".")):
         if folder is None:
             continue
         try:
@@ -88,12 +89,10 @@ def _lammps_version() -> str:
     return wheel if loaded is None else f"{wheel} (module loaded: {loaded})"
 
 
-def _command_folder(args: list[str]) -> Path | None:
+def _command_folder(args: list[str], build_parser) -> Path | None:
     """The existing folder the command works in (a run's output, a sweep's, the run a plot or
     export reads), or None; never raises, since it runs after something already went wrong."""
     try:
-        from deto_lammps.cli.dispatch import build_parser
-
         with open(os.devnull, "w") as null:
             stderr, sys.stderr = sys.stderr, null
             try:

@@ -83,5 +83,5 @@ def entry() -> int:
 
         if crash.debugging():
             raise
-        print(crash.report(err, sys.argv), file=sys.stderr)
+        print(crash.report(err, sys.argv, build_parser), file=sys.stderr)
         return EXIT_FAILED

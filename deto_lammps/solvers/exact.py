@@ -25,8 +25,8 @@ from deto_lammps.mechanics.network import displacement_differences
 from deto_lammps.mechanics.potential import OutOfRange, Potential
 from deto_lammps.mechanics.reactions import nodal_forces
 from deto_lammps.runtime.interrupts import NoStops
-from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
-from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs, solve_spd
+from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs, solve_spd
+from deto_lammps.solvers.engine import Engine, Equilibrium, EquilibriumError, exact_adjoint
 from deto_lammps.solvers.newton import LOAD_FLOOR, STALL_LIMIT, Chord, NewtonRules, newton
 from deto_lammps.solvers.path import solve_on_path
 
@@ -136,18 +136,7 @@ class NewtonEngine(Engine):
         """K_T lambda = ``load`` on the free components (0 on the held ones), K_T the full tangent
         (geometric stiffness included) at ``eq``'s positions: the exact adjoint of a response at
         an exact equilibrium. Raises ``EquilibriumError`` where the tangent is singular."""
-        try:
-            tangent = self.potential.tangent(eq.positions, bond_stiffness)
-            solution = factorize(tangent).solve(load.ravel()[self.free])
-        except OutOfRange as err:
-            raise EquilibriumError(str(err)) from None
-        except RuntimeError as err:
-            raise EquilibriumError(f"the adjoint solve failed ({err}): the tangent stiffness is singular") from None
-        if not np.all(np.isfinite(solution)):
-            raise EquilibriumError("the adjoint solve gave non-finite values: the tangent stiffness is singular")
-        out = np.zeros(load.size)
-        out[self.free] = solution
-        return out.reshape(load.shape)
+        return exact_adjoint(self.potential, self.free, bond_stiffness, eq, load)
 
     def rules(self, load: float, path: bool = False) -> NewtonRules:
         """The Newton rules of a solve at ``load``: ``path`` (a load-path step) gives up after

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from deto_lammps.solvers import Equilibrium, EquilibriumError
+from deto_lammps.solvers.engine import Equilibrium, EquilibriumError
 
 SNAP_RATE = 5.0
 SNAP_MIN_JUMP = 0.05

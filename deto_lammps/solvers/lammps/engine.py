@@ -26,7 +26,7 @@ from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.potential import OutOfRange, Potential
 from deto_lammps.runtime.interrupts import HARD, SOFT, NoStops, RunInterrupted
 from deto_lammps.runtime.progress import THERMO_EVERY, MinimizerProgress, phase
-from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError
+from deto_lammps.solvers.engine import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.lammps.build import check_supported, current_build
 from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, render_input
 from deto_lammps.solvers.lammps.runtime import new_lammps, world_rank
