@@ -32,6 +32,7 @@ import threading
 import time
 from pathlib import Path
 
+
 THERMO_EVERY = 1000  # minimiser steps between thermo lines in the log
 PROGRESS_AFTER = 10.0  # seconds of one minimisation or phase before it reports
 PROGRESS_EVERY = 10.0  # seconds between reports
