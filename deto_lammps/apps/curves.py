@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from deto_lammps.io.files import atomic_write
+from deto_lammps.numerics import TINY
 from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.reactions import reaction_work_rate
@@ -188,7 +189,7 @@ def plot_curve(curve: Curve, png: Path, title: str) -> Path:
     ax.plot(x, y, "o-", ms=3, color="C0", label="equilibria")
     if curve.initial_stiffness and len(x) > 1:
         xs = np.array([0.0, x.max()])
-        ylim = max(abs(y).max(), 1e-300)
+        ylim = max(abs(y).max(), TINY)
         line = np.clip(curve.initial_stiffness * xs, -1.2 * ylim, 1.2 * ylim)
         ax.plot(xs, line, "--", color="0.5", lw=1, label=f"initial stiffness {curve.initial_stiffness:.4g} kN/mm")
     peak = curve.peak

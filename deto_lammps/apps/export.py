@@ -26,7 +26,8 @@ from deto_lammps.mechanics.network import bond_vectors, lengths
 from deto_lammps.setup.case import CaseError
 from deto_lammps.setup.case import load_case as read_case
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.lammps.engine import FIRE_ALPHA0, FIRE_TMAX, fire_timestep, stiffest
+from deto_lammps.solvers.lammps.engine import (EVALUATIONS_PER_ITERATION, FIRE_ALPHA0, FIRE_TMAX, fire_timestep,
+                                               stiffest)
 from deto_lammps.solvers.lammps.inputs import (
     check_group_limit,
     dimension_commands,
@@ -215,7 +216,8 @@ def _input(case, model, design, step, c_expected, bond_style, needs, plugin_load
     if held_work != 0.0:
         terms.append(f"({held_work!r})")
     force_tol = solver.ftol * model.load_scale
-    minimize = f"minimize        0.0 {force_tol:.10g} {solver.max_iterations} {10 * solver.max_iterations}"
+    minimize = (f"minimize        0.0 {force_tol:.10g} {solver.max_iterations} "
+                f"{EVALUATIONS_PER_ITERATION * solver.max_iterations}")
     steps = case.load_steps
     group_lines, moves = imposed_displacement_commands(model, steps)
     if steps > 1:

@@ -1,7 +1,7 @@
 """Pictures of a run with matplotlib (Agg, no display needed): design, convergence, stress.
 
 Axes in mm, equal aspect; disks drawn at their true diameter on the deformed positions. A 3D
-design (a dump with a ``uz`` column) is drawn as its solid part (chi >= 0.5) seen from three
+design (a dump with a ``uz`` column) is drawn as its solid part (chi >= 0.5, ``SOLID_THRESHOLD``) seen from three
 viewpoints, and chi on the three mid-planes (the particles of the lattice plane nearest each):
 matplotlib's 3D axes render without a display and need nothing beyond matplotlib, where a
 ray-tracing renderer (PyVista/VTK, OVITO's module) would add a large binary dependency and an
@@ -21,6 +21,7 @@ from matplotlib.collections import EllipseCollection  # noqa: E402
 
 from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.io.history import read_history  # noqa: E402
+from deto_lammps.mechanics.model import SOLID_THRESHOLD  # noqa: E402
 
 
 def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):
@@ -70,9 +71,9 @@ VIEWS = (("front", 18, -62), ("back, from below", -22, 118), ("elevation along z
 
 
 def _solid_views(fig, axes_slots, d: dict, diameter: float, values: np.ndarray | None = None) -> None:
-    """The solid part (chi >= 0.5) of a 3D dump, as spheres seen from ``VIEWS``, coloured by the
+    """The solid part (chi >= ``SOLID_THRESHOLD``) of a 3D dump, as spheres seen from ``VIEWS``, coloured by the
     height y (or by ``values``)."""
-    solid = d["chi"] >= 0.5
+    solid = d["chi"] >= SOLID_THRESHOLD
     # display axes (X, Y, Z) = model (x, z, y): matplotlib draws Z upwards
     pts = np.column_stack([d["x"], d["z"], d["y"]])
     lo, hi = pts.min(axis=0) - diameter, pts.max(axis=0) + diameter
@@ -93,7 +94,7 @@ def _solid_views(fig, axes_slots, d: dict, diameter: float, values: np.ndarray |
         ax.set_ylabel("z (mm)", fontsize=7)
         ax.set_zlabel("y (mm)", fontsize=7)
         ax.tick_params(labelsize=6)
-        ax.set_title(f"solid (chi >= 0.5), {name}", fontsize=8)
+        ax.set_title(f"solid (chi >= {SOLID_THRESHOLD:g}), {name}", fontsize=8)
 
 
 def _plane_panels(fig, axes, d: dict, values: np.ndarray, diameter: float, cmap, vmin, vmax, label) -> None:
@@ -137,7 +138,7 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
     """Hydrostatic stress (diverging, tension positive) and von Mises, on solid particles (3D: on
     the solid particles of the mid-planes)."""
     step, d = read_dump(dump)
-    solid = d["chi"] >= 0.5
+    solid = d["chi"] >= SOLID_THRESHOLD
     if is_3d(d):
         hyd, vm = np.where(solid, d["s_hyd"] * 1e3, np.nan), np.where(solid, d["s_vm"] * 1e3, np.nan)
         fig, axes = plt.subplots(2, 3, figsize=(15, 7.5), dpi=110)
@@ -146,7 +147,8 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
                       "hydrostatic stress (MPa), tension > 0")
         _plane_panels(fig, axes[1], d, vm, diameter, "viridis", 0.0,
                       (float(np.nanpercentile(vm, 99)) if solid.any() else 1.0) or 1.0, "von Mises stress (MPa)")
-        fig.suptitle(title or f"stress on particles with chi >= 0.5 (blank: void), mid-planes, iteration {step}")
+        fig.suptitle(title or f"stress on particles with chi >= {SOLID_THRESHOLD:g} (blank: void), mid-planes, "
+                              f"iteration {step}")
         fig.tight_layout()
         fig.savefig(png)
         plt.close(fig)
@@ -157,7 +159,7 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
     lim = float(np.percentile(np.abs(hyd), 99)) or 1.0
     _disks(axes[0], x, y, hyd, diameter, "RdBu_r", -lim, lim, "hydrostatic stress (MPa), tension > 0")
     _disks(axes[1], x, y, vm, diameter, "viridis", 0.0, float(np.percentile(vm, 99)) or 1.0, "von Mises stress (MPa)")
-    axes[0].set_title(title or f"stress on particles with chi >= 0.5, iteration {step}")
+    axes[0].set_title(title or f"stress on particles with chi >= {SOLID_THRESHOLD:g}, iteration {step}")
     fig.tight_layout()
     fig.savefig(png)
     plt.close(fig)

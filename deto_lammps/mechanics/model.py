@@ -14,6 +14,10 @@ import numpy as np
 from deto_lammps.mechanics.lattice import Lattice
 from deto_lammps.mechanics.laws import BondLaw
 
+SOLID_THRESHOLD = 0.5
+"""The chi at and above which a particle counts as solid (below it: void), wherever a grey design
+is read as solid or void: 0-1 comparisons, solid bonds and triangles, pictures, summaries."""
+
 
 def bond_stiffness(chi: np.ndarray, bonds: np.ndarray, k0: float, p: float) -> np.ndarray:
     """Eq. 12: k_ij = chi_i^p chi_j^p k0, kN/mm, one value per bond."""

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from deto_lammps.numerics import TINY
 from deto_lammps.optim.filters import DensityFilter, SensitivityFilter
 from deto_lammps.optim.mma import MMAState, mma_step
 from deto_lammps.optim.oc import oc_step
@@ -89,7 +90,7 @@ class Updater:
             return oc_step(problem, x, d_objective, self.move, self.damping, self.floor, physical)
         design = problem.design
         if self.scale is None:
-            self.scale = max(abs(objective), 1e-300)
+            self.scale = max(abs(objective), TINY)
         out = x.copy()
         out[design], self.mma = mma_step(x[design], objective / self.scale, d_objective[design] / self.scale,
                                          constraints, d_constraints[:, design], np.full(int(design.sum()), problem.chi_min),

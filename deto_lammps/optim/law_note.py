@@ -60,6 +60,7 @@ from __future__ import annotations
 import numpy as np
 
 from deto_lammps.mechanics.laws import BondLaw
+from deto_lammps.mechanics.model import SOLID_THRESHOLD
 
 THRESHOLD = 0.03
 """Largest deviation (relative, of the bond tension) at which the note says harmonic gives the
@@ -127,7 +128,7 @@ class ElongationTracker:
         """Take in the equilibria (one per load case) of design ``chi`` (nothing for harmonic)."""
         if self.law.is_linear:
             return
-        solid = np.minimum(np.take(chi, self.ends[0]), np.take(chi, self.ends[1])) >= 0.5 * chi.max()
+        solid = np.minimum(np.take(chi, self.ends[0]), np.take(chi, self.ends[1])) >= SOLID_THRESHOLD * chi.max()
         for eq in equilibria:
             e = np.abs(eq.elongation)
             self.max_all = max(self.max_all, float(e.max(initial=0.0)))

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from deto_lammps.mechanics.lattice import signed_measures
-from deto_lammps.mechanics.model import Model
+from deto_lammps.mechanics.model import SOLID_THRESHOLD, Model
 from deto_lammps.optim.design import DesignMap, Updater, updater_of
 from deto_lammps.optim.goals import Goals, goals_of
 from deto_lammps.optim.objective import complementary_energy
@@ -153,9 +153,9 @@ def design_iteration(problem: Problem, engines: list[Engine], optimisation: Opti
 
 def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """Indices of the lattice's simplices (triangles in 2D, tetrahedra in 3D) with every particle
-    solid (chi >= 0.5) that have turned inside out."""
+    solid (chi >= SOLID_THRESHOLD) that have turned inside out."""
     tri = lattice.simplices
-    solid = np.flatnonzero((chi >= 0.5)[tri].all(axis=1))
+    solid = np.flatnonzero((chi >= SOLID_THRESHOLD)[tri].all(axis=1))
     return solid[signed_measures(positions, tri[solid]) <= 0]
 
 

@@ -38,7 +38,8 @@ class Result:
     error_01: str | None = None
     """Why the 0-1 design could not be solved (e.g. its solid part is not connected to the supports)."""
     max_bond_strain: float | None = None
-    """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5)."""
+    """Largest abs((r - r0) / r0) over bonds between solid particles (chi >= 0.5,
+    ``mechanics.model.SOLID_THRESHOLD``)."""
     interrupted: RunInterrupted | None = None
     """The signal that stopped the run (its folder then resumes from checkpoint.npz)."""
     cycle_since: int | None = None

@@ -21,6 +21,7 @@ import numpy as np
 from deto_lammps.io.checkpoints import CHECKPOINT, CheckpointError, Layout, load_checkpoint
 from deto_lammps.io.locks import RunLocked
 from deto_lammps.io.rundir import OutputExistsError, RunOutput
+from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.mechanics.reactions import support_reactions
 from deto_lammps.mechanics.stress import bond_strain, equilibrium_stress_volume, stress_columns, tributary_volume
 from deto_lammps.optim.goals import HOLDS_TOLERANCE, UNITS, history_columns, is_posed
@@ -347,7 +348,7 @@ class Run:
             c = history[-1]["c"] if history else float("nan")
         extra: dict = {}
         if not self.interrupted:  # a stopped run's folder stays resumable: no final dump, 0-1 design or pictures
-            solid_bond = (chi[lattice.bonds] >= 0.5).all(axis=1)
+            solid_bond = (chi[lattice.bonds] >= SOLID_THRESHOLD).all(axis=1)
             if self.last is not None and solid_bond.any():
                 extra["max_bond_strain"] = float(max(np.abs(bond_strain(eq.elongation[solid_bond], lattice.diameter)).max()
                                                      for eq in eqs))
@@ -435,7 +436,7 @@ class Run:
         refuses that Newton step (the potential rises there) and FIRE pulls the particle along at
         |f| = the load until its cap. It happens where the thresholded design is uniform (a run
         of one design iteration: particle order alone then picks the solid particles)."""
-        void = chi_01 < 0.5
+        void = chi_01 < SOLID_THRESHOLD
         loaded = np.zeros(len(chi_01), dtype=bool)
         for model in self.problem.models:
             loaded |= np.abs(model.force).sum(axis=1) > 0

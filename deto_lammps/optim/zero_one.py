@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from deto_lammps.mechanics.model import SOLID_THRESHOLD
+
 
 def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float,
                     multiplicity: np.ndarray | None = None) -> np.ndarray:
@@ -25,7 +27,7 @@ def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float,
     return out
 
 
-def fraction_differing(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
+def fraction_differing(a: np.ndarray, b: np.ndarray, threshold: float = SOLID_THRESHOLD) -> float:
     """Share of particles whose solid/void state (chi >= threshold) differs between two designs."""
     return float(np.mean((a >= threshold) != (b >= threshold)))
 

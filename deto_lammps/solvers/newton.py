@@ -26,10 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deto_lammps.mechanics.potential import OutOfRange, Potential, State
+from deto_lammps.numerics import TINY
 from deto_lammps.runtime.interrupts import HARD, RunInterrupted
 from deto_lammps.solvers.tangent import LuSolver
 
-LOAD_FLOOR = 1e-300
+LOAD_FLOOR = TINY
 """The least load fraction that scales a force tolerance: at load 0 a tolerance of 0 would ask
 for an exactly vanishing residual."""
 STALL_LIMIT = 15

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.solvers import Equilibrium, EquilibriumError
 
 SNAP_RATE = 5.0
@@ -40,9 +41,9 @@ class LimitLoadError(EquilibriumError):
 
 
 def solid_bonds(model, bond_stiffness: np.ndarray) -> np.ndarray:
-    """Bonds at least as stiff as one between two particles of chi = 0.5 (or the stiffest ones,
+    """Bonds at least as stiff as one between two particles of chi = SOLID_THRESHOLD (or the stiffest ones,
     on a design that has none): the bonds whose strain says whether a state is physical."""
-    threshold = min(0.5 ** (2 * model.p) * model.k0, float(bond_stiffness.max()))
+    threshold = min(SOLID_THRESHOLD ** (2 * model.p) * model.k0, float(bond_stiffness.max()))
     return bond_stiffness >= threshold * (1 - 1e-12)
 
 

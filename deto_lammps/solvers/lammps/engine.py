@@ -44,6 +44,8 @@ FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m
 
 
 STOP_CHECK_EVERY = 50  # minimiser steps between checks for a stop request (fix halt)
+RUNAWAY_CHECK_EVERY = 20  # minimiser steps between checks of the longest bond (fix halt bondmax)
+EVALUATIONS_PER_ITERATION = 10  # minimize's cap on force evaluations (maxeval), per iteration of its cap
 
 # Start from the Newton predictor (solvers/predictor.py) when the force residual at the start
 # exceeds this fraction of the largest load on a particle: the cold start (ratio 1) and designs
@@ -243,8 +245,8 @@ class LammpsEngine(Engine):
             raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
         self.r0 = model.lattice.diameter
         self._halt = model.law.saturates
-        self._halt_fix = (f"fix deto_halt all halt 20 bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} "
-                          "error continue message no")
+        self._halt_fix = (f"fix deto_halt all halt {RUNAWAY_CHECK_EVERY} "
+                          f"bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} error continue message no")
         if self._halt:
             self.lmp.command(self._halt_fix)
         if self.stops.folder is not None:
@@ -265,7 +267,8 @@ class LammpsEngine(Engine):
         otherwise spend its whole iteration cap doing so. A halt caused by void bonds only
         (solid ones within the limit) is no runaway: the minimisation then continues without it.
         """
-        cmd = f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}"
+        cmd = (f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} "
+               f"{EVALUATIONS_PER_ITERATION * self.max_iterations}")
         with MinimizerProgress(self.log if self.report_progress else None, self.force_tol, **self.progress_options):
             self.lmp.command(cmd)
         if self.stop_requested(HARD):  # fix deto_stop halted it: drop this equilibrium
