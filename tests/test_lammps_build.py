@@ -22,7 +22,8 @@ from deto_lammps.solvers.lammps.build import (
     probe,
     version_label,
 )
-from deto_lammps.solvers.lammps.plugin import PluginBuildError, check_private, compile_command, header_dir
+from deto_lammps.solvers.lammps.plugin import (PluginBuildError, PluginEnvironment, check_private, compile_command,
+                                               header_dir, plugin_environment)
 
 REPO = Path(__file__).parents[1]
 SITE_PYTHON = os.environ.get("DETO_TEST_SITE_PYTHON")
@@ -144,6 +145,23 @@ def test_headers_are_found_from_lammps_dir_then_the_wheel_then_the_library_prefi
     monkeypatch.delenv("LAMMPS_DIR")
     with pytest.raises(PluginBuildError, match="set LAMMPS_DIR"):
         header_dir(dataclasses.replace(site, library=tmp_path / "nowhere" / "lib" / "liblammps.so"))
+
+
+def test_the_plugin_environment_is_read_once_and_handed_down(tmp_path, monkeypatch):
+    env = plugin_environment({"XDG_CACHE_HOME": str(tmp_path / "xdg"), "CXX": "", "LAMMPS_DIR": str(tmp_path)})
+    assert env == PluginEnvironment(plugin=None, cache=tmp_path / "xdg" / "deto_lammps", cxx=None,
+                                    lammps_dir=tmp_path, mpi_include=None)
+    assert plugin_environment({"DETO_LAMMPS_CACHE": "/c", "XDG_CACHE_HOME": "/x"}).cache == Path("/c")
+    # what is handed down wins over the process's environment, read only where none is given
+    source = tmp_path / "lammps-src"
+    (source / "src").mkdir(parents=True)
+    (source / "src" / "bond.h").write_text("// stand-in")
+    monkeypatch.setenv("LAMMPS_DIR", str(tmp_path / "elsewhere"))
+    build = dataclasses.replace(current_build(), library=tmp_path / "nowhere" / "lib" / "liblammps.so")
+    assert header_dir(build, dataclasses.replace(env, lammps_dir=source)) == source / "src"
+    missing = dataclasses.replace(env, plugin=tmp_path / "none.so")
+    with pytest.raises(PluginBuildError, match="DETO_LAMMPS_PLUGIN = .*none.so does not exist"):
+        plugin_module.resolve_plugin(missing)
 
 
 def test_the_compile_follows_the_library_abi(monkeypatch):

@@ -16,6 +16,11 @@ user can write: ``$DETO_LAMMPS_CACHE`` (default ``$XDG_CACHE_HOME/deto_lammps`` 
 on any folder above it (a sticky ``/tmp`` excepted), and the library itself likewise. Concurrent
 builds (MPI ranks, sweep workers) each write a private file and rename it into place, so nobody
 loads a half-written library.
+
+The environment variables that steer all this (``DETO_LAMMPS_PLUGIN``, ``DETO_LAMMPS_CACHE``,
+``XDG_CACHE_HOME``, ``CXX``, ``LAMMPS_DIR``, ``MPI_INCLUDE``) are read in one place,
+``plugin_environment``, by the entry point that is called (``resolve_plugin``, ``plugin_path``,
+``compile_command``, ``header_dir``), and handed down as a ``PluginEnvironment``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ import stat
 import subprocess
 import sys
 import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 from deto_lammps.runtime.progress import phase
@@ -46,11 +53,39 @@ class PluginBuildError(RuntimeError):
     """The plugin could not be built; the message says what is missing and what to do."""
 
 
-def cache_dir() -> Path:
-    if os.environ.get("DETO_LAMMPS_CACHE"):
-        return Path(os.environ["DETO_LAMMPS_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+@dataclass(frozen=True)
+class PluginEnvironment:
+    """What the environment says about the plugin, read once (``plugin_environment``)."""
+
+    plugin: Path | None
+    """``$DETO_LAMMPS_PLUGIN``: a plugin built by hand, used as it is (None: the cached build)."""
+    cache: Path
+    """The cache folder: ``$DETO_LAMMPS_CACHE``, else ``$XDG_CACHE_HOME/deto_lammps``, else ``~/.cache/deto_lammps``."""
+    cxx: str | None
+    """``$CXX``: the compiler tried first."""
+    lammps_dir: Path | None
+    """``$LAMMPS_DIR``: a LAMMPS install prefix, source tree or CMake package folder, for the headers."""
+    mpi_include: Path | None
+    """``$MPI_INCLUDE``: the folder of the mpi.h LAMMPS was built with."""
+
+
+def cache_dir(environ: Mapping[str, str] = os.environ) -> Path:
+    """The plugin cache folder that ``environ`` names (see ``PluginEnvironment.cache``)."""
+    if environ.get("DETO_LAMMPS_CACHE"):
+        return Path(environ["DETO_LAMMPS_CACHE"])
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "deto_lammps"
+
+
+def plugin_environment(environ: Mapping[str, str] = os.environ) -> PluginEnvironment:
+    """The plugin's environment variables, read from ``environ`` (unset or empty: not given)."""
+
+    def folder(name: str) -> Path | None:
+        return Path(environ[name]) if environ.get(name) else None
+
+    return PluginEnvironment(plugin=folder("DETO_LAMMPS_PLUGIN"), cache=cache_dir(environ),
+                             cxx=environ.get("CXX") or None, lammps_dir=folder("LAMMPS_DIR"),
+                             mpi_include=folder("MPI_INCLUDE"))
 
 
 def check_private(path: Path) -> None:
@@ -79,8 +114,8 @@ def check_private(path: Path) -> None:
         )
 
 
-def _compiler() -> str:
-    for name in (os.environ.get("CXX"), "c++", "g++", "clang++"):
+def _compiler(env: PluginEnvironment) -> str:
+    for name in (env.cxx, "c++", "g++", "clang++"):
         if name and shutil.which(name):
             return name
     raise PluginBuildError(
@@ -90,11 +125,13 @@ def _compiler() -> str:
     )
 
 
-def header_dir(build: LammpsBuild) -> Path:
-    """The folder holding LAMMPS's C++ headers (``bond.h``) for ``build``."""
+def header_dir(build: LammpsBuild, env: PluginEnvironment | None = None) -> Path:
+    """The folder holding LAMMPS's C++ headers (``bond.h``) for ``build``; ``env``: default
+    ``plugin_environment()``."""
+    env = env or plugin_environment()
     tried = []
-    if os.environ.get("LAMMPS_DIR"):
-        root = Path(os.environ["LAMMPS_DIR"])
+    if env.lammps_dir is not None:
+        root = env.lammps_dir
         tried += [root / "include" / "lammps", root / "src"]
         if (root / "LAMMPSConfig.cmake").exists():  # CMake's LAMMPS_DIR: PREFIX/lib*/cmake/LAMMPS
             tried += [root.parents[2] / "include" / "lammps", root.parents[3] / "include" / "lammps"]
@@ -130,11 +167,11 @@ def _wrapper_include_dirs() -> list[Path]:
     return folders
 
 
-def _mpi_headers(build: LammpsBuild) -> Path | None:
+def _mpi_headers(build: LammpsBuild, env: PluginEnvironment) -> Path | None:
     """A folder with an mpi.h of the MPI LAMMPS was compiled with (its communicator size must
     match): ``$MPI_INCLUDE``, the venv's (the mpich wheel), ``mpicxx``'s; for an MPICH-like or
     serial LAMMPS without any, the minimal ``mpich_abi/mpi.h``."""
-    candidates = [Path(os.environ["MPI_INCLUDE"])] if os.environ.get("MPI_INCLUDE") else []
+    candidates = [env.mpi_include] if env.mpi_include is not None else []
     candidates += [Path(sys.prefix) / "include", Path(sys.base_prefix) / "include", *_wrapper_include_dirs()]
     wanted = build.mpi_comm_bytes or 4  # a serial build's STUBS declare int handles
     for folder in candidates:
@@ -148,15 +185,17 @@ def _mpi_headers(build: LammpsBuild) -> Path | None:
     )
 
 
-def compile_command(build: LammpsBuild, output: str | Path) -> list[str]:
-    """The compiler's argument list that builds the plugin for ``build`` into ``output``."""
+def compile_command(build: LammpsBuild, output: str | Path, env: PluginEnvironment | None = None) -> list[str]:
+    """The compiler's argument list that builds the plugin for ``build`` into ``output``; ``env``:
+    default ``plugin_environment()``."""
+    env = env or plugin_environment()
     if build.library is None:
         raise PluginBuildError(f"cannot tell which liblammps {build.label} loaded, to link the plugin against")
-    cmd = [_compiler(), "-O3", "-std=c++17", "-fPIC", "-shared", f"-D{build.integer_sizes}",
-           f"-I{header_dir(build)}"]
+    cmd = [_compiler(env), "-O3", "-std=c++17", "-fPIC", "-shared", f"-D{build.integer_sizes}",
+           f"-I{header_dir(build, env)}"]
     if build.old_cxx_abi:
         cmd.append("-D_GLIBCXX_USE_CXX11_ABI=0")
-    mpi = _mpi_headers(build)
+    mpi = _mpi_headers(build, env)
     if mpi is not None:
         cmd.append(f"-I{mpi}")
     lib = build.library
@@ -167,10 +206,12 @@ def compile_command(build: LammpsBuild, output: str | Path) -> list[str]:
 _failed: dict[Path, str] = {}
 
 
-def plugin_path(build: LammpsBuild | None = None) -> Path:
-    """Path of the compiled plugin for this LAMMPS, building it when missing."""
+def plugin_path(build: LammpsBuild | None = None, env: PluginEnvironment | None = None) -> Path:
+    """Path of the compiled plugin for this LAMMPS, building it when missing; ``env``: default
+    ``plugin_environment()``."""
     build = build or current_build()
-    cache = cache_dir()
+    env = env or plugin_environment()
+    cache = env.cache
     check_private(cache)  # the folders that exist, before anything is built or loaded
     if build.version < PLUGIN_TESTED_SINCE:
         raise PluginBuildError(
@@ -178,7 +219,7 @@ def plugin_path(build: LammpsBuild | None = None) -> Path:
             "found; harmonic and morse run on LAMMPS' own bond styles, every law with solver.engine = 'newton', "
             "or build the plugin for this LAMMPS by hand and set DETO_LAMMPS_PLUGIN"
         )
-    cmd = compile_command(build, "OUTPUT")
+    cmd = compile_command(build, "OUTPUT", env)
     library = build.library
     fingerprint = SOURCE.read_bytes() + " ".join(cmd).encode()
     fingerprint += f"{library.stat().st_size} {library.stat().st_mtime_ns}".encode()
@@ -229,11 +270,12 @@ def register_bond_style(lmp, plugin: Path) -> None:
     _loaded[plugin].deto_register(lmp.lmp)
 
 
-def resolve_plugin() -> Path:
-    """``$DETO_LAMMPS_PLUGIN`` when set (a plugin built by hand for another LAMMPS), else the cached build."""
-    given = os.environ.get("DETO_LAMMPS_PLUGIN")
-    if given:
-        if not Path(given).exists():
-            raise PluginBuildError(f"DETO_LAMMPS_PLUGIN = {given} does not exist")
-        return Path(given)
-    return plugin_path()
+def resolve_plugin(env: PluginEnvironment | None = None) -> Path:
+    """``$DETO_LAMMPS_PLUGIN`` when set (a plugin built by hand for another LAMMPS), else the cached
+    build. The environment is read here, once (``env``: default ``plugin_environment()``)."""
+    env = env or plugin_environment()
+    if env.plugin is not None:
+        if not env.plugin.exists():
+            raise PluginBuildError(f"DETO_LAMMPS_PLUGIN = {env.plugin} does not exist")
+        return env.plugin
+    return plugin_path(env=env)
