@@ -6,7 +6,7 @@ double round-trips): the same design then gives the same FIRE trajectory, step f
 
 import numpy as np
 import pytest
-from conftest import beam_case
+from conftest import beam_case, beam_dict
 
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine, coefficient_route
@@ -73,7 +73,6 @@ def test_memory_route_refuses_a_wrong_count():
 @pytest.mark.parametrize("why", ["no C++ compiler was found (tried $CXX, c++, g++, clang++)",
                                  "[Errno 30] Read-only file system: '/home/u/.cache/deto_lammps'"])
 def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys, why):
-    from deto_lammps.solvers.lammps import engine as lammps_engine
     from deto_lammps.solvers.lammps import plugin as lammps_plugin
 
     def no_plugin():
@@ -82,9 +81,33 @@ def test_auto_falls_back_to_text_without_the_plugin(monkeypatch, capsys, why):
         raise OSError(why)
 
     monkeypatch.setattr(lammps_plugin, "resolve_plugin", no_plugin)
-    monkeypatch.setattr(lammps_engine, "_warned_text_route", False)
     assert coefficient_route("auto") == "text"
     assert why in capsys.readouterr().err
+    warned: set[str] = set()  # a run's: its engines print the line once between them
+    assert [coefficient_route("auto", warned) for _ in range(3)] == ["text"] * 3
+    assert capsys.readouterr().err.count(why) == 1
+    assert coefficient_route("auto", set()) == "text" and why in capsys.readouterr().err  # another run's
     assert coefficient_route("text") == "text"
     with pytest.raises(ValueError, match="expected one of auto, memory, text"):
         coefficient_route("binary")
+
+
+def test_a_run_of_two_load_cases_says_once_that_it_falls_back_to_text(monkeypatch, capsys):
+    from deto_lammps.optim.run import optimize
+    from deto_lammps.setup.case import case_from_dict
+    from deto_lammps.solvers.lammps import plugin as lammps_plugin
+
+    def no_plugin():
+        raise lammps_plugin.PluginBuildError("no C++ compiler was found (tried $CXX, c++, g++, clang++)")
+
+    monkeypatch.setattr(lammps_plugin, "resolve_plugin", no_plugin)
+    data = beam_dict(8, 4, solver={"engine": "lammps", "bond_coefficients": "auto"}, optimizer={"max_iterations": 1},
+                     output={"progress": False, "pictures": False, "dump_every": 0, "checkpoint_every": 0,
+                             "zero_one": False})
+    loads = data.pop("loads")
+    data["load_cases"] = [{"name": f"case{i}", "loads": loads} for i in range(2)]
+    result = optimize(case_from_dict(data))
+    assert len(result.c_cases) == 2
+    for _ in range(2):  # a second run in the same process says it again
+        assert capsys.readouterr().err.count("bond stiffness goes to LAMMPS as text") == 1
+        optimize(case_from_dict(data))

@@ -12,6 +12,7 @@ Everything around it (the run folder, checkpoints, signals, MPI agreement, pictu
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -72,15 +73,17 @@ class Optimisation:
     """Per load case what solves a response's adjoint (``Engine.adjoint``'s signature; None: the engines)."""
 
 
-def optimisation_of(case, problem: Problem) -> Optimisation:
-    """The case's objective, constraints, filter, projection and update rule on its problem."""
+def optimisation_of(case, problem: Problem, warned: set[str] | None = None) -> Optimisation:
+    """The case's objective, constraints, filter, projection and update rule on its problem;
+    ``warned``: the run's printed warnings, for the engines of the perturbed adjoint (``make_engine``)."""
     goals = goals_of(case, problem)
     adjoints = None
     if case.solver.engine == "lammps" and case.solver.adjoint == "perturbed" and goals.objective.kind == "displacement":
         from deto_lammps.optim.adjoint import PerturbedAdjoint
         from deto_lammps.solvers import make_engine
 
-        adjoints = [PerturbedAdjoint(case, model, make_engine) for model in problem.models]
+        engines = functools.partial(make_engine, warned=warned)
+        adjoints = [PerturbedAdjoint(case, model, engines) for model in problem.models]
     return Optimisation(goals, DesignMap(case, problem), updater_of(case, goals.objective.kind), adjoints)
 
 

@@ -79,6 +79,7 @@ def optimize(
     comm = comm if comm is not None else world()
     start = time.perf_counter()
     engines: list[Engine] = []
+    warned: set[str] = set()  # the warnings printed, once per run whatever the number of engines
     own_engines = engine is None
     output = run = None
     try:
@@ -92,9 +93,9 @@ def optimize(
             # in use, or not empty) can be agreed by all ranks instead of leaving them waiting in LAMMPS.
             if own_engines:
                 for model in problem.models:
-                    engines.append(make_engine(case, model, stops=stops, comm=comm))
+                    engines.append(make_engine(case, model, stops=stops, comm=comm, warned=warned))
             # The run's goals before its folder: a selector that picks nothing is refused with nothing written
-            run = Run(case, problem, engines, None, stops or NoStops(), start, comm)
+            run = Run(case, problem, engines, None, stops or NoStops(), start, comm, warned)
             with phase("the run folder"):  # model.data: ~20 s at 1e6 particles
                 run.output = output = _open_output(out, case, problem, engines, overwrite, state, comm)
         run.iterate(state, progress, callback)
@@ -113,13 +114,15 @@ class Run:
     """A run between its design iterations: what they leave behind, and when it stops."""
 
     def __init__(self, case: Case, problem: Problem, engines: list[Engine], output: RunOutput | None, stops,
-                 start: float, comm=None):
+                 start: float, comm=None, warned: set[str] | None = None):
         self.case, self.problem, self.engines, self.output, self.stops = case, problem, engines, output, stops
         self.start = start
         self.comm = comm if comm is not None else world()
         self.rank0 = self.comm.Get_rank() == 0
         self.several = len(problem.names) > 1
-        self.optimisation = optimisation_of(case, problem)
+        self.warned = set() if warned is None else warned
+        """The warnings the run has printed, one set for all its engines (``make_engine``)."""
+        self.optimisation = optimisation_of(case, problem, self.warned)
         self.posed = is_posed(case)
         """Whether the history has the objective and constraint columns (a problem other than the paper's)."""
         self.history: list[dict] = []

@@ -113,10 +113,11 @@ class Engine:
         self.close()
 
 
-def make_engine(case, model, log=None, stops=None, comm=None) -> Engine:
+def make_engine(case, model, log=None, stops=None, comm=None, warned: set[str] | None = None) -> Engine:
     """The engine a case asks for (``solver.engine``); ``log``: LAMMPS log file path; ``stops``:
     the run's ``interrupts.StopRequests``; ``comm``: the run's communicator (``runtime.comm``,
-    default its ``world()``)."""
+    default its ``world()``); ``warned``: the warnings the run has printed, one set for all its
+    engines (``lammps.engine.coefficient_route``)."""
     s = case.solver
     if s.engine == "lammps":
         from deto_lammps.solvers.lammps.engine import LammpsEngine
@@ -136,6 +137,7 @@ def make_engine(case, model, log=None, stops=None, comm=None) -> Engine:
             predictor=s.predictor,
             predictor_solver=predictor_solver(case, model, comm),
             comm=comm,
+            warned=warned,
         )
     from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 

@@ -71,12 +71,13 @@ def _stop_commands(stops) -> str:
 COEFFICIENT_ROUTES = ("auto", "memory", "text")
 
 
-def coefficient_route(asked: str) -> str:
+def coefficient_route(asked: str, warned: set[str] | None = None) -> str:
     """``memory`` or ``text``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
 
     ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
     ``$DETO_LAMMPS_PLUGIN`` is set) on LAMMPS 23 Jun 2022 or newer, else ``text``, with one line
-    on stderr saying why.
+    on stderr saying why. ``warned``: the warnings already printed, which the caller keeps (a run
+    keeps one for all its engines, so that it prints that line once); without it the line is printed.
     """
     if asked not in COEFFICIENT_ROUTES:
         raise ValueError(f"bond coefficients route {asked!r}: expected one of {', '.join(COEFFICIENT_ROUTES)}")
@@ -87,22 +88,22 @@ def coefficient_route(asked: str) -> str:
     try:
         resolve_plugin()
     except (PluginBuildError, OSError) as err:  # no compiler, or no writable cache folder
-        _warn_text_route(str(err))
+        _warn_text_route(str(err), set() if warned is None else warned)
         return "text"
     return "memory"
 
 
-_warned_text_route = False
+TEXT_ROUTE_WARNING = "text route"
+"""The key of the text-route fallback's line in a ``warned`` set (``coefficient_route``)."""
 
 
-def _warn_text_route(why: str) -> None:
-    global _warned_text_route
-    if not _warned_text_route and world().Get_rank() == 0:
+def _warn_text_route(why: str, warned: set[str]) -> None:
+    if TEXT_ROUTE_WARNING not in warned and world().Get_rank() == 0:
         import sys
 
         print(f"deto_lammps: bond stiffness goes to LAMMPS as text (slower; solver.bond_coefficients = 'text'): "
               f"{why.splitlines()[0].rstrip(':')}", file=sys.stderr)
-    _warned_text_route = True
+    warned.add(TEXT_ROUTE_WARNING)
 
 
 def fire_timestep(mass: float, k_max: float, tmax: float = FIRE_TMAX) -> float:
@@ -153,19 +154,20 @@ class LammpsEngine(Engine):
         chord_steps: bool = True,
         fire_tmax: float = FIRE_TMAX,
         comm=None,
+        warned: set[str] | None = None,
     ):
         """``chord_steps``: near equilibrium, one chord step on a recent factorisation before FIRE
         (``solvers.predictor``; base case 752 design iterations instead of 1,091, FIRE steps 3,191
         instead of 73,555). ``fire_tmax``: FIRE's tmax (``FIRE_TMAX``). ``comm``: the communicator
         LAMMPS, the predictor's PETSc and the engine's agreements run on (``runtime.comm``;
-        default its ``world()``)."""
+        default its ``world()``). ``warned``: the warnings this run has printed (``coefficient_route``)."""
         check_group_limit(model)
         self.comm = comm if comm is not None else world()
         check_supported(current_build())  # before anything else: one line on an unsupported LAMMPS
         self.model = model
         self.stops = stops or NoStops()
         self.load_steps = load_steps
-        self.coefficients = coefficient_route(coefficients)
+        self.coefficients = coefficient_route(coefficients, warned)
         prefer_plugin = prefer_plugin or self.coefficients == "memory"
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
