@@ -487,6 +487,38 @@ def _scene_panel(ax, lattice, entries: list[dict], axes: tuple[int, int], arrow:
     return corners, normal
 
 
+def _scene_legend(lattice, entries: list[dict], supports: list[dict], load_colour: dict, support_colour: dict) -> list:
+    """The legend handles of ``plot_scene``: the lattice, passive regions, supports, loads and the
+    other entries, each with its key, label and particle count."""
+    from matplotlib.lines import Line2D
+
+    dim = lattice.dim
+
+    def particles(n: int) -> str:
+        return f"{n} particle{'' if n == 1 else 's'}"
+
+    disk = {"ls": "none", "marker": "o", "ms": 9, "mec": "none"}
+    handles = [Line2D([], [], mfc=SCENE_BASE, label=f"lattice ({particles(lattice.n_particles)})", **disk)]
+    for value, colour in (("solid", SCENE_SOLID), ("void", SCENE_VOID)):
+        regions = [e for e in entries if e["kind"] == "passive" and e["value"] == value]
+        if regions:
+            count = len(np.unique(np.concatenate([e["indices"] for e in regions])))
+            handles.append(Line2D([], [], mfc=colour, label=f"passive {value} ({', '.join(e['key'] for e in regions)}: "
+                                  f"{particles(count)})", **disk))
+    for e in supports:
+        handles.append(Line2D([], [], ls="none", marker=_support_marker(e["fix"], dim), ms=9,
+                              mfc=support_colour[e["key"]], mec="black", mew=0.6,
+                              label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    for e in entries:
+        if e["kind"] == "load":
+            handles.append(Line2D([], [], color=load_colour[e["load_case"]], lw=2.2, marker=">", ms=7,
+                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+        elif e["kind"] not in ("support", "passive"):
+            handles.append(Line2D([], [], ls="none", marker="D", ms=7, mfc="none", mec="black",
+                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    return handles
+
+
 def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -> Path:
     """The model before a run, with what each selector picks (``setup.scene.describe_selections``):
     every particle a light grey disk of diameter D, passive solid dark, passive void light red,
@@ -496,8 +528,6 @@ def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -
     colour). 3D (fcc): two projections, x-y (along z) and x-z (along y); a force normal to a
     view is an X there. Entries of other kinds (symmetry planes, springs, ...) mark their particles
     with open diamonds and get a legend entry of their key and label. Returns ``png``."""
-    from matplotlib.lines import Line2D
-
     dim, d = lattice.dim, lattice.diameter
     views = [(0, 1)] if dim == 2 else [(0, 1), (0, 2)]
     spans = np.ptp(lattice.positions, axis=0) + 2 * d
@@ -539,28 +569,7 @@ def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -
     if len(views) > 1:
         axs[0, 0].get_gridspec().set_height_ratios(heights)
 
-    def particles(n: int) -> str:
-        return f"{n} particle{'' if n == 1 else 's'}"
-
-    disk = {"ls": "none", "marker": "o", "ms": 9, "mec": "none"}
-    handles = [Line2D([], [], mfc=SCENE_BASE, label=f"lattice ({particles(lattice.n_particles)})", **disk)]
-    for value, colour in (("solid", SCENE_SOLID), ("void", SCENE_VOID)):
-        regions = [e for e in entries if e["kind"] == "passive" and e["value"] == value]
-        if regions:
-            count = len(np.unique(np.concatenate([e["indices"] for e in regions])))
-            handles.append(Line2D([], [], mfc=colour, label=f"passive {value} ({', '.join(e['key'] for e in regions)}: "
-                                  f"{particles(count)})", **disk))
-    for e in supports:
-        handles.append(Line2D([], [], ls="none", marker=_support_marker(e["fix"], dim), ms=9,
-                              mfc=support_colour[e["key"]], mec="black", mew=0.6,
-                              label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
-    for e in entries:
-        if e["kind"] == "load":
-            handles.append(Line2D([], [], color=load_colour[e["load_case"]], lw=2.2, marker=">", ms=7,
-                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
-        elif e["kind"] not in ("support", "passive"):
-            handles.append(Line2D([], [], ls="none", marker="D", ms=7, mfc="none", mec="black",
-                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    handles = _scene_legend(lattice, entries, supports, load_colour, support_colour)
     fig.legend(handles=handles, loc="outside lower center", ncol=2 if len(handles) > 3 else len(handles),
                fontsize=8, frameon=False)
     shape = " x ".join(f"{v:.4g}" for v in lattice.extent)

@@ -135,6 +135,17 @@ def _global_max(blocks, total):
     return bound * total(np.array([power_sum]))[0] ** (1 / 512)
 
 
+def _subproblem_start(alpha, beta, count, c):
+    """The interior-point start of ``_solve_subproblem``: x mid-way between its bounds, its
+    multipliers xsi, eta from the distances to them (over count), and the packed w (y, lam, s,
+    z, zet at 1, mu at max(1, c / 2))."""
+    m = len(c)
+    x0 = 0.5 * (alpha + beta)
+    v = (x0, np.maximum(1.0, 1 / (x0 - alpha)) / count, np.maximum(1.0, 1 / (beta - x0)) / count)
+    w = np.concatenate([np.ones(m), np.ones(m), np.maximum(1.0, c / 2), np.ones(m), [1.0, 1.0]])
+    return v, w
+
+
 def _solve_subproblem(p0, q0, p, q, b, low, upp, alpha, beta, count, total):
     """Primal-dual interior-point (Newton) solution of the KKT conditions of the MMA subproblem,
     relaxed by eps -> 0. The per-variable unknowns x, xsi, eta (xsi, eta: multipliers of
@@ -193,9 +204,7 @@ def _solve_subproblem(p0, q0, p, q, b, low, upp, alpha, beta, count, total):
         largest = max(_global_max(shrink, total), np.max(-dw / w, initial=0.0))
         return dv, dw, 1.0 / max(1.0, 1.01 * largest)
 
-    x0 = 0.5 * (alpha + beta)
-    v = (x0, np.maximum(1.0, 1 / (x0 - alpha)) / count, np.maximum(1.0, 1 / (beta - x0)) / count)
-    w = np.concatenate([np.ones(m), np.ones(m), np.maximum(1.0, c / 2), np.ones(m), [1.0, 1.0]])
+    v, w = _subproblem_start(alpha, beta, count, c)
     for eps in EPSILONS:
         res_n, res_m, norm = residuals(v, w, eps)
         for _ in range(200):
