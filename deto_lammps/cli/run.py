@@ -221,6 +221,11 @@ def main(args, parser, held_signals=()) -> int:
     finalize_mpi()  # every rank has its result and rank 0 has written its files: end together
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the results are written: a Ctrl-C now only cuts the report
+    return _report_result(result, case, out, rank0)
+
+
+def _report_result(result, case, out, rank0: bool) -> int:
+    """The end of ``deto run``: what a stopped or finished run says, and its exit code."""
     if result.interrupted:
         stop = result.interrupted
         if rank0:

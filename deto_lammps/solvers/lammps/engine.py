@@ -196,15 +196,7 @@ class LammpsEngine(Engine):
         self.report_progress = self.comm.Get_rank() == 0
         self.progress_options: dict = {}
         """Keyword arguments of progress.MinimizerProgress (after, every, out), e.g. for tests."""
-        self.last_dt = None
-        self._stress_defined = False
-        self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
-        self._load_scale = 1.0
-        self._imposed_scale = 0.0  # the atoms start on the lattice: no displacement imposed yet
-        self._solved = False
-        self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
-        self.potential = Potential(model)
-        self._at = model.lattice.positions  # the current atom positions (for ``residual``)
+        self._init_solve_state()
         self.predictor = None
         if predictor and model.law.is_linear:
             from deto_lammps.solvers.predictor import NewtonPredictor
@@ -216,6 +208,19 @@ class LammpsEngine(Engine):
         self.bonds_sent = 0
         self.timings: dict[str, float] = defaultdict(float)
         """Seconds spent per phase, summed over calls: bond_coeff, predict (Newton steps), minimize, gather, other."""
+
+    def _init_solve_state(self) -> None:
+        """What the solves start from: the LAMMPS instance as its input leaves it, nothing sent or solved yet."""
+        model = self.model
+        self.last_dt = None
+        self._stress_defined = False
+        self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
+        self._load_scale = 1.0
+        self._imposed_scale = 0.0  # the atoms start on the lattice: no displacement imposed yet
+        self._solved = False
+        self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
+        self.potential = Potential(model)
+        self._at = model.lattice.positions  # the current atom positions (for ``residual``)
 
     def _write_data_file(self) -> None:
         """LAMMPS reads a data file (read_data) and an include file on rank 0 alone and broadcasts
