@@ -1,7 +1,7 @@
 """Pictures of a run with matplotlib (Agg, no display needed): design, convergence, stress.
 
 Axes in mm, equal aspect; disks drawn at their true diameter on the deformed positions. A 3D
-design (a dump with a ``uz`` column) is drawn as its solid part (chi >= 0.5) seen from three
+design (a dump with a ``uz`` column) is drawn as its solid part (chi >= 0.5, ``SOLID_THRESHOLD``) seen from three
 viewpoints, and chi on the three mid-planes (the particles of the lattice plane nearest each):
 matplotlib's 3D axes render without a display and need nothing beyond matplotlib, where a
 ray-tracing renderer (PyVista/VTK, OVITO's module) would add a large binary dependency and an
@@ -21,6 +21,7 @@ from matplotlib.collections import EllipseCollection  # noqa: E402
 
 from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.io.history import read_history  # noqa: E402
+from deto_lammps.mechanics.model import SOLID_THRESHOLD  # noqa: E402
 
 
 def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):
@@ -70,9 +71,9 @@ VIEWS = (("front", 18, -62), ("back, from below", -22, 118), ("elevation along z
 
 
 def _solid_views(fig, axes_slots, d: dict, diameter: float, values: np.ndarray | None = None) -> None:
-    """The solid part (chi >= 0.5) of a 3D dump, as spheres seen from ``VIEWS``, coloured by the
+    """The solid part (chi >= ``SOLID_THRESHOLD``) of a 3D dump, as spheres seen from ``VIEWS``, coloured by the
     height y (or by ``values``)."""
-    solid = d["chi"] >= 0.5
+    solid = d["chi"] >= SOLID_THRESHOLD
     # display axes (X, Y, Z) = model (x, z, y): matplotlib draws Z upwards
     pts = np.column_stack([d["x"], d["z"], d["y"]])
     lo, hi = pts.min(axis=0) - diameter, pts.max(axis=0) + diameter
@@ -93,7 +94,7 @@ def _solid_views(fig, axes_slots, d: dict, diameter: float, values: np.ndarray |
         ax.set_ylabel("z (mm)", fontsize=7)
         ax.set_zlabel("y (mm)", fontsize=7)
         ax.tick_params(labelsize=6)
-        ax.set_title(f"solid (chi >= 0.5), {name}", fontsize=8)
+        ax.set_title(f"solid (chi >= {SOLID_THRESHOLD:g}), {name}", fontsize=8)
 
 
 def _plane_panels(fig, axes, d: dict, values: np.ndarray, diameter: float, cmap, vmin, vmax, label) -> None:
@@ -137,7 +138,7 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
     """Hydrostatic stress (diverging, tension positive) and von Mises, on solid particles (3D: on
     the solid particles of the mid-planes)."""
     step, d = read_dump(dump)
-    solid = d["chi"] >= 0.5
+    solid = d["chi"] >= SOLID_THRESHOLD
     if is_3d(d):
         hyd, vm = np.where(solid, d["s_hyd"] * 1e3, np.nan), np.where(solid, d["s_vm"] * 1e3, np.nan)
         fig, axes = plt.subplots(2, 3, figsize=(15, 7.5), dpi=110)
@@ -146,7 +147,8 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
                       "hydrostatic stress (MPa), tension > 0")
         _plane_panels(fig, axes[1], d, vm, diameter, "viridis", 0.0,
                       (float(np.nanpercentile(vm, 99)) if solid.any() else 1.0) or 1.0, "von Mises stress (MPa)")
-        fig.suptitle(title or f"stress on particles with chi >= 0.5 (blank: void), mid-planes, iteration {step}")
+        fig.suptitle(title or f"stress on particles with chi >= {SOLID_THRESHOLD:g} (blank: void), mid-planes, "
+                              f"iteration {step}")
         fig.tight_layout()
         fig.savefig(png)
         plt.close(fig)
@@ -157,7 +159,7 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
     lim = float(np.percentile(np.abs(hyd), 99)) or 1.0
     _disks(axes[0], x, y, hyd, diameter, "RdBu_r", -lim, lim, "hydrostatic stress (MPa), tension > 0")
     _disks(axes[1], x, y, vm, diameter, "viridis", 0.0, float(np.percentile(vm, 99)) or 1.0, "von Mises stress (MPa)")
-    axes[0].set_title(title or f"stress on particles with chi >= 0.5, iteration {step}")
+    axes[0].set_title(title or f"stress on particles with chi >= {SOLID_THRESHOLD:g}, iteration {step}")
     fig.tight_layout()
     fig.savefig(png)
     plt.close(fig)
@@ -485,6 +487,38 @@ def _scene_panel(ax, lattice, entries: list[dict], axes: tuple[int, int], arrow:
     return corners, normal
 
 
+def _scene_legend(lattice, entries: list[dict], supports: list[dict], load_colour: dict, support_colour: dict) -> list:
+    """The legend handles of ``plot_scene``: the lattice, passive regions, supports, loads and the
+    other entries, each with its key, label and particle count."""
+    from matplotlib.lines import Line2D
+
+    dim = lattice.dim
+
+    def particles(n: int) -> str:
+        return f"{n} particle{'' if n == 1 else 's'}"
+
+    disk = {"ls": "none", "marker": "o", "ms": 9, "mec": "none"}
+    handles = [Line2D([], [], mfc=SCENE_BASE, label=f"lattice ({particles(lattice.n_particles)})", **disk)]
+    for value, colour in (("solid", SCENE_SOLID), ("void", SCENE_VOID)):
+        regions = [e for e in entries if e["kind"] == "passive" and e["value"] == value]
+        if regions:
+            count = len(np.unique(np.concatenate([e["indices"] for e in regions])))
+            handles.append(Line2D([], [], mfc=colour, label=f"passive {value} ({', '.join(e['key'] for e in regions)}: "
+                                  f"{particles(count)})", **disk))
+    for e in supports:
+        handles.append(Line2D([], [], ls="none", marker=_support_marker(e["fix"], dim), ms=9,
+                              mfc=support_colour[e["key"]], mec="black", mew=0.6,
+                              label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    for e in entries:
+        if e["kind"] == "load":
+            handles.append(Line2D([], [], color=load_colour[e["load_case"]], lw=2.2, marker=">", ms=7,
+                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+        elif e["kind"] not in ("support", "passive"):
+            handles.append(Line2D([], [], ls="none", marker="D", ms=7, mfc="none", mec="black",
+                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    return handles
+
+
 def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -> Path:
     """The model before a run, with what each selector picks (``setup.scene.describe_selections``):
     every particle a light grey disk of diameter D, passive solid dark, passive void light red,
@@ -494,8 +528,6 @@ def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -
     colour). 3D (fcc): two projections, x-y (along z) and x-z (along y); a force normal to a
     view is an X there. Entries of other kinds (symmetry planes, springs, ...) mark their particles
     with open diamonds and get a legend entry of their key and label. Returns ``png``."""
-    from matplotlib.lines import Line2D
-
     dim, d = lattice.dim, lattice.diameter
     views = [(0, 1)] if dim == 2 else [(0, 1), (0, 2)]
     spans = np.ptp(lattice.positions, axis=0) + 2 * d
@@ -537,28 +569,7 @@ def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -
     if len(views) > 1:
         axs[0, 0].get_gridspec().set_height_ratios(heights)
 
-    def particles(n: int) -> str:
-        return f"{n} particle{'' if n == 1 else 's'}"
-
-    disk = {"ls": "none", "marker": "o", "ms": 9, "mec": "none"}
-    handles = [Line2D([], [], mfc=SCENE_BASE, label=f"lattice ({particles(lattice.n_particles)})", **disk)]
-    for value, colour in (("solid", SCENE_SOLID), ("void", SCENE_VOID)):
-        regions = [e for e in entries if e["kind"] == "passive" and e["value"] == value]
-        if regions:
-            count = len(np.unique(np.concatenate([e["indices"] for e in regions])))
-            handles.append(Line2D([], [], mfc=colour, label=f"passive {value} ({', '.join(e['key'] for e in regions)}: "
-                                  f"{particles(count)})", **disk))
-    for e in supports:
-        handles.append(Line2D([], [], ls="none", marker=_support_marker(e["fix"], dim), ms=9,
-                              mfc=support_colour[e["key"]], mec="black", mew=0.6,
-                              label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
-    for e in entries:
-        if e["kind"] == "load":
-            handles.append(Line2D([], [], color=load_colour[e["load_case"]], lw=2.2, marker=">", ms=7,
-                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
-        elif e["kind"] not in ("support", "passive"):
-            handles.append(Line2D([], [], ls="none", marker="D", ms=7, mfc="none", mec="black",
-                                  label=f"{e['key']}: {e['label']} ({particles(e['count'])})"))
+    handles = _scene_legend(lattice, entries, supports, load_colour, support_colour)
     fig.legend(handles=handles, loc="outside lower center", ncol=2 if len(handles) > 3 else len(handles),
                fontsize=8, frameon=False)
     shape = " x ".join(f"{v:.4g}" for v in lattice.extent)

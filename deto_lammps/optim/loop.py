@@ -12,13 +12,14 @@ Everything around it (the run folder, checkpoints, signals, MPI agreement, pictu
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from deto_lammps.mechanics.lattice import signed_measures
-from deto_lammps.mechanics.model import Model
+from deto_lammps.mechanics.model import SOLID_THRESHOLD, Model
 from deto_lammps.optim.design import DesignMap, Updater, updater_of
 from deto_lammps.optim.goals import Goals, goals_of
 from deto_lammps.optim.objective import complementary_energy
@@ -72,15 +73,17 @@ class Optimisation:
     """Per load case what solves a response's adjoint (``Engine.adjoint``'s signature; None: the engines)."""
 
 
-def optimisation_of(case, problem: Problem) -> Optimisation:
-    """The case's objective, constraints, filter, projection and update rule on its problem."""
+def optimisation_of(case, problem: Problem, warned: set[str] | None = None) -> Optimisation:
+    """The case's objective, constraints, filter, projection and update rule on its problem;
+    ``warned``: the run's printed warnings, for the engines of the perturbed adjoint (``make_engine``)."""
     goals = goals_of(case, problem)
     adjoints = None
     if case.solver.engine == "lammps" and case.solver.adjoint == "perturbed" and goals.objective.kind == "displacement":
         from deto_lammps.optim.adjoint import PerturbedAdjoint
         from deto_lammps.solvers import make_engine
 
-        adjoints = [PerturbedAdjoint(case, model, make_engine) for model in problem.models]
+        engines = functools.partial(make_engine, warned=warned)
+        adjoints = [PerturbedAdjoint(case, model, engines) for model in problem.models]
     return Optimisation(goals, DesignMap(case, problem), updater_of(case, goals.objective.kind), adjoints)
 
 
@@ -153,9 +156,9 @@ def design_iteration(problem: Problem, engines: list[Engine], optimisation: Opti
 
 def inverted_solid_triangles(lattice, chi: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """Indices of the lattice's simplices (triangles in 2D, tetrahedra in 3D) with every particle
-    solid (chi >= 0.5) that have turned inside out."""
+    solid (chi >= SOLID_THRESHOLD) that have turned inside out."""
     tri = lattice.simplices
-    solid = np.flatnonzero((chi >= 0.5)[tri].all(axis=1))
+    solid = np.flatnonzero((chi >= SOLID_THRESHOLD)[tri].all(axis=1))
     return solid[signed_measures(positions, tri[solid]) <= 0]
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from deto_lammps.io.checkpoints import CHECKPOINT, CheckpointError, Layout, load_checkpoint
 from deto_lammps.io.locks import RunLocked
 from deto_lammps.io.rundir import OutputExistsError, RunOutput
+from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.mechanics.reactions import support_reactions
 from deto_lammps.mechanics.stress import bond_strain, equilibrium_stress_volume, stress_columns, tributary_volume
 from deto_lammps.optim.goals import HOLDS_TOLERANCE, UNITS, history_columns, is_posed
@@ -78,6 +79,7 @@ def optimize(
     comm = comm if comm is not None else world()
     start = time.perf_counter()
     engines: list[Engine] = []
+    warned: set[str] = set()  # the warnings printed, once per run whatever the number of engines
     own_engines = engine is None
     output = run = None
     try:
@@ -91,9 +93,9 @@ def optimize(
             # in use, or not empty) can be agreed by all ranks instead of leaving them waiting in LAMMPS.
             if own_engines:
                 for model in problem.models:
-                    engines.append(make_engine(case, model, stops=stops, comm=comm))
+                    engines.append(make_engine(case, model, stops=stops, comm=comm, warned=warned))
             # The run's goals before its folder: a selector that picks nothing is refused with nothing written
-            run = Run(case, problem, engines, None, stops or NoStops(), start, comm)
+            run = Run(case, problem, engines, None, stops or NoStops(), start, comm, warned)
             with phase("the run folder"):  # model.data: ~20 s at 1e6 particles
                 run.output = output = _open_output(out, case, problem, engines, overwrite, state, comm)
         run.iterate(state, progress, callback)
@@ -112,13 +114,15 @@ class Run:
     """A run between its design iterations: what they leave behind, and when it stops."""
 
     def __init__(self, case: Case, problem: Problem, engines: list[Engine], output: RunOutput | None, stops,
-                 start: float, comm=None):
+                 start: float, comm=None, warned: set[str] | None = None):
         self.case, self.problem, self.engines, self.output, self.stops = case, problem, engines, output, stops
         self.start = start
         self.comm = comm if comm is not None else world()
         self.rank0 = self.comm.Get_rank() == 0
         self.several = len(problem.names) > 1
-        self.optimisation = optimisation_of(case, problem)
+        self.warned = set() if warned is None else warned
+        """The warnings the run has printed, one set for all its engines (``make_engine``)."""
+        self.optimisation = optimisation_of(case, problem, self.warned)
         self.posed = is_posed(case)
         """Whether the history has the objective and constraint columns (a problem other than the paper's)."""
         self.history: list[dict] = []
@@ -347,7 +351,7 @@ class Run:
             c = history[-1]["c"] if history else float("nan")
         extra: dict = {}
         if not self.interrupted:  # a stopped run's folder stays resumable: no final dump, 0-1 design or pictures
-            solid_bond = (chi[lattice.bonds] >= 0.5).all(axis=1)
+            solid_bond = (chi[lattice.bonds] >= SOLID_THRESHOLD).all(axis=1)
             if self.last is not None and solid_bond.any():
                 extra["max_bond_strain"] = float(max(np.abs(bond_strain(eq.elongation[solid_bond], lattice.diameter)).max()
                                                      for eq in eqs))
@@ -435,7 +439,7 @@ class Run:
         refuses that Newton step (the potential rises there) and FIRE pulls the particle along at
         |f| = the load until its cap. It happens where the thresholded design is uniform (a run
         of one design iteration: particle order alone then picks the solid particles)."""
-        void = chi_01 < 0.5
+        void = chi_01 < SOLID_THRESHOLD
         loaded = np.zeros(len(chi_01), dtype=bool)
         for model in self.problem.models:
             loaded |= np.abs(model.force).sum(axis=1) > 0

@@ -44,6 +44,8 @@ FIRE_SAFETY = 0.8  # fraction of the measured stability limit dtmax = 0.5 sqrt(m
 
 
 STOP_CHECK_EVERY = 50  # minimiser steps between checks for a stop request (fix halt)
+RUNAWAY_CHECK_EVERY = 20  # minimiser steps between checks of the longest bond (fix halt bondmax)
+EVALUATIONS_PER_ITERATION = 10  # minimize's cap on force evaluations (maxeval), per iteration of its cap
 
 # Start from the Newton predictor (solvers/predictor.py) when the force residual at the start
 # exceeds this fraction of the largest load on a particle: the cold start (ratio 1) and designs
@@ -69,12 +71,13 @@ def _stop_commands(stops) -> str:
 COEFFICIENT_ROUTES = ("auto", "memory", "text")
 
 
-def coefficient_route(asked: str) -> str:
+def coefficient_route(asked: str, warned: set[str] | None = None) -> str:
     """``memory`` or ``text``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
 
     ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
     ``$DETO_LAMMPS_PLUGIN`` is set) on LAMMPS 23 Jun 2022 or newer, else ``text``, with one line
-    on stderr saying why.
+    on stderr saying why. ``warned``: the warnings already printed, which the caller keeps (a run
+    keeps one for all its engines, so that it prints that line once); without it the line is printed.
     """
     if asked not in COEFFICIENT_ROUTES:
         raise ValueError(f"bond coefficients route {asked!r}: expected one of {', '.join(COEFFICIENT_ROUTES)}")
@@ -85,22 +88,22 @@ def coefficient_route(asked: str) -> str:
     try:
         resolve_plugin()
     except (PluginBuildError, OSError) as err:  # no compiler, or no writable cache folder
-        _warn_text_route(str(err))
+        _warn_text_route(str(err), set() if warned is None else warned)
         return "text"
     return "memory"
 
 
-_warned_text_route = False
+TEXT_ROUTE_WARNING = "text route"
+"""The key of the text-route fallback's line in a ``warned`` set (``coefficient_route``)."""
 
 
-def _warn_text_route(why: str) -> None:
-    global _warned_text_route
-    if not _warned_text_route and world().Get_rank() == 0:
+def _warn_text_route(why: str, warned: set[str]) -> None:
+    if TEXT_ROUTE_WARNING not in warned and world().Get_rank() == 0:
         import sys
 
         print(f"deto_lammps: bond stiffness goes to LAMMPS as text (slower; solver.bond_coefficients = 'text'): "
               f"{why.splitlines()[0].rstrip(':')}", file=sys.stderr)
-    _warned_text_route = True
+    warned.add(TEXT_ROUTE_WARNING)
 
 
 def fire_timestep(mass: float, k_max: float, tmax: float = FIRE_TMAX) -> float:
@@ -151,19 +154,20 @@ class LammpsEngine(Engine):
         chord_steps: bool = True,
         fire_tmax: float = FIRE_TMAX,
         comm=None,
+        warned: set[str] | None = None,
     ):
         """``chord_steps``: near equilibrium, one chord step on a recent factorisation before FIRE
         (``solvers.predictor``; base case 752 design iterations instead of 1,091, FIRE steps 3,191
         instead of 73,555). ``fire_tmax``: FIRE's tmax (``FIRE_TMAX``). ``comm``: the communicator
         LAMMPS, the predictor's PETSc and the engine's agreements run on (``runtime.comm``;
-        default its ``world()``)."""
+        default its ``world()``). ``warned``: the warnings this run has printed (``coefficient_route``)."""
         check_group_limit(model)
         self.comm = comm if comm is not None else world()
         check_supported(current_build())  # before anything else: one line on an unsupported LAMMPS
         self.model = model
         self.stops = stops or NoStops()
         self.load_steps = load_steps
-        self.coefficients = coefficient_route(coefficients)
+        self.coefficients = coefficient_route(coefficients, warned)
         prefer_plugin = prefer_plugin or self.coefficients == "memory"
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
@@ -192,15 +196,7 @@ class LammpsEngine(Engine):
         self.report_progress = self.comm.Get_rank() == 0
         self.progress_options: dict = {}
         """Keyword arguments of progress.MinimizerProgress (after, every, out), e.g. for tests."""
-        self.last_dt = None
-        self._stress_defined = False
-        self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
-        self._load_scale = 1.0
-        self._imposed_scale = 0.0  # the atoms start on the lattice: no displacement imposed yet
-        self._solved = False
-        self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
-        self.potential = Potential(model)
-        self._at = model.lattice.positions  # the current atom positions (for ``residual``)
+        self._init_solve_state()
         self.predictor = None
         if predictor and model.law.is_linear:
             from deto_lammps.solvers.predictor import NewtonPredictor
@@ -212,6 +208,19 @@ class LammpsEngine(Engine):
         self.bonds_sent = 0
         self.timings: dict[str, float] = defaultdict(float)
         """Seconds spent per phase, summed over calls: bond_coeff, predict (Newton steps), minimize, gather, other."""
+
+    def _init_solve_state(self) -> None:
+        """What the solves start from: the LAMMPS instance as its input leaves it, nothing sent or solved yet."""
+        model = self.model
+        self.last_dt = None
+        self._stress_defined = False
+        self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
+        self._load_scale = 1.0
+        self._imposed_scale = 0.0  # the atoms start on the lattice: no displacement imposed yet
+        self._solved = False
+        self._elongation = np.zeros(model.lattice.n_bonds)  # at the current atom positions
+        self.potential = Potential(model)
+        self._at = model.lattice.positions  # the current atom positions (for ``residual``)
 
     def _write_data_file(self) -> None:
         """LAMMPS reads a data file (read_data) and an include file on rank 0 alone and broadcasts
@@ -243,8 +252,8 @@ class LammpsEngine(Engine):
             raise EquilibriumError(f"LAMMPS read {natoms} atoms, expected {model.lattice.n_particles}")
         self.r0 = model.lattice.diameter
         self._halt = model.law.saturates
-        self._halt_fix = (f"fix deto_halt all halt 20 bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} "
-                          "error continue message no")
+        self._halt_fix = (f"fix deto_halt all halt {RUNAWAY_CHECK_EVERY} "
+                          f"bondmax > {(1 + MAX_SOLID_STRAIN) * self.r0!r} error continue message no")
         if self._halt:
             self.lmp.command(self._halt_fix)
         if self.stops.folder is not None:
@@ -265,7 +274,8 @@ class LammpsEngine(Engine):
         otherwise spend its whole iteration cap doing so. A halt caused by void bonds only
         (solid ones within the limit) is no runaway: the minimisation then continues without it.
         """
-        cmd = f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} {10 * self.max_iterations}"
+        cmd = (f"minimize 0.0 {self.force_tol:.10g} {self.max_iterations} "
+               f"{EVALUATIONS_PER_ITERATION * self.max_iterations}")
         with MinimizerProgress(self.log if self.report_progress else None, self.force_tol, **self.progress_options):
             self.lmp.command(cmd)
         if self.stop_requested(HARD):  # fix deto_stop halted it: drop this equilibrium
