@@ -11,6 +11,8 @@ mkdir -p "$WHEELS"
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null && ! dpkg -s libopenblas-dev >/dev/null 2>&1; then
   apt-get update -q && apt-get install -y -q libopenblas-dev  # BLAS/LAPACK for PETSc's configure
 fi
+# one minor series for both: a petsc release out before its petsc4py would otherwise be built twice
+PETSC_SERIES=${PETSC_SERIES:-3.26.*}
 BUILD=$WHEELS/build-venv
 python3 -m venv "$BUILD" && . "$BUILD/bin/activate"
 pip install -q mpich mpi4py numpy
@@ -18,8 +20,8 @@ pip install -q mpich mpi4py numpy
 # MPI); no Fortran: nothing of PETSc's needs it without MUMPS
 export MPICC=$VIRTUAL_ENV/bin/mpicc PETSC_CONFIGURE_OPTIONS=--with-fc=0
 start=$(date +%s)
-pip wheel -q --no-deps --wheel-dir "$WHEELS" petsc
+pip wheel -q --no-deps --wheel-dir "$WHEELS" "petsc==$PETSC_SERIES"
 pip install -q "$WHEELS"/petsc-*.whl
 # a separate command: petsc4py builds against the PETSc just installed (in one command pip builds PETSc twice)
-pip wheel -q --no-deps --wheel-dir "$WHEELS" petsc4py
+pip wheel -q --no-deps --wheel-dir "$WHEELS" "petsc4py==$PETSC_SERIES"
 echo "ci: PETSc and petsc4py wheels in $(( $(date +%s) - start )) s: $(cd "$WHEELS" && ls ./*.whl | tr '\n' ' ')"

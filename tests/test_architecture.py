@@ -142,4 +142,5 @@ def test_the_tree_lists_the_layers_bottom_up_as_the_layers_contract_top_down():
     contracts = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
     layers = next(c for c in contracts if c["id"] == "layers")["layers"]
     top = [name.split(".")[1].rstrip("/") for name in tree_entries(ARCHITECTURE.read_text()) if name.count(".") == 1]
-    assert list(dict.fromkeys(top)) == layers[::-1]
+    # a layer "a | b" holds independent siblings, listed in the tree in that order
+    assert list(dict.fromkeys(top)) == [m.strip() for layer in layers[::-1] for m in layer.split("|")]

@@ -248,6 +248,9 @@ def test_without_petsc4py_several_ranks_say_what_installs_it(monkeypatch, capsys
         def Get_rank(self):
             return 0
 
+        def bcast(self, value, root=0):
+            return value
+
     assert predictor_solver(case, resolve_model(case), TwoRanks()) == "lu"
     assert "no distributed solver is installed" in capsys.readouterr().err
     for asked in ("petsc", "mumps"):

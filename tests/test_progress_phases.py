@@ -80,15 +80,26 @@ def test_a_phase_known_to_be_long_says_so_before_it_starts():
         assert out.getvalue() == said  # below the threshold: silent
 
 
+class _Rank:  # a communicator's rank (runtime.comm): what says which process reports
+    def __init__(self, rank):
+        self.rank = rank
+
+    def Get_rank(self):
+        return self.rank
+
+
 def test_only_rank_0_reports(monkeypatch):
-    monkeypatch.setenv("PMI_RANK", "1")
+    from deto_lammps.runtime import comm
+
+    monkeypatch.setattr(comm, "_world", _Rank(1))
+    monkeypatch.setenv("PMI_RANK", "0")  # the launcher's environment says nothing about the rank
     monkeypatch.setattr(progress, "_is_rank0", None)  # the answer is read once per process
     out = io.StringIO()
     with phase("work", after=0.0, every=0.02, estimate=100.0, announce="big", out=out):
         time.sleep(0.1)
     say("a note", out=out)
     assert out.getvalue() == ""
-    monkeypatch.setenv("PMI_RANK", "0")
+    monkeypatch.setattr(comm, "_world", _Rank(0))
     monkeypatch.setattr(progress, "_is_rank0", None)
     say("a note", out=out)
     assert out.getvalue() == "deto: a note\n"

@@ -51,6 +51,22 @@ def _check_output(out: Path, overwrite: bool, comm) -> None:
         raise CommandError(str(err)) from None
 
 
+def _agreed(comm, decide):
+    """``decide()``'s value (or its CaseError) on rank 0, for every rank of ``comm``: the memory a
+    node has left is read at a different moment on each rank, and ranks that decided differently
+    would wait in different collectives."""
+    answer = None
+    if comm.Get_rank() == 0:
+        try:
+            answer = (True, decide())
+        except CaseError as err:
+            answer = (False, str(err))
+    ok, value = comm.bcast(answer, root=0)
+    if not ok:
+        raise CaseError(value)
+    return value
+
+
 def print_progress(row: dict) -> None:
     # a posed problem (a mechanism, minimum volume, MMA) shows its objective; beta with projection
     objective = f"objective = {row['objective']:.6e}  " if "objective" in row else ""
@@ -171,9 +187,9 @@ def main(args, parser, held_signals=()) -> int:
     from deto_lammps.setup.problem import build_problem
 
     try:
-        fits_before_building(case)
+        _agreed(comm, lambda: fits_before_building(case))
         problem = build_problem(case)
-        memory = plan(case, size_of_lattice(problem.lattice))
+        memory = _agreed(comm, lambda: plan(case, size_of_lattice(problem.lattice)))
     except CaseError as err:
         raise CommandError(str(err)) from None
     if memory.changed:  # the run's case.toml says so too, and a resume keeps it

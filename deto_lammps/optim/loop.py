@@ -73,7 +73,7 @@ class Optimisation:
     """Per load case what solves a response's adjoint (``Engine.adjoint``'s signature; None: the engines)."""
 
 
-def optimisation_of(case, problem: Problem, warned: set[str] | None = None) -> Optimisation:
+def optimisation_of(case, problem: Problem, warned: set[str] | None = None, comm=None) -> Optimisation:
     """The case's objective, constraints, filter, projection and update rule on its problem;
     ``warned``: the run's printed warnings, for the engines of the perturbed adjoint (``make_engine``)."""
     goals = goals_of(case, problem)
@@ -82,7 +82,7 @@ def optimisation_of(case, problem: Problem, warned: set[str] | None = None) -> O
         from deto_lammps.optim.adjoint import PerturbedAdjoint
         from deto_lammps.solvers import make_engine
 
-        engines = functools.partial(make_engine, warned=warned)
+        engines = functools.partial(make_engine, warned=warned, comm=comm)
         adjoints = [PerturbedAdjoint(case, model, engines) for model in problem.models]
     return Optimisation(goals, DesignMap(case, problem), updater_of(case, goals.objective.kind), adjoints)
 

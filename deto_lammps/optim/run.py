@@ -122,7 +122,7 @@ class Run:
         self.several = len(problem.names) > 1
         self.warned = set() if warned is None else warned
         """The warnings the run has printed, one set for all its engines (``make_engine``)."""
-        self.optimisation = optimisation_of(case, problem, self.warned)
+        self.optimisation = optimisation_of(case, problem, self.warned, self.comm)
         self.posed = is_posed(case)
         """Whether the history has the objective and constraint columns (a problem other than the paper's)."""
         self.history: list[dict] = []
@@ -523,7 +523,7 @@ def _open_output(out, case: Case, problem: Problem, engines: list[Engine], overw
                            + reaction_column_names(names, len(case.supports), problem.lattice.axes)
                            + history_columns(case),
                            atom_types=problem.reported.atom_types)
-    except (OutputExistsError, RunLocked) as err:
+    except Exception as err:  # noqa: BLE001 - any failure here must reach the other ranks, not leave them waiting
         refused = err
     if any_rank(comm, refused is not None):
         if output:

@@ -77,7 +77,9 @@ def predictor_solver(case, model, comm=None) -> str:
 
     comm = comm if comm is not None else world()
     ranks = comm.Get_size()
-    held = predictor_holds(size_of_lattice(model.lattice), ranks)
+    # rank 0's answer for all: each rank reads the node's free memory at its own moment, and ranks
+    # that chose different solvers would wait in different collectives
+    held = comm.bcast(predictor_holds(size_of_lattice(model.lattice), ranks) if comm.Get_rank() == 0 else None, root=0)
     if ranks > 1 and not petsc_installed() and comm.Get_rank() == 0 and not _SAID:
         _SAID.append(True)
         print(f"deto: note: the predictor's tangent is solved whole on each of the {ranks} ranks "

@@ -119,6 +119,8 @@ class StiffnessAssembler:
 
     def pattern(self) -> sp.csc_matrix:
         """The sparsity of ``matrix`` (ones where it has entries)."""
+        if self.rows is not None:
+            return sp.csr_matrix((np.ones(len(self.indices)), self.indices, self.indptr), shape=self._shape())
         return sp.csc_matrix((np.ones(len(self.indices)), self.indices, self.indptr), shape=self._shape())
 
     def _shape(self) -> tuple[int, int]:

@@ -51,14 +51,16 @@ FIRE_REPLICATED_BYTES = {2: 1.6e3, 3: 1.2e3}
 ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D measured with FIRE alone:
 1.79 GB on one rank and 1.07 GB per rank on two at 206,955 spheres (docs/performance.md, *Three
 dimensions*); 2D taken as all replicated (not measured)."""
-PETSC_REPLICATED_BYTES = {2: 7.2e3, 3: 11e3}
+PETSC_REPLICATED_BYTES = {2: 1.45e3, 3: 11e3}
 """Bytes per particle of the whole model that ``petsc`` and ``mumps`` hold on every rank above
-FIRE alone: the whole tangent in scipy form (every rank assembles it today) and its copies on the
-way to PETSc's rows, the assembly pattern, the Newton step's vectors. 2D fitted: 2.297 GB per rank
-at 201,420 particles on 2 ranks (python benchmarks/ranks.py --several petsc: 3 design iterations
-and the 0-1 evaluation; 1.607 GB without the 0-1 evaluation), against 1.755 GB on one rank with
-the LU: more than the solve PETSc holds (0.31-0.37 GB per rank) explains, not yet understood;
-3D scaled from 2D by AMG_BYTES's ratio (not measured)."""
+FIRE alone: the assembly pattern, the bond geometry and blocks of the Newton step, its whole
+vectors and the near null space (each rank assembles only its rows of the tangent). 2D fitted:
+0.994 GB per rank at 201,420 particles on 2 ranks (python benchmarks/ranks.py: 3 design
+iterations and the 0-1 evaluation), 0.392 GB on one rank at 50,310 (``--several petsc``). 3D
+(kept from the scaled estimate, which bounds what was measured): 2.086 GB per rank at 112,723
+spheres on 2 ranks and 1.945 GB on one (3 design iterations without the 0-1 evaluation): in 3D
+the share that does not fall with the ranks is larger than this model's split of it (what a
+rank-local loop would remove)."""
 PETSC_BYTES = {2: 1.8e3, 3: 4.0e3}
 """Bytes per particle that PETSc holds for ``petsc`` (the tangent's rows, GAMG's hierarchy, CG's
 vectors), divided among the ranks. 2D measured on our tangents at 402,837 unknowns (201,420
