@@ -175,6 +175,52 @@ def test_two_ranks_each_hold_their_rows_and_take_the_lu_s_steps_bit_for_bit_alik
         assert same == "True"  # every rank holds the same bits, so the replicated loop stays in step
 
 
+ZERO_ONE_SCRIPT = textwrap.dedent("""
+    import sys
+    import numpy as np
+    import scipy.sparse.linalg as spla
+    sys.path.insert(0, {tests!r})
+    from conftest import beam_case
+    from test_petsc import design
+    from deto_lammps.setup.problem import resolve_model
+    from deto_lammps.solvers.predictor import NewtonPredictor
+    from deto_lammps.runtime.comm import world
+    comm = world()
+    model = resolve_model(beam_case(60, 20, force=-2.0))
+    k = model.bond_stiffness(design(model, "0-1"))
+    x0 = model.lattice.positions
+    shared, whole = NewtonPredictor(model, "petsc"), NewtonPredictor(model, "lu")
+    mine = shared.potential.tangent(x0, k)  # this rank's rows alone
+    matrix = whole.potential.tangent(x0, k)
+    rhs = -whole.potential.gradient(x0, k).ravel()[whole.free]
+    solve = shared.factorize(mine)
+    solve.tolerance = 1e-14
+    x, exact = solve.solve(rhs), spla.spsolve(matrix.tocsc(), rhs)
+    error = x - exact
+    relative = np.sqrt(error @ (matrix @ error)) / np.sqrt(exact @ (matrix @ exact))
+    rows = comm.gather(f"{{mine.shape[0]}} {{matrix.shape[0]}} {{relative}} {{solve.converged[0]}} {{solve.iterations[0]}}")
+    if comm.Get_rank() == 0:
+        print("\\n".join(rows))
+""")
+
+
+@needs_mpiexec
+def test_two_ranks_solve_a_0_1_design_s_tangent_from_their_own_rows(tmp_path):
+    """The 0-1 design (solid bands, void 1e-3: bonds 1e-18 as stiff between void particles) on 2
+    ranks, each assembling only its rows: PETSc's solve is the LU's of the whole in the energy norm."""
+    needs_petsc()
+    script = tmp_path / "zero_one.py"
+    script.write_text(ZERO_ONE_SCRIPT.format(tests=str(Path(__file__).parent)))
+    done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = [line.split() for line in done.stdout.splitlines() if line.strip()]
+    assert len(rows) == 2 and sum(int(r[0]) for r in rows) == int(rows[0][1])  # the rows divide
+    for local, n, relative, converged, iterations in rows:
+        assert 0.3 * int(n) < int(local) < 0.7 * int(n)
+        assert float(relative) <= 1e-8 and converged == "True" and 1 < int(iterations) < 200
+
+
 @needs_mpiexec
 def test_a_run_by_petsc_on_two_ranks_follows_one_rank_s_c_history(tmp_path):
     needs_petsc()
