@@ -158,15 +158,21 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+def on_two_ranks(tmp_path, name: str, script: str) -> list[list[str]]:
+    """The words of each line rank 0 prints, running ``script`` (formatted with the tests' folder)
+    under ``mpiexec -n 2``."""
+    path = tmp_path / f"{name}.py"
+    path.write_text(script.format(tests=str(Path(__file__).parent)))
+    done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(path)], capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return [line.split() for line in done.stdout.splitlines() if line.strip()]
+
+
 @needs_mpiexec
 def test_two_ranks_each_hold_their_rows_and_take_the_lu_s_steps_bit_for_bit_alike(tmp_path):
     needs_petsc()
-    script = tmp_path / "rows.py"
-    script.write_text(SCRIPT.format(tests=str(Path(__file__).parent)))
-    done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
-    assert done.returncode == 0, done.stderr
-    rows = sorted(line.split() for line in done.stdout.splitlines() if line.strip())
+    rows = sorted(on_two_ranks(tmp_path, "rows", SCRIPT))
     assert [r[0] for r in rows] == ["0", "1"]
     assert sum(int(r[2]) for r in rows) == int(rows[0][3])  # the rows divide between the ranks
     for _, size, mine, n_free, miss, same in rows:
@@ -209,12 +215,7 @@ def test_two_ranks_solve_a_0_1_design_s_tangent_from_their_own_rows(tmp_path):
     """The 0-1 design (solid bands, void 1e-3: bonds 1e-18 as stiff between void particles) on 2
     ranks, each assembling only its rows: PETSc's solve is the LU's of the whole in the energy norm."""
     needs_petsc()
-    script = tmp_path / "zero_one.py"
-    script.write_text(ZERO_ONE_SCRIPT.format(tests=str(Path(__file__).parent)))
-    done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
-    assert done.returncode == 0, done.stderr
-    rows = [line.split() for line in done.stdout.splitlines() if line.strip()]
+    rows = on_two_ranks(tmp_path, "zero_one", ZERO_ONE_SCRIPT)
     assert len(rows) == 2 and sum(int(r[0]) for r in rows) == int(rows[0][1])  # the rows divide
     for local, n, relative, converged, iterations in rows:
         assert 0.3 * int(n) < int(local) < 0.7 * int(n)

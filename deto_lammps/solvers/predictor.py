@@ -126,6 +126,7 @@ class NewtonPredictor:
         self.chord = Chord()  # the tangent that chord steps solve with
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
         self._layout = None  # petsc, mumps: the ranks' rows
+        self._near_null = None  # petsc: the near null space of every fresh GAMG hierarchy
         if solver in DISTRIBUTED and self.layout().size > 1:
             self.assembler.restrict(self.layout().rows)  # each rank assembles its rows of the tangent alone
 
@@ -203,8 +204,10 @@ class NewtonPredictor:
         the ranks' rows, whose hierarchy ``reuse``'s (an ``AmgSolve``, a ``PetscSolve``)
         preconditions when given."""
         if self.solver in DISTRIBUTED:
-            near_null = near_null_space(self.model.lattice, self.free) if reuse is None else None
-            return PetscSolve(matrix, self.layout(), near_null, reuse, direct=self.solver == "mumps")
+            if reuse is None and self._near_null is None:  # the lattice's rigid-body modes, once per model
+                self._near_null = near_null_space(self.model.lattice, self.free)
+            return PetscSolve(matrix, self.layout(), None if reuse is not None else self._near_null, reuse,
+                              direct=self.solver == "mumps")
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
         return LuFactors(matrix)

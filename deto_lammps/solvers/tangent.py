@@ -26,6 +26,7 @@ same bits on every rank; PETSc holds only its rank's rows. Stiffness kN/mm, forc
 from __future__ import annotations
 
 import importlib.util
+import sys
 
 import numpy as np
 import scipy.sparse as sp
@@ -85,15 +86,12 @@ def load_petsc(comm=None):
     comm = comm if comm is not None else world()
     import petsc4py
 
-    if not _PETSC_STARTED:
+    if "petsc4py.PETSc" not in sys.modules:  # the first call: PETSc starts on the communicator
         petsc4py.init(comm=None if isinstance(comm, Serial) else comm)
-        _PETSC_STARTED.append(True)
     from petsc4py import PETSc
 
     return PETSc
 
-
-_PETSC_STARTED: list = []
 
 
 def has_mumps() -> bool:

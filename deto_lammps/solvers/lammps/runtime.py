@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import sys
 
-from deto_lammps.runtime.comm import MPI4PY_MISSING, Serial, mpi4py_installed, preload_mpi, world  # noqa: F401
+from deto_lammps.runtime.comm import MPI4PY_MISSING, Serial, preload_mpi, world
 
 _library = None  # the ctypes handle of the first LAMMPS library loaded, for finalize_mpi
 
