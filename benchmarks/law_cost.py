@@ -37,17 +37,17 @@ def time_route(case_path, law, a, load, steps, repeat, prefer_plugin):
     try:
         k = model.bond_stiffness(np.full(model.lattice.n_particles, case.optimizer.f))
         t0 = time.perf_counter()
-        engine._send_bond_coefficients(k)
+        engine.session.send_bond_stiffness(k)
         coeff_seconds = time.perf_counter() - t0
-        engine.lmp.command("timestep 0.02")
+        engine.session.command("timestep 0.02")
         best = np.inf
         for _ in range(repeat):
             engine._place(model.lattice.positions)
-            step0 = int(engine.lmp.get_thermo("step"))
+            step0 = int(engine.session.thermo("step"))
             t0 = time.perf_counter()
-            engine.lmp.command(f"minimize 0.0 0.0 {steps} {10 * steps}")
+            engine.session.command(f"minimize 0.0 0.0 {steps} {10 * steps}")
             seconds = time.perf_counter() - t0
-            done = int(engine.lmp.get_thermo("step")) - step0
+            done = int(engine.session.thermo("step")) - step0
             best = min(best, seconds / done)
         return {"law": law, "route": engine.route.bond_style.split()[0], "plugin": engine.route.plugin,
                 "bonds": model.lattice.n_bonds, "steps": done, "us_per_step": 1e6 * best,

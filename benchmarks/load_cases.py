@@ -135,7 +135,7 @@ class SwappingLammps:
     def _switch(self, l: int) -> None:
         e, m = self.engine, self.problem.models[l]
         self.positions[self.current] = e._positions()
-        e.lmp.commands_string("group load_1 clear\n" + load_group_commands(m) + "\n" + load_commands(m))
+        e.session.command("group load_1 clear\n" + load_group_commands(m) + "\n" + load_commands(m))
         e.model, e.force_tol = m, e.force_tol / self.problem.models[self.current].load_scale * m.load_scale
         if e.predictor is not None:  # the predictor's Newton steps are under the load case's own loads
             e.predictor.model = m

@@ -74,7 +74,7 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
         engine.solve(k)
     except Exception:
         pass  # the tolerance is unreachable on purpose: we time a fixed number of steps
-    steps = int(engine.lmp.get_thermo("step"))  # FIRE_STEPS, times 3 with the engine's dt-halving retries
+    steps = int(engine.session.thermo("step"))  # FIRE_STEPS, times 3 with the engine's dt-halving retries
     fire = engine.timings["minimize"] / steps
     send = engine.timings["bond_coeff"]
     # the same at 5x the steps, one minimize each: the slope is the cost of a step, the rest the
@@ -83,12 +83,12 @@ def one_point(nelx: int, lattice: str = "hex") -> dict:
     timed = []
     for n_steps in (FIRE_STEPS, 5 * FIRE_STEPS):
         engine.max_iterations = n_steps
-        before, step_before = engine.timings["minimize"], int(engine.lmp.get_thermo("step"))
+        before, step_before = engine.timings["minimize"], int(engine.session.thermo("step"))
         try:
             engine.equilibrium_from(None, k, 1.0)
         except Exception:
             pass
-        timed.append((int(engine.lmp.get_thermo("step")) - step_before, engine.timings["minimize"] - before))
+        timed.append((int(engine.session.thermo("step")) - step_before, engine.timings["minimize"] - before))
     (s1, t1_), (s2, t2_) = timed
     fire_slope = (t2_ - t1_) / (s2 - s1)
     minimize_setup = t1_ - fire_slope * s1

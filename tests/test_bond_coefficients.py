@@ -9,7 +9,8 @@ import pytest
 from conftest import beam_case, beam_dict
 
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.lammps.engine import LammpsEngine, coefficient_route
+from deto_lammps.solvers.lammps.engine import LammpsEngine
+from deto_lammps.solvers.lammps.session import coefficient_route
 
 
 @pytest.mark.versions
@@ -21,9 +22,9 @@ def test_memory_and_text_routes_give_the_same_equilibria(rng, law):
     for route in ("text", "memory"):
         # prefer_plugin: the text route on bond_style deto too, so both evaluate the same force code
         with LammpsEngine(model, ftol=1e-9, coefficients=route, prefer_plugin=True) as engine:
-            assert engine.coefficients == route and engine.route.plugin
+            assert engine.coefficients == route and engine.session.route.plugin
             runs[route] = [engine.solve(model.bond_stiffness(chi)) for chi in chis]
-            sent = engine.bonds_sent
+            sent = engine.session.bonds_sent
         assert sent > 2 * model.lattice.n_bonds  # every design changed every bond
     for text, memory in zip(runs["text"], runs["memory"]):
         assert text.iterations == memory.iterations > 0
@@ -38,7 +39,7 @@ def test_memory_route_matches_lammps_own_harmonic(rng):
     results = []
     for route in ("text", "memory"):
         with LammpsEngine(model, ftol=1e-10, coefficients=route) as engine:
-            assert engine.route.plugin == (route == "memory")
+            assert engine.session.route.plugin == (route == "memory")
             results.append(engine.solve(k).positions)
     np.testing.assert_allclose(results[0], results[1], atol=1e-9)
 
@@ -49,9 +50,9 @@ def test_memory_route_copies_every_bond_exactly(rng):
     model = resolve_model(beam_case(6, 4))
     k = model.bond_stiffness(rng.uniform(1e-3, 1.0, model.lattice.n_particles)) * np.pi
     with LammpsEngine(model, coefficients="memory") as engine:
-        engine._send_bond_coefficients(k)
-        path = engine.workdir / "written.data"
-        engine.lmp.command(f"write_data {path}")
+        engine.session.send_bond_stiffness(k)
+        path = engine.session.workdir / "written.data"
+        engine.session.command(f"write_data {path}")
         section = path.read_text().split("Bond Coeffs")[1].split("\n\n")[1]  # after '# deto' and a blank line
         lines = section.strip().splitlines()
     assert len(lines) == model.lattice.n_bonds
@@ -65,7 +66,7 @@ def test_memory_route_refuses_a_wrong_count():
     values = np.ones(3)
     try:
         with pytest.raises(Exception, match="COUNT"):
-            engine.lmp.command(f"bond_coeff * memory {values.ctypes.data} 3 1.0")
+            engine.session.command(f"bond_coeff * memory {values.ctypes.data} 3 1.0")
     finally:
         engine.close()
 

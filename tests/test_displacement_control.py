@@ -128,15 +128,13 @@ def test_reactions_balance_the_dead_loads(rng, engine):
 
 def test_reactions_match_lammps_fix_setforce(rng):
     """Our reaction of each support = minus the force LAMMPS' fix setforce removes from its group."""
-    from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_VECTOR
-
     model = resolve_model(cantilever("mixed", d=-0.05, force=-1.0))
     chi = rng.uniform(0.4, 1.0, model.lattice.n_particles)
     k = model.bond_stiffness(chi)
     with LammpsEngine(model, min_style="cg", ftol=1e-10) as engine:
         eq = engine.solve(k)
-        engine.lmp.command("run 0 post no")
-        removed = {g: np.array([engine.lmp.extract_fix(g, LMP_STYLE_GLOBAL, LMP_TYPE_VECTOR, c) for c in range(2)])
+        engine.session.command("run 0 post no")
+        removed = {g: np.array([engine.session.global_fix(g, c) for c in range(2)])
                    for g in ("fixed_xy", "fixed_y")}
     ours = support_reactions(model, k, eq)  # supports[0] is the group fixed_xy, supports[1] fixed_y
     np.testing.assert_allclose(ours[0], -removed["fixed_xy"], atol=1e-9)

@@ -134,11 +134,11 @@ def test_only_changed_bond_coefficients_are_resent(rng):
     k2[changed] *= 3.0
     with LammpsEngine(model, ftol=1e-9) as lmp:
         lmp.solve(k1)
-        sent = lmp.bonds_sent
+        sent = lmp.session.bonds_sent
         eq = lmp.solve(k2)
-        assert lmp.bonds_sent - sent == 20
+        assert lmp.session.bonds_sent - sent == 20
         lmp.solve(k2)
-        assert lmp.bonds_sent - sent == 20  # nothing changed, nothing sent
+        assert lmp.session.bonds_sent - sent == 20  # nothing changed, nothing sent
     exact = NewtonEngine(model).solve(k2)
     np.testing.assert_allclose(eq.positions, exact.positions, atol=1e-8)
 

@@ -183,7 +183,7 @@ def test_plugin_reproduces_lammps_own_styles(rng, name):
     results = []
     for prefer_plugin in (False, True):
         with lammps_engine(model, prefer_plugin=prefer_plugin, coefficients="memory" if prefer_plugin else "text") as engine:
-            assert engine.route.plugin == prefer_plugin
+            assert engine.session.route.plugin == prefer_plugin
             results.append(engine.solve(k))
     np.testing.assert_allclose(results[0].positions, results[1].positions, atol=1e-9)
 
@@ -284,12 +284,12 @@ def test_lammps_bond_energy_and_forces_match_numpy(rng, name):
     k = rng.uniform(10, 100, model.lattice.n_bonds)
     x = model.lattice.positions + rng.uniform(-0.02, 0.02, model.lattice.positions.shape)
     with lammps_engine(model) as engine:
-        engine._send_bond_coefficients(k)
-        engine._place(x)
-        engine.lmp.commands_string("thermo_style custom step pe ebond\nthermo_modify norm no")
-        engine.lmp.command("run 0 post no")
-        ebond = engine.lmp.get_thermo("ebond")
-        f = np.ctypeslib.as_array(engine.lmp.gather_atoms("f", 1, 3)).reshape(-1, 3)[:, :2]
+        engine.session.send_bond_stiffness(k)
+        engine.session.place(x)
+        engine.session.command("thermo_style custom step pe ebond\nthermo_modify norm no")
+        engine.session.command("run 0 post no")
+        ebond = engine.session.thermo("ebond")
+        f = engine.session.forces()
     bonds = model.lattice.bonds
     d = x[bonds[:, 1]] - x[bonds[:, 0]]
     r = np.hypot(*d.T)

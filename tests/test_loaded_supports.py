@@ -70,7 +70,7 @@ def test_lammps_holds_loaded_supports_as_newton_does(scene):
     model = problem.model
     chi = problem.initial_chi()
     eq_n, c_n, r_n = _solve(model, NewtonEngine, chi, ftol=1e-12)
-    eq_l, c_l, r_l = _solve(model, LammpsEngine, chi, ftol=FTOL, predictor=False)
+    eq_l, c_l, r_l = _solve(model, LammpsEngine, chi, ftol=FTOL, predictor=None)
     assert eq_l.residual <= FTOL * model.load_scale
     np.testing.assert_allclose(eq_l.positions, eq_n.positions, rtol=0, atol=1e-6)
     assert c_l == pytest.approx(c_n, rel=1e-6)
@@ -109,7 +109,7 @@ def test_a_load_case_that_loads_a_support():
     chi = problem.initial_chi()
     for model in problem.models:
         eq_n, c_n, r_n = _solve(model, NewtonEngine, chi, ftol=1e-12)
-        eq_l, c_l, r_l = _solve(model, LammpsEngine, chi, ftol=FTOL, predictor=False)
+        eq_l, c_l, r_l = _solve(model, LammpsEngine, chi, ftol=FTOL, predictor=None)
         np.testing.assert_allclose(eq_l.positions, eq_n.positions, rtol=0, atol=1e-6)
         assert c_l == pytest.approx(c_n, rel=1e-6)
         np.testing.assert_allclose(r_l, r_n, rtol=0, atol=1e-6)

@@ -61,7 +61,7 @@ def test_lammps_with_the_predictor_reaches_the_same_equilibrium_in_fewer_steps(r
     exact = NewtonEngine(model).solve(k)
     runs = {}
     for predictor in (True, False):
-        with LammpsEngine(model, ftol=3e-4, predictor=predictor) as engine:
+        with LammpsEngine(model, ftol=3e-4, predictor="lu" if predictor else None) as engine:
             runs[predictor] = engine.solve(k)
             assert engine.predictions == int(predictor)
     for eq in runs.values():

@@ -47,7 +47,7 @@ def test_lammps_with_the_multigrid_predictor_reaches_the_lu_s_equilibrium(rng):
     k = model.bond_stiffness(rng.uniform(0.3, 1.0, model.lattice.n_particles))
     positions, steps = {}, {}
     for solver in ("lu", "amg"):
-        engine = LammpsEngine(model, predictor_solver=solver, ftol=1e-8)
+        engine = LammpsEngine(model, predictor=solver, ftol=1e-8)
         eq = engine.solve(k)
         positions[solver], steps[solver] = eq.positions, eq.iterations
         assert engine.predictions == 1

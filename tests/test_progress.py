@@ -16,11 +16,11 @@ def test_thermo_lines_are_parsed_and_other_lines_ignored():
 
 def test_a_long_cold_equilibrium_reports_progress(tmp_path):
     model = resolve_model(beam_case(40, 15, force=-1.0))
-    engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log", predictor=False)  # FIRE from rest: long
+    engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log", predictor=None)  # FIRE from rest: long
     out = io.StringIO()
     try:
-        engine.lmp.command("thermo 100")  # the test's solve is short: thermo lines more often than THERMO_EVERY
-        engine.progress_options = {"after": 0.0, "every": 0.02, "out": out}
+        engine.session.command("thermo 100")  # the test's solve is short: thermo lines more often than THERMO_EVERY
+        engine.session.progress_options = {"after": 0.0, "every": 0.02, "out": out}
         eq = engine.solve(model.bond_stiffness(model.lattice.positions[:, 0] * 0 + 0.6))
     finally:
         engine.close()

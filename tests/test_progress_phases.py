@@ -123,11 +123,11 @@ def test_nested_phases_prefix_their_reports_and_the_outer_one_stays_quiet_meanwh
 def test_a_minimisation_inside_a_phase_is_named_after_it(tmp_path):
     """The 0-1 evaluation's minimiser reports say that they are the 0-1 evaluation's."""
     model = resolve_model(beam_case(40, 15, force=-1.0))
-    engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log", predictor=False)  # FIRE from rest: long
+    engine = LammpsEngine(model, ftol=1e-9, log=tmp_path / "lammps.log", predictor=None)  # FIRE from rest: long
     out = io.StringIO()
     try:
-        engine.lmp.command("thermo 100")
-        engine.progress_options = {"after": 0.0, "every": 0.02, "out": out}
+        engine.session.command("thermo 100")
+        engine.session.progress_options = {"after": 0.0, "every": 0.02, "out": out}
         with phase("0-1 evaluation", after=100.0, out=out):
             engine.solve(model.bond_stiffness(np.full(model.lattice.n_particles, 0.6)))
     finally:

@@ -133,15 +133,12 @@ def test_lammps_spring_energy_is_the_models():
     """LAMMPS' pe (bonds and every fix with fix_modify energy yes) minus the load's energy -F.x
     is the bond energy plus Model.spring_energy; each spring/self fix's own energy too. Catches
     a factor 2 in the convention (LAMMPS' spring/self holds E = K u^2 / 2)."""
-    from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR
-
     model, k, _, lammps = both(mechanism())
     with lammps:
         eq = lammps.solve(k)
-        lammps.lmp.command("run 0 post no")
-        pe = float(lammps.lmp.get_thermo("pe"))
-        fixes = [lammps.lmp.extract_fix(f"spring_{n}", LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR)
-                 for n in range(1, len(spring_groups(model)) + 1)]
+        lammps.session.command("run 0 post no")
+        pe = lammps.session.thermo("pe")
+        fixes = [lammps.session.global_fix(f"spring_{n}") for n in range(1, len(spring_groups(model)) + 1)]
     u = eq.positions - model.lattice.positions
     springs = model.spring_energy(u)
     bonds = float(np.sum(model.bond_energy(k, eq.elongation)))
@@ -161,7 +158,7 @@ def test_fire_time_step_counts_the_springs(monkeypatch):
     assert model.springs.max() > 20 * k.max()
     with lammps:
         eq = lammps.solve(k)
-        assert lammps.retries == 0
+        assert lammps.session.retries == 0
     np.testing.assert_allclose(eq.positions, exact.positions, atol=1e-6 * np.abs(exact.positions).max())
     monkeypatch.setattr(lammps_engine, "stiffest", lambda model, k_max: k_max)
     with make_engine(case_from_dict(data), model) as bonds_only:
@@ -169,7 +166,7 @@ def test_fire_time_step_counts_the_springs(monkeypatch):
             bonds_only.solve(k)
         except lammps_engine.EquilibriumError:
             pass
-        assert bonds_only.retries > 0
+        assert bonds_only.session.retries > 0
 
 
 def _exported_run(tmp_path, law="harmonic"):
@@ -269,4 +266,4 @@ def test_too_many_spring_groups_are_refused():
     data["loads"] = loads[:6]
     model = resolve_model(case_from_dict(data))
     with make_engine(case_from_dict(data), model) as engine:
-        assert engine.input.count("spring/self") == 22
+        assert engine.session.input.count("spring/self") == 22

@@ -73,12 +73,10 @@ def test_lammps_stress_on_an_affine_patch():
     model = resolve_model(case)
     lat = model.lattice
     with LammpsEngine(model, coefficients="text") as engine:
-        engine.lmp.commands_string(
+        engine.session.command(
             "\n".join(f"bond_coeff {b + 1} {0.5 * 70.0} {lat.diameter}" for b in range(lat.n_bonds))
         )
-        x = np.zeros((lat.n_particles, 3))
-        x[:, :2] = affine(lat, [[1e-6, 0], [0, 0]])
-        engine.lmp.scatter_atoms("x", 1, 3, np.ctypeslib.as_ctypes(x.ravel()))
+        engine.session.place(affine(lat, [[1e-6, 0], [0, 0]]))
         s = engine.lammps_stress_volume()
     interior = np.bincount(lat.bonds.ravel(), minlength=lat.n_particles) == 6
     expected = 3 / 8 * 70.0 * np.array([3e-6, 1e-6, 0.0])

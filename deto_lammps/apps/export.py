@@ -26,8 +26,7 @@ from deto_lammps.mechanics.network import bond_vectors, lengths
 from deto_lammps.setup.case import CaseError
 from deto_lammps.setup.case import load_case as read_case
 from deto_lammps.setup.problem import resolve_model
-from deto_lammps.solvers.lammps.engine import (EVALUATIONS_PER_ITERATION, FIRE_ALPHA0, FIRE_TMAX, fire_timestep,
-                                               stiffest)
+from deto_lammps.solvers.lammps.engine import stiffest
 from deto_lammps.solvers.lammps.inputs import (
     check_group_limit,
     dimension_commands,
@@ -39,6 +38,7 @@ from deto_lammps.solvers.lammps.inputs import (
     spring_energy_terms,
     support_commands,
 )
+from deto_lammps.solvers.lammps.session import EVALUATIONS_PER_ITERATION, FIRE_ALPHA0, FIRE_TMAX, fire_timestep
 
 
 class ExportError(ValueError):

@@ -24,11 +24,13 @@ def make_engine(case, model, log=None, stops=None, comm=None, warned: set[str] |
     """The engine a case asks for (``solver.engine``); ``log``: LAMMPS log file path; ``stops``:
     the run's ``interrupts.StopRequests``; ``comm``: the run's communicator (``runtime.comm``,
     default its ``world()``); ``warned``: the warnings the run has printed, one set for all its
-    engines (``lammps.engine.coefficient_route``)."""
+    engines (``lammps.session.coefficient_route``). The LAMMPS engine gets the Newton predictor
+    the case asks for (``solver.predictor``, ``solver.predictor_solver``), built here."""
     s = case.solver
     if s.engine == "lammps":
-        from deto_lammps.solvers.lammps.engine import LammpsEngine
+        from deto_lammps.solvers.lammps.engine import LammpsEngine, newton_predictor
 
+        solver = predictor_solver(case, model, comm)  # checked whether or not the predictor is on
         return LammpsEngine(
             model,
             log=log,
@@ -41,8 +43,7 @@ def make_engine(case, model, log=None, stops=None, comm=None, warned: set[str] |
             load_steps=case.load_steps,
             stops=stops,
             coefficients=s.bond_coefficients,
-            predictor=s.predictor,
-            predictor_solver=predictor_solver(case, model, comm),
+            predictor=newton_predictor(model, solver, comm) if s.predictor else None,
             comm=comm,
             warned=warned,
         )
