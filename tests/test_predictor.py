@@ -80,6 +80,22 @@ def test_no_prediction_near_equilibrium_or_for_nonlinear_laws(rng):
         assert tanh.predictor is None
 
 
+def test_the_engine_solves_with_the_predictor_it_is_given(rng):
+    """The predictor is the caller's (make_engine builds the case's): the engine starts from it."""
+    from deto_lammps.solvers import make_engine
+
+    model = resolve_model(beam_case(12, 5, force=-0.5))
+    k = model.bond_stiffness(rng.uniform(0.2, 1.0, model.lattice.n_particles))
+    given = NewtonPredictor(model, "amg")
+    with LammpsEngine(model, ftol=1e-8, predictor=given) as engine:
+        engine.solve(k)
+        assert engine.predictor is given and engine.predictions == 1 and given.solves > 0
+    for on, solver in ((True, "amg"), (False, "lu")):
+        case = beam_case(12, 5, force=-0.5, solver={"engine": "lammps", "predictor": on, "predictor_solver": solver})
+        with make_engine(case, model) as engine:
+            assert (engine.predictor.solver == solver) if on else engine.predictor is None
+
+
 def _design_pair(rng, force=-0.2, spread=0.01):
     """A beam, a design's exact equilibrium and a nearby design (a later design iteration's change)."""
     model = resolve_model(beam_case(20, 7, force=force))

@@ -160,14 +160,17 @@ class LammpsLog:
 
 
 class LammpsSession:
-    """A LAMMPS instance that has read ``model``'s data file and input, on ``comm``.
+    """A LAMMPS instance that has read ``model``'s data file and input, on ``comm`` (``runtime.comm``;
+    default its ``world()``), minimising as ``minimizer`` says.
 
     ``coefficients``: how bond stiffness reaches LAMMPS, ``auto``, ``memory`` or ``text``
     (``coefficient_route``; ``warned``: the warnings the run has printed); ``prefer_plugin``:
-    ``bond_style deto`` even on the text route (the memory route is on it). ``halt_bondmax``: the bond length (mm) past which ``fix halt`` stops a minimisation
-    (a law that saturates runs away past its limit load), or None. ``workdir``: where the data
-    file and the include file go (default: a temporary folder, removed on ``close``); ``log``:
-    LAMMPS' log file (default: ``lammps.log`` in the work folder; ``move_log`` moves it).
+    ``bond_style deto`` even on the text route (the memory route is on it). ``halt_bondmax``:
+    the bond length (mm) past which ``fix halt`` stops a minimisation (a law that saturates runs
+    away past its limit load), or None. ``stops``: the run's ``interrupts.StopRequests``, which
+    halt a minimisation on every rank at the same step. ``workdir``: where the data file and the
+    include file go (default: a temporary folder, removed on ``close``); ``log``: LAMMPS' log
+    file (default: ``lammps.log`` in the work folder; ``move_log`` moves it).
     """
 
     def __init__(self, model: Model, minimizer: Minimizer, coefficients: str = "auto", prefer_plugin: bool = False,
