@@ -124,6 +124,11 @@ class LammpsEngine(Engine):
         """How bond stiffness reaches LAMMPS: ``memory`` or ``text`` (``session.coefficient_route``)."""
         return self.session.coefficients
 
+    @property
+    def stops(self):
+        """The run's ``interrupts.StopRequests`` (every engine's; LAMMPS halts on them too)."""
+        return self.session.stops
+
     def new_warnings(self) -> list[str]:
         """LAMMPS WARNING lines written to the log since the last call, each distinct one once."""
         return self.session.new_warnings()

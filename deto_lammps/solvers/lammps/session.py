@@ -203,7 +203,7 @@ class LammpsSession:
         self._timestep = None
         self._stress_defined = False
         self.bonds_sent = 0
-        """Bonds whose stiffness went to LAMMPS as text, summed over the calls (the memory route copies all)."""
+        """Bonds whose stiffness changed and went to LAMMPS, summed over the calls (``send_bond_stiffness``)."""
         self.retries = 0
         """Minimisations continued with a halved time step (``minimize``)."""
         self.progress_options: dict = {}
