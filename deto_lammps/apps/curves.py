@@ -13,8 +13,17 @@ conservative bonds is U_tot (tested). Initial stiffness is the slope at zero, fr
 small-displacement solve (every law is harmonic at the origin, g''(0) = 1); the strength is
 the largest ordinate on the curve. The steps are those of ``solvers.path.load_path``: a step that
 fails, jumps or strains a solid bond beyond the limit is halved (up to ``path.REFINEMENTS``
-times); after that the curve ends there with a message: a limit point under force control, a
-snap-back or collapse under displacement control.
+times; the smallest step of the Newton engine gets its whole iteration budget); after that the
+curve ends there, and ``Curve.ended_by`` says what ended it, from what was measured:
+
+* ``"branch"``: Newton converged, far from the last equilibrium: a snap-back or collapse under
+  displacement control, a snap-through past a limit point under force control;
+* ``"limit"``: no equilibrium converged, and the curve had flattened to at most
+  ``LIMIT_SLOPE`` of its initial stiffness over its last step: a limit point;
+* ``"stall"``: no equilibrium converged on a curve still stiffer than that: what lies past it is
+  not known (a stall of the engine, or a local limit point the curve does not show), and it is
+  never reported as a snap-back;
+* ``"strain"``: solid bonds strained beyond ``path.MAX_SOLID_STRAIN``.
 """
 
 from __future__ import annotations
@@ -35,6 +44,12 @@ from deto_lammps.optim.objective import complementary_energy
 from deto_lammps.solvers.exact import LinearEngine
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, PathEnded, load_path, total_load
 
+LIMIT_SLOPE = 0.25
+"""The slope of a curve's last step, as a fraction of its initial stiffness, up to which a curve
+that ends without a converged equilibrium is taken to end at a limit point (the tangent stiffness
+vanishes there); above it the end is a stall. A tanh chain ends at 0.1 of its initial slope, the
+stall of a tanh cantilever at 1.5 mm on a curve still at 0.94 of it."""
+
 CURVE_COLUMNS = ("step", "scale", "displacement", "reaction", "strain_energy", "c", "minimizer_iterations")
 
 
@@ -47,6 +62,8 @@ class Curve:
     """kN/mm, slope at zero."""
     ended: str | None = None
     """Why the curve stopped before ``to``, or None."""
+    ended_by: str | None = None
+    """What ended it: ``"branch"``, ``"limit"``, ``"stall"`` or ``"strain"`` (module docstring), or None."""
 
     @property
     def peak(self) -> dict | None:
@@ -67,6 +84,7 @@ class Curve:
             "last_reaction": last and last["reaction"],
             "steps": len(self.rows) - 1,
             "ended": self.ended,
+            "ended_by": self.ended_by,
         }
 
 
@@ -149,17 +167,44 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
             if progress:
                 progress(row)
     except PathEnded as end:
-        if curve.control == "force":
-            what = (f"a limit point: the load cannot rise further on this path (the limit load lies between "
-                    f"{end.reached * ref:.4g} and {end.failed * ref:.4g} kN)")
-        elif "strained" in end.why:
-            what = (f"solid bonds strained beyond {100 * MAX_SOLID_STRAIN:.0f} %, where a bond network no longer "
-                    "models the solid: ramp less far")
-        else:
-            what = "a snap-back or collapse: the response jumps to another branch"
+        curve.ended_by, what = end_of_curve(curve, model, end, ref, unit)
         curve.ended = (f"the curve ends at {end.reached * ref:.4g} {unit} (the step to {end.failed * ref:.4g} {unit} "
                        f"found no equilibrium on the path: {end.why}): {what}")
     return curve
+
+
+def last_slope(curve: Curve) -> float | None:
+    """The slope of the curve's last step over its initial stiffness (None: no step, or no stiffness)."""
+    if len(curve.rows) < 2 or not curve.initial_stiffness:
+        return None
+    a, b = curve.rows[-2], curve.rows[-1]
+    run = b["displacement"] - a["displacement"]
+    return (b["reaction"] - a["reaction"]) / run / curve.initial_stiffness if run else None
+
+
+def end_of_curve(curve: Curve, model: Model, end: PathEnded, ref: float, unit: str) -> tuple[str, str]:
+    """(``Curve.ended_by``, what it means in words) of a path that ended at ``end``."""
+    if end.kind == "strain":
+        return "strain", (f"solid bonds strained beyond {100 * MAX_SOLID_STRAIN:.0f} %, where a bond network no "
+                          "longer models the solid: ramp less far")
+    if end.kind == "branch":
+        if curve.control == "force":
+            return "branch", (f"a limit point: the load cannot rise further on this path (the limit load lies between "
+                              f"{end.reached * ref:.4g} and {end.failed * ref:.4g} kN; past it the structure snaps "
+                              "through to another branch)")
+        return "branch", "a snap-back or collapse: the response jumps to another branch (a converged equilibrium)"
+    slope = last_slope(curve)
+    flat = slope is not None and slope <= LIMIT_SLOPE
+    measured = "" if slope is None else f" over the last step the curve's slope was {slope:.2f} of its initial stiffness"
+    if flat:
+        where = (f"the limit load lies between {end.reached * ref:.4g} and {end.failed * ref:.4g} kN"
+                 if curve.control == "force" else f"a peak of the reaction near {end.reached * ref:.4g} mm")
+        what = "load" if curve.control == "force" else "reaction"
+        return "limit", f"a limit point: the {what} cannot rise further on this path ({where};{measured})"
+    return "stall", (f"a stall: the engine converged no equilibrium at the smallest step while the curve was still "
+                     f"stiff ({measured.strip() or 'no step taken'}): what lies past it is not known (the solver's "
+                     f"stall, or a local limit point the curve does not show), and no snap-back was seen; the curve "
+                     f"stands up to {end.reached * ref:.4g} {unit}; try more --steps or another solver.engine")
 
 
 def write_curve(curve: Curve, out: Path, title: str, extra: dict | None = None) -> list[Path]:

@@ -285,7 +285,8 @@ class Run:
         for name, e in zip(self.problem.names, self.engines):
             for line in e.new_warnings():
                 where = f", load case {name!r}" if self.several else ""
-                print(f"deto: LAMMPS, design iteration {iteration}{where}: {line}", file=sys.stderr, flush=True)
+                who = "LAMMPS" if e.name == "lammps" else f"{e.name} engine"
+                print(f"deto: {who}, design iteration {iteration}{where}: {line}", file=sys.stderr, flush=True)
 
     def _checkpoint(self, iteration: int, final: bool = False) -> None:
         """checkpoint.npz after design iteration ``iteration``; ``final``: the design iterations

@@ -28,6 +28,12 @@ class Equilibrium:
     small_displacement: bool = False
     """Whether the equilibrium is of the small-displacement (linear) model: forces act along the
     undeformed bond directions."""
+    route: str = "direct"
+    """How it was reached: ``"direct"`` (one solve from its start) or ``"followed"`` (the load
+    followed from rest in increments, ``solvers.path.follow_load``)."""
+    route_note: str | None = None
+    """What following the load found, one line for the run's log (why it was followed, whether
+    the solve in one go had landed elsewhere, branch switches), or None."""
 
 
 class Engine:

@@ -30,6 +30,17 @@ from deto_lammps.solvers.engine import Engine, Equilibrium, EquilibriumError, ex
 from deto_lammps.solvers.newton import LOAD_FLOOR, STALL_LIMIT, Chord, NewtonRules, newton
 from deto_lammps.solvers.path import solve_on_path
 
+# The largest solid-bond strain up to which Newton in one go from rest is taken to land on the
+# loading path; beyond it the load is followed from rest in increments as well. Measured
+# (Newton from rest against the load followed in 40 increments, 40 states: FCC cantilevers 12 x 4
+# x 4 at f = 0.3, 0.1-1 kN, and 8 x 4 x 3 at f = 0.5, 0.5-5 kN; 2D beams 12 x 5, 20 x 6 and
+# 30 x 10 uniform and random; tanh, exp-tension-soft and morse at a = 10): the two first differ
+# at 16.3 % (the 12 x 4 x 4 cantilever at 0.14 kN, 0.25 mm apart; at 1 kN 42.8 % from rest
+# against 51.6 % on the path, 4.30 mm apart), and agree in every case up to 14.5 %, several up to
+# 27-31 %. A tangent check would not tell: both equilibria at 1 kN are stable (smallest
+# eigenvalue of the free tangent 1.2e-3 kN/mm either way).
+PATH_CHECK_STRAIN = 0.10
+
 # A chord step on the last factorised tangent (of an earlier state or design) is kept while it
 # leaves at most this fraction of the residual; else a Newton step on a fresh factorisation follows.
 CHORD_CONTRACTION = 0.1
@@ -110,6 +121,8 @@ class NewtonEngine(Engine):
     counts as a stalled iteration, and the oracle still converges to ``ftol`` on the true residual."""
 
     name = "newton"
+    path_gives_up = True
+    """A load-path step gives up after ``STALL_LIMIT`` stalled iterations (``solvers.path``)."""
 
     def __init__(self, model: Model, ftol: float = 1e-10, max_iterations: int = 100, warm_start: bool = True,
                  load_steps: int = 1, stops=None, chord_contraction: float | None = CHORD_CONTRACTION):
@@ -126,6 +139,8 @@ class NewtonEngine(Engine):
         self.u = np.zeros_like(model.lattice.positions)
         self.chord = Chord()
         self.factorizations = 0
+        self.route_notes: list[str] = []
+        """What following the load found since the last ``new_warnings`` (``Equilibrium.route_note``)."""
 
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, dim)`` mm)."""
@@ -171,12 +186,24 @@ class NewtonEngine(Engine):
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         """Newton from the previous equilibrium (the first: in ``load_steps`` increments from
         rest); if that fails or leaves the loading path, from rest with the load in increments
-        (continuation), which follows the stable branch or brackets the limit load."""
+        (continuation), which follows the stable branch or brackets the limit load. A first solve
+        in one go that strains a solid bond beyond ``PATH_CHECK_STRAIN`` is followed in increments
+        too, so that the engine is never silently off the loading path; past a limit point the
+        path goes on from the equilibrium Newton converges on (a snap-through, as FIRE takes).
+        ``eq.route`` says which it did, ``eq.route_note`` (and ``new_warnings``) what it found."""
         cold = not (self.warm_start and self._solved)
-        eq = solve_on_path(self, self.model, bond_stiffness, cold, self.load_steps, fallback=True)
+        eq = solve_on_path(self, self.model, bond_stiffness, cold, self.load_steps, fallback=True,
+                           check_strain=PATH_CHECK_STRAIN, through_limits=True)
+        if eq.route_note:
+            self.route_notes.append(eq.route_note)
         self.u = eq.positions - self.model.lattice.positions
         self._solved = True
         return eq
+
+    def new_warnings(self) -> list[str]:
+        """What following the load found since the last call (``Equilibrium.route_note``)."""
+        notes, self.route_notes = self.route_notes, []
+        return notes
 
 
 def reaction_scale(model: Model, chi: float) -> float:

@@ -13,6 +13,15 @@ from the last, keeps to the loading path, and tells where it ends:
   the limit point, so the response runs away just before it), or
 * a state with a solid bond strained beyond ``MAX_SOLID_STRAIN``.
 
+Where the smallest step still fails, ``PathEnded.kind`` says what was found, so that a caller
+never takes a numerical failure for a physical one:
+
+* ``"branch"``: Newton converged, but on an equilibrium far from the last (a snap-through under
+  force control, a snap-back or collapse under displacement control);
+* ``"stall"``: no equilibrium converged, even with the engine's whole iteration budget (an
+  engine whose path steps give up sooner, ``path_gives_up``, retries the smallest step so);
+* ``"strain"``: the equilibrium strains a solid bond beyond the limit.
+
 ``load_path`` is the one stepper: ``follow_load`` (an engine's equilibrium on the path) and
 ``apps.curves.trace`` (a load-displacement curve) walk it. Engines provide
 ``equilibrium_from(start_positions, bond_stiffness, load_fraction)``.
@@ -29,6 +38,8 @@ SNAP_RATE = 5.0
 SNAP_MIN_JUMP = 0.05
 MAX_SOLID_STRAIN = 0.5
 REFINEMENTS = 4
+MAX_SWITCHES = 4
+"""Branch switches ``follow_load(through_limits=True)`` goes on past before it gives up."""
 
 
 class LimitLoadError(EquilibriumError):
@@ -45,6 +56,12 @@ def solid_bonds(model, bond_stiffness: np.ndarray) -> np.ndarray:
     on a design that has none): the bonds whose strain says whether a state is physical."""
     threshold = min(SOLID_THRESHOLD ** (2 * model.p) * model.k0, float(bond_stiffness.max()))
     return bond_stiffness >= threshold * (1 - 1e-12)
+
+
+def largest_solid_strain(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> float:
+    """The largest |r - r0| / D over the solid bonds (``solid_bonds``) of ``eq`` (0 without any)."""
+    solid = solid_bonds(model, bond_stiffness)
+    return float(np.abs(eq.elongation[solid]).max()) / model.lattice.diameter if solid.any() else 0.0
 
 
 def beyond_strain_limit(model, bond_stiffness: np.ndarray, eq: Equilibrium) -> str | None:
@@ -70,15 +87,18 @@ def _largest_move(a: np.ndarray, b: np.ndarray) -> float:
 
 class PathEnded(Exception):
     """A load path that stopped short: ``reached`` is the last scale in equilibrium, ``failed``
-    the one the smallest step could not reach, ``why`` what that step found."""
+    the one the smallest step could not reach, ``why`` what that step found, ``kind`` what it
+    was (``"branch"``, ``"stall"`` or ``"strain"``, module docstring); ``landed``: the converged
+    equilibrium at ``failed`` of a ``"branch"`` end (else None), ``at``: the last one reached."""
 
-    def __init__(self, reached: float, failed: float, why: str):
+    def __init__(self, reached: float, failed: float, why: str, kind: str = "stall", landed: Equilibrium | None = None,
+                 at: Equilibrium | None = None):
         super().__init__(why)
-        self.reached, self.failed, self.why = reached, failed, why
+        self.reached, self.failed, self.why, self.kind, self.landed, self.at = reached, failed, why, kind, landed, at
 
 
 def load_path(engine, model, bond_stiffness: np.ndarray, target: float, steps: int, start: np.ndarray | None = None,
-              guess=None, step_text=lambda ds: f"a load step of {ds:.3g}"):
+              guess=None, step_text=lambda ds: f"a load step of {ds:.3g}", origin: float = 0.0):
     """The equilibria along a load path, one per accepted step: yields ``(scale, Equilibrium)``
     from rest (positions ``start``, default the lattice) to ``target`` (a multiple of the case's
     loads, or of its imposed displacements) in ``steps`` equal steps.
@@ -90,52 +110,84 @@ def load_path(engine, model, bond_stiffness: np.ndarray, target: float, steps: i
     towards a full one. Raises ``PathEnded`` where even the smallest step fails. ``guess(scale,
     accepted)`` gives the positions a step starts from (default: the last equilibrium), with
     ``accepted`` the ``(scale, positions)`` reached so far; ``step_text(ds)`` names a step in
-    messages.
+    messages; ``origin``: the scale of ``start`` (a path resumed there).
     """
     d = model.lattice.diameter
     x = model.lattice.positions.copy() if start is None else start
-    full = target / steps
+    full = (target - origin) / steps
     smallest = full / 2**REFINEMENTS
-    s, ds, rate = 0.0, full, None
+    s, ds, rate, last = origin, full, None, None
     accepted = [(s, x)]
     while s < target * (1 - 1e-12):
         s_next = min(target, s + ds)
-        try:
-            trial = engine.equilibrium_from(x if guess is None else guess(s_next, accepted), bond_stiffness,
-                                            float(s_next), path=True)
-            why = beyond_strain_limit(model, bond_stiffness, trial)
-        except EquilibriumError as err:
-            trial, why = None, str(err)
+        at_smallest = ds <= smallest * (1 + 1e-9)
+        kind = "stall"
+        # the smallest step of an engine whose path steps give up early (Newton after STALL_LIMIT
+        # iterations without progress) gets its whole iteration budget: a stall resolved there is
+        # no end, and one that converges far away is told apart as a branch switch
+        for path in (True, False) if at_smallest and getattr(engine, "path_gives_up", False) else (True,):
+            try:
+                trial = engine.equilibrium_from(x if guess is None else guess(s_next, accepted), bond_stiffness,
+                                                float(s_next), path=path)
+                why = beyond_strain_limit(model, bond_stiffness, trial)
+                kind = "strain"
+                break
+            except EquilibriumError as err:
+                trial, why = None, str(err)
         if trial is not None and why is None:
             jump = _largest_move(trial.positions, x)
             new_rate = jump / (s_next - s)
             if rate is not None and new_rate > SNAP_RATE * rate and jump > SNAP_MIN_JUMP * d:
-                why = (f"the equilibrium jumped by {jump / d:.2g} D in {step_text(s_next - s)}, "
-                       f"{new_rate / rate:.0f}x the rate of the step before")
+                why, kind = (f"the equilibrium jumped by {jump / d:.2g} D in {step_text(s_next - s)}, "
+                             f"{new_rate / rate:.0f}x the rate of the step before"), "branch"
         if why is not None:
-            if ds > smallest * (1 + 1e-9):
+            if not at_smallest:
                 ds /= 2
                 continue
-            raise PathEnded(s, s_next, why)
-        rate, x, s = new_rate, trial.positions, s_next
+            raise PathEnded(s, s_next, why, kind, trial if kind == "branch" else None, last)
+        rate, x, s, last = new_rate, trial.positions, s_next, trial
         accepted.append((s, x))
         yield s, trial
         ds = min(full, ds * 2)  # back towards the full step after a refined one
 
 
-def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int) -> Equilibrium:
+def follow_load(engine, model, bond_stiffness: np.ndarray, steps: int, through_limits: bool = False) -> Equilibrium:
     """The equilibrium at the full load, reached along ``load_path`` from rest in ``steps``
-    increments (its iterations: those of every step). Raises ``LimitLoadError`` with the last
-    load fraction reached and the one that failed."""
-    eq, iterations = None, 0
-    try:
-        for _, eq in load_path(engine, model, bond_stiffness, 1.0, steps):
+    increments (its iterations: those of every step; ``route`` "followed"). Raises
+    ``LimitLoadError`` with the last load fraction reached and the one that failed.
+
+    ``through_limits``: where the path switches branch (``PathEnded.kind == "branch"``: past a
+    limit point Newton converges on an equilibrium far from the last, the snap-through a dynamic
+    relaxation such as FIRE takes too), go on from that equilibrium instead of ending there, up to
+    ``MAX_SWITCHES`` times; ``route_note`` names each switch."""
+    eq, iterations, origin, start, switches = None, 0, 0.0, None, []
+    while True:
+        try:
+            for _, eq in load_path(engine, model, bond_stiffness, 1.0, steps, start=start, origin=origin):
+                iterations += eq.iterations
+            break
+        except PathEnded as end:
+            if not (through_limits and end.kind == "branch" and len(switches) < MAX_SWITCHES):
+                message = limit_load_message(model, end.reached, end.failed, end.why)
+                if switches:
+                    message += f" (on the branch it switched to: {switch_text(model, switches)})"
+                raise LimitLoadError(message, end.reached, end.failed) from None
+            before = model.lattice.positions if end.at is None else end.at.positions
+            eq = end.landed
             iterations += eq.iterations
-    except PathEnded as end:
-        raise LimitLoadError(limit_load_message(model, end.reached, end.failed, end.why), end.reached,
-                             end.failed) from None
-    eq.iterations = iterations
+            switches.append((end.reached, end.failed, _largest_move(eq.positions, before)))
+            origin, start = end.failed, eq.positions
+    eq.iterations, eq.route = iterations, "followed"
+    if switches:
+        eq.route_note = f"followed the load from rest in {steps} increments; {switch_text(model, switches)}"
     return eq
+
+
+def switch_text(model, switches: list[tuple[float, float, float]]) -> str:
+    """``switches`` ((reached, landed load fraction, largest move mm), ...) in words."""
+    what = "snap-back" if model.displacement_controlled else "snap-through"
+    return "; ".join(f"past a limit point between {lo:.4g} and {hi:.4g} of the load the path switched branch "
+                     f"(a {what}: Newton converged on an equilibrium {move:.3g} mm away)" for lo, hi, move in switches)
 
 
 def limit_load_bracket(engine, model, bond_stiffness: np.ndarray, steps: int = 10) -> tuple[float, float] | None:
@@ -174,16 +226,20 @@ def limit_load_message(model, lo: float, hi: float, why: str) -> str:
 
 
 def solve_on_path(engine, model, bond_stiffness: np.ndarray, cold: bool, steps: int, fallback: bool,
-                  fallback_steps: int = 8) -> Equilibrium:
+                  fallback_steps: int = 8, check_strain: float | None = None,
+                  through_limits: bool = False) -> Equilibrium:
     """An engine's equilibrium of one design at the full load.
 
     Warm (``cold`` False): from the engine's current state in one go. Cold: from the unloaded
     lattice, in ``steps`` increments. When one go fails or leaves the loading path and
     ``fallback`` is set, the load is followed from rest in ``fallback_steps`` increments, which
     either finds the equilibrium on the path or brackets the limit load (``LimitLoadError``).
+    ``check_strain``: a cold solve in one go whose largest solid-bond strain exceeds it is not
+    trusted to lie on the loading path and the load is followed as well; the result says so
+    (``route``, ``route_note``). ``through_limits``: passed to ``follow_load``.
     """
     if cold and steps > 1:
-        return follow_load(engine, model, bond_stiffness, steps)
+        return follow_load(engine, model, bond_stiffness, steps, through_limits)
     start = model.lattice.positions if cold else None
     try:
         eq = engine.equilibrium_from(start, bond_stiffness, 1.0)
@@ -192,14 +248,39 @@ def solve_on_path(engine, model, bond_stiffness: np.ndarray, cold: bool, steps: 
         if not fallback:
             raise
         eq, why, first = None, str(err), err
+    n = max(steps, fallback_steps)
+    if why is None and cold and check_strain is not None:
+        strain = largest_solid_strain(model, bond_stiffness, eq)
+        if strain > check_strain:
+            return _checked_on_path(engine, model, bond_stiffness, eq, strain, check_strain, n, through_limits)
     if why is None:
         return eq
     if not fallback:
         raise EquilibriumError(f"in the equilibrium found, {why}: the model is far outside small strains (its loading "
                                "path was not followed); lower the load, or stiffen the design (optimizer.f, optimizer.chi_min)")
-    n = max(steps, fallback_steps)
     try:
-        return follow_load(engine, model, bond_stiffness, n)
+        return follow_load(engine, model, bond_stiffness, n, through_limits)
     except LimitLoadError as err:
         head = f"{first}; with the load in {n} increments from rest: " if first and model.law.is_linear else ""
         raise LimitLoadError(head + str(err), err.reached, err.failed) from None
+
+
+def _checked_on_path(engine, model, bond_stiffness: np.ndarray, direct: Equilibrium, strain: float, limit: float,
+                     steps: int, through_limits: bool) -> Equilibrium:
+    """The load followed from rest after a solve in one go (``direct``) that strained a solid bond
+    by ``strain`` > ``limit``: the followed equilibrium, whose ``route_note`` says how it compares."""
+    head = (f"the solve from rest strained a solid bond {100 * strain:.1f} %, beyond the {100 * limit:.0f} % up to "
+            f"which it is taken to lie on the loading path")
+    try:
+        eq = follow_load(engine, model, bond_stiffness, steps, through_limits)
+    except LimitLoadError as err:
+        raise LimitLoadError(f"{head}; {err}", err.reached, err.failed) from None
+    move = _largest_move(eq.positions, direct.positions)
+    scale = max(_largest_move(eq.positions, model.lattice.positions), model.lattice.diameter)
+    if move <= 1e-6 * scale:
+        found = "it lies on the path (the load followed in increments ends there too)"
+    else:
+        found = (f"it lay off the path: the load followed in {steps} increments ends {move:.3g} mm away, at "
+                 f"{100 * largest_solid_strain(model, bond_stiffness, eq):.1f} %, the equilibrium taken")
+    eq.route_note = f"{head}; {found}" + (f"; {eq.route_note}" if eq.route_note else "")
+    return eq
