@@ -107,10 +107,45 @@ def with_force_scale(model: Model, f: float) -> Model:
     return dataclasses.replace(model, reaction_scale=reaction_scale(model, f))
 
 
+# LAMMPS stops FIRE on |f| <= ftol * max|F|, and a residual cannot fall below what positions in
+# double precision resolve: 2^-52 max|x| of position error on a bond of k0 is a force of
+# 2^-52 max|x| k0. Measured on quick.toml (max|x| 29.5 mm, k0 = 100 kN/mm, that floor 6.5e-13 kN):
+# at 1e-9 kN and ftol 3e-4 (tolerance 3e-13 kN) FIRE ends at 600,000 steps with |f| = 5.2e-13 kN;
+# at 1e-6 kN (3e-10 kN) it converges, and a 16 x 6 beam at 1e-6 kN and ftol 1e-6 (1e-12 kN, floor
+# 3.4e-13 kN: 2.9 x) too. A tolerance under RESOLUTION_MARGIN times the floor (between the 0.46 x
+# that failed and the 2.9 x that converged) is refused.
+RESOLUTION_MARGIN = 2.0
+
+
+def check_force_resolution(case: Case, model: Model) -> None:
+    """Raise ``CaseError`` where ``solver.engine = 'lammps'`` is asked for a force tolerance
+    ftol * max|F| (kN) below ``RESOLUTION_MARGIN`` x what double-precision positions resolve,
+    2^-52 max|x| k0: FIRE would run to its step cap instead of converging."""
+    if case.solver.engine != "lammps":
+        return
+    floor = np.finfo(float).eps * float(np.abs(model.lattice.positions).max()) * model.k0
+    tol = case.solver.ftol * model.load_scale
+    if tol >= RESOLUTION_MARGIN * floor:
+        return
+    least = RESOLUTION_MARGIN * floor / case.solver.ftol
+    what = ("the largest support reaction" if model.displacement_controlled and not float(np.abs(model.applied_force).max())
+            else "the largest load on a particle")
+    raise CaseError(
+        f"loads: {what} is {model.load_scale:.3g} kN, so solver.ftol = {case.solver.ftol:g} asks LAMMPS for |f| <= "
+        f"{tol:.3g} kN, below what double-precision positions resolve on this model ({floor:.3g} kN: 2^-52 x "
+        f"{float(np.abs(model.lattice.positions).max()):.4g} mm x material.k0 = {model.k0:g} kN/mm; FIRE would run to "
+        f"its step cap); on LAMMPS a load of at least {least:.3g} kN per particle is allowed at this ftol: scale the "
+        f"loads up (c scales as the load squared while the response is linear), or set solver.engine = 'newton' "
+        f"(or 'linear'), which solve any load")
+
+
 def resolve_model(case: Case, lattice: Lattice | None = None, load_case: int = 0) -> Model:
     """The model of one load case ready for an engine: ``build_model`` and the force scale of
-    its tolerances (``with_force_scale``)."""
-    return with_force_scale(build_model(case, lattice, load_case), case.volume_fraction)
+    its tolerances (``with_force_scale``); ``check_force_resolution`` refuses a tolerance LAMMPS
+    cannot reach."""
+    model = with_force_scale(build_model(case, lattice, load_case), case.volume_fraction)
+    check_force_resolution(case, model)
+    return model
 
 
 def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
@@ -138,6 +173,8 @@ def _whole_problem(case: Case, lattice: Lattice, check_rigid: bool) -> Problem:
     load_cases = case.load_case_list
     models = tuple(with_force_scale(build_model(case, lattice, load_case=i, check_rigid=check_rigid), case.volume_fraction)
                    for i in range(len(load_cases)))
+    for model in models:
+        check_force_resolution(case, model)
     n = lattice.n_particles
     solid = np.zeros(n, dtype=bool)
     void = np.zeros(n, dtype=bool)

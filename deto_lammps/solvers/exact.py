@@ -133,6 +133,10 @@ class NewtonEngine(Engine):
         self.free = free_dofs(model)
         self.potential = Potential(model, self.free, StiffnessAssembler(model, self.free))
         self.tol = ftol * model.load_scale
+        # what double-precision positions resolve, 10 x 2^-52 max|x| k0 (kN, as
+        # setup.problem.check_force_resolution): a residual at this floor is the round-off of a
+        # tiny load's equilibrium (1e-9 kN on quick.toml stalls at 6e-13 kN), accepted as converged
+        self.resolution = 10 * np.finfo(float).eps * float(np.abs(model.lattice.positions).max()) * model.k0
         self.max_iterations = max_iterations
         self.warm_start = warm_start
         self.chord_contraction = chord_contraction
@@ -159,7 +163,7 @@ class NewtonEngine(Engine):
         scale = max(load, LOAD_FLOOR)
         return NewtonRules(tolerance=self.tol * scale, max_iterations=self.max_iterations,
                            chord_contraction=self.chord_contraction, stall_limit=STALL_LIMIT if path else None,
-                           stall_floor=1e-6 * self.model.load_scale * load)
+                           stall_floor=max(1e-6 * self.model.load_scale * load, self.resolution))
 
     def equilibrium_from(self, start: np.ndarray | None, bond_stiffness: np.ndarray, load: float,
                          path: bool = False) -> Equilibrium:
