@@ -3,7 +3,9 @@
 Columns (units): iteration, c (J), strain_energy (J), external_work (J), volume_fraction,
 max_change, minimizer_iterations, residual (kN), minimizer_seconds, seconds; then c_NAME (J) per
 load case when there are several, and reaction_S_x, reaction_S_y (, reaction_S_z) (kN) per
-[[supports]] entry. Floats with 10 significant digits.
+[[supports]] entry, the objective's and constraints' columns of a posed problem, and last the
+estimated relative errors error_c, error_c_NAME, error_objective, error_constraint_I and
+error_reaction_S (``optim.accuracy``). Floats with 10 significant digits.
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ class HistoryWriter:
         self._file.flush()
 
     def _formatted(self, row: dict[str, Any]) -> dict[str, Any]:
-        return {k: f"{row[k]:.10g}" if isinstance(row[k], float) else row[k] for k in self.columns}
+        # a row checkpointed by an earlier version lacks the later columns (the error estimates)
+        return {k: f"{row[k]:.10g}" if isinstance(row.get(k), float) else row.get(k, "") for k in self.columns}
 
     def write(self, row: dict[str, Any]) -> None:
         self._writer.writerow(self._formatted(row))

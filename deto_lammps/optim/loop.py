@@ -99,11 +99,23 @@ def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium
     """Equilibrium of design ``chi`` (Eq. 12 stiffness), its bond energies (J) and c (J, Eq. 9;
     the springs to ground's energy counts in U_tot)."""
     k = model.bond_stiffness(chi)
-    eq = engine.solve(k)
-    energy = model.bond_energy(k, eq.elongation)
+    return figures_of(model, k, engine.solve(k))
+
+
+def figures_of(model: Model, bond_stiffness: np.ndarray, eq: Equilibrium) -> tuple[Equilibrium, np.ndarray, float]:
+    """``eq``, its bond energies (J) and c (J, Eq. 9, the springs' energy in U_tot)."""
+    energy = model.bond_energy(bond_stiffness, eq.elongation)
     u = eq.positions - model.lattice.positions
     c = complementary_energy(model.force, u, energy)
     return eq, energy, c if model.springs is None else c - model.spring_energy(u)
+
+
+def evaluation_from(problem: Problem, chi: np.ndarray, equilibria, seconds: float = 0.0) -> Evaluation:
+    """The Evaluation of design ``chi`` at given equilibria (one per load case), as ``evaluate_all``'s."""
+    cases = [figures_of(m, m.bond_stiffness(chi), eq) for m, eq in zip(problem.models, equilibria)]
+    eqs, energies, c_cases = (tuple(part) for part in zip(*cases))
+    c_cases = tuple(problem.factor * c for c in c_cases)
+    return Evaluation(chi, eqs, energies, c_cases, float(np.dot(problem.weights, c_cases)), seconds)
 
 
 def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> Evaluation:

@@ -55,6 +55,8 @@ class Result:
     """summary.json's constraints: kind, load_case, value, limit, unit, holds."""
     law_note: dict | None = None
     """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.law_note``)."""
+    error_estimates: dict | None = None
+    """summary.json's estimated relative errors of the reported figures (``optim.run.error_estimates``)."""
     engine_seconds: dict | None = None
     """LAMMPS engines: seconds of the run (rank 0's, summed over load cases) in ``minimize`` (inside
     LAMMPS), ``predict`` (the Newton predictor), ``bond_coeff`` (sending the stiffness), ``gather``
@@ -119,6 +121,7 @@ class Result:
             "objective": self.objective,
             "constraints": self.constraints,
             "error_01": self.error_01,
+            "error_estimates": self.error_estimates,
             "strain_energy": last.get("strain_energy"),
             "external_work": last.get("external_work"),
             "volume_fraction": float(self.chi.mean()),

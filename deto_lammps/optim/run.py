@@ -24,9 +24,11 @@ from deto_lammps.io.rundir import OutputExistsError, RunOutput
 from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.mechanics.reactions import support_reactions
 from deto_lammps.mechanics.stress import bond_strain, equilibrium_stress_volume, stress_columns, tributary_volume
+from deto_lammps.optim import accuracy
 from deto_lammps.optim.goals import HOLDS_TOLERANCE, UNITS, history_columns, is_posed
 from deto_lammps.optim.law_note import ElongationTracker
-from deto_lammps.optim.loop import DesignError, DesignStep, Evaluation, design_iteration, evaluate_all, optimisation_of
+from deto_lammps.optim.loop import (DesignError, DesignStep, Evaluation, design_iteration, evaluate_all,
+                                    evaluation_from, optimisation_of)
 from deto_lammps.optim.objective import external_work
 from deto_lammps.optim.oc import CYCLE_WINDOW, period_two_cycle
 from deto_lammps.optim.projection import grey_fraction
@@ -244,6 +246,7 @@ class Run:
         if self.several:
             row.update({f"c_{n}": c_l for n, c_l in zip(problem.names, ev.c_cases)})
         row.update(reaction_columns(problem.reported, *self._whole(ev.chi, eqs), len(self.case.supports)))
+        row.update(self._error_columns(step))
         self.history.append(row)
         self.elongations.add(ev.chi, eqs)
         self._watch_cycle(iteration)
@@ -259,6 +262,53 @@ class Run:
             progress(row)
         if callback:
             callback(row, ev.chi, eqs[0])
+
+    def _error_columns(self, step: DesignStep) -> dict:
+        """The history row's estimated relative errors (``optim.accuracy``): solved on a fresh
+        factorisation where it is cheap (``accuracy.FRESH_SECONDS``), else on the one the engines
+        hold; NaN where there is neither."""
+        fresh = accuracy.affordable(self.problem, accuracy.FRESH_SECONDS)
+        errors = accuracy.estimate(self.problem, self.optimisation.goals, self.engines, step.evaluation,
+                                   step.objective, step.constraints, len(self.case.supports), fresh=fresh)
+        names = error_column_names(self.case, self.problem.names)
+        if errors is None:
+            return dict.fromkeys(names, float("nan"))
+        rel = errors.relative()
+        values = [rel["c"]] + (rel["c_cases"] if self.several else [])
+        if self.posed:
+            values += [rel["objective"]] + rel["constraints"]
+        values += [v for per_case in rel["reactions"] for v in per_case]
+        return dict(zip(names, values))
+
+    def _accurate(self, evaluation: Evaluation) -> tuple[Evaluation, float, list, dict | None]:
+        """An evaluation's figures refined until the objective's estimated relative error is at
+        most ``accuracy.ACCURATE`` (or what the engines reach): (evaluation, objective,
+        constraints, its ``error_estimates`` entries: the relative estimates, and ``refined``
+        with the rounds taken and the estimate reached); the estimates are None on a model too
+        large to factorise once (``accuracy.ONE_OFF_SECONDS``) whose engines hold no factorisation."""
+        problem, goals = self.problem, self.optimisation.goals
+        fresh = accuracy.affordable(problem, accuracy.ONE_OFF_SECONDS)
+        seen: dict[int, tuple] = {}
+
+        def figures(eqs) -> float:
+            ev = evaluation_from(problem, evaluation.chi, eqs, evaluation.seconds)
+            objective = goals.objective.value(problem, ev)
+            constraints = [c.value(problem, ev) for c in goals.constraints]
+            errors = accuracy.estimate(problem, goals, self.engines, ev, objective, constraints,
+                                       len(self.case.supports), fresh=fresh)
+            seen[id(eqs)] = (ev, objective, constraints, errors, eqs)
+            return accuracy.objective_error(errors)
+
+        first = tuple(evaluation.equilibria)
+        with phase("refining the figures"):
+            done = accuracy.refine(problem, self.engines, evaluation.chi, first, figures)
+        ev, objective, constraints, errors, _ = seen[id(done.equilibria)]
+        if errors is None:
+            return ev, objective, constraints, None
+        rel = errors.relative()
+        rel["reactions"] = seen[id(first)][3].relative()["reactions"]  # those summary.json reports: the loop's
+        rel["refined"] = {"rounds": done.rounds, "reached": done.reached, "target": accuracy.ACCURATE}
+        return ev, objective, constraints, rel
 
     def _watch_cycle(self, iteration: int) -> None:
         h, move = self.history, self.case.optimizer.move
@@ -350,6 +400,10 @@ class Run:
             eqs = [Equilibrium(p.copy(), np.zeros(lattice.n_bonds), 0, float("nan")) for p in self.positions]
             c = history[-1]["c"] if history else float("nan")
         extra: dict = {}
+        estimates = None
+        if not self.interrupted and self.last is not None and self.error is None:
+            ev, objective, constraints, estimates = self._accurate(self.last.evaluation)
+            eqs, c, c_cases = list(ev.equilibria), ev.c, list(ev.c_cases)
         if not self.interrupted:  # a stopped run's folder stays resumable: no final dump, 0-1 design or pictures
             solid_bond = (chi[lattice.bonds] >= SOLID_THRESHOLD).all(axis=1)
             if self.last is not None and solid_bond.any():
@@ -359,6 +413,7 @@ class Run:
                 self._dumps_of_each("final", len(history), chi, eqs)
             if self.case.output.zero_one and history:
                 extra.update(self._zero_one(chi))
+        extra["error_estimates"] = error_estimates(estimates, extra.pop("estimates_01", None))
         if "chi_01" in extra and problem.symmetry is not None:
             extra["chi_01"] = problem.symmetry.unfold(extra["chi_01"])
         chi, eqs = self._whole(chi, eqs)
@@ -413,11 +468,17 @@ class Run:
             stop.during = "the 0-1 evaluation"
             self.interrupted = stop
             return out
+        try:
+            evaluation, objective_01, _, estimates = self._accurate(evaluation)
+        except RunInterrupted as stop:
+            stop.during = "the 0-1 evaluation"
+            self.interrupted = stop
+            return out
         self.elongations.add(chi_01, evaluation.equilibria)
         if self.output:
             self._dumps_of_each("final_01", len(self.history), chi_01, evaluation.equilibria)
-        objective_01 = self.optimisation.goals.objective.value(self.problem, evaluation)
-        return out | {"c_01_cases": list(evaluation.c_cases), "c_01": evaluation.c, "objective_01": objective_01}
+        return out | {"c_01_cases": list(evaluation.c_cases), "c_01": evaluation.c, "objective_01": objective_01,
+                      "estimates_01": estimates}
 
     def _zero_one_announcement(self) -> str | None:
         """What the 0-1 evaluation says as it starts on a large model (None on a small one): one
@@ -462,6 +523,46 @@ class PicturesUnwritten(OSError):
     """The pictures of a run could not be written (``filename`` is None where PIL or matplotlib
     do not name it); the results before them (summary.json, the final dumps) are whole, and
     ``deto plot DIR`` draws them again."""
+
+
+def error_column_names(case: Case, names) -> list[str]:
+    """History columns of the estimated relative errors (``optim.accuracy``), after every other:
+    error_c, error_c_NAME per load case when there are several, error_objective and
+    error_constraint_I for a posed problem, error_reaction_S (of the support's resultant, suffixed
+    _NAME per load case when there are several)."""
+    several = len(names) > 1
+    out = ["error_c"] + ([f"error_c_{n}" for n in names] if several else [])
+    if is_posed(case):
+        out += ["error_objective"] + [f"error_constraint_{i}" for i in range(len(case.constraint_list))]
+    suffixes = [f"_{n}" for n in names] if several else [""]
+    return out + [f"error_reaction_{s}{suffix}" for suffix in suffixes for s in range(len(case.supports))]
+
+
+def error_estimates(final: dict | None, zero_one: dict | None) -> dict | None:
+    """summary.json's ``error_estimates``: the relative estimates of the final design's figures
+    (c, c_cases, objective, constraints, reactions) and of its 0-1 design's (c_01, c_01_cases,
+    objective_01, constraints_01), and how each was refined (``refined``, ``refined_01``)."""
+    if final is None and zero_one is None:
+        return None
+    out = {"c": None, "objective": None, "c_01": None, "objective_01": None, "constraints": None}
+    if final is not None:
+        out |= {k: final[k] for k in ("c", "objective", "constraints", "c_cases", "reactions", "refined")}
+    if zero_one is not None:
+        out |= {"c_01": zero_one["c"], "objective_01": zero_one["objective"],
+                "constraints_01": zero_one["constraints"], "c_01_cases": zero_one["c_cases"],
+                "refined_01": zero_one["refined"]}
+    return _finite(out)
+
+
+def _finite(value):
+    """``value`` with every non-finite float as None (valid JSON)."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    return value
 
 
 def reaction_column_names(names, n_supports: int, axes: str = "xy") -> list[str]:
@@ -521,7 +622,7 @@ def _open_output(out, case: Case, problem: Problem, engines: list[Engine], overw
                            resume_history=state["history"] if state else None,
                            columns=([f"c_{n}" for n in names] if len(names) > 1 else [])
                            + reaction_column_names(names, len(case.supports), problem.lattice.axes)
-                           + history_columns(case),
+                           + history_columns(case) + error_column_names(case, names),
                            atom_types=problem.reported.atom_types)
     except Exception as err:  # noqa: BLE001 - any failure here must reach the other ranks, not leave them waiting
         refused = err

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from deto_lammps.mechanics.network import gradient as network_gradient
 from deto_lammps.mechanics.potential import OutOfRange, Potential
 from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs
 
@@ -69,6 +70,30 @@ class Engine:
             exact = self._exact_tangent = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free)
         return exact_adjoint(*exact, bond_stiffness, eq, load)
 
+    def error_step(self, bond_stiffness: np.ndarray, eq: Equilibrium, held: bool = False):
+        """``(r, e)``, both ``(N, dim)`` and 0 on the held components: the out-of-balance force
+        r = dPi/dx of ``eq`` (kN) and e = K_T^-1 r (mm), so that ``eq.positions - e`` is its exact
+        equilibrium to first order (one Newton step) and l . e the error of any output l . u
+        (``optim.accuracy``). K_T is the tangent at ``eq`` (geometric stiffness included; of a
+        small-displacement equilibrium its own stiffness at rest). ``held``: solve with the
+        factorisation the engine already holds (a predictor's or Newton engine's chord, possibly
+        of an earlier design: e is then approximate) instead of a fresh one; None where it holds
+        none, or where no solve succeeds (a singular tangent)."""
+        exact = self.__dict__.get("_exact_tangent")
+        if exact is None:
+            free = free_dofs(self.model)
+            exact = self._exact_tangent = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free)
+        potential, free = exact
+        return residual_step(potential, free, bond_stiffness, eq, self._held_factors() if held else None, held)
+
+    def _held_factors(self):
+        """The factorised tangent the engine keeps between solves (its chord), or None."""
+        owner = getattr(self, "predictor", None)
+        if owner is not None and getattr(owner, "solver", None) not in ("lu", "amg"):
+            return None  # a tangent shared out over MPI ranks: solved collectively, not here
+        chord = getattr(owner if owner is not None else self, "chord", None)
+        return None if chord is None else chord.factors
+
     def solver_state(self) -> dict[str, np.ndarray | int] | None:
         """Arrays beyond the positions that a checkpoint keeps so that a resumed run takes the
         same steps (the LAMMPS engine's chord factorisation), or None."""
@@ -122,3 +147,38 @@ def exact_adjoint(potential: Potential, free: np.ndarray, bond_stiffness: np.nda
     out = np.zeros(load.size)
     out[free] = solution
     return out.reshape(load.shape)
+
+
+def residual_step(potential: Potential, free: np.ndarray, bond_stiffness: np.ndarray, eq: Equilibrium,
+                  factors=None, held: bool = False):
+    """``Engine.error_step`` on ``potential`` (its model's) and its ``free`` components:
+    ``factors`` solve with a held factorisation (``held``; None then: nothing held, no step)."""
+    model = potential.model
+    lattice = model.lattice
+    u = eq.positions - lattice.positions
+    try:
+        if eq.small_displacement:  # the linear model's residual: tensions k (e0 . du) along the lattice's bonds
+            e0 = lattice.bond_vectors / lattice.diameter
+            tension = model.bond_tension(bond_stiffness, eq.elongation)[:, None] * e0
+            gradient = (network_gradient(lattice.bonds, tension, lattice.n_particles, lattice.mirrors)
+                        + model.spring_gradient(u) - model.force)
+        else:
+            gradient = potential.gradient(eq.positions, bond_stiffness)
+    except OutOfRange:
+        return None
+    r = gradient.ravel()[free]
+    if held and factors is None:
+        return None
+    try:
+        if factors is not None:
+            solution = factors.solve(r, chord=True)
+        else:
+            x = lattice.positions if eq.small_displacement else eq.positions
+            solution = factorize(potential.tangent(x, bond_stiffness, geometric=not eq.small_displacement)).solve(r)
+    except (RuntimeError, OutOfRange):
+        return None
+    if not np.all(np.isfinite(solution)):
+        return None
+    residual, step = np.zeros(u.size), np.zeros(u.size)
+    residual[free], step[free] = r, solution
+    return residual.reshape(u.shape), step.reshape(u.shape)

@@ -1,0 +1,198 @@
+"""How far each reported figure may be from the exact one: error estimates by the dual-weighted
+residual, and the refinement of an equilibrium until its objective's estimate meets a target.
+
+An engine's equilibrium x_h leaves an out-of-balance force r = dPi/dx(x_h) on the free
+components (kN; FIRE stops at |r| <= ftol max|F|). To first order its distance from the exact
+equilibrium x* is e = x_h - x* = K_T^-1 r (``Engine.error_step``), so
+
+* an output J = l . u (a mean displacement, a reaction) is off by l . e = lambda . r with
+  K_T lambda = l: the adjoint the sensitivities solve, dotted with the residual (K_T is
+  symmetric, so one solve with r serves every output at once);
+* c, the complementary energy F . u - U_tot - the springs' energy, is -Pi(u): stationary at
+  equilibrium, so its adjoint vanishes and its error is second order,
+  c(x_h) - c(x*) = -(Pi(x_h) - Pi(x*)) = -1/2 e . K_T e = -1/2 r . e (never positive: a
+  minimiser's c is low). (For c = F . u / 2, the linear work form, the adjoint would be u / 2
+  and the error the first-order u . r / 2, far larger on void-dominated designs.)
+
+Where particles are void, bonds of chi_min^2p k0 turn a residual of 1e-7 kN into displacements
+of 0.1 mm (the inverter's 0-1 design: 50 % on its output), which is why a force tolerance alone
+says little about an output. The estimates are relative, |error| / |value|; a figure that is
+exactly 0 has none (NaN). Lengths mm, forces kN, energies J.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from deto_lammps.mechanics.reactions import support_reactions
+from deto_lammps.solvers import Equilibrium, EquilibriumError
+from deto_lammps.solvers.assembly import factorisation_seconds
+from deto_lammps.solvers.newton import NewtonRules, newton
+
+ACCURATE = 1e-5
+"""The estimated relative error the final design's figures and the 0-1 evaluation are refined to."""
+FRESH_SECONDS = 0.5
+"""A design iteration's estimate factorises its own tangent where that is estimated to take at
+most this long (``assembly.factorisation_seconds``); larger models solve with the factorisation
+the engine holds (the predictor's chord), or go without an estimate."""
+ONE_OFF_SECONDS = 120.0
+"""The same for the final and the 0-1 figures, estimated once per run."""
+REFINE_ROUNDS = 4
+"""Newton steps (each followed by the engine's own minimiser) at most to meet ``ACCURATE``."""
+
+
+@dataclass
+class Errors:
+    """The estimated absolute errors (reported - exact, first order) of one design's figures:
+    ``c`` (J), ``c_cases`` per load case (J), ``objective`` and ``constraints`` (their own
+    units), ``reactions`` per load case (S, dim) kN; and their ``values`` to make them relative."""
+
+    c: float
+    c_cases: list[float]
+    objective: float
+    constraints: list[float]
+    reactions: list[np.ndarray] = field(default_factory=list)
+    values: dict = field(default_factory=dict)
+
+    def relative(self) -> dict:
+        """summary.json's ``error_estimates``: each |error| / |value|."""
+        v = self.values
+        return {"c": _relative(self.c, v["c"]),
+                "c_cases": [_relative(e, c) for e, c in zip(self.c_cases, v["c_cases"])],
+                "objective": _relative(self.objective, v["objective"]),
+                "constraints": [_relative(e, c) for e, c in zip(self.constraints, v["constraints"])],
+                "reactions": [[_relative(float(np.linalg.norm(e)), float(np.linalg.norm(r)))
+                               for e, r in zip(err, value)] for err, value in zip(self.reactions, v["reactions"])]}
+
+
+def _relative(error: float, value: float) -> float:
+    if not (np.isfinite(error) and np.isfinite(value)):
+        return float("nan")
+    if error == 0.0:
+        return 0.0
+    return abs(error) / abs(value) if value != 0.0 else float("nan")
+
+
+def affordable(problem, seconds: float) -> bool:
+    """Whether a fresh factorisation of the problem's tangent is estimated to take <= ``seconds``."""
+    lattice = problem.lattice
+    return factorisation_seconds(lattice.dim * lattice.n_particles, lattice.dim) <= seconds
+
+
+def steps_of(problem, engines, evaluation, fresh: bool) -> list | None:
+    """Per load case ``Engine.error_step`` of the evaluation's equilibria (fresh factorisations,
+    or the engines' held ones), or None where any load case has none."""
+    steps = []
+    for model, engine, eq in zip(problem.models, engines, evaluation.equilibria):
+        step = engine.error_step(model.bond_stiffness(evaluation.chi), eq, held=not fresh)
+        if step is None:
+            return None
+        steps.append(step)
+    return steps
+
+
+def corrected(model, bond_stiffness: np.ndarray, eq: Equilibrium, step: np.ndarray) -> Equilibrium:
+    """``eq`` moved by -``step`` (one Newton step), its elongations recomputed."""
+    positions = eq.positions - step
+    if eq.small_displacement:
+        lattice = model.lattice
+        from deto_lammps.mechanics.network import displacement_differences
+
+        direction = lattice.bond_vectors / lattice.diameter
+        du = displacement_differences(positions - lattice.positions, lattice.bonds, lattice.mirrors)
+        elongation = np.einsum("mi,mi->m", direction, du)
+    else:
+        from deto_lammps.mechanics.potential import Potential
+
+        elongation = Potential(model).geometry(positions, check=False).elongation
+    return replace(eq, positions=positions, elongation=elongation)
+
+
+def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) -> Errors:
+    """The first-order errors of an evaluation's figures from its ``steps`` (``steps_of``);
+    ``values``: the reported figures (c, c_cases, objective, constraints)."""
+    chi = evaluation.chi
+    dc_cases = [problem.factor * -0.5 * float(np.sum(r * e)) for r, e in steps]
+    dc = float(np.dot(problem.weights, dc_cases))
+    reactions, reaction_values = [], []
+    for model, eq, (_, e) in zip(problem.models, evaluation.equilibria, steps):
+        k = model.bond_stiffness(chi)
+        now = support_reactions(model, k, eq, n_supports)
+        reactions.append(now - support_reactions(model, k, corrected(model, k, eq, e), n_supports))
+        reaction_values.append(now)
+
+    def response_error(response) -> float:
+        if response.kind == "volume":
+            return 0.0
+        if response.kind == "compliance":
+            return dc if response.load_case is None else dc_cases[response.load_case]
+        e = steps[response.load_case][1]
+        return float(e[response.particles, response.axis].mean())
+
+    return Errors(dc, dc_cases, response_error(goals.objective), [response_error(c) for c in goals.constraints],
+                  reactions, values | {"reactions": reaction_values})
+
+
+def estimate(problem, goals, engines, evaluation, objective: float, constraints, n_supports: int,
+             fresh: bool = True) -> Errors | None:
+    """``errors_of`` an evaluation, solving with fresh factorisations (``fresh``) or the engines'
+    held ones; None where there is no solve."""
+    steps = steps_of(problem, engines, evaluation, fresh)
+    if steps is None:
+        return None
+    values = {"c": evaluation.c, "c_cases": list(evaluation.c_cases), "objective": objective,
+              "constraints": list(constraints)}
+    return errors_of(problem, goals, evaluation, steps, n_supports, values)
+
+
+def objective_error(errors: Errors | None) -> float:
+    """The larger relative estimate of the objective and of c (what a refinement aims below)."""
+    if errors is None:
+        return float("nan")
+    rel = errors.relative()
+    return max((v for v in (rel["objective"], rel["c"]) if np.isfinite(v)), default=0.0)
+
+
+@dataclass
+class Refinement:
+    """What ``refine`` did: Newton rounds taken and the relative estimate reached."""
+
+    rounds: int = 0
+    reached: float = float("nan")
+    equilibria: tuple = ()
+
+
+def refine(problem, engines, chi: np.ndarray, equilibria, measure, target: float = ACCURATE) -> Refinement:
+    """Newton steps on each load case's equilibrium (the exact tangent, from the engine's state),
+    each followed by the engine's own minimiser from there, until ``measure(equilibria)`` (the
+    relative estimate, ``objective_error``) is <= ``target`` or ``REFINE_ROUNDS`` are spent.
+    The engines end at the refined equilibria."""
+    from deto_lammps.mechanics.potential import Potential
+    from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
+
+    out = Refinement(equilibria=tuple(equilibria))
+    out.reached = measure(out.equilibria)
+    while out.rounds < REFINE_ROUNDS and np.isfinite(out.reached) and out.reached > target:
+        refined = []
+        for model, engine, eq in zip(problem.models, engines, out.equilibria):
+            if eq.small_displacement:  # a linear solve is as exact as it gets
+                refined.append(eq)
+                continue
+            k = model.bond_stiffness(chi)
+            free = free_dofs(model)
+            potential = Potential(model, free, StiffnessAssembler(model, free))
+            done = newton(potential, eq.positions, k, 1.0,
+                          NewtonRules(tolerance=0.0, max_iterations=1, chord_contraction=None))
+            try:
+                refined.append(engine.equilibrium_from(done.state.positions, k, 1.0))
+            except EquilibriumError:
+                refined.append(eq)
+        out.rounds += 1
+        candidate = tuple(refined)
+        reached = measure(candidate)
+        if not reached < out.reached:  # no progress: what the engine can reach
+            break
+        out.equilibria, out.reached = candidate, reached
+    return out
