@@ -39,8 +39,9 @@ most this long (``assembly.factorisation_seconds``); larger models solve with th
 the engine holds (the predictor's chord), or go without an estimate."""
 ONE_OFF_SECONDS = 120.0
 """The same for the final and the 0-1 figures, estimated once per run."""
-REFINE_ROUNDS = 4
-"""Newton steps (each followed by the engine's own minimiser) at most to meet ``ACCURATE``."""
+REFINE_ROUNDS = 6
+"""Rounds at most to meet ``ACCURATE``: each ``NEWTON_STEPS`` Newton steps, then the engine's minimiser."""
+NEWTON_STEPS = 3
 
 
 @dataclass
@@ -165,34 +166,41 @@ class Refinement:
 
 
 def refine(problem, engines, chi: np.ndarray, equilibria, measure, target: float = ACCURATE) -> Refinement:
-    """Newton steps on each load case's equilibrium (the exact tangent, from the engine's state),
-    each followed by the engine's own minimiser from there, until ``measure(equilibria)`` (the
-    relative estimate, ``objective_error``) is <= ``target`` or ``REFINE_ROUNDS`` are spent.
-    The engines end at the refined equilibria."""
+    """Newton steps on each load case's equilibrium (the exact tangent, from the current state),
+    then the engine's own miniser from there, until ``measure(equilibria)`` (the relative
+    estimate, ``objective_error``) is <= ``target`` or ``REFINE_ROUNDS`` are spent. Each round
+    keeps the better of the Newton state and the minimiser's (FIRE may leave void particles
+    where the Newton steps had them better); it ends where neither improves: what the engine
+    can reach."""
     from deto_lammps.mechanics.potential import Potential
     from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
 
     out = Refinement(equilibria=tuple(equilibria))
     out.reached = measure(out.equilibria)
+    potentials = {}
     while out.rounds < REFINE_ROUNDS and np.isfinite(out.reached) and out.reached > target:
-        refined = []
-        for model, engine, eq in zip(problem.models, engines, out.equilibria):
+        stepped, settled = [], []
+        for l, (model, engine, eq) in enumerate(zip(problem.models, engines, out.equilibria)):
             if eq.small_displacement:  # a linear solve is as exact as it gets
-                refined.append(eq)
+                stepped.append(eq)
+                settled.append(eq)
                 continue
             k = model.bond_stiffness(chi)
-            free = free_dofs(model)
-            potential = Potential(model, free, StiffnessAssembler(model, free))
-            done = newton(potential, eq.positions, k, 1.0,
-                          NewtonRules(tolerance=0.0, max_iterations=1, chord_contraction=None))
+            if l not in potentials:
+                free = free_dofs(model)
+                potentials[l] = Potential(model, free, StiffnessAssembler(model, free))
+            done = newton(potentials[l], eq.positions, k, 1.0,
+                          NewtonRules(tolerance=0.0, max_iterations=NEWTON_STEPS, chord_contraction=None))
+            geometry = potentials[l].geometry(done.state.positions, k, check=False)
+            stepped.append(replace(eq, positions=done.state.positions, elongation=geometry.elongation,
+                                   residual=done.residual))
             try:
-                refined.append(engine.equilibrium_from(done.state.positions, k, 1.0))
+                settled.append(engine.equilibrium_from(done.state.positions, k, 1.0))
             except EquilibriumError:
-                refined.append(eq)
+                settled.append(stepped[-1])
         out.rounds += 1
-        candidate = tuple(refined)
-        reached = measure(candidate)
-        if not reached < out.reached:  # no progress: what the engine can reach
+        best = min(((measure(c), c) for c in (tuple(settled), tuple(stepped))), key=lambda pair: pair[0])
+        if not best[0] < out.reached:  # no progress: what the engine can reach
             break
-        out.equilibria, out.reached = candidate, reached
+        out.reached, out.equilibria = best
     return out

@@ -1,0 +1,137 @@
+"""The estimated errors of the reported figures (``optim.accuracy``) against the exact errors:
+the Newton engine's equilibrium of the same design with the same bond stiffness, on states
+where the error is large (a void-dominated 0-1 design under a loose LAMMPS tolerance) and small;
+and the refinement that brings a run's 0-1 objective to its exact value."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deto_lammps.io.history import HISTORY_COLUMNS, read_history
+from deto_lammps.optim import accuracy
+from deto_lammps.optim.goals import goals_of
+from deto_lammps.optim.loop import evaluate_all, evaluation_from
+from deto_lammps.optim.run import optimize
+from deto_lammps.optim.zero_one import zero_one_of
+from deto_lammps.setup.case import case_from_dict
+from deto_lammps.setup.problem import build_problem
+from deto_lammps.solvers import make_engine
+from deto_lammps.solvers.exact import NewtonEngine
+
+QUIET = {"pictures": False, "progress": False}
+FACTOR = 10.0  # an estimate within this factor of the true error either way
+NEGLIGIBLE = 1e-8  # or both below this, relative
+
+
+def inverter(nelx=16, nely=8, **sections):
+    d = {"name": "inv", "geometry": {"nelx": nelx, "nely": nely},
+         "supports": [{"select": "bottom-left", "fix": "xy"}, {"select": "top-left", "fix": "xy"}],
+         "loads": [{"select": "left-mid", "force": [0.01, 0.0]}],
+         "springs": [{"select": "left-mid", "direction": "x", "stiffness": 1.0},
+                     {"select": "right-mid", "direction": "x", "stiffness": 0.1}],
+         "objective": {"kind": "displacement", "select": "right-mid", "direction": "x"},
+         "optimizer": {"f": 0.3, "method": "mma", "move": 0.1}, "output": QUIET}
+    for k, v in sections.items():
+        d.setdefault(k, {}).update(v)
+    return d
+
+
+@pytest.fixture(scope="module")
+def optimised_chi():
+    """A 20 x 10 inverter's design after 80 MMA iterations on the Newton engine: its 0-1 design
+    is 70 % void and keeps little of the output (a mechanism's hinges are grey)."""
+    return optimize(case_from_dict(SMALL | {"optimizer": SMALL["optimizer"] | {"max_iterations": 80},
+                                            "solver": {"engine": "newton"}})).chi
+
+
+SMALL = inverter(nelx=20, nely=10)
+
+
+def estimated_and_true(data, chi_of):
+    """(estimated, true) relative errors of c and of the objective of one LAMMPS equilibrium."""
+    case = case_from_dict(data)
+    problem = build_problem(case)
+    goals = goals_of(case, problem)
+    chi = chi_of(problem, goals)
+    with make_engine(case, problem.models[0]) as engine:
+        ev = evaluate_all(problem, [engine], chi)
+        objective = goals.objective.value(problem, ev)
+        errors = accuracy.estimate(problem, goals, [engine], ev, objective, [], len(case.supports))
+    exact_engine = NewtonEngine(problem.models[0], ftol=1e-14, max_iterations=200)
+    exact = evaluate_all(problem, [exact_engine], chi)
+    exact_objective = goals.objective.value(problem, exact)
+    rel = errors.relative()
+    true = {"c": abs(ev.c - exact.c) / abs(exact.c),
+            "objective": abs(objective - exact_objective) / abs(exact_objective)}
+    return {"c": rel["c"], "objective": rel["objective"]}, true
+
+
+def agree(estimated, true):
+    return (estimated <= NEGLIGIBLE and true <= NEGLIGIBLE) or true / FACTOR <= estimated <= FACTOR * true
+
+
+def test_a_void_dominated_design_under_a_loose_tolerance_estimates_its_large_error(optimised_chi):
+    estimated, true = estimated_and_true(inverter(nelx=20, nely=10, solver={"ftol": 1e-3}),
+                                         lambda problem, goals: zero_one_of(problem, optimised_chi))
+    assert true["objective"] > 1e-3  # the case that matters: a force tolerance met, the output off
+    for figure in ("c", "objective"):
+        assert agree(estimated[figure], true[figure]), (figure, estimated, true)
+
+
+def test_a_grey_design_at_the_default_tolerance_estimates_its_small_error():
+    estimated, true = estimated_and_true(inverter(), lambda p, g: np.full(p.lattice.n_particles, 0.3))
+    assert true["objective"] < 1e-3
+    for figure in ("c", "objective"):
+        assert agree(estimated[figure], true[figure]), (figure, estimated, true)
+
+
+def test_the_compliance_error_is_second_order_and_the_output_error_first_order():
+    """At an exact equilibrium x* moved by a known d: c(x* + d) - c(x*) against -1/2 r . e (c is
+    minus the total potential, stationary there), the output's change against its l . e."""
+    case = case_from_dict(inverter(solver={"engine": "newton", "ftol": 1e-14}))
+    problem = build_problem(case)
+    goals = goals_of(case, problem)
+    model = problem.models[0]
+    chi = np.random.default_rng(3).uniform(0.2, 1.0, problem.lattice.n_particles)
+    engine = NewtonEngine(model, ftol=1e-14, max_iterations=200)
+    exact = evaluate_all(problem, [engine], chi)
+    d = np.random.default_rng(4).normal(0.0, 1e-6, model.lattice.positions.shape)
+    d[model.fixed] = 0.0
+    moved = exact.equilibria[0]
+    moved = accuracy.corrected(model, model.bond_stiffness(chi), moved, -d)  # x* + d
+    ev = evaluation_from(problem, chi, [moved])
+    objective = goals.objective.value(problem, ev)
+    errors = accuracy.estimate(problem, goals, [engine], ev, objective, [], len(case.supports))
+    assert errors.c == pytest.approx(ev.c - exact.c, rel=1e-2)
+    assert errors.c < 0  # a state off equilibrium has a higher potential, so a lower c
+    assert errors.objective == pytest.approx(objective - goals.objective.value(problem, exact), rel=1e-2)
+
+
+def test_a_run_reports_its_estimates_and_refines_its_0_1_objective_to_the_exact_one(tmp_path):
+    data = inverter(optimizer={"max_iterations": 25}, solver={"ftol": 1e-4})
+    out = tmp_path / "run"
+    result = optimize(case_from_dict(data), out=out)
+    summary = json.loads((out / "summary.json").read_text())
+    estimates = summary["error_estimates"]
+    assert set(estimates) >= {"c", "objective", "c_01", "objective_01", "constraints"}
+    assert len(estimates["constraints"]) == len(summary["constraints"])
+    assert set(estimates["refined_01"]) == {"rounds", "reached", "target"}
+    history = read_history(out / "history.csv")
+    columns = list(history)
+    assert columns[:len(HISTORY_COLUMNS)] == list(HISTORY_COLUMNS)
+    assert columns[-5:] == ["error_c", "error_objective", "error_constraint_0", "error_reaction_0",
+                            "error_reaction_1"]
+    assert np.all(np.isfinite(history["error_objective"]))
+    # the 0-1 design's reported objective against its exact one
+    case = case_from_dict(data)
+    problem = build_problem(case)
+    exact = evaluate_all(problem, [NewtonEngine(problem.models[0], ftol=1e-14, max_iterations=200)], result.chi_01)
+    exact_01 = goals_of(case, problem).objective.value(problem, exact)
+    # this short run's 0-1 design barely moves its output (4e-11 mm): its estimate bounds the error
+    # within a factor 10, or the error is below 1e-6 mm
+    reported = summary["objective"]["value_01"]
+    assert abs(reported - exact_01) <= max(FACTOR * estimates["objective_01"] * abs(reported), 1e-6)
+    assert summary["c_01"] == pytest.approx(exact.c, rel=1e-5)
