@@ -53,6 +53,9 @@ class Result:
     """summary.json's objective: kind, goal, unit, value of the last design evaluated (and of its 0-1 design)."""
     constraints: list[dict] | None = None
     """summary.json's constraints: kind, load_case, value, limit, unit, holds."""
+    zero_one_kept: dict | None = None
+    """For an objective other than compliance, the 0-1 design's objective over the continuous
+    design's (``kept``) and, below ``optim.zero_one.KEPT_AT_LEAST``, what to change (``warning``)."""
     law_note: dict | None = None
     """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.law_note``)."""
     engine_seconds: dict | None = None
@@ -119,6 +122,7 @@ class Result:
             "objective": self.objective,
             "constraints": self.constraints,
             "error_01": self.error_01,
+            "zero_one": self.zero_one_kept,
             "strain_energy": last.get("strain_energy"),
             "external_work": last.get("external_work"),
             "volume_fraction": float(self.chi.mean()),

@@ -31,7 +31,7 @@ from deto_lammps.optim.objective import external_work
 from deto_lammps.optim.oc import CYCLE_WINDOW, period_two_cycle
 from deto_lammps.optim.projection import grey_fraction
 from deto_lammps.optim.result import Result
-from deto_lammps.optim.zero_one import zero_one_of
+from deto_lammps.optim.zero_one import zero_one_kept, zero_one_of
 from deto_lammps.runtime import progress as reports
 from deto_lammps.runtime.interrupts import NoStops, RunInterrupted
 from deto_lammps.runtime.progress import phase
@@ -362,8 +362,10 @@ class Run:
         if "chi_01" in extra and problem.symmetry is not None:
             extra["chi_01"] = problem.symmetry.unfold(extra["chi_01"])
         chi, eqs = self._whole(chi, eqs)
+        objective_01 = extra.pop("objective_01", None)
         summary_objective, summary_constraints = self.optimisation.goals.summary(
-            self.case, objective, constraints, extra.pop("objective_01", None))
+            self.case, objective, constraints, objective_01)
+        extra["zero_one_kept"] = zero_one_kept(self.case, objective, objective_01)
         result = Result(case=self.case, model=problem.reported.model, chi=chi, positions=eqs[0].positions, c=c,
                         converged=self.converged, iterations=len(history), wall_seconds=time.perf_counter() - self.start,
                         history=history, error=self.error, interrupted=self.interrupted, cycle_since=self.cycle_since,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from deto_lammps.mechanics.model import SOLID_THRESHOLD
+from deto_lammps.optim.goals import UNITS
 
 
 def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float,
@@ -40,3 +41,40 @@ def zero_one_of(problem, chi: np.ndarray) -> np.ndarray:
                           None if problem.symmetry is None else problem.multiplicity)
     out[problem.passive_solid], out[problem.passive_void] = 1.0, problem.chi_min
     return out
+
+
+KEPT_AT_LEAST = 0.8
+"""The share of the continuous design's objective below which a run warns that its 0-1 design
+does not keep its function (``zero_one_kept``)."""
+
+
+def zero_one_kept(case, objective: float | None, objective_01: float | None) -> dict | None:
+    """summary.json's ``zero_one``: ``kept``, the share of the continuous design's objective that
+    its 0-1 design keeps, and ``warning``, what to change when it is below KEPT_AT_LEAST (else
+    None). Where the goal drives the value away from 0 (a mechanism's output: minimised and
+    negative, or maximised and positive) kept is value_01 / value; where it drives it towards 0
+    (a deflection made small) value / value_01, so that below 1 is worse either way; a value of the
+    other sign gives a negative kept. None for a compliance objective (thresholding a stiff design
+    keeps it stiff; c_01 says how stiff) and where either value is missing (no 0-1 evaluation, or
+    it failed: ``error_01`` says why) or is 0."""
+    if case.objective.kind == "compliance" or objective is None or objective_01 is None:
+        return None
+    if not (np.isfinite(objective) and np.isfinite(objective_01)) or objective == 0 or objective_01 == 0:
+        return None
+    away_from_zero = (objective < 0) == (case.objective.goal == "minimize")
+    kept = float(objective_01 / objective if away_from_zero else objective / objective_01)
+    if kept >= KEPT_AT_LEAST:
+        return {"kept": kept, "warning": None}
+    opt = case.optimizer
+    if not opt.projection:
+        change = ("project it to black and white with beta continuation: optimizer.filter = \"density\", "
+                  "optimizer.projection = true, optimizer.beta_every = 25 (and optimizer.beta_max = 32 or more)")
+    else:
+        change = (f"raise optimizer.beta_max (now {opt.beta_max:g}; the gripper case needs 128) so that the "
+                  "projected design ends black and white")
+    unit = "" if UNITS[case.objective.kind] == "1" else f" {UNITS[case.objective.kind]}"
+    warning = (f"the 0-1 design keeps {kept:.2f} of the continuous design's {case.objective.kind} "
+               f"({objective_01:.4g} against {objective:.4g}{unit}; less than {KEPT_AT_LEAST:g}): the grey particles "
+               f"that carry its function (a mechanism's hinges) are cut by thresholding; {change} "
+               "(docs/guides/objectives.md)")
+    return {"kept": kept, "warning": warning}
