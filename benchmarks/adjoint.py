@@ -37,10 +37,14 @@ from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers import make_engine
 
 
+# The measured design is the plain MMA one (the shipped inverter projects its design)
+UNPROJECTED = ["optimizer.filter=sensitivity", "optimizer.projection=false"]
+
+
 def case_for(path, law, a, force, engine, adjoint="tangent", iterations=20):
     sets = [f"solver.engine={engine}", f"solver.adjoint={adjoint}", f"loads.0.force=[{force}, 0.0]",
             f"optimizer.max_iterations={iterations}", "output.pictures=false", "output.zero_one=false",
-            f"material.law={law}"]
+            f"material.law={law}", *UNPROJECTED]
     if law != "harmonic":
         sets.append(f"material.a={a}")
     return load_case(path, sets)

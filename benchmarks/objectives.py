@@ -43,6 +43,8 @@ from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers import make_engine
 
 QUIET = ["output.pictures=false", "output.progress=false"]
+# The inverter's rows are of plain MMA, OC and their 0-1 designs: cases/inverter.toml projects its design
+UNPROJECTED = ["optimizer.filter=sensitivity", "optimizer.projection=false"]
 # The base case's OC optimum on the Newton engine (``mma`` measures it again): min_volume's limit
 # when run alone.
 OC_BASE_C = 0.11194089297068258
@@ -94,12 +96,12 @@ def inverter(out: dict) -> None:
     path = ROOT / "cases" / "inverter.toml"
     rows = {}
     for engine in ("newton", "lammps"):
-        r, t = run(path, [f"solver.engine={engine}"])
+        r, t = run(path, [*UNPROJECTED, f"solver.engine={engine}"])
         rows[engine] = {"status": r.status, "iterations": r.iterations, "seconds": t,
                         "reported_output": r.objective["value"], "exact_output": exact_output(path, r.chi),
                         "output_01": r.objective["value_01"]}
     rows["exact_difference"] = abs(rows["lammps"]["exact_output"] / rows["newton"]["exact_output"] - 1)
-    oc, t = run(path, ["solver.engine=newton", "optimizer.method=oc", "optimizer.damping=0.3"])
+    oc, t = run(path, [*UNPROJECTED, "solver.engine=newton", "optimizer.method=oc", "optimizer.damping=0.3"])
     rows["oc"] = {"status": oc.status, "iterations": oc.iterations, "last_outputs": [h["objective"] for h in oc.history[-2:]],
                   "first_output": oc.history[0]["objective"]}
     out["inverter"] = rows
@@ -113,7 +115,7 @@ def cost(out: dict, iterations: int = 40) -> None:
     rows = {}
     for engine in ("newton", "lammps"):
         for kind in ("displacement", "compliance"):
-            sets = [f"solver.engine={engine}", f"optimizer.max_iterations={iterations}", "output.zero_one=false"]
+            sets = [*UNPROJECTED, f"solver.engine={engine}", f"optimizer.max_iterations={iterations}", "output.zero_one=false"]
             case = load_case(path, [*QUIET, *sets]) if kind == "displacement" else _compliance_case(path, sets)
             r = optimize(case)
             rows[f"{engine}_{kind}"] = float(np.mean([h["seconds"] for h in r.history[1:]]))
@@ -137,7 +139,7 @@ def nonlinear(out: dict, small: float, large: float, figures: Path) -> None:
     path = ROOT / "cases" / "inverter.toml"
     designs, rows = {}, {}
     for name, force in (("small", small), ("large", large)):
-        r, t = run(path, ["solver.engine=newton", f"loads.0.force=[{force!r}, 0.0]"])
+        r, t = run(path, [*UNPROJECTED, "solver.engine=newton", f"loads.0.force=[{force!r}, 0.0]"])
         designs[name] = r.chi
         rows[name] = {"force": force, "status": r.status, "iterations": r.iterations, "seconds": t}
     for name, chi in designs.items():

@@ -154,10 +154,13 @@ def test_shipped_cases_table_row(name, tmp_path):
 
 @pytest.mark.slow
 def test_objectives_inverter_figures(tmp_path):
-    u_out, u_01 = _find(rf"The inverter's converged design has u_out = ({NUMBER}) mm, and its 0-1 design "
-                        rf"({NUMBER}) mm", OBJECTIVES).groups()
-    summary = _run("inverter", tmp_path)
+    """The inverter without projection: its 0-1 design cuts the hinges, and the run warns."""
+    m = _find(rf"Without projection \(((?:`?--set [\w.]+=\w+`? ?)+)\) the inverter's converged design has "
+              rf"u_out = ({NUMBER}) mm, and its 0-1 design ({NUMBER}) mm", OBJECTIVES)
+    overrides, u_out, u_01 = re.findall(r"--set ([\w.]+=\w+)", m.group(1)), m.group(2), m.group(3)
+    summary = _run("inverter", tmp_path, overrides)
     assert summary["status"] == "converged"
+    assert summary["zero_one"]["kept"] < 0.8 and summary["zero_one"]["warning"]
     assert agrees(summary["objective"]["value"], u_out), (summary["objective"]["value"], u_out)
     assert agrees(summary["objective"]["value_01"], u_01), (summary["objective"]["value_01"], u_01)
 
@@ -172,6 +175,21 @@ def test_objectives_inverter_with_projection_figures(tmp_path):
     assert summary["iterations"] == int(m.group(2)), (summary["iterations"], m.group(2))
     assert agrees(summary["objective"]["value"], m.group(3)), (summary["objective"]["value"], m.group(3))
     assert agrees(summary["objective"]["value_01"], m.group(4)), (summary["objective"]["value_01"], m.group(4))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["inverter", "gripper"])
+def test_objectives_shipped_mechanisms_keep_their_output(name, tmp_path):
+    """The shipped mechanisms project their designs: their 0-1 designs keep at least 0.9 of the
+    output, at the iterations and outputs the guide quotes."""
+    iterations, u_out, kept = _find(rf"`deto run cases/{name}.toml` converges in (\d+) iterations, u_out = "
+                                    rf"({NUMBER}) mm, and its 0-1 design keeps ({NUMBER}) of it", OBJECTIVES).groups()
+    summary = _run(name, tmp_path)
+    assert summary["status"] == "converged"
+    assert summary["iterations"] == int(iterations), (summary["iterations"], iterations)
+    assert agrees(summary["objective"]["value"], u_out), (summary["objective"]["value"], u_out)
+    assert agrees(summary["zero_one"]["kept"], kept), (summary["zero_one"], kept)
+    assert summary["zero_one"]["kept"] >= 0.9 and summary["zero_one"]["warning"] is None
 
 
 def test_readme_base_case_figures_are_the_tables():
