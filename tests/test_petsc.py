@@ -39,11 +39,14 @@ def design(model, kind: str) -> np.ndarray:
     return np.where(solid, 1.0, 1e-3)
 
 
-CASES = {"2d": lambda: beam_case(40, 14, force=-0.5), "3d": lambda: cantilever3d_case(14, 6, 5, force=-0.05)}
+CASES = {"2d": lambda: beam_case(40, 14, force=-0.5), "3d": lambda: cantilever3d_case(14, 6, 5, force=-0.05),
+         # ten layers: GAMG aggregating single components (not particles) left a level's SOR a
+         # zero diagonal here, and its setup failed on every design
+         "3d-deep": lambda: cantilever3d_case(10, 6, 10, force=-0.05)}
 
 
 @pytest.mark.parametrize("kind", ["uniform", "0-1"])
-@pytest.mark.parametrize("dim", ["2d", "3d"])
+@pytest.mark.parametrize("dim", ["2d", "3d", "3d-deep"])
 def test_the_petsc_solve_is_the_direct_solution(dim, kind):
     needs_petsc()
     model = resolve_model(CASES[dim]())

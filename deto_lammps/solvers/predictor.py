@@ -217,5 +217,6 @@ class NewtonPredictor:
         if self._layout is None:
             lattice = self.model.lattice
             particle = self.free // lattice.dim
-            self._layout = RowLayout(lattice.positions[particle], particle, self.comm)
+            self._layout = RowLayout(lattice.positions[particle], particle, self.comm, component=self.free % lattice.dim,
+                                     dim=lattice.dim)
         return self._layout

@@ -198,29 +198,71 @@ class RowLayout:
     components renumbered so that rank r owns the contiguous range ``bounds[r]:bounds[r + 1]``,
     the components of one particle on one rank and each rank's particles a compact region
     (recursive coordinate bisection of the particles, ``points``: one row per free component, mm),
-    so that few rows couple to another rank's. Built once per model."""
+    so that few rows couple to another rank's. Built once per model.
 
-    def __init__(self, points: np.ndarray, particle: np.ndarray, comm):
+    With ``component`` (each free component's axis, 0 .. dim - 1) PETSc holds every component of
+    each particle that has a free one (``blocked``): the held components of such particles as
+    identity rows, decoupled, so that the matrix has PETSc's block size ``dim`` and GAMG
+    aggregates particles, not single components (``n_blocked`` unknowns, ``blocked_bounds``)."""
+
+    def __init__(self, points: np.ndarray, particle: np.ndarray, comm, component: np.ndarray | None = None,
+                 dim: int = 1):
         self.comm = comm
         self.size, self.rank = comm.Get_size(), comm.Get_rank()
         self.n = len(particle)
+        first = np.flatnonzero(np.r_[True, particle[1:] != particle[:-1]])  # each particle's first row
         if self.size == 1:
             self.order = np.arange(self.n)
+            labels = np.zeros(self.n, dtype=np.int64)
         else:  # bisect the particles, not their components: a particle's rows stay together
-            first = np.flatnonzero(np.r_[True, particle[1:] != particle[:-1]])
             labels = np.repeat(coordinate_bisection(points[first], self.size), np.diff(np.r_[first, self.n]))
             self.order = np.argsort(labels, kind="stable")
         """The free component of each PETSc row (PETSc's numbering -> the tangent's)."""
-        counts = np.bincount(np.zeros(self.n, dtype=np.int64) if self.size == 1 else labels, minlength=self.size)
+        counts = np.bincount(labels, minlength=self.size)
         self.bounds = np.r_[0, np.cumsum(counts)]
         self.rows = self.order[self.bounds[self.rank]:self.bounds[self.rank + 1]]
         """This rank's rows, in the tangent's numbering."""
         self.renumber = np.empty(self.n, dtype=np.int64)
         self.renumber[self.order] = np.arange(self.n)
+        self.block = dim if component is not None else 1
+        if component is None:
+            self.index, self.blocked_bounds, self.slot = self.renumber, self.bounds, np.arange(len(self.rows))
+        else:
+            # the particles in PETSc's order (a rank's particles contiguous), each dim unknowns
+            sorted_particle = particle[self.order]
+            starts = np.r_[True, sorted_particle[1:] != sorted_particle[:-1]]
+            place = np.cumsum(starts) - 1  # each PETSc row's particle's place in that order
+            self.index = np.empty(self.n, dtype=np.int64)
+            self.index[self.order] = dim * place + component[self.order]
+            """Each free component's unknown in PETSc's blocked numbering."""
+            particles_per_rank = np.bincount(labels[first], minlength=self.size)
+            self.blocked_bounds = dim * np.r_[0, np.cumsum(particles_per_rank)]
+            self.slot = self.index[self.rows] - self.blocked_bounds[self.rank]
+            """Where this rank's rows sit among its ``blocked_local`` unknowns."""
 
     @property
     def local(self) -> int:
         return len(self.rows)
+
+    @property
+    def n_blocked(self) -> int:
+        return int(self.blocked_bounds[-1])
+
+    @property
+    def blocked_local(self) -> int:
+        return int(self.blocked_bounds[self.rank + 1] - self.blocked_bounds[self.rank])
+
+    def held_slots(self) -> np.ndarray:
+        """This rank's unknowns that are held components (identity rows), among its ``blocked_local``."""
+        held = np.ones(self.blocked_local, dtype=bool)
+        held[self.slot] = False
+        return np.flatnonzero(held)
+
+    def spread(self, mine: np.ndarray) -> np.ndarray:
+        """This rank's rows' values (``rows``' order) on its ``blocked_local`` unknowns, 0 on the held ones."""
+        out = np.zeros((self.blocked_local,) + np.shape(mine)[1:])
+        out[self.slot] = mine
+        return out
 
     def gather(self, mine: np.ndarray) -> np.ndarray:
         """The whole vector (the tangent's numbering) from every rank's rows, on every rank."""
@@ -306,15 +348,31 @@ class PetscSolve:
     @staticmethod
     def _distributed(matrix: sp.spmatrix, layout: RowLayout, PETSc, comm):
         """This rank's rows of ``matrix`` (the whole tangent, or its rows ``layout.rows`` alone) in
-        PETSc's numbering, as an MPIAIJ (SeqAIJ) matrix."""
+        PETSc's numbering, as an MPIAIJ (SeqAIJ) matrix; blocked (``layout.block``), with the
+        held components' identity rows scaled by the mean diagonal of this rank's rows."""
         if layout.size > 1 and matrix.shape[0] == layout.n:
             matrix = sp.csr_matrix(matrix)[layout.rows]
         rows = sp.csr_matrix(matrix)
-        rows = sp.csr_matrix((rows.data, layout.renumber[rows.indices], rows.indptr), shape=rows.shape)
+        local, n = layout.blocked_local, layout.n_blocked
+        columns = layout.index[rows.indices]
+        if layout.block > 1:  # rows.indptr spread over the blocked unknowns, then the identity rows
+            held = layout.held_slots()
+            diagonal = rows.data[columns == np.repeat(layout.index[layout.rows], np.diff(rows.indptr))]
+            scale = float(diagonal.mean()) if len(diagonal) else 1.0
+            length = np.ones(local, dtype=np.int64)  # a held row's one entry
+            length[layout.slot] = np.diff(rows.indptr)
+            indptr = np.r_[0, np.cumsum(length)]
+            data = np.empty(indptr[-1])
+            cols = np.empty(indptr[-1], dtype=np.int64)
+            at = np.repeat(indptr[layout.slot] - rows.indptr[:-1], np.diff(rows.indptr)) + np.arange(rows.nnz)
+            data[at], cols[at] = rows.data, columns
+            data[indptr[held]], cols[indptr[held]] = scale, held + layout.blocked_bounds[layout.rank]
+            rows = sp.csr_matrix((data, cols, indptr), shape=(local, n))
+        else:
+            rows = sp.csr_matrix((rows.data, columns, rows.indptr), shape=(local, n))
         rows.sort_indices()
         int_type = PETSc.IntType
-        local = layout.local
-        mat = PETSc.Mat().createAIJ(size=((local, layout.n), (local, layout.n)), comm=comm,
+        mat = PETSc.Mat().createAIJ(size=((local, n), (local, n)), bsize=layout.block, comm=comm,
                                     csr=(rows.indptr.astype(int_type), rows.indices.astype(int_type), rows.data))
         mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         mat.assemble()
@@ -322,11 +380,13 @@ class PetscSolve:
 
     @staticmethod
     def _near_null_space(near_null: np.ndarray, layout: RowLayout, PETSc, comm):
-        # orthonormal (what MatNullSpace asks of its vectors), from the whole: the same on every rank
+        # orthonormal (what MatNullSpace asks of its vectors), from the whole: the same on every
+        # rank; 0 on the held components' identity rows
         basis, _ = np.linalg.qr(np.asarray(near_null, dtype=np.float64))
-        mine = basis[layout.rows]
-        vectors = [PETSc.Vec().createWithArray(np.ascontiguousarray(mine[:, j]), size=(layout.local, layout.n),
-                                               comm=comm) for j in range(mine.shape[1])]
+        mine = layout.spread(basis[layout.rows])
+        vectors = [PETSc.Vec().createWithArray(np.ascontiguousarray(mine[:, j]),
+                                               size=(layout.blocked_local, layout.n_blocked), comm=comm)
+                   for j in range(mine.shape[1])]
         return PETSc.NullSpace().create(constant=False, vectors=vectors, comm=comm)
 
     def solve(self, rhs: np.ndarray, chord: bool = False) -> np.ndarray:
@@ -336,7 +396,7 @@ class PetscSolve:
         if not self.direct:
             ksp.setTolerances(rtol=max(PETSC_CHORD_TOLERANCE, self.tolerance) if chord else self.tolerance)
         b, x = self.matrix.createVecs()
-        b.setArray(np.asarray(rhs, dtype=np.float64)[layout.rows])
+        b.setArray(layout.spread(np.asarray(rhs, dtype=np.float64)[layout.rows]))
         what = "MUMPS solve" if self.direct else "conjugate gradients"
         with phase(f"{what} on {layout.n:,} unknowns ({layout.size} rank{'s' if layout.size > 1 else ''})"):
             ksp.solve(b, x)
@@ -347,7 +407,7 @@ class PetscSolve:
         if reason in (failed.DIVERGED_INDEFINITE_PC, failed.DIVERGED_INDEFINITE_MAT, failed.DIVERGED_PCSETUP_FAILED,
                       failed.DIVERGED_NANORINF, failed.DIVERGED_BREAKDOWN):
             raise RuntimeError(f"PETSc's {'MUMPS' if self.direct else 'CG'} solve failed ({_reason_name(reason, PETSc)})")
-        du = layout.gather(x.getArray())
+        du = layout.gather(x.getArray()[layout.slot])
         b.destroy()
         x.destroy()
         return du
