@@ -172,12 +172,8 @@ def refine(problem, engines, chi: np.ndarray, equilibria, measure, target: float
     keeps the better of the Newton state and the minimiser's (FIRE may leave void particles
     where the Newton steps had them better); it ends where neither improves: what the engine
     can reach."""
-    from deto_lammps.mechanics.potential import Potential
-    from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs
-
     out = Refinement(equilibria=tuple(equilibria))
     out.reached = measure(out.equilibria)
-    potentials = {}
     while out.rounds < REFINE_ROUNDS and np.isfinite(out.reached) and out.reached > target:
         stepped, settled = [], []
         for l, (model, engine, eq) in enumerate(zip(problem.models, engines, out.equilibria)):
@@ -186,12 +182,10 @@ def refine(problem, engines, chi: np.ndarray, equilibria, measure, target: float
                 settled.append(eq)
                 continue
             k = model.bond_stiffness(chi)
-            if l not in potentials:
-                free = free_dofs(model)
-                potentials[l] = Potential(model, free, StiffnessAssembler(model, free))
-            done = newton(potentials[l], eq.positions, k, 1.0,
-                          NewtonRules(tolerance=0.0, max_iterations=NEWTON_STEPS, chord_contraction=None))
-            geometry = potentials[l].geometry(done.state.positions, k, check=False)
+            potential, _, solver = engine.exact_tangent()
+            done = newton(potential, eq.positions, k, 1.0,
+                          NewtonRules(tolerance=0.0, max_iterations=NEWTON_STEPS, chord_contraction=None), solver)
+            geometry = potential.geometry(done.state.positions, k, check=False)
             stepped.append(replace(eq, positions=done.state.positions, elongation=geometry.elongation,
                                    residual=done.residual))
             try:

@@ -264,12 +264,16 @@ class Run:
             callback(row, ev.chi, eqs[0])
 
     def _error_columns(self, step: DesignStep) -> dict:
-        """The history row's estimated relative errors (``optim.accuracy``): solved on a fresh
-        factorisation where it is cheap (``accuracy.FRESH_SECONDS``), else on the one the engines
-        hold; NaN where there is neither."""
-        fresh = accuracy.affordable(self.problem, accuracy.FRESH_SECONDS)
-        errors = accuracy.estimate(self.problem, self.optimisation.goals, self.engines, step.evaluation,
-                                   step.objective, step.constraints, len(self.case.supports), fresh=fresh)
+        """The history row's estimated relative errors (``optim.accuracy``): solved on the
+        factorisation the engines hold (two triangular solves), else on a fresh one where that is
+        cheap (``accuracy.FRESH_SECONDS``); NaN where there is neither."""
+        def estimate(fresh: bool):
+            return accuracy.estimate(self.problem, self.optimisation.goals, self.engines, step.evaluation,
+                                     step.objective, step.constraints, len(self.case.supports), fresh=fresh)
+
+        errors = estimate(False)
+        if errors is None and accuracy.affordable(self.problem, accuracy.FRESH_SECONDS):
+            errors = estimate(True)
         names = error_column_names(self.case, self.problem.names)
         if errors is None:
             return dict.fromkeys(names, float("nan"))

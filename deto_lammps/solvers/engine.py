@@ -10,6 +10,7 @@ import numpy as np
 from deto_lammps.mechanics.network import gradient as network_gradient
 from deto_lammps.mechanics.potential import OutOfRange, Potential
 from deto_lammps.solvers.assembly import StiffnessAssembler, factorize, free_dofs
+from deto_lammps.solvers.tangent import LuSolver
 
 
 class EquilibriumError(RuntimeError):
@@ -81,23 +82,28 @@ class Engine:
         r = dPi/dx of ``eq`` (kN) and e = K_T^-1 r (mm), so that ``eq.positions - e`` is its exact
         equilibrium to first order (one Newton step) and l . e the error of any output l . u
         (``optim.accuracy``). K_T is the tangent at ``eq`` (geometric stiffness included; of a
-        small-displacement equilibrium its own stiffness at rest). ``held``: solve with the
-        factorisation the engine already holds (a predictor's or Newton engine's chord, possibly
-        of an earlier design: e is then approximate) instead of a fresh one; None where it holds
-        none, or where no solve succeeds (a singular tangent)."""
-        exact = self.__dict__.get("_exact_tangent")
-        if exact is None:
-            free = free_dofs(self.model)
-            exact = self._exact_tangent = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free)
-        potential, free = exact
-        return residual_step(potential, free, bond_stiffness, eq, self._held_factors() if held else None, held)
+        small-displacement equilibrium its own stiffness at rest), solved by ``exact_tangent``'s
+        solver. ``held``: solve with the factorisation the engine already holds (``held_factors``,
+        possibly of an earlier design: e is then approximate) instead of a fresh one; None where it
+        holds none, or where no solve succeeds (a singular tangent). Collective under MPI."""
+        potential, free, solver = self.exact_tangent()
+        return residual_step(potential, free, bond_stiffness, eq, self.held_factors() if held else None, held, solver)
 
-    def _held_factors(self):
-        """The factorised tangent the engine keeps between solves (its chord), or None."""
-        owner = getattr(self, "predictor", None)
-        if owner is not None and getattr(owner, "solver", None) not in ("lu", "amg"):
-            return None  # a tangent shared out over MPI ranks: solved collectively, not here
-        chord = getattr(owner if owner is not None else self, "chord", None)
+    def exact_tangent(self):
+        """``(potential, free, solver)``: the model's ``Potential`` on its free components, those
+        components (flat indices) and the tangent solver (``factor(K) -> factors``,
+        ``solvers.tangent``) of this engine's error steps and refinements. By default the whole
+        tangent and its LU; an engine with a tangent solver of its own gives that one."""
+        tools = self.__dict__.get("_exact_tools")
+        if tools is None:
+            free = free_dofs(self.model)
+            tools = self._exact_tools = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free,
+                                         LuSolver())
+        return tools
+
+    def held_factors(self):
+        """The factorised tangent the engine keeps between solves (its chord, ``solve(b, chord)``), or None."""
+        chord = getattr(self, "chord", None)
         return None if chord is None else chord.factors
 
     def solver_state(self) -> dict[str, np.ndarray | int] | None:
@@ -156,7 +162,7 @@ def exact_adjoint(potential: Potential, free: np.ndarray, bond_stiffness: np.nda
 
 
 def residual_step(potential: Potential, free: np.ndarray, bond_stiffness: np.ndarray, eq: Equilibrium,
-                  factors=None, held: bool = False):
+                  factors=None, held: bool = False, solver=None):
     """``Engine.error_step`` on ``potential`` (its model's) and its ``free`` components:
     ``factors`` solve with a held factorisation (``held``; None then: nothing held, no step)."""
     model = potential.model
@@ -180,7 +186,8 @@ def residual_step(potential: Potential, free: np.ndarray, bond_stiffness: np.nda
             solution = factors.solve(r, chord=True)
         else:
             x = lattice.positions if eq.small_displacement else eq.positions
-            solution = factorize(potential.tangent(x, bond_stiffness, geometric=not eq.small_displacement)).solve(r)
+            solution = (solver or LuSolver()).factor(
+                potential.tangent(x, bond_stiffness, geometric=not eq.small_displacement)).solve(r)
     except (RuntimeError, OutOfRange):
         return None
     if not np.all(np.isfinite(solution)):

@@ -129,6 +129,19 @@ class LammpsEngine(Engine):
         """The run's ``interrupts.StopRequests`` (every engine's; LAMMPS halts on them too)."""
         return self.session.stops
 
+    def exact_tangent(self):
+        """The predictor's potential, free components and tangent solver where there is a
+        predictor (so that an error step on several ranks is solved by PETSc over their rows,
+        not by an LU of the whole on every rank); the whole tangent's LU otherwise."""
+        if self.predictor is None:
+            return super().exact_tangent()
+        p = self.predictor
+        return p.potential, p.free, p.tangent_solver
+
+    def held_factors(self):
+        """The predictor's chord factorisation (of an earlier design, possibly), or None."""
+        return None if self.predictor is None else self.predictor.chord.factors
+
     def new_warnings(self) -> list[str]:
         """LAMMPS WARNING lines written to the log since the last call, each distinct one once."""
         return self.session.new_warnings()
