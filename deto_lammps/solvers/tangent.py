@@ -349,31 +349,34 @@ class PetscSolve:
     def _distributed(matrix: sp.spmatrix, layout: RowLayout, PETSc, comm):
         """This rank's rows of ``matrix`` (the whole tangent, or its rows ``layout.rows`` alone) in
         PETSc's numbering, as an MPIAIJ (SeqAIJ) matrix; blocked (``layout.block``), with the
-        held components' identity rows scaled by the mean diagonal of this rank's rows."""
+        held components' identity rows scaled by the largest entry (a diagonal one: the tangent
+        is positive definite, or nearly). Allocates little beside the entries PETSc copies: at
+        1e5 spheres an entry array is 0.1 GB."""
+        int_type = PETSc.IntType
         if layout.size > 1 and matrix.shape[0] == layout.n:
             matrix = sp.csr_matrix(matrix)[layout.rows]
-        rows = sp.csr_matrix(matrix)
-        local, n = layout.blocked_local, layout.n_blocked
-        columns = layout.index[rows.indices]
-        if layout.block > 1:  # rows.indptr spread over the blocked unknowns, then the identity rows
-            held = layout.held_slots()
-            diagonal = rows.data[columns == np.repeat(layout.index[layout.rows], np.diff(rows.indptr))]
-            scale = float(diagonal.mean()) if len(diagonal) else 1.0
-            length = np.ones(local, dtype=np.int64)  # a held row's one entry
-            length[layout.slot] = np.diff(rows.indptr)
-            indptr = np.r_[0, np.cumsum(length)]
-            data = np.empty(indptr[-1])
-            cols = np.empty(indptr[-1], dtype=np.int64)
-            at = np.repeat(indptr[layout.slot] - rows.indptr[:-1], np.diff(rows.indptr)) + np.arange(rows.nnz)
-            data[at], cols[at] = rows.data, columns
-            data[indptr[held]], cols[indptr[held]] = scale, held + layout.blocked_bounds[layout.rank]
-            rows = sp.csr_matrix((data, cols, indptr), shape=(local, n))
+        if matrix.format == "csc" and matrix.shape[0] == matrix.shape[1]:
+            data, indices, indptr = matrix.data, matrix.indices, matrix.indptr  # symmetric: CSC reads as CSR
         else:
-            rows = sp.csr_matrix((rows.data, columns, rows.indptr), shape=(local, n))
+            rows = sp.csr_matrix(matrix)
+            data, indices, indptr = rows.data, rows.indices, rows.indptr
+        local, n = layout.blocked_local, layout.n_blocked
+        columns = layout.index.astype(int_type)[indices]
+        if layout.block > 1:
+            held = layout.held_slots()
+            at = indptr[np.searchsorted(layout.slot, held)]  # each identity row before the next free row
+            scale = float(data.max()) if len(data) else 1.0
+            data = np.insert(data, at, scale)
+            columns = np.insert(columns, at, (held + layout.blocked_bounds[layout.rank]).astype(int_type))
+            length = np.ones(local, dtype=np.int64)  # a held row's one entry
+            length[layout.slot] = np.diff(indptr)
+            indptr = np.r_[0, np.cumsum(length)]
+        rows = sp.csr_matrix((data, columns, np.asarray(indptr, dtype=int_type)), shape=(local, n), copy=False)
+        del data, columns
         rows.sort_indices()
-        int_type = PETSc.IntType
         mat = PETSc.Mat().createAIJ(size=((local, n), (local, n)), bsize=layout.block, comm=comm,
-                                    csr=(rows.indptr.astype(int_type), rows.indices.astype(int_type), rows.data))
+                                    csr=(np.asarray(rows.indptr, dtype=int_type), np.asarray(rows.indices, dtype=int_type),
+                                         rows.data))
         mat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         mat.assemble()
         return mat
