@@ -40,6 +40,7 @@ from deto_lammps.numerics import TINY
 from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.reactions import reaction_work_rate
+from deto_lammps.optim import accuracy
 from deto_lammps.optim.objective import complementary_energy
 from deto_lammps.solvers.exact import LinearEngine
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, PathEnded, load_path, total_load
@@ -51,6 +52,9 @@ vanishes there); above it the end is a stall. A tanh chain ends at 0.1 of its in
 stall of a tanh cantilever at 1.5 mm on a curve still at 0.94 of it."""
 
 CURVE_COLUMNS = ("step", "scale", "displacement", "reaction", "strain_energy", "c", "minimizer_iterations")
+ESTIMATED = ("displacement", "reaction", "strain_energy", "c")
+"""The figures of a row whose estimated relative error it holds as ``error_<figure>``
+(``point_errors``; and ``output_displacement`` where the curve has it)."""
 
 
 @dataclass
@@ -64,6 +68,8 @@ class Curve:
     """Why the curve stopped before ``to``, or None."""
     ended_by: str | None = None
     """What ended it: ``"branch"``, ``"limit"``, ``"stall"`` or ``"strain"`` (module docstring), or None."""
+    initial_stiffness_error: float | None = None
+    """The estimated relative error of ``initial_stiffness`` (its linear solve's residual)."""
 
     @property
     def peak(self) -> dict | None:
@@ -85,7 +91,32 @@ class Curve:
             "steps": len(self.rows) - 1,
             "ended": self.ended,
             "ended_by": self.ended_by,
+            "error_estimates": self.error_estimates(),
         }
+
+    def error_estimates(self) -> dict:
+        """curve.json's ``error_estimates``: the estimated relative error of each figure it reports
+        (``initial_stiffness``; ``peak_reaction`` and ``displacement_at_peak`` from the peak's row,
+        ``last_reaction`` and ``last_displacement`` from the last), and ``largest``: per column of
+        curve.csv the largest over its rows (None where no row has one)."""
+        peak, last = self.peak, (self.rows[-1] if self.rows else None)
+
+        def of(row, figure):
+            return _json_float(row.get(f"error_{figure}")) if row else None
+
+        columns = [k for k in (self.rows[0] if self.rows else {}) if k.startswith("error_")]
+        largest = {}
+        for k in columns:
+            values = [r[k] for r in self.rows if np.isfinite(r[k])]
+            largest[k.removeprefix("error_")] = float(max(values)) if values else None
+        return {"initial_stiffness": _json_float(self.initial_stiffness_error),
+                "peak_reaction": of(peak, "reaction"), "displacement_at_peak": of(peak, "displacement"),
+                "last_reaction": of(last, "reaction"), "last_displacement": of(last, "displacement"),
+                "largest": largest}
+
+
+def _json_float(value) -> float | None:
+    return float(value) if value is not None and np.isfinite(value) else None
 
 
 def control_of(model: Model) -> str:
@@ -117,11 +148,44 @@ def linear_response(model: Model, k: np.ndarray):
     return linear, LinearEngine(linear).solve(k)
 
 
-def initial_stiffness(model: Model, k: np.ndarray) -> float:
-    """Slope of the curve at zero, kN/mm: the small-displacement harmonic solve (g''(0) = 1)."""
+def initial_stiffness(model: Model, k: np.ndarray, estimate: bool = False):
+    """Slope of the curve at zero, kN/mm: the small-displacement harmonic solve (g''(0) = 1).
+    ``estimate``: (slope, its estimated relative error) instead, from the solve's residual."""
     linear, eq = linear_response(model, k)
     x, y = point(linear, k, eq, 1.0)
-    return y / x
+    if not estimate:
+        return y / x
+    engine = LinearEngine(linear)
+    step = engine.error_step(k, eq)
+    if step is None:
+        return y / x, float("nan")
+    xc, yc = point(linear, k, accuracy.corrected(linear, k, eq, step[1]), 1.0)
+    return y / x, accuracy.relative(y / x - yc / xc, y / x)
+
+
+def point_errors(engine, model: Model, k: np.ndarray, eq, scale: float, row: dict,
+                 output: tuple[np.ndarray, int] | None = None, fresh: bool = True) -> dict:
+    """``error_<figure>`` per ``ESTIMATED`` figure of a curve's ``row`` (and ``output_displacement``
+    with ``output``): its estimated relative error, from ``engine.error_step`` of the row's
+    equilibrium ``eq`` under ``scale`` x the case's loads (``optim.accuracy``: e = K_T^-1 r, each
+    figure's change when ``eq`` moves by -e; c's the second-order -1/2 r . e). ``fresh``: factorise
+    the tangent at ``eq``, else solve with the factorisation the engine holds; NaN where there is no
+    solve."""
+    names = ESTIMATED + (("output_displacement",) if output else ())
+    step = engine.error_step(k, eq, held=not fresh, load=scale)
+    if step is None:
+        return {f"error_{n}": float("nan") for n in names}
+    r, e = step
+    exact = accuracy.corrected(model, k, eq, e)
+    x0 = model.lattice.positions
+    xd, yr = point(model, k, exact, scale)
+    change = {"displacement": row["displacement"] - xd, "reaction": row["reaction"] - yr,
+              "strain_energy": row["strain_energy"] - float(model.bond_energy(k, exact.elongation).sum()),
+              "c": -0.5 * float(np.sum(r * e))}
+    if output:
+        change["output_displacement"] = row["output_displacement"] - float(
+            (exact.positions - x0)[output[0], output[1]].mean())
+    return {f"error_{n}": accuracy.relative(change[n], row[n]) for n in names}
 
 
 def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress=None,
@@ -135,12 +199,15 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
     ref = reference(model)
     if not ref > 0:
         raise ValueError("the case imposes no displacement and no load: there is no curve to draw")
-    curve.initial_stiffness = initial_stiffness(model, k)
+    curve.initial_stiffness, curve.initial_stiffness_error = initial_stiffness(model, k, estimate=True)
     x0 = model.lattice.positions
     u_linear = linear_response(model, k)[1].positions - x0
     unit = "mm" if curve.control == "displacement" else "kN"
-    curve.rows.append({"step": 0, "scale": 0.0, "displacement": 0.0, "reaction": 0.0, "strain_energy": 0.0,
-                       "c": 0.0, "minimizer_iterations": 0} | ({"output_displacement": 0.0} if output else {}))
+    fresh = accuracy.affordable(model, accuracy.POINT_SECONDS)
+    rest = {"step": 0, "scale": 0.0, "displacement": 0.0, "reaction": 0.0, "strain_energy": 0.0,
+            "c": 0.0, "minimizer_iterations": 0} | ({"output_displacement": 0.0} if output else {})
+    # rest is exact: every figure 0
+    curve.rows.append(rest | {f"error_{n}": 0.0 for n in ESTIMATED + (("output_displacement",) if output else ())})
 
     def secant(s_next: float, accepted: list) -> np.ndarray:
         # the secant of the last two equilibria (the first step: the linear response), so that the
@@ -163,6 +230,7 @@ def trace(engine, model: Model, chi: np.ndarray, to: float, steps: int, progress
                    "minimizer_iterations": eq.iterations}
             if output:
                 row["output_displacement"] = float((eq.positions - x0)[output[0], output[1]].mean())
+            row |= point_errors(engine, model, k, eq, s, row, output, fresh)
             curve.rows.append(row)
             if progress:
                 progress(row)
@@ -213,7 +281,9 @@ def write_curve(curve: Curve, out: Path, title: str, extra: dict | None = None) 
     import io
 
     text = io.StringIO()
-    columns = CURVE_COLUMNS + (("output_displacement",) if curve.rows and "output_displacement" in curve.rows[0] else ())
+    mechanism = bool(curve.rows) and "output_displacement" in curve.rows[0]
+    columns = CURVE_COLUMNS + (("output_displacement",) if mechanism else ())
+    columns += tuple(k for k in curve.rows[0] if k.startswith("error_")) if curve.rows else ()
     w = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
     w.writeheader()
     for r in curve.rows:

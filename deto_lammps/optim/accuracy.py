@@ -39,6 +39,9 @@ most this long (``assembly.factorisation_seconds``); larger models solve with th
 the engine holds (the predictor's chord), or go without an estimate."""
 ONE_OFF_SECONDS = 120.0
 """The same for the final and the 0-1 figures, estimated once per run."""
+POINT_SECONDS = 5.0
+"""The same for each point of a load-displacement curve (``apps.curves``; 20 points by default);
+larger models solve with the factorisation the curve's engine holds, or go without an estimate."""
 REFINE_ROUNDS = 6
 """Rounds at most to meet ``ACCURATE``: each ``NEWTON_STEPS`` Newton steps, then the engine's minimiser."""
 NEWTON_STEPS = 3
@@ -56,6 +59,8 @@ class Errors:
     constraints: list[float]
     reactions: list[np.ndarray] = field(default_factory=list)
     values: dict = field(default_factory=dict)
+    steps: list | None = None
+    """Per load case the ``(r, e)`` of ``Engine.error_step`` they came from."""
 
     def relative(self) -> dict:
         """summary.json's ``error_estimates``: each |error| / |value|."""
@@ -66,6 +71,11 @@ class Errors:
                 "constraints": [_relative(e, c) for e, c in zip(self.constraints, v["constraints"])],
                 "reactions": [[_relative(float(np.linalg.norm(e)), float(np.linalg.norm(r)))
                                for e, r in zip(err, value)] for err, value in zip(self.reactions, v["reactions"])]}
+
+
+def relative(error: float, value: float) -> float:
+    """|error| / |value|: 0 where the error is 0, NaN where either is not finite or the value is 0."""
+    return _relative(error, value)
 
 
 def _relative(error: float, value: float) -> float:
@@ -133,7 +143,7 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
         return float(e[response.particles, response.axis].mean())
 
     return Errors(dc, dc_cases, response_error(goals.objective), [response_error(c) for c in goals.constraints],
-                  reactions, values | {"reactions": reaction_values})
+                  reactions, values | {"reactions": reaction_values}, list(steps))
 
 
 def estimate(problem, goals, engines, evaluation, objective: float, constraints, n_supports: int,
@@ -198,3 +208,95 @@ def refine(problem, engines, chi: np.ndarray, equilibria, measure, target: float
             break
         out.reached, out.equilibria = best
     return out
+
+
+CHORD_STEPS = 3
+"""Chord steps at most (x - e on the factorisation the run holds) before a design iteration's
+equilibrium is refined by ``refine``."""
+
+
+@dataclass
+class Settled:
+    """What ``settle`` did to one design iteration's equilibria: the estimate as the engines
+    found them (``found``) and as reported (``reached``), both relative (``objective_error``),
+    the chord steps and ``refine`` rounds taken, and whether ``reached`` meets ``target``."""
+
+    found: float
+    reached: float
+    target: float
+    chord_steps: int = 0
+    rounds: int = 0
+
+    @property
+    def steps(self) -> int:
+        """Refinement steps taken: chord steps plus Newton rounds (0: the equilibria met the target)."""
+        return self.chord_steps + self.rounds
+
+    @property
+    def met(self) -> bool:
+        return not self.reached > self.target
+
+
+def settle(problem, goals, engines, evaluation, n_supports: int, target: float, fresh: bool):
+    """A design iteration's evaluation with its estimated relative error (``objective_error``) at
+    most ``target``: ``(evaluation, errors, Settled)``. The estimate solves with the factorisation
+    the engines hold (two triangular solves per load case), else with a fresh one where ``fresh``
+    (a cheap factorisation, ``FRESH_SECONDS``); without either it goes unchecked (errors None).
+    Above the target: up to ``CHORD_STEPS`` chord steps x - e on the same factorisation (each
+    re-estimated, kept while it lowers the estimate), then ``refine`` (Newton steps on the exact
+    tangent, then the engine's minimiser) down to the target or what the engine can reach; the
+    engines then start their next solve from the equilibria kept."""
+    from deto_lammps.optim.loop import evaluation_from
+
+    chi = evaluation.chi
+
+    def estimated(ev):
+        objective = goals.objective.value(problem, ev)
+        constraints = [c.value(problem, ev) for c in goals.constraints]
+        errors = estimate(problem, goals, engines, ev, objective, constraints, n_supports, fresh=False)
+        if errors is None and fresh:
+            errors = estimate(problem, goals, engines, ev, objective, constraints, n_supports, fresh=True)
+        return errors
+
+    errors = estimated(evaluation)
+    found = objective_error(errors)
+    out = Settled(found, found, target)
+    if out.met or not np.isfinite(found):  # NaN: nothing to estimate with, nothing to refine on
+        return evaluation, errors, out
+    while out.chord_steps < CHORD_STEPS and not out.met:
+        eqs = []
+        for model, eq, (_, e) in zip(problem.models, evaluation.equilibria, errors.steps):
+            eqs.append(eq if eq.small_displacement else corrected(model, model.bond_stiffness(chi), eq, e))
+        trial = evaluation_from(problem, chi, eqs, evaluation.seconds)
+        trial_errors = estimated(trial)
+        reached = objective_error(trial_errors)
+        if not reached < out.reached:  # the held factorisation no longer contracts: Newton's turn
+            break
+        out.chord_steps += 1
+        evaluation, errors, out.reached = _with_residuals(trial, trial_errors), trial_errors, reached
+    if not out.met:
+        seen: dict[int, tuple] = {}
+
+        def measure(eqs) -> float:
+            ev = evaluation_from(problem, chi, eqs, evaluation.seconds)
+            seen[id(eqs)] = (ev, estimated(ev))
+            return objective_error(seen[id(eqs)][1])
+
+        first = tuple(evaluation.equilibria)
+        seen[id(first)] = (evaluation, errors)
+        done = refine(problem, engines, chi, first, measure, target)
+        out.rounds = done.rounds
+        if done.reached < out.reached:
+            evaluation, errors = seen[id(done.equilibria)]
+            evaluation, out.reached = _with_residuals(evaluation, errors), done.reached
+    for engine, eq in zip(engines, evaluation.equilibria):
+        engine.set_positions(eq.positions)
+    return evaluation, errors, out
+
+
+def _with_residuals(evaluation, errors):
+    """The evaluation with each equilibrium's ``residual`` the norm of the r its estimate found (kN)."""
+    if errors is None or errors.steps is None:
+        return evaluation
+    eqs = tuple(replace(eq, residual=float(np.linalg.norm(r))) for eq, (r, _) in zip(evaluation.equilibria, errors.steps))
+    return replace(evaluation, equilibria=eqs)

@@ -136,14 +136,18 @@ def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> Ev
                       time.perf_counter() - start)
 
 
-def design_iteration(problem: Problem, engines: list[Engine], optimisation: Optimisation, x: np.ndarray) -> DesignStep:
+def design_iteration(problem: Problem, engines: list[Engine], optimisation: Optimisation, x: np.ndarray,
+                     settle=None) -> DesignStep:
     """Evaluate the design of variables ``x``, its objective and constraints and their filtered
-    sensitivities, and update the variables (OC or MMA). Raises ``EquilibriumError`` (no
-    equilibrium), ``DesignError`` (an equilibrium the update cannot use) and ``RunInterrupted``
-    (a stop at once) from the engines."""
+    sensitivities, and update the variables (OC or MMA). ``settle(evaluation) -> evaluation``
+    may refine the equilibria before anything is computed from them (``optim.accuracy.settle``).
+    Raises ``EquilibriumError`` (no equilibrium), ``DesignError`` (an equilibrium the update
+    cannot use) and ``RunInterrupted`` (a stop at once) from the engines."""
     goals, design, updater = optimisation.goals, optimisation.design, optimisation.updater
     chi = design.chi(x, updater.beta)
     evaluation = evaluate_all(problem, engines, chi)
+    if settle is not None:
+        evaluation = settle(evaluation)
     objective = goals.objective.value(problem, evaluation)
     # Eq. 13 (compliance) or the adjoint (a displacement), filtered by Eq. 20 or by the chain rule
     adjoints = optimisation.adjoints or engines

@@ -39,6 +39,7 @@ from deto_lammps.runtime.interrupts import NoStops, RunInterrupted
 from deto_lammps.runtime.progress import phase
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem, build_problem
+from deto_lammps.setup.sections import ACCURACY_TARGET
 from deto_lammps.setup.symmetry import unfold_equilibrium
 from deto_lammps.solvers import Engine, Equilibrium, EquilibriumError, make_engine
 from deto_lammps.solvers.assembly import factorisation_seconds
@@ -138,6 +139,11 @@ class Run:
         self.converged, self.error, self.interrupted, self.cycle_since = False, None, None, None
         self.elongations = ElongationTracker(problem.model.law, problem.lattice.bonds)
         """The largest a|r - r0| of the run's equilibria (``optim.law_note``)."""
+        self.target = ACCURACY_TARGET[case.solver.accuracy]
+        """The estimated relative error of the objective (and c) a design iteration's equilibria are refined to."""
+        self.fresh_estimates = accuracy.affordable(problem, accuracy.FRESH_SECONDS)
+        self.settled: tuple | None = None
+        """The last design iteration's ``accuracy.settle``: (evaluation, errors, Settled)."""
 
     def iterate(self, state: dict | None, progress=None, callback=None) -> None:
         """Design iterations until convergence, the iteration cap, a failure or a stop request."""
@@ -162,7 +168,7 @@ class Run:
             t0 = time.perf_counter()
             try:
                 with phase(f"design iteration {iteration}", took=False):  # its own line says its time
-                    step = design_iteration(self.problem, self.engines, self.optimisation, self.chi)
+                    step = design_iteration(self.problem, self.engines, self.optimisation, self.chi, self._settle)
             except EquilibriumError as err:
                 self.error = f"design iteration {iteration}: {err}"
                 self._checkpoint(iteration - 1)  # a resume tries this iteration again
@@ -263,26 +269,51 @@ class Run:
         if callback:
             callback(row, ev.chi, eqs[0])
 
+    def _settle(self, evaluation: Evaluation) -> Evaluation:
+        """A design iteration's equilibria refined until the estimated relative error of its
+        objective (and c) is at most the preset's target (``accuracy.settle``); the estimate is
+        kept for the history row."""
+        self.settled = accuracy.settle(self.problem, self.optimisation.goals, self.engines, evaluation,
+                                       len(self.case.supports), self.target, self.fresh_estimates)
+        return self.settled[0]
+
     def _error_columns(self, step: DesignStep) -> dict:
-        """The history row's estimated relative errors (``optim.accuracy``): solved on the
+        """The history row's ``refined`` (the refinement steps ``accuracy.settle`` took) and its
+        estimated relative errors (``optim.accuracy``): those ``_settle`` computed, solved on the
         factorisation the engines hold (two triangular solves), else on a fresh one where that is
         cheap (``accuracy.FRESH_SECONDS``); NaN where there is neither."""
-        def estimate(fresh: bool):
-            return accuracy.estimate(self.problem, self.optimisation.goals, self.engines, step.evaluation,
-                                     step.objective, step.constraints, len(self.case.supports), fresh=fresh)
-
-        errors = estimate(False)
-        if errors is None and accuracy.affordable(self.problem, accuracy.FRESH_SECONDS):
-            errors = estimate(True)
+        if self.settled is not None and self.settled[0] is step.evaluation:
+            errors, refined = self.settled[1], self.settled[2].steps
+        else:  # an iteration that did not settle (none at present): estimated here
+            errors, refined = None, 0
+            for fresh in (False, True) if self.fresh_estimates else (False,):
+                errors = errors or accuracy.estimate(self.problem, self.optimisation.goals, self.engines,
+                                                     step.evaluation, step.objective, step.constraints,
+                                                     len(self.case.supports), fresh=fresh)
         names = error_column_names(self.case, self.problem.names)
         if errors is None:
-            return dict.fromkeys(names, float("nan"))
+            return {"refined": refined} | dict.fromkeys(names, float("nan"))
         rel = errors.relative()
         values = [rel["c"]] + (rel["c_cases"] if self.several else [])
         if self.posed:
             values += [rel["objective"]] + rel["constraints"]
         values += [v for per_case in rel["reactions"] for v in per_case]
-        return dict(zip(names, values))
+        return {"refined": refined} | dict(zip(names, values))
+
+    def _loop_accuracy(self) -> dict:
+        """summary.json's ``error_estimates["loop"]``: the preset's ``target`` on the design
+        iterations' estimated relative error of the objective (and c), how many iterations were
+        ``refined`` to meet it, and those that still exceed it (``above_target``: what the engine
+        could reach), from the history's ``refined`` and ``error_*`` columns."""
+        def reached(row) -> float:
+            values = [row.get("error_c", float("nan"))] + ([row.get("error_objective", float("nan"))] if self.posed else [])
+            return max((v for v in values if np.isfinite(v)), default=float("nan"))
+
+        rows = self.history
+        return {"target": self.target, "refined": sum(1 for r in rows if r.get("refined", 0)),
+                "refinement_steps": int(sum(r.get("refined", 0) for r in rows)),
+                "above_target": sum(1 for r in rows if reached(r) > self.target),
+                "unestimated": sum(1 for r in rows if not np.isfinite(reached(r)))}
 
     def _accurate(self, evaluation: Evaluation) -> tuple[Evaluation, float, list, dict | None]:
         """An evaluation's figures refined until the objective's estimated relative error is at
@@ -418,7 +449,7 @@ class Run:
                 self._dumps_of_each("final", len(history), chi, eqs)
             if self.case.output.zero_one and history:
                 extra.update(self._zero_one(chi))
-        extra["error_estimates"] = error_estimates(estimates, extra.pop("estimates_01", None))
+        extra["error_estimates"] = error_estimates(estimates, extra.pop("estimates_01", None), self._loop_accuracy())
         if "chi_01" in extra and problem.symmetry is not None:
             extra["chi_01"] = problem.symmetry.unfold(extra["chi_01"])
         chi, eqs = self._whole(chi, eqs)
@@ -545,13 +576,16 @@ def error_column_names(case: Case, names) -> list[str]:
     return out + [f"error_reaction_{s}{suffix}" for suffix in suffixes for s in range(len(case.supports))]
 
 
-def error_estimates(final: dict | None, zero_one: dict | None) -> dict | None:
+def error_estimates(final: dict | None, zero_one: dict | None, loop: dict | None = None) -> dict | None:
     """summary.json's ``error_estimates``: the relative estimates of the final design's figures
     (c, c_cases, objective, constraints, reactions) and of its 0-1 design's (c_01, c_01_cases,
-    objective_01, constraints_01), and how each was refined (``refined``, ``refined_01``)."""
-    if final is None and zero_one is None:
+    objective_01, constraints_01), how each was refined (``refined``, ``refined_01``), and the
+    design iterations' (``loop``, ``Run._loop_accuracy``)."""
+    if final is None and zero_one is None and loop is None:
         return None
     out = {"c": None, "objective": None, "c_01": None, "objective_01": None, "constraints": None}
+    if loop is not None:
+        out["loop"] = loop
     if final is not None:
         out |= {k: final[k] for k in ("c", "objective", "constraints", "c_cases", "reactions", "refined")}
     if zero_one is not None:
@@ -629,7 +663,7 @@ def _open_output(out, case: Case, problem: Problem, engines: list[Engine], overw
                            resume_history=state["history"] if state else None,
                            columns=([f"c_{n}" for n in names] if len(names) > 1 else [])
                            + reaction_column_names(names, len(case.supports), problem.lattice.axes)
-                           + history_columns(case) + error_column_names(case, names),
+                           + history_columns(case) + ["refined"] + error_column_names(case, names),
                            atom_types=problem.reported.atom_types)
     except Exception as err:  # noqa: BLE001 - any failure here must reach the other ranks, not leave them waiting
         refused = err

@@ -18,6 +18,12 @@ from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw
 # 1e-2 of the exact (Newton) optimum; balanced, within 1e-3 and a 0-1 design that differs from
 # the exact one in < 5 % of the particles; accurate, within 1e-4. ftol 3e-3 no longer converges.
 ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
+# solver.accuracy -> the largest estimated relative error of a design iteration's objective (and
+# c) that the loop accepts (``optim.accuracy.settle`` refines an equilibrium above it): the same
+# 1e-2 / 1e-3 / 1e-4 the presets hold c to. On the quick case no iteration's estimate reaches it
+# at any preset (largest 3.3e-5); the inverter's output, held by void-dominated regions, exceeds it
+# in about 1 iteration in 10 at balanced (docs/performance.md, "Error estimates").
+ACCURACY_TARGET = {"fast": 1e-2, "balanced": 1e-3, "accurate": 1e-4}
 
 # solver.load_steps = 'auto' for the nonlinear laws: from rest at the full load at once, Newton
 # and FIRE can land on an equilibrium off the loading path (measured on a 10 x 5 beam, a = 100:
@@ -258,7 +264,10 @@ class Solver(Section):
     min_style: Annotated[Literal["fire", "cg"], Field(description="LAMMPS minimiser")] = "fire"
     accuracy: Annotated[
         Literal["fast", "balanced", "accurate"],
-        Field(description="preset for ftol, fixed by benchmarks/optimization.py (docs/performance.md): fast 1e-3, balanced 3e-4, accurate 1e-5 of the largest load"),
+        Field(description="preset for ftol, fixed by benchmarks/optimization.py (docs/performance.md): fast 1e-3, "
+              "balanced 3e-4, accurate 1e-5 of the largest load; and for the estimated relative error of each "
+              "design iteration's objective (and c) above which its equilibrium is refined: fast 1e-2, "
+              "balanced 1e-3, accurate 1e-4 (the final and 0-1 figures: 1e-5 whatever the preset)"),
     ] = "balanced"
     ftol: Annotated[
         float | None,

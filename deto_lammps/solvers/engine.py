@@ -77,7 +77,7 @@ class Engine:
             exact = self._exact_tangent = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free)
         return exact_adjoint(*exact, bond_stiffness, eq, load)
 
-    def error_step(self, bond_stiffness: np.ndarray, eq: Equilibrium, held: bool = False):
+    def error_step(self, bond_stiffness: np.ndarray, eq: Equilibrium, held: bool = False, load: float = 1.0):
         """``(r, e)``, both ``(N, dim)`` and 0 on the held components: the out-of-balance force
         r = dPi/dx of ``eq`` (kN) and e = K_T^-1 r (mm), so that ``eq.positions - e`` is its exact
         equilibrium to first order (one Newton step) and l . e the error of any output l . u
@@ -85,9 +85,11 @@ class Engine:
         small-displacement equilibrium its own stiffness at rest), solved by ``exact_tangent``'s
         solver. ``held``: solve with the factorisation the engine already holds (``held_factors``,
         possibly of an earlier design: e is then approximate) instead of a fresh one; None where it
-        holds none, or where no solve succeeds (a singular tangent). Collective under MPI."""
+        holds none, or where no solve succeeds (a singular tangent). ``load``: the multiple of the
+        dead loads ``eq`` balances (a point of a load path). Collective under MPI."""
         potential, free, solver = self.exact_tangent()
-        return residual_step(potential, free, bond_stiffness, eq, self.held_factors() if held else None, held, solver)
+        return residual_step(potential, free, bond_stiffness, eq, self.held_factors() if held else None, held, solver,
+                             load)
 
     def exact_tangent(self):
         """``(potential, free, solver)``: the model's ``Potential`` on its free components, those
@@ -162,9 +164,10 @@ def exact_adjoint(potential: Potential, free: np.ndarray, bond_stiffness: np.nda
 
 
 def residual_step(potential: Potential, free: np.ndarray, bond_stiffness: np.ndarray, eq: Equilibrium,
-                  factors=None, held: bool = False, solver=None):
-    """``Engine.error_step`` on ``potential`` (its model's) and its ``free`` components:
-    ``factors`` solve with a held factorisation (``held``; None then: nothing held, no step)."""
+                  factors=None, held: bool = False, solver=None, load: float = 1.0):
+    """``Engine.error_step`` on ``potential`` (its model's) and its ``free`` components under
+    ``load`` x the dead loads: ``factors`` solve with a held factorisation (``held``; None then:
+    nothing held, no step)."""
     model = potential.model
     lattice = model.lattice
     u = eq.positions - lattice.positions
@@ -173,9 +176,9 @@ def residual_step(potential: Potential, free: np.ndarray, bond_stiffness: np.nda
             e0 = lattice.bond_vectors / lattice.diameter
             tension = model.bond_tension(bond_stiffness, eq.elongation)[:, None] * e0
             gradient = (network_gradient(lattice.bonds, tension, lattice.n_particles, lattice.mirrors)
-                        + model.spring_gradient(u) - model.force)
+                        + model.spring_gradient(u) - load * model.force)
         else:
-            gradient = potential.gradient(eq.positions, bond_stiffness)
+            gradient = potential.gradient(eq.positions, bond_stiffness, load)
     except OutOfRange:
         return None
     r = gradient.ravel()[free]
