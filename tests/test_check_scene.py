@@ -160,7 +160,7 @@ def test_deto_check_reports_the_picks_on_stderr_and_keeps_stdout_json(tmp_path, 
     out, err = capsys.readouterr()
     resolved = json.loads(out)  # stdout is the resolved case and nothing else
     assert resolved == case_from_dict(data).to_dict()
-    lines = err.splitlines()
+    lines = [line for line in err.splitlines() if not line.startswith("# accuracy: ")]  # test_accuracy_targets
     assert lines[0].startswith("# 17 particles, 34 bonds (hex 2D, 6 x 2.598 mm), passive: 7 solid, 0 void")
     assert lines[1].startswith("# memory: 17 particles, 34 bonds; estimated peak memory 0.15 GB per rank (engine newton")
     assert lines[2:] == [
@@ -209,7 +209,7 @@ def test_deto_check_3d(tmp_path, capsys):
     assert main(["check", str(write_case(tmp_path, data, "c3d")), "--picture", str(png)]) == 0
     out, err = capsys.readouterr()
     json.loads(out)
-    lines = err.splitlines()
+    lines = [line for line in err.splitlines() if not line.startswith("# accuracy: ")]
     assert lines[0].startswith(f"# {lattice.n_particles} particles, {lattice.n_bonds} bonds (fcc 3D")
     assert lines.pop(1).startswith(f"# memory: {lattice.n_particles} particles, {lattice.n_bonds} bonds; estimated")
     lo, hi = round_mm(x[face].min(axis=0), 1.0), round_mm(x[face].max(axis=0), 1.0)

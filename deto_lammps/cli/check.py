@@ -80,6 +80,8 @@ def main(args, parser) -> int:
     if memory.estimate.tight:
         print("# memory: the estimate is above 80 % of what this node has available: the run may not fit",
               file=sys.stderr)
+    for line in accuracy_lines(case, problem):
+        print(f"# accuracy: {line}", file=sys.stderr)
     for line in format_selections(entries, lat.axes):
         print(line, file=sys.stderr)
     if not args.no_picture:
@@ -87,6 +89,42 @@ def main(args, parser) -> int:
     if case.solver.engine == "lammps":
         print(f"# {_lammps_line()}", file=sys.stderr)
     return EXIT_OK
+
+
+def accuracy_lines(case, problem) -> list[str]:
+    """What accuracy each figure of a run of ``case`` will have (``optim.accuracy``): the
+    loop's targets on the force and on the objective's estimated relative error, and whether the
+    final and 0-1 figures are refined to ``accuracy.ACCURATE`` or carry their estimate only."""
+    from deto_lammps.optim import accuracy
+    from deto_lammps.optim.goals import is_posed
+    from deto_lammps.setup.sections import ACCURACY_FTOL, ACCURACY_TARGET
+    from deto_lammps.solvers.assembly import factorisation_seconds
+
+    solver, lat = case.solver, problem.lattice
+    preset, target = solver.accuracy, ACCURACY_TARGET[solver.accuracy]
+    force = (f"|f| <= {solver.ftol:g} x the largest load" + ("" if solver.ftol == ACCURACY_FTOL[preset]
+                                                           else f" (solver.ftol, over the preset's {ACCURACY_FTOL[preset]:g})"))
+    posed = is_posed(case)
+    what = "the objective (and c)" if posed else "c"
+    how = ("chord steps on the factorisation the engine holds, then Newton rounds and the minimiser"
+           if accuracy.affordable(problem, accuracy.REFINE_SECONDS) else
+           "chord steps on the factorisation the engine holds; no Newton rounds: a factorisation of this model's "
+           f"tangent takes over {accuracy.REFINE_SECONDS:g} s")
+    seconds = factorisation_seconds(lat.dim * lat.n_particles, lat.dim)
+    lines = [f"solver.accuracy = {preset!r}: every design iteration's equilibrium to {force}, and to an estimated "
+             f"relative error of {what} of at most {target:g}, refined where above ({how}); history.csv's refined "
+             "and error_* columns say what each iteration reached"]
+    figures = "the final design's figures" + (" and the 0-1 design's" if case.output.zero_one else "")
+    if accuracy.affordable(problem, accuracy.ONE_OFF_SECONDS):
+        lines.append(f"{figures} ({'c, objective, constraints' if posed else 'c, c per load case'}): refined to {accuracy.ACCURATE:g} relative whatever the "
+                     "preset, or to what the engine can reach (summary.json's error_estimates: refined.reached)")
+    else:
+        lines.append(f"{figures}: estimated only, not refined (a factorisation of this model's tangent is estimated "
+                     f"at {seconds:.0f} s, over {accuracy.ONE_OFF_SECONDS:g} s); each carries its estimate in "
+                     "summary.json's error_estimates")
+    lines.append(("reactions and constraints" if posed else "reactions") + " carry their estimates (error_* columns, "
+                 "error_estimates) without a target of their own")
+    return lines
 
 
 def _picture(args, case, problem, entries) -> Path:

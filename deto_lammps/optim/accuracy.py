@@ -39,6 +39,10 @@ most this long (``assembly.factorisation_seconds``); larger models solve with th
 the engine holds (the predictor's chord), or go without an estimate."""
 ONE_OFF_SECONDS = 120.0
 """The same for the final and the 0-1 figures, estimated once per run."""
+REFINE_SECONDS = 5.0
+"""A design iteration whose estimate stays above its target after the chord steps is refined by
+Newton rounds (``refine``) where a factorisation of the tangent is estimated at most this long;
+larger models keep what the chord steps reached."""
 POINT_SECONDS = 5.0
 """The same for each point of a load-displacement curve (``apps.curves``; 20 points by default);
 larger models solve with the factorisation the curve's engine holds, or go without an estimate."""
@@ -237,15 +241,17 @@ class Settled:
         return not self.reached > self.target
 
 
-def settle(problem, goals, engines, evaluation, n_supports: int, target: float, fresh: bool):
+def settle(problem, goals, engines, evaluation, n_supports: int, target: float, fresh: bool,
+           newton_rounds: bool = True):
     """A design iteration's evaluation with its estimated relative error (``objective_error``) at
     most ``target``: ``(evaluation, errors, Settled)``. The estimate solves with the factorisation
     the engines hold (two triangular solves per load case), else with a fresh one where ``fresh``
     (a cheap factorisation, ``FRESH_SECONDS``); without either it goes unchecked (errors None).
     Above the target: up to ``CHORD_STEPS`` chord steps x - e on the same factorisation (each
-    re-estimated, kept while it lowers the estimate), then ``refine`` (Newton steps on the exact
-    tangent, then the engine's minimiser) down to the target or what the engine can reach; the
-    engines then start their next solve from the equilibria kept."""
+    re-estimated, kept while it lowers the estimate), then, with ``newton_rounds`` (a model cheap
+    to factorise, ``REFINE_SECONDS``), ``refine`` (Newton steps on the exact tangent, then the
+    engine's minimiser) down to the target or what the engine can reach; the engines then start
+    their next solve from the equilibria kept."""
     from deto_lammps.optim.loop import evaluation_from
 
     chi = evaluation.chi
@@ -274,7 +280,7 @@ def settle(problem, goals, engines, evaluation, n_supports: int, target: float, 
             break
         out.chord_steps += 1
         evaluation, errors, out.reached = _with_residuals(trial, trial_errors), trial_errors, reached
-    if not out.met:
+    if not out.met and newton_rounds:
         seen: dict[int, tuple] = {}
 
         def measure(eqs) -> float:

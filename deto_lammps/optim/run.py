@@ -142,6 +142,7 @@ class Run:
         self.target = ACCURACY_TARGET[case.solver.accuracy]
         """The estimated relative error of the objective (and c) a design iteration's equilibria are refined to."""
         self.fresh_estimates = accuracy.affordable(problem, accuracy.FRESH_SECONDS)
+        self.newton_rounds = accuracy.affordable(problem, accuracy.REFINE_SECONDS)
         self.settled: tuple | None = None
         """The last design iteration's ``accuracy.settle``: (evaluation, errors, Settled)."""
 
@@ -274,7 +275,8 @@ class Run:
         objective (and c) is at most the preset's target (``accuracy.settle``); the estimate is
         kept for the history row."""
         self.settled = accuracy.settle(self.problem, self.optimisation.goals, self.engines, evaluation,
-                                       len(self.case.supports), self.target, self.fresh_estimates)
+                                       len(self.case.supports), self.target, self.fresh_estimates,
+                                       self.newton_rounds)
         return self.settled[0]
 
     def _error_columns(self, step: DesignStep) -> dict:
@@ -319,8 +321,9 @@ class Run:
         """An evaluation's figures refined until the objective's estimated relative error is at
         most ``accuracy.ACCURATE`` (or what the engines reach): (evaluation, objective,
         constraints, its ``error_estimates`` entries: the relative estimates, and ``refined``
-        with the rounds taken and the estimate reached); the estimates are None on a model too
-        large to factorise once (``accuracy.ONE_OFF_SECONDS``) whose engines hold no factorisation."""
+        with the rounds taken and the estimate reached). A model too large to factorise once
+        (``accuracy.ONE_OFF_SECONDS``) is not refined: its figures carry the estimate on the
+        factorisation its engines hold, or None where they hold none."""
         problem, goals = self.problem, self.optimisation.goals
         fresh = accuracy.affordable(problem, accuracy.ONE_OFF_SECONDS)
         seen: dict[int, tuple] = {}
@@ -335,8 +338,11 @@ class Run:
             return accuracy.objective_error(errors)
 
         first = tuple(evaluation.equilibria)
-        with phase("refining the figures"):
-            done = accuracy.refine(problem, self.engines, evaluation.chi, first, figures)
+        if fresh:
+            with phase("refining the figures"):
+                done = accuracy.refine(problem, self.engines, evaluation.chi, first, figures)
+        else:  # too large to factorise even once: the figures carry their estimate (held factors) only
+            done = accuracy.Refinement(reached=figures(first), equilibria=first)
         ev, objective, constraints, errors, _ = seen[id(done.equilibria)]
         if errors is None:
             return ev, objective, constraints, None
