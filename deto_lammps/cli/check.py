@@ -14,7 +14,9 @@ def add_parser(sub) -> None:
     check = sub.add_parser(
         "check", help="validate a case, print it resolved with every default, and show what each selector picks",
         description="Print the resolved case (every default included) as JSON on stdout. On stderr: one summary "
-        "line (particles, bonds, load cases, passive particles), then one line per support, load and passive "
+        "line (particles, bonds, load cases, passive particles), the memory a run needs, what accuracy each figure "
+        "of a run will have (the preset's targets on the force and on each design iteration's estimated objective "
+        "error; the final and 0-1 figures refined to 1e-5 or estimated only), then one line per support, load and passive "
         "region with the particles it picks: how many, and their positions (up to 6) or their bounding box, in "
         "mm. Writes a picture of the model with them marked (supports, loads as arrows, passive regions) and "
         "says where.")
@@ -116,7 +118,7 @@ def accuracy_lines(case, problem) -> list[str]:
              "and error_* columns say what each iteration reached"]
     figures = "the final design's figures" + (" and the 0-1 design's" if case.output.zero_one else "")
     if accuracy.affordable(problem, accuracy.ONE_OFF_SECONDS):
-        lines.append(f"{figures} ({'c, objective, constraints' if posed else 'c, c per load case'}): refined to {accuracy.ACCURATE:g} relative whatever the "
+        lines.append(f"{figures} ({'c, objective, constraints' if posed else 'c'}{', per load case' if len(problem.names) > 1 else ''}): refined to {accuracy.ACCURATE:g} relative whatever the "
                      "preset, or to what the engine can reach (summary.json's error_estimates: refined.reached)")
     else:
         lines.append(f"{figures}: estimated only, not refined (a factorisation of this model's tangent is estimated "

@@ -13,8 +13,9 @@ def add_parser(sub) -> None:
         "curve", help="the load-displacement curve of a run's design (or of a case's uniform design)",
         description="Ramp the controlled displacement (or the load) of a run's final design, its 0-1 design, or a "
         "case file's uniform start design, with an equilibrium at each step: curve.csv (step, scale, displacement "
-        "mm, reaction kN, strain_energy J, c J), curve.json (initial stiffness, peak reaction = strength, "
-        "displacement at the peak, why it ended early) and curve.png.")
+        "mm, reaction kN, strain_energy J, c J, and the estimated relative error of each: error_displacement, "
+        "error_reaction, error_strain_energy, error_c), curve.json (initial stiffness, peak reaction = strength, "
+        "displacement at the peak, why it ended early, and error_estimates of each) and curve.png.")
     curve.add_argument("source", type=Path, help="output folder of a run, or a case file")
     curve.add_argument("--design", default="final", help="for a run folder: final (default) or 01")
     curve.add_argument("--steps", type=int, default=20, help="equal steps from rest to --to (default 20)")
@@ -48,6 +49,8 @@ def main(args, parser) -> int:
         f"peak {s['peak_reaction']:.6g} kN at {s['displacement_at_peak']:.6g} mm"
         + (" (where the curve ended)" if curve.ended and s["peak_is_last_point"]
            else " (the last point: the peak lies further)" if s["peak_is_last_point"] else ""))
-    print(f"deto: curve of {args.source}: initial stiffness {s['initial_stiffness']:.6g} kN/mm, {peak}; "
+    largest = [v for v in s["error_estimates"]["largest"].values() if v is not None]
+    errors = f"; estimated relative errors up to {max(largest):.2g} (curve.csv error_*)" if largest else ""
+    print(f"deto: curve of {args.source}: initial stiffness {s['initial_stiffness']:.6g} kN/mm, {peak}{errors}; "
           f"wrote {folder}/curve.csv, curve.json, curve.png")
     return EXIT_OK

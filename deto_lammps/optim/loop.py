@@ -2,6 +2,7 @@
 
     chi = design.chi(x, beta)                              the particles' chi (x itself, or filtered/projected)
     evaluation = evaluate_all(problem, engines, chi)      equilibrium of each load case, c (Eq. 9)
+    evaluation = settle(evaluation)                       refined to the preset's error target (optim.accuracy)
     dc = design.backward(x, beta, d objective / dchi)     Eq. 13 or the adjoint, filter (Eq. 20)
     x_next = updater.step(problem, design, x, ...)         optimality criteria (Eq. 5) or MMA
     change = max |x_next - x|                              converged when <= optimizer.tol
