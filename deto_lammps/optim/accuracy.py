@@ -264,23 +264,24 @@ def settle(problem, goals, engines, evaluation, n_supports: int, target: float, 
             errors = estimate(problem, goals, engines, ev, objective, constraints, n_supports, fresh=True)
         return errors
 
+    agreed = engines[0].any_rank  # under MPI every rank takes the same branch (collective solves follow)
     errors = estimated(evaluation)
     found = objective_error(errors)
     out = Settled(found, found, target)
-    if out.met or not np.isfinite(found):  # NaN: nothing to estimate with, nothing to refine on
+    if not agreed(not out.met and bool(np.isfinite(found))):  # NaN: nothing to estimate with, nothing to refine on
         return evaluation, errors, out
-    while out.chord_steps < CHORD_STEPS and not out.met:
+    while out.chord_steps < CHORD_STEPS and agreed(not out.met):
         eqs = []
         for model, eq, (_, e) in zip(problem.models, evaluation.equilibria, errors.steps):
             eqs.append(eq if eq.small_displacement else corrected(model, model.bond_stiffness(chi), eq, e))
         trial = evaluation_from(problem, chi, eqs, evaluation.seconds)
         trial_errors = estimated(trial)
         reached = objective_error(trial_errors)
-        if not reached < out.reached:  # the held factorisation no longer contracts: Newton's turn
+        if agreed(not reached < out.reached):  # the held factorisation no longer contracts: Newton's turn
             break
         out.chord_steps += 1
         evaluation, errors, out.reached = _with_residuals(trial, trial_errors), trial_errors, reached
-    if not out.met and newton_rounds:
+    if agreed(not out.met) and newton_rounds:
         seen: dict[int, tuple] = {}
 
         def measure(eqs) -> float:
