@@ -149,12 +149,14 @@ def rows_of(name: str, preset: str, folder: Path) -> list[dict]:
     constraints = summary.get("constraints") or []
     cap = cap_of(name, preset)
     how = ["as shipped" if cap is None else f"cap {cap}"] + [o.split(".")[-1] for o in OVERRIDES.get(name, [])]
+    if summary["status"] == "failed":
+        how.append("failed")
     common = {"case": name, "preset": preset, "run": " ".join(how),
               "iterations": summary["iterations"], "status": summary["status"],
               "wall_seconds": summary["wall_seconds"]}
     refined = {"": (est.get("refined") or {}), "_01": (est.get("refined_01") or {})}
-    seconds = {"": timings[0]["seconds"] if timings else float("nan"),
-               "_01": timings[1]["seconds"] if len(timings) > 1 else float("nan")}
+    order = [w for w in ("", "_01") if refined[w]]  # a failed run refines only its 0-1 design
+    seconds = dict.fromkeys(("", "_01"), float("nan")) | {w: t["seconds"] for w, t in zip(order, timings)}
     if exact_01 is not None and exact_01["why"]:
         print(f"# {name} {preset}: no exact equilibrium of the 0-1 design: {exact_01['why']}", flush=True)
     figures = [("c", summary["c"], est.get("c"), exact["c"], "", exact)]
@@ -190,13 +192,17 @@ def g(x, digits=2) -> str:
     return f"{x:.{digits}e}" if abs(x) < 1e-3 or abs(x) >= 1e4 else f"{x:.{digits + 4}g}"
 
 
+def seconds_text(x: float) -> str:
+    return "n/a" if math.isnan(x) else f"{x:.2f}"
+
+
 def table(rows: list[dict]) -> str:
     out = ["| case | preset | run | figure | reported | exact | estimate | true error | agrees | refinement rounds, s | wall s |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         out.append(f"| {r['case']} | {r['preset']} | {r['run']}, {r['iterations']} it. | {r['figure']} | "
                    f"{g(r['reported'], 4)} | {g(r['exact'], 4)} | {g(r['estimate'])} | {g(r['true_error'])} | "
-                   f"{'yes' if r['agrees'] else '**no**'} | {r['refine_rounds']}, {r['refine_seconds']:.2f} | "
+                   f"{'yes' if r['agrees'] else '**no**'} | {r['refine_rounds'] if r['refine_rounds'] is not None else '-'}, {seconds_text(r['refine_seconds'])} | "
                    f"{r['wall_seconds']:.1f} |")
     return "\n".join(out)
 
