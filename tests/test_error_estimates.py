@@ -135,3 +135,28 @@ def test_a_run_reports_its_estimates_and_refines_its_0_1_objective_to_the_exact_
     reported = summary["objective"]["value_01"]
     assert abs(reported - exact_01) <= max(FACTOR * estimates["objective_01"] * abs(reported), 1e-6)
     assert summary["c_01"] == pytest.approx(exact.c, rel=1e-5)
+
+
+def test_a_step_against_the_residual_marks_the_estimates_unbounded():
+    """r . e < 0 (the tangent indefinite along the step: FIRE stopped near a saddle) leaves the
+    first-order estimates meaningless: every figure's becomes UNBOUNDED, so that a refinement
+    goes on; the same state's step along the residual keeps its finite estimates."""
+    case = case_from_dict(inverter(solver={"engine": "newton", "ftol": 1e-14}))
+    problem = build_problem(case)
+    goals = goals_of(case, problem)
+    model = problem.models[0]
+    chi = np.full(problem.lattice.n_particles, 0.5)
+    engine = NewtonEngine(model, ftol=1e-14, max_iterations=200)
+    exact = evaluate_all(problem, [engine], chi)
+    d = np.random.default_rng(5).normal(0.0, 1e-6, model.lattice.positions.shape)
+    d[model.fixed] = 0.0
+    ev = evaluation_from(problem, chi, [accuracy.corrected(model, model.bond_stiffness(chi), exact.equilibria[0], -d)])
+    objective = goals.objective.value(problem, ev)
+    steps = accuracy.steps_of(problem, [engine], ev, fresh=True)
+    values = {"c": ev.c, "c_cases": list(ev.c_cases), "objective": objective, "constraints": []}
+    stable = accuracy.errors_of(problem, goals, ev, steps, len(case.supports), values)
+    flipped = accuracy.errors_of(problem, goals, ev, [(r, -e) for r, e in steps], len(case.supports), values)
+    assert not stable.indefinite and stable.relative()["c"] < 1e-2
+    assert flipped.indefinite
+    assert flipped.relative()["c"] == flipped.relative()["objective"] == accuracy.UNBOUNDED
+    assert accuracy.objective_error(flipped) == accuracy.UNBOUNDED

@@ -39,6 +39,13 @@ most this long (``assembly.factorisation_seconds``); larger models solve with th
 the engine holds (the predictor's chord), or go without an estimate."""
 ONE_OFF_SECONDS = 120.0
 """The same for the final and the 0-1 figures, estimated once per run."""
+INDEFINITE = 1e-9
+"""r . e below -INDEFINITE |r| |e| marks a state whose tangent is indefinite along the step (not
+round-off): FIRE stopped within its force tolerance on a saddle or a ridge (seen on a 3D 0-1
+design at the fast preset: estimate 6e-6, the stable equilibrium's c 0.54 away)."""
+UNBOUNDED = 1.0
+"""The relative estimate written where the first-order estimate says nothing (``Errors.indefinite``):
+as large as the figure itself, so that a refinement goes on and a reader does not trust it."""
 REFINE_SECONDS = 5.0
 """A design iteration whose estimate stays above its target after the chord steps is refined by
 Newton rounds (``refine``) where a factorisation of the tangent is estimated at most this long;
@@ -65,14 +72,19 @@ class Errors:
     values: dict = field(default_factory=dict)
     steps: list | None = None
     """Per load case the ``(r, e)`` of ``Engine.error_step`` they came from."""
+    indefinite: bool = False
+    """Whether some load case's r . e < 0: the tangent is indefinite along the step, so the state
+    is not near a stable equilibrium and the first-order estimates say nothing (``UNBOUNDED``)."""
 
     def relative(self) -> dict:
-        """summary.json's ``error_estimates``: each |error| / |value|."""
+        """summary.json's ``error_estimates``: each |error| / |value| (``UNBOUNDED`` for every
+        figure but the volume where ``indefinite``)."""
         v = self.values
-        return {"c": _relative(self.c, v["c"]),
-                "c_cases": [_relative(e, c) for e, c in zip(self.c_cases, v["c_cases"])],
-                "objective": _relative(self.objective, v["objective"]),
-                "constraints": [_relative(e, c) for e, c in zip(self.constraints, v["constraints"])],
+        bound = (lambda e, value: UNBOUNDED if e != 0.0 else 0.0) if self.indefinite else _relative
+        return {"c": bound(self.c, v["c"]),
+                "c_cases": [bound(e, c) for e, c in zip(self.c_cases, v["c_cases"])],
+                "objective": bound(self.objective, v["objective"]),
+                "constraints": [bound(e, c) for e, c in zip(self.constraints, v["constraints"])],
                 "reactions": [[_relative(float(np.linalg.norm(e)), float(np.linalg.norm(r)))
                                for e, r in zip(err, value)] for err, value in zip(self.reactions, v["reactions"])]}
 
@@ -130,6 +142,7 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
     ``values``: the reported figures (c, c_cases, objective, constraints)."""
     chi = evaluation.chi
     dc_cases = [problem.factor * -0.5 * float(np.sum(r * e)) for r, e in steps]
+    indefinite = any(float(np.sum(r * e)) < -INDEFINITE * float(np.linalg.norm(r) * np.linalg.norm(e)) for r, e in steps)
     dc = float(np.dot(problem.weights, dc_cases))
     reactions, reaction_values = [], []
     for model, eq, (_, e) in zip(problem.models, evaluation.equilibria, steps):
@@ -147,7 +160,7 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
         return float(e[response.particles, response.axis].mean())
 
     return Errors(dc, dc_cases, response_error(goals.objective), [response_error(c) for c in goals.constraints],
-                  reactions, values | {"reactions": reaction_values}, list(steps))
+                  reactions, values | {"reactions": reaction_values}, list(steps), indefinite)
 
 
 def estimate(problem, goals, engines, evaluation, objective: float, constraints, n_supports: int,
