@@ -1,5 +1,6 @@
-"""The LAMMPS data file of a model (``atom_style bond``, one bond type per bond) and the text of
-bond coefficients. Lengths in mm, stiffness in kN/mm; read by LAMMPS, OVITO, MDAnalysis and ase.
+"""The LAMMPS data file of a model (``atom_style bond``, one bond type per bond, or the types
+given: one for all bonds on the per-atom weights route) and the text of bond coefficients.
+Lengths in mm, stiffness in kN/mm; read by LAMMPS, OVITO, MDAnalysis and ase.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from deto_lammps.mechanics.model import Model
 
 def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
                bond_stiffness: np.ndarray | None = None, atom_types: np.ndarray | None = None,
-               bond_coeffs: tuple[str, str] | None = None) -> Path:
-    """``atom_style bond`` data file, one bond type per bond, no fix sections.
+               bond_coeffs: tuple[str, str] | None = None, bond_types: np.ndarray | None = None) -> Path:
+    """``atom_style bond`` data file, one bond type per bond (or ``bond_types``), no fix sections.
 
-    Atom IDs are particle index + 1; bond ID = bond type = bond index + 1. Atom types:
+    Atom IDs are particle index + 1; bond ID = bond type = bond index + 1 (``bond_types``: each
+    regular bond's 1-based type instead, e.g. one type for all bonds, whose stiffness then comes
+    from per-atom weights: ``solvers.lammps.weights``; no ``Bond Coeffs`` with it). Atom types:
     1 free, 2 supported, 3 loaded. The box is the lattice's bounding box padded by D (in 2D
     z spans +-D/2 around the plane z = 0).
     With ``bond_stiffness`` (kN/mm per bond) it also holds ``Bond Coeffs`` for the model's law
@@ -32,8 +35,13 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     x = lat.positions
     pad = lat.diameter
     n, m = lat.n_particles, lat.n_regular_bonds  # a half model's mirror bonds are fixes (solvers/lammps/inputs.py)
+    bond_ids = np.arange(1, m + 1)
+    if bond_types is not None and (bond_stiffness is not None or bond_coeffs is not None):
+        raise ValueError("write_data: bond_types (a few bond types) and per-bond Bond Coeffs exclude each other")
+    types_of_bonds = bond_ids if bond_types is None else np.asarray(bond_types, dtype=np.int64)[:m]
+    n_bond_types = m if bond_types is None else int(types_of_bonds.max(initial=1))
     out = io.StringIO()
-    out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{m} bond types\n\n")
+    out.write(f"{title}\n\n{n} atoms\n{m} bonds\n3 atom types\n{n_bond_types} bond types\n\n")
     out.write(f"{x[:, 0].min() - pad:.16g} {x[:, 0].max() + pad:.16g} xlo xhi\n")
     out.write(f"{x[:, 1].min() - pad:.16g} {x[:, 1].max() + pad:.16g} ylo yhi\n")
     if lat.dim == 3:
@@ -51,12 +59,12 @@ def write_data(path: str | Path, model: Model, title: str = "deto_lammps model",
     out.write("\nAtoms # bond\n\n")
     types = types_of(model.fixed, model.force) if atom_types is None else atom_types
     coordinates = [x[:, a] for a in range(lat.dim)] + [np.zeros(n)] * (3 - lat.dim)
-    bond_ids, ends = np.arange(1, m + 1), lat.bonds[:m]
+    ends = lat.bonds[:m]
     with replacing(path) as tmp, open(tmp, "w") as file:
         file.write(out.getvalue())
         write_rows(file, [np.arange(1, n + 1), np.ones(n), types, *coordinates], ["%d", "%d", "%d"] + ["%.16g"] * 3)
         file.write("\nBonds\n\n")
-        write_rows(file, [bond_ids, bond_ids, ends[:, 0] + 1, ends[:, 1] + 1], ["%d"] * 4)
+        write_rows(file, [bond_ids, types_of_bonds, ends[:, 0] + 1, ends[:, 1] + 1], ["%d"] * 4)
     return path
 
 

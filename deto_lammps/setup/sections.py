@@ -294,10 +294,12 @@ class Solver(Section):
               "check says which and why"),
     ] = "auto"
     bond_coefficients: Annotated[
-        Literal["auto", "memory", "text"],
+        Literal["auto", "memory", "text", "weights"],
         Field(description="how bond stiffness reaches LAMMPS each iteration: 'memory' (copied from the "
               "array by the package's bond_style deto plugin, exact), 'text' (bond_coeff lines through "
-              "an include file), 'auto' (memory where the plugin builds, else text)"),
+              "an include file), 'weights' (one bond type for all bonds and a per-atom weight w = chi^p: "
+              "the plugin forms k0 w_i w_j, equal to each bond's stiffness to a few units in the last "
+              "place; no per-bond coefficient), 'auto' (memory where the plugin builds, else text)"),
     ] = "auto"
     adjoint: Annotated[
         Literal["tangent", "perturbed"],

@@ -2,6 +2,15 @@
 //
 //   bond_style deto LAW A      LAW: harmonic tanh exp-tension-soft exp-compression-soft sinh morse
 //                              A:   nonlinearity parameter a (1/length), ignored by harmonic
+//   bond_style deto LAW A weights NAME
+//                              the stiffness of a bond between atoms i and j is K w_i w_j, K its
+//                              type's coefficient and w the per-atom double NAME of a
+//                              `fix property/atom NAME ghost yes` (d_NAME or NAME: a name the
+//                              fix defines with d_, e.g. d_deto_w); the ghosts' values must be
+//                              current, which `ghost yes` makes them from each run's setup on.
+//                              One bond type then serves every bond, and no per-bond coefficient
+//                              is needed (K w_i w_j is evaluated as (K w_a) w_b, a the end of
+//                              smaller atom ID: the same number whichever rank owns the bond)
 //   bond_coeff N K R0          K: small-strain bond stiffness (force/length), R0: rest length
 //   bond_coeff I*J memory ADDRESS COUNT R0
 //                              K of types I..J copied from COUNT = J - I + 1 doubles at ADDRESS in
@@ -102,7 +111,11 @@ namespace LAMMPS_NS {
 
 class BondDeto : public Bond {
  public:
-  BondDeto(LAMMPS *lmp) : Bond(lmp), law(HARMONIC), a(1.0), k(nullptr), r0(nullptr) { writedata = 1; }
+  BondDeto(LAMMPS *lmp) :
+      Bond(lmp), law(HARMONIC), a(1.0), k(nullptr), r0(nullptr), weight_index(-1)
+  {
+    writedata = 1;
+  }
 
   ~BondDeto() override
   {
@@ -115,30 +128,65 @@ class BondDeto : public Bond {
 
   void settings(int narg, char **arg) override
   {
-    if (narg != 2) error->all(FLERR, "Illegal bond_style deto command: expected LAW A");
+    if (narg != 2 && !(narg == 4 && strcmp(arg[2], "weights") == 0))
+      error->all(FLERR, "Illegal bond_style deto command: expected LAW A or LAW A weights NAME");
     law = -1;
     for (int i = 0; i < n_laws; ++i)
       if (strcmp(arg[0], law_names[i]) == 0) law = i;
     if (law < 0) error->all(FLERR, std::string("bond_style deto: unknown law ") + arg[0]);
     a = utils::numeric(FLERR, arg[1], false, lmp);
     if (!(a > 0.0)) error->all(FLERR, "bond_style deto: A must be > 0");
+    weight_name.clear();
+    weight_index = -1;
+    if (narg == 4) {
+      // fix property/atom d_NAME stores its values under NAME
+      weight_name = (strncmp(arg[3], "d_", 2) == 0) ? arg[3] + 2 : arg[3];
+      if (weight_name.empty()) error->all(FLERR, "bond_style deto weights: empty property name");
+    }
+  }
+
+  // the weights' per-atom property, looked up at the start of every run (it may be defined
+  // after bond_style, and LAMMPS renumbers custom properties when one is removed)
+  void init_style() override
+  {
+    if (weight_name.empty()) return;
+    int flag = -1, cols = -1;
+    weight_index = atom->find_custom(weight_name.c_str(), flag, cols);
+    if (weight_index < 0 || flag != 1 || cols != 0)
+      error->all(FLERR, "bond_style deto weights: no per-atom double property d_" + weight_name +
+                            " (define it with fix property/atom d_" + weight_name + " ghost yes)");
   }
 
   void compute(int eflag, int vflag) override
   {
     ev_init(eflag, vflag);
+    if (weight_name.empty())
+      dispatch<false>(eflag);
+    else
+      dispatch<true>(eflag);
+  }
+
+  template <bool WEIGHTS> void dispatch(int eflag)
+  {
     switch (law) {
-      case TANH: loop<TANH>(eflag); break;
-      case EXP_TENSION_SOFT: loop<EXP_TENSION_SOFT>(eflag); break;
-      case EXP_COMPRESSION_SOFT: loop<EXP_COMPRESSION_SOFT>(eflag); break;
-      case SINH: loop<SINH>(eflag); break;
-      case MORSE: loop<MORSE>(eflag); break;
-      default: loop<HARMONIC>(eflag);
+      case TANH: loop<TANH, WEIGHTS>(eflag); break;
+      case EXP_TENSION_SOFT: loop<EXP_TENSION_SOFT, WEIGHTS>(eflag); break;
+      case EXP_COMPRESSION_SOFT: loop<EXP_COMPRESSION_SOFT, WEIGHTS>(eflag); break;
+      case SINH: loop<SINH, WEIGHTS>(eflag); break;
+      case MORSE: loop<MORSE, WEIGHTS>(eflag); break;
+      default: loop<HARMONIC, WEIGHTS>(eflag);
     }
   }
 
-  // the force loop with the law fixed at compile time, so that each law's loop is branch-free
-  template <int LAW> void loop(int eflag)
+  // K w_i w_j as (K w_a) w_b, a the end of smaller atom ID
+  inline double weighted(double k_type, const double *w, const tagint *tag, int i1, int i2) const
+  {
+    return (tag[i1] < tag[i2]) ? (k_type * w[i1]) * w[i2] : (k_type * w[i2]) * w[i1];
+  }
+
+  // the force loop with the law (and the weights or not) fixed at compile time, so that each
+  // law's loop is branch-free
+  template <int LAW, bool WEIGHTS> void loop(int eflag)
   {
     double ebond = 0.0, g = 0.0, dg = 0.0, fbond;
     double **x = atom->x;
@@ -148,6 +196,8 @@ class BondDeto : public Bond {
     const int nlocal = atom->nlocal;
     const int newton_bond = force->newton_bond;
     const double ia = 1.0 / a;
+    const double *w = WEIGHTS ? weights() : nullptr;
+    const tagint *tag = atom->tag;
 
     for (int n = 0; n < nbondlist; n++) {
       const int i1 = bondlist[n][0];
@@ -158,8 +208,9 @@ class BondDeto : public Bond {
       const double delz = x[i1][2] - x[i2][2];
       const double r = std::sqrt(delx * delx + dely * dely + delz * delz);
       law_eval<LAW>(a, ia, r - r0[type], g, dg);
-      fbond = (r > 0.0) ? -k[type] * dg / r : 0.0;
-      if (eflag) ebond = k[type] * g;
+      const double kb = WEIGHTS ? weighted(k[type], w, tag, i1, i2) : k[type];
+      fbond = (r > 0.0) ? -kb * dg / r : 0.0;
+      if (eflag) ebond = kb * g;
       if (newton_bond || i1 < nlocal) {
         f[i1][0] += delx * fbond;
         f[i1][1] += dely * fbond;
@@ -206,7 +257,7 @@ class BondDeto : public Bond {
     for (int i = 1; i <= atom->nbondtypes; i++) fprintf(fp, "%d %.17g %.17g\n", i, k[i], r0[i]);
   }
 
-  double single(int type, double rsq, int, int, double &fforce) override
+  double single(int type, double rsq, int i, int j, double &fforce) override
   {
     double r = std::sqrt(rsq), g, dg, d = r - r0[type], ia = 1.0 / a;
     switch (law) {
@@ -217,8 +268,9 @@ class BondDeto : public Bond {
       case MORSE: law_eval<MORSE>(a, ia, d, g, dg); break;
       default: law_eval<HARMONIC>(a, ia, d, g, dg);
     }
-    fforce = (r > 0.0) ? -k[type] * dg / r : 0.0;
-    return k[type] * g;
+    const double kb = weight_name.empty() ? k[type] : weighted(k[type], weights(), atom->tag, i, j);
+    fforce = (r > 0.0) ? -kb * dg / r : 0.0;
+    return kb * g;
   }
 
   void *extract(const char *str, int &dim) override
@@ -248,9 +300,18 @@ class BondDeto : public Bond {
     }
   }
 
+  // the current array of the weights (Atom may reallocate it as atoms arrive)
+  const double *weights()
+  {
+    if (weight_index < 0) init_style();
+    return atom->dvector[weight_index];
+  }
+
   int law;
   double a;
   double *k, *r0;
+  std::string weight_name;    // the weights' per-atom property (without d_), empty: per-type K alone
+  int weight_index;           // its index in Atom::dvector, from init_style
 
   void allocate()
   {

@@ -121,7 +121,7 @@ class LammpsEngine(Engine):
 
     @property
     def coefficients(self) -> str:
-        """How bond stiffness reaches LAMMPS: ``memory`` or ``text`` (``session.coefficient_route``)."""
+        """How bond stiffness reaches LAMMPS: ``memory``, ``text`` or ``weights`` (``session.coefficient_route``)."""
         return self.session.coefficients
 
     @property

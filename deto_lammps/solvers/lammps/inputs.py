@@ -245,17 +245,31 @@ def boundary_conditions(model: Model) -> str:
     return "\n".join(part for part in parts if part)
 
 
+def weights_commands(name: str) -> str:
+    """The per-atom weights of ``bond_style deto ... weights NAME`` (``solvers.lammps.weights``):
+    a ``fix property/atom`` whose ghost atoms carry the values too (``ghost yes``: communicated
+    whenever LAMMPS builds its ghosts, at the setup of every minimisation and at each
+    re-neighbouring), so that a bond whose other end another rank owns sees its weight. 0 until
+    the engine writes them."""
+    return f"fix             deto_w all property/atom {name} ghost yes"
+
+
 def render_input(model: Model, data_file: str | Path, min_style: str, dmax: float, min_modify: str = "",
-                 prefer_plugin: bool = False) -> str:
+                 prefer_plugin: bool = False, weights: str | None = None) -> str:
     """The model's LAMMPS input from ``templates/model.in``. Where the law's route is the plugin
     (``laws.LammpsRoute.plugin``), the engine has registered ``bond_style deto`` with the
-    instance beforehand (``plugin.register_bond_style``)."""
+    instance beforehand (``plugin.register_bond_style``). ``weights``: the per-atom property
+    (``d_NAME``) of ``bond_style deto ... weights``, which the plugin then multiplies each bond
+    type's coefficient by at both ends (the data file's few bond types: ``io.lammps_data.write_data``)."""
     d = model.lattice.diameter
-    route = model.law.lammps_route(d, prefer_plugin=prefer_plugin)
+    route = model.law.lammps_route(d, prefer_plugin=prefer_plugin or weights is not None)
+    if weights is not None and not route.plugin:
+        raise ValueError("per-atom bond weights need bond_style deto (the plugin)")
     return render_template("model.in", dict(
         comm_cutoff=f"{2.5 * d:.16g}",
         data_file=str(data_file),
-        bond_style=route.bond_style,
+        atom_properties="" if weights is None else weights_commands(weights),
+        bond_style=route.bond_style + ("" if weights is None else f" weights {weights}"),
         bond_coeff_tail=coefficient_tail(route),
         skin=f"{0.3 * d:.16g}",
         boundary_conditions=boundary_conditions(model),

@@ -2,7 +2,8 @@
 
 The session writes the model's data file and input, starts LAMMPS on the communicator, hands it
 the bond stiffness (``memory``: one ``bond_coeff * memory`` copy through ``bond_style deto``;
-``text``: the changed bonds' lines in one include file), places the atoms and reads them back,
+``text``: the changed bonds' lines in one include file; ``weights``: one bond type for all bonds
+and the per-atom weights w = chi^p of the owned atoms, ``bond_style deto ... weights``), places the atoms and reads them back,
 runs ``minimize`` (fix halt against runaways, FIRE's time step, the halving retries), reads its
 log's warnings and LAMMPS' own stress, and closes. Convergence is on the absolute force norm
 (``ftol * max|F|``), never on ``etol``: ``fix addforce`` energy is -F.x in absolute coordinates,
@@ -31,6 +32,7 @@ from deto_lammps.solvers.engine import EquilibriumError
 from deto_lammps.solvers.lammps.build import check_supported, current_build
 from deto_lammps.solvers.lammps.inputs import check_group_limit, load_commands, mirror_particles, render_input
 from deto_lammps.solvers.lammps.runtime import new_lammps
+from deto_lammps.solvers.lammps.weights import PROPERTY, BondWeights
 
 # FIRE starts every minimisation at dt and may grow it to tmax * dt. With warm starts most
 # equilibria need only tens to hundreds of steps, so growing dt from dtmax/10 (LAMMPS' default
@@ -55,13 +57,15 @@ def fire_timestep(mass: float, k_max: float, tmax: float = FIRE_TMAX) -> float:
     return float(dt)
 
 
-COEFFICIENT_ROUTES = ("auto", "memory", "text")
+COEFFICIENT_ROUTES = ("auto", "memory", "text", "weights")
+PLUGIN_ROUTES = ("memory", "weights")
+"""The routes that need the package's ``bond_style deto``."""
 
 
 def coefficient_route(asked: str, warned: set[str] | None = None) -> str:
-    """``memory`` or ``text``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
+    """``memory``, ``text`` or ``weights``: how bond stiffness reaches LAMMPS (``solver.bond_coefficients``).
 
-    ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
+    ``weights`` (asked for by name only): one bond type and per-atom weights (``lammps.weights``). ``auto`` is ``memory`` where the package's plugin builds (a C++ compiler is present or
     ``$DETO_LAMMPS_PLUGIN`` is set) on LAMMPS 23 Jun 2022 or newer, else ``text``, with one line
     on stderr saying why. ``warned``: the warnings already printed, which the caller keeps (a run
     keeps one for all its engines, so that it prints that line once); without it the line is printed.
@@ -163,9 +167,10 @@ class LammpsSession:
     """A LAMMPS instance that has read ``model``'s data file and input, on ``comm`` (``runtime.comm``;
     default its ``world()``), minimising as ``minimizer`` says.
 
-    ``coefficients``: how bond stiffness reaches LAMMPS, ``auto``, ``memory`` or ``text``
-    (``coefficient_route``; ``warned``: the warnings the run has printed); ``prefer_plugin``:
-    ``bond_style deto`` even on the text route (the memory route is on it). ``halt_bondmax``:
+    ``coefficients``: how bond stiffness reaches LAMMPS, ``auto``, ``memory``, ``text`` or
+    ``weights`` (``coefficient_route``; ``warned``: the warnings the run has printed);
+    ``prefer_plugin``: ``bond_style deto`` even on the text route (the memory and weights routes
+    are on it). ``halt_bondmax``:
     the bond length (mm) past which ``fix halt`` stops a minimisation (a law that saturates runs
     away past its limit load), or None. ``stops``: the run's ``interrupts.StopRequests``, which
     halt a minimisation on every rank at the same step. ``workdir``: where the data file and the
@@ -181,8 +186,10 @@ class LammpsSession:
         check_supported(current_build())  # before anything else: one line on an unsupported LAMMPS
         self.model, self.minimizer, self.stops = model, minimizer, stops or NoStops()
         self.coefficients = coefficient_route(coefficients, warned)
-        """``memory`` or ``text`` (``coefficient_route``)."""
-        prefer_plugin = prefer_plugin or self.coefficients == "memory"
+        """``memory``, ``text`` or ``weights`` (``coefficient_route``)."""
+        prefer_plugin = prefer_plugin or self.coefficients in PLUGIN_ROUTES
+        self.weights = BondWeights(model) if self.coefficients == "weights" else None
+        """The per-atom weights' bond types and factorisation (``lammps.weights``), on the weights route."""
         self.route = model.law.lammps_route(model.lattice.diameter, prefer_plugin=prefer_plugin)
         plugin = None
         if self.route.plugin:  # built (or found) before anything is written
@@ -194,11 +201,12 @@ class LammpsSession:
         self.log = LammpsLog(Path(log) if log else self.workdir / "lammps.log")
         min_modify = f"alpha0 {FIRE_ALPHA0} tmax {minimizer.fire_tmax}" if minimizer.style == "fire" else ""
         self.input = render_input(model, self.workdir / "model.data", minimizer.style, minimizer.dmax, min_modify,
-                                  prefer_plugin=prefer_plugin)
+                                  prefer_plugin=prefer_plugin, weights=None if self.weights is None else PROPERTY)
         """The input LAMMPS read after the data file (``templates/model.in``)."""
         self._halt_fix = None if halt_bondmax is None else (
             f"fix deto_halt all halt {RUNAWAY_CHECK_EVERY} bondmax > {halt_bondmax!r} error continue message no")
         self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
+        self._type_coefficients_sent = False  # the weights route's K_t, sent with the first weights
         self._load_scale = 1.0
         self._timestep = None
         self._stress_defined = False
@@ -225,7 +233,7 @@ class LammpsSession:
         lattice, path = self.model.lattice, self.workdir / "model.data"
         if self._writes_files:
             with phase(f"LAMMPS: writing the data file ({lattice.n_particles:,} atoms, {lattice.n_regular_bonds:,} bonds)"):
-                write_data(path, self.model)
+                write_data(path, self.model, bond_types=None if self.weights is None else self.weights.types)
         else:
             path.write_text("")
 
@@ -303,7 +311,9 @@ class LammpsSession:
         whole array from this process's memory, exactly and without text. ``text``: the changed
         bonds' lines through one include file (about twice as fast to parse as
         ``commands_string``); bonds between two particles held at a bound of chi keep exactly the
-        same stiffness, so late in a run most lines need not be formatted or parsed.
+        same stiffness, so late in a run most lines need not be formatted or parsed. ``weights``:
+        the per-atom weights w with k = k0 w_i w_j (read back from ``k``, ``lammps.weights``) into
+        the owned atoms' ``d_deto_w``; LAMMPS hands them to the ghosts at the next minimisation.
         """
         changed = np.flatnonzero(k != self._k_sent)
         if len(changed) == 0:
@@ -312,7 +322,9 @@ class LammpsSession:
         if m < len(k):
             self._send_mirror_stiffness(k[m:])
             changed = changed[changed < m]
-        if self.coefficients == "memory":
+        if self.weights is not None:
+            self._send_weights(k)
+        elif self.coefficients == "memory":
             values = np.ascontiguousarray(self.route.coefficient(k[:m]), dtype=np.float64)
             self.lmp.command(f"bond_coeff * memory {values.ctypes.data} {len(values)} {r0!r}")
         else:
@@ -322,6 +334,21 @@ class LammpsSession:
             self.lmp.command(f"include {include}")
         self._k_sent = k.copy()
         self.bonds_sent += len(changed)
+
+    def _send_weights(self, k: np.ndarray) -> None:
+        """The per-atom weights of stiffness ``k`` (kN/mm per bond) into the owned atoms' ``d_deto_w``
+        (every rank, by atom ID), and the bond types' coefficients K_t = share x k0 once."""
+        w = self.weights.weights(k)
+        if not self._type_coefficients_sent:
+            r0 = self.model.lattice.diameter
+            values = self.route.coefficient(self.weights.type_stiffness)
+            self.lmp.commands_string("\n".join(f"bond_coeff {t} {float(c)!r} {r0!r}"
+                                                for t, c in enumerate(values.tolist(), start=1)))
+            self._type_coefficients_sent = True
+        ids = self.lmp.numpy.extract_atom("id")
+        target = self.lmp.numpy.extract_atom(PROPERTY)
+        local = len(target)
+        target[:] = w[ids[:local] - 1]
 
     def _send_mirror_stiffness(self, k_mirror: np.ndarray) -> None:
         """A half model's mirror bonds' stiffness (kN/mm) into the per-atom ``d_deto_kmir_X`` of
