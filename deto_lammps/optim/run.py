@@ -468,7 +468,7 @@ class Run:
                         history=history, error=self.error, interrupted=self.interrupted, cycle_since=self.cycle_since,
                         problem=problem.reported, c_cases=c_cases, objective=summary_objective,
                         constraints=summary_constraints, law_note=self.elongations.note(
-                            self.case.solver.engine, getattr(self.engines[0], "coefficients", "memory") == "memory",
+                            self.case.solver.engine, getattr(self.engines[0], "coefficients", "memory") in ("memory", "weights"),
                             failed=self.error is not None), engine_seconds=self._engine_seconds(), **extra)
         if self.output:
             self.output.summary(result.summary())
