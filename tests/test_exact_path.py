@@ -83,6 +83,9 @@ class StallsBeyond:
                                    "residual in 15): no equilibrium near this state")
         return self.newton.equilibrium_from(start, k, load, path)
 
+    def error_step(self, *args, **kwargs):
+        return self.newton.error_step(*args, **kwargs)
+
 
 @pytest.mark.parametrize("control", ["displacement", "force"])
 def test_a_stall_on_a_stiff_curve_is_reported_as_a_stall_not_a_snap_back(rng, control):
