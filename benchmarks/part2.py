@@ -121,6 +121,15 @@ def load_curves() -> dict:
     return out
 
 
+END_MARKS = {"strain": "end", "stall": "stall", "limit": "limit", "branch": "snap"}
+"""The strength table's mark for each ``Curve.ended_by`` of a curve whose largest reaction is its last point."""
+
+
+def stalled(curve) -> bool:
+    """The curve's strength is only a lower bound: it ended at a stall on its largest reaction."""
+    return curve.get("ended_by") == "stall" and bool(curve["peak_is_last_point"])
+
+
 def ratio_table(curves, structure, key, fmt=".3f") -> list[str]:
     lines = ["| design \\ made of | " + " | ".join(LAWS) + " |", "|---" * (len(LAWS) + 1) + "|"]
     for design in LAWS:
@@ -128,7 +137,9 @@ def ratio_table(curves, structure, key, fmt=".3f") -> list[str]:
         for law in LAWS:
             own = curves[(structure, law, law)][key]
             value = curves[(structure, design, law)][key]
-            cells.append("" if own is None or value is None else format(value / own, fmt))
+            mark = " (stall)" if key == "peak_reaction" and (stalled(curves[(structure, design, law)])
+                                                              or stalled(curves[(structure, law, law)])) else ""
+            cells.append("" if own is None or value is None else format(value / own, fmt) + mark)
         lines.append(f"| optimised for {design} | " + " | ".join(cells) + " |")
     return lines
 
@@ -197,6 +208,8 @@ def findings(curves) -> list[str]:
         loss = {(dsg, law): curves[(structure, dsg, law)]["peak_reaction"] / curves[(structure, law, law)]["peak_reaction"]
                 for dsg in LAWS for law in strong}
         off = [v for (dsg, law), v in loss.items() if dsg != law]
+        unsure = sum(stalled(curves[(structure, dsg, law)]) or stalled(curves[(structure, law, law)])
+                     for dsg in LAWS for law in strong if dsg != law)
         worst = {dsg: min(loss[(dsg, law)] for law in strong) for dsg in LAWS}
         weakest = min(strong, key=lambda law: curves[(structure, law, law)]["peak_reaction"])
         robust = max(worst, key=worst.get)
@@ -206,7 +219,9 @@ def findings(curves) -> list[str]:
         lines += [
             f"**{structure}.** (1) Strength of a design made of a material it was not optimised for, relative to "
             f"the design optimised for that material: {min(off):.3f} to {max(off):.3f} "
-            f"({sum(v < 1 for v in off)} of {len(off)} combinations below 1). "
+            f"({sum(v < 1 for v in off)} of {len(off)} combinations below 1"
+            + (f"; {unsure} of them rest on a curve that ended at a stall, whose strength is a lower bound" if unsure else "")
+            + "). "
             f"(2) The weakest material here is {weakest} (lowest strength of its own optimum, "
             f"{curves[(structure, weakest, weakest)]['peak_reaction']:.4g} kN); the design with the best worst-case "
             f"strength ratio over the saturating materials is the one optimised for {robust} "
@@ -238,12 +253,14 @@ def report(curves, cycle) -> str:
             cells = []
             for law in LAWS:
                 c = curves[(structure, design, law)]
-                mark = "" if not c["peak_is_last_point"] else (" (end)" if c["ended"] else " (>=)")
+                mark = "" if not c["peak_is_last_point"] else f" ({END_MARKS.get(c.get('ended_by'), 'end') if c['ended'] else '>='})"
                 cells.append(f"{c['peak_reaction']:.4g}{mark}")
             lines.append(f"| optimised for {design} | " + " | ".join(cells) + " |")
         lines += ["", "(end): the largest reaction is the last point of a curve that ended where solid bonds pass 50 % "
-                  "strain (the network fails there); (>=): the curve was still rising at "
-                  f"{CURVE_REACH:g}x the design displacement.", "",
+                  "strain (the network fails there); (stall): of a curve that ended where Newton converged no "
+                  "equilibrium while the curve was still stiff (`Curve.ended_by = \"stall\"`: not a snap-back; the "
+                  "strength is at least this); (limit): at a limit point; (snap): before a snap-back to another "
+                  f"branch; (>=): the curve was still rising at {CURVE_REACH:g}x the design displacement.", "",
                   "Strength relative to the design optimised for the material (column):", ""]
         lines += ratio_table(curves, structure, "peak_reaction")
         lines += ["", "Secant stiffness at the design displacement (serviceability), relative to the design "

@@ -68,7 +68,7 @@ def stale_commits(repo: Path, head: dict) -> list[str]:
         full = _git(repo, "rev-parse", "--verify", "--quiet", f"{sha}^{{commit}}").stdout.strip()
         accepted.add(full or sha)
     later = [sha for sha in listed.stdout.split() if sha not in accepted]
-    return [_git(repo, "log", "-1", "--format=%h %s", sha).stdout.strip() for sha in later]
+    return [_git(repo, "log", "-1", "--format=%h %s", sha).stdout.strip()[:80] for sha in later]
 
 
 def judge(repo: Path, head: dict) -> str | None:
@@ -81,7 +81,7 @@ def judge(repo: Path, head: dict) -> str | None:
     later = stale_commits(repo, head)
     if len(later) > head["stale_after"]:
         return (f"{len(later)} later commit(s) change {' '.join(head['paths'])} (the page tolerates "
-                f"{head['stale_after']} unnamed): " + "; ".join(later[:8]) + ("; ..." if len(later) > 8 else ""))
+                f"{head['stale_after']} unnamed): " + "; ".join(later[:5]) + ("; ..." if len(later) > 5 else ""))
     return None
 
 
