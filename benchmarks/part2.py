@@ -220,7 +220,7 @@ def findings(curves) -> list[str]:
             f"**{structure}.** (1) Strength of a design made of a material it was not optimised for, relative to "
             f"the design optimised for that material: {min(off):.3f} to {max(off):.3f} "
             f"({sum(v < 1 for v in off)} of {len(off)} combinations below 1"
-            + (f"; {unsure} of them rest on a curve that ended at a stall, whose strength is a lower bound" if unsure else "")
+            + (f"; {unsure} of them {'rests' if unsure == 1 else 'rest'} on a curve that ended at a stall, whose strength is a lower bound" if unsure else "")
             + "). "
             f"(2) The weakest material here is {weakest} (lowest strength of its own optimum, "
             f"{curves[(structure, weakest, weakest)]['peak_reaction']:.4g} kN); the design with the best worst-case "
