@@ -70,7 +70,7 @@ def zero_one_kept(case, objective: float | None, objective_01: float | None) -> 
         change = ("project it to black and white with beta continuation: optimizer.filter = \"density\", "
                   "optimizer.projection = true, optimizer.beta_every = 25 (and optimizer.beta_max = 32 or more)")
     else:
-        change = (f"raise optimizer.beta_max (now {opt.beta_max:g}; cases/gripper.toml needs 128) so that the "
+        change = (f"raise optimizer.beta_max (now {opt.beta_max:g}; cases/gripper.toml needs 256) so that the "
                   "projected design ends black and white")
     unit = "" if UNITS[case.objective.kind] == "1" else f" {UNITS[case.objective.kind]}"
     warning = (f"the 0-1 design keeps {kept:.2f} of the continuous design's {case.objective.kind} "
