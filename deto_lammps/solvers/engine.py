@@ -71,11 +71,8 @@ class Engine:
         and 0 on the held ones, K_T the tangent stiffness at ``eq``: the adjoint of a response
         whose derivative in u is ``load`` (mm per kN). This default solves with the exact tangent
         of the model's geometrically nonlinear network (``exact_adjoint``, as ``solvers.exact.NewtonEngine``)."""
-        exact = self.__dict__.get("_exact_tangent")
-        if exact is None:
-            free = free_dofs(self.model)
-            exact = self._exact_tangent = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free)
-        return exact_adjoint(*exact, bond_stiffness, eq, load)
+        potential, free, _ = self._whole_tangent()
+        return exact_adjoint(potential, free, bond_stiffness, eq, load)
 
     def error_step(self, bond_stiffness: np.ndarray, eq: Equilibrium, held: bool = False, load: float = 1.0):
         """``(r, e)``, both ``(N, dim)`` and 0 on the held components: the out-of-balance force
@@ -96,12 +93,17 @@ class Engine:
         components (flat indices) and the tangent solver (``factor(K) -> factors``,
         ``solvers.tangent``) of this engine's error steps and refinements. By default the whole
         tangent and its LU; an engine with a tangent solver of its own gives that one."""
-        tools = self.__dict__.get("_exact_tools")
-        if tools is None:
+        return self._whole_tangent()
+
+    _whole_tools: tuple | None = None
+
+    def _whole_tangent(self):
+        """The whole tangent's ``(potential, free, LuSolver())``, built once per engine: the adjoint's and,
+        by default, ``exact_tangent``'s (one sparse pattern, not one each)."""
+        if self._whole_tools is None:
             free = free_dofs(self.model)
-            tools = self._exact_tools = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free,
-                                         LuSolver())
-        return tools
+            self._whole_tools = (Potential(self.model, free, StiffnessAssembler(self.model, free)), free, LuSolver())
+        return self._whole_tools
 
     def held_factors(self):
         """The factorised tangent the engine keeps between solves (its chord, ``solve(b, chord)``), or None."""
