@@ -1,7 +1,8 @@
 """Bond stiffness from per-atom weights (solver.bond_coefficients = "weights"): one bond type,
 bond_style deto forms k0 w_i w_j from w = chi^p in a fix property/atom, and the equilibria are
-those of the per-bond memory route (the products agree with numpy's to a few units in the last
-place, so FIRE's trajectories agree to round-off, not bit for bit)."""
+those of the per-bond memory route: bit for bit where the loop offers chi^p, to round-off where
+the weights are read back from the stiffness (their products then differ from numpy's in the
+last place)."""
 
 import os
 import subprocess
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import beam_case
 
-from deto_lammps.optim.loop import figures_of
+from deto_lammps.optim.loop import evaluate, figures_of
 from deto_lammps.setup.case import case_from_dict
 from deto_lammps.setup.problem import build_problem, resolve_model
 from deto_lammps.solvers.engine import EquilibriumError
@@ -65,6 +66,35 @@ def test_weights_give_the_memory_routes_equilibria(rng, law):
     model = resolve_model(beam_case(10, 5, force=-0.3, material=LAWS[law]))
     chis = designs(model, rng)
     assert_same_equilibria(solve_all(model, chis, "weights"), solve_all(model, chis, "memory"))
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_weights_offered_by_the_loop_give_the_memory_routes_equilibria_bit_for_bit(rng, law):
+    """The loop offers chi^p (``optim.loop.evaluate``): the plugin's products (k0 w_i) w_j are then
+    numpy's own, so FIRE takes the same steps on both routes."""
+    model = resolve_model(beam_case(10, 5, force=-0.3, material=LAWS[law]))
+    chis = designs(model, rng, 2)
+    runs = {}
+    for route in ("weights", "memory"):
+        with LammpsEngine(model, ftol=1e-11, coefficients=route) as engine:
+            runs[route] = [evaluate(model, engine, chi) for chi in chis]
+    for (eq_w, energy_w, c_w), (eq_m, energy_m, c_m) in zip(runs["weights"], runs["memory"]):
+        np.testing.assert_array_equal(eq_w.positions, eq_m.positions)
+        np.testing.assert_array_equal(energy_w, energy_m)
+        assert c_w == c_m
+
+
+def test_offered_weights_that_do_not_give_the_stiffness_are_read_back_from_it(rng):
+    model = resolve_model(beam_case(12, 6))
+    plan = BondWeights(model)
+    chi = designs(model, rng, 1)[0]
+    k = model.bond_stiffness(chi)
+    offered = chi**model.p
+    assert plan.of(k, offered) is offered
+    stale = offered.copy()
+    stale[5] *= 1.5
+    np.testing.assert_allclose(plan.of(k, stale), offered, rtol=1e-15)
+    np.testing.assert_allclose(plan.of(k, None), offered, rtol=1e-15)
 
 
 def test_the_data_file_has_one_bond_type():
@@ -153,7 +183,7 @@ import sys
 import numpy as np
 sys.path.insert(0, {tests!r})
 from conftest import beam_case
-from deto_lammps.optim.loop import figures_of
+from deto_lammps.optim.loop import evaluate, figures_of
 from deto_lammps.runtime.comm import world
 from deto_lammps.setup.problem import build_problem, resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine

@@ -100,6 +100,7 @@ def evaluate(model: Model, engine: Engine, chi: np.ndarray) -> tuple[Equilibrium
     """Equilibrium of design ``chi`` (Eq. 12 stiffness), its bond energies (J) and c (J, Eq. 9;
     the springs to ground's energy counts in U_tot)."""
     k = model.bond_stiffness(chi)
+    engine.offer_weights(chi**model.p)
     return figures_of(model, k, engine.solve(k))
 
 

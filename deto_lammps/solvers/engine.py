@@ -63,6 +63,11 @@ class Engine:
         where an engine may give up sooner."""
         raise NotImplementedError
 
+    def offer_weights(self, weights: np.ndarray) -> None:
+        """The per-particle factors w (``(N,)``, chi^p) of the stiffness of the next ``solve``,
+        k_ij = k0 w_i w_j (Eq. 12), where the caller knows them: an engine that hands its bond
+        stiffness over as per-atom weights uses them. Ignored by the others."""
+
     def set_positions(self, positions: np.ndarray) -> None:
         """Start the next solve from these positions (``(N, dim)`` mm), e.g. on resume."""
 

@@ -213,6 +213,9 @@ class LammpsEngine(Engine):
         if self.predictor is not None:
             self.predictor.restore_chord_state(state)
 
+    def offer_weights(self, weights: np.ndarray) -> None:
+        self.session.offer_weights(weights)
+
     def solve(self, bond_stiffness: np.ndarray) -> Equilibrium:
         """Equilibrium of one design at the full load: from the previous equilibrium (warm start),
         or from the lattice in ``load_steps`` increments. A law that saturates falls back to

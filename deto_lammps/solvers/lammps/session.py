@@ -207,6 +207,8 @@ class LammpsSession:
             f"fix deto_halt all halt {RUNAWAY_CHECK_EVERY} bondmax > {halt_bondmax!r} error continue message no")
         self._k_sent = np.zeros(model.lattice.n_bonds)  # the template sets every K to 0
         self._type_coefficients_sent = False  # the weights route's K_t, sent with the first weights
+        self._offered_weights: np.ndarray | None = None
+        """chi^p of the next stiffness, where the caller knows it (``offer_weights``)."""
         self._load_scale = 1.0
         self._timestep = None
         self._stress_defined = False
@@ -335,10 +337,16 @@ class LammpsSession:
         self._k_sent = k.copy()
         self.bonds_sent += len(changed)
 
+    def offer_weights(self, weights: np.ndarray) -> None:
+        """The per-particle factors w (``(N,)``, chi^p) of the stiffness the next
+        ``send_bond_stiffness`` hands over, k = k0 w_i w_j: the weights route sends them as they
+        are when their products give that stiffness exactly, instead of reading them back."""
+        self._offered_weights = np.asarray(weights, dtype=np.float64)
+
     def _send_weights(self, k: np.ndarray) -> None:
         """The per-atom weights of stiffness ``k`` (kN/mm per bond) into the owned atoms' ``d_deto_w``
         (every rank, by atom ID), and the bond types' coefficients K_t = share x k0 once."""
-        w = self.weights.weights(k)
+        w = self.weights.of(k, self._offered_weights)
         if not self._type_coefficients_sent:
             r0 = self.model.lattice.diameter
             values = self.route.coefficient(self.weights.type_stiffness)

@@ -7,8 +7,9 @@ K = k0, so one bond type serves every bond and no per-bond coefficient crosses f
 half model's bonds in or across a symmetry plane hold a share of 1/2 (1/4 on two planes) of it,
 one bond type per share, K_t = share x k0 (``BondWeights.types``).
 
-The engine is handed each design's bond stiffness (kN/mm per bond), so the weights are read back
-from it: w_a = sqrt(q_ab) sqrt(q_ac / q_bc) / sqrt(k0) on a triangle of bonds (a, b, c), q the
+The loop knows w = chi^p and offers it (``Engine.offer_weights``); products (K w_a) w_b with a
+the end of smaller ID are then numpy's own products in ``Model.bond_stiffness`` bit for bit. A
+stiffness that comes without its weights (or with weights that do not give it) has them read back: w_a = sqrt(q_ab) sqrt(q_ac / q_bc) / sqrt(k0) on a triangle of bonds (a, b, c), q the
 stiffness over the bond's share; a particle in no triangle takes w = q_ab / (k0 w_b) from a
 neighbour whose weight is known, and a connected part with no triangle starts from sqrt(q / k0)
 on one of its bonds (only the products matter). Every design is checked: the
@@ -132,10 +133,23 @@ class BondWeights:
         self.check(w, q)
         return w
 
+    def of(self, bond_stiffness: np.ndarray, offered: np.ndarray | None = None) -> np.ndarray:
+        """The weights of ``bond_stiffness``: ``offered`` (``(N,)``, chi^p) where its products give
+        every regular bond's stiffness exactly, else read back from the stiffness (``weights``)."""
+        if offered is not None and len(offered) == self.n_particles:
+            q = np.asarray(bond_stiffness[:len(self.bonds)], dtype=np.float64) / self.share
+            if np.array_equal(self._products(offered), q):
+                return offered
+        return self.weights(bond_stiffness)
+
+    def _products(self, w: np.ndarray) -> np.ndarray:
+        i, j = self.bonds[:, 0], self.bonds[:, 1]  # i < j: the plugin's order too
+        return (self.k0 * w[i]) * w[j]
+
     def check(self, w: np.ndarray, q: np.ndarray) -> None:
         """Refuse weights whose products the plugin forms miss a bond's stiffness over its share ``q``."""
-        i, j = self.bonds[:, 0], self.bonds[:, 1]  # i < j: the plugin's order too
-        product = (self.k0 * w[i]) * w[j]
+        i, j = self.bonds[:, 0], self.bonds[:, 1]
+        product = self._products(w)
         off = np.abs(product - q) / q
         worst = int(np.argmax(off)) if len(off) else 0
         if len(off) and not off[worst] <= PRODUCT_TOLERANCE:
