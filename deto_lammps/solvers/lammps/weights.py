@@ -9,13 +9,14 @@ one bond type per share, K_t = share x k0 (``BondWeights.types``).
 
 The loop knows w = chi^p and offers it (``Engine.offer_weights``); products (K w_a) w_b with a
 the end of smaller ID are then numpy's own products in ``Model.bond_stiffness`` bit for bit. A
-stiffness that comes without its weights (or with weights that do not give it) has them read back: w_a = sqrt(q_ab) sqrt(q_ac / q_bc) / sqrt(k0) on a triangle of bonds (a, b, c), q the
+stiffness that comes without its weights (or with weights that do not give it) has them read
+back: w_a = sqrt(q_ab) sqrt(q_ac / q_bc) / sqrt(k0) on a triangle of bonds (a, b, c), q the
 stiffness over the bond's share; a particle in no triangle takes w = q_ab / (k0 w_b) from a
 neighbour whose weight is known, and a connected part with no triangle starts from sqrt(q / k0)
 on one of its bonds (only the products matter). Every design is checked: the
 products the plugin forms, (K w_a) w_b with a the end of smaller ID (numpy's own order in
 ``Model.bond_stiffness``), must give back each bond's stiffness to ``PRODUCT_TOLERANCE``
-(measured: a few units in the last place); a stiffness that is not of that form is refused.
+(a few units in the last place); a stiffness that is not of that form is refused.
 """
 
 from __future__ import annotations
