@@ -1,5 +1,5 @@
 """The ``deto`` command line: one module per command (run, check, sweep, plot, export, curve,
-schema), each with ``add_parser(sub)`` and ``main(args, parser) -> exit status``. A command fails
+fracture, schema), each with ``add_parser(sub)`` and ``main(args, parser) -> exit status``. A command fails
 by raising ``CommandError``; ``main`` prints it once, in one format."""
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ import sys
 import threading
 
 from deto_lammps import __version__
-from deto_lammps.cli import check, curve, export, plot, run, schema, sweep
+from deto_lammps.cli import check, curve, export, fracture, plot, run, schema, sweep
 from deto_lammps.cli.common import EXIT_FAILED, CommandError
 from deto_lammps.errors import UnsupportedLammps
 from deto_lammps.runtime import early_signals
 
-COMMANDS = {"run": run, "sweep": sweep, "plot": plot, "export": export, "curve": curve, "check": check,
+COMMANDS = {"run": run, "sweep": sweep, "plot": plot, "export": export, "curve": curve, "fracture": fracture, "check": check,
             "schema": schema}
 
 
