@@ -1,0 +1,111 @@
+"""deto fracture: a 0-1 design broken in a LAMMPS BPM run (apps/fracture.py)."""
+
+import json
+import tomllib
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import tomli_w
+
+from deto_lammps.apps import fracture as F
+from deto_lammps.cli import main
+from deto_lammps.mechanics.lattice import hexagonal_lattice
+
+K0, STRAIN = 100.0, 0.01
+
+
+def bar(nelx=20, nely=5):
+    """A hex bar pulled along x by grips two particles deep at each end, the grips' x
+    displacements affine (u = s (x - x_min) / L, so that the bar's field is uniform), y free
+    but for one particle: every row's horizontal bond carries k eps r0, the diagonals nothing."""
+    lat = hexagonal_lattice(nelx, nely)
+    x = lat.positions
+    n = len(x)
+    left, right = x[:, 0] < x[:, 0].min() + 0.6, x[:, 0] > x[:, 0].max() - 0.6
+    held, pattern = np.zeros((n, 2), bool), np.zeros((n, 2))
+    held[left | right, 0] = True
+    held[np.flatnonzero(left)[0], 1] = True
+    grip = left | right
+    pattern[grip, 0] = (x[grip, 0] - x[:, 0].min()) / np.ptp(x[:, 0])
+    types = np.ones(n, dtype=int)
+    types[left], types[right] = 2, 3
+    return F.Network(x, lat.bonds, np.full(lat.n_bonds, K0), lat.diameter, 1.0, held, pattern, types)
+
+
+def test_a_bar_breaks_at_k_eps_r0_times_its_parallel_bonds(tmp_path):
+    net = bar()
+    estimate = F.linear_estimate(net, STRAIN)
+    rate = estimate["first_break_displacement"] / (F.PERIODS_TO_BREAK * 2 * np.pi / estimate["lowest_omega"])
+    r = F.ramp(net, STRAIN, rate, 2 * estimate["first_break_displacement"], estimate, tmp_path / "bar")
+    expected = 5 * K0 * STRAIN * net.diameter  # five rows: five horizontal bonds across the bar
+    first = r.first_break
+    assert first is not None
+    assert first["force"] == pytest.approx(expected, rel=0.03)
+    assert r.peak["force"] == pytest.approx(expected, rel=0.03)
+    # the bond count falls at the break, and only there: intact up to it, then a crack across
+    broken = np.array([row["bonds_broken"] for row in r.rows])
+    assert (broken[: first["row"]] == 0).all() and broken[-1] >= 5
+    assert r.rows[-1]["bonds_intact"] == len(net.bonds) - broken[-1]
+    assert len(r.intact_bonds) == r.rows[-1]["bonds_intact"]
+    assert r.rows[-1]["force"] < F.STOP_FRACTION * r.peak["force"]
+
+
+def test_the_strain_constraint_gives_the_critical_strain():
+    case = SimpleNamespace(constraints=[SimpleNamespace(kind="volume", limit=0.4),
+                                        SimpleNamespace(kind="strain", limit=0.02)])
+    assert F.critical_strain_of(case) == 0.02
+    assert F.critical_strain_of(SimpleNamespace(constraints=None)) is None
+    assert F.critical_strain_of(SimpleNamespace(constraints=[SimpleNamespace(kind="volume", limit=0.4)])) is None
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """A finished run of a small simply supported beam (the quick case at 16 x 6)."""
+    folder = tmp_path_factory.mktemp("fracture")
+    run = folder / "run"
+    assert main(["run", "cases/quick.toml", "--out", str(run), "--quiet", "--set", "geometry.nelx=16",
+                 "--set", "geometry.nely=6", "--set", "optimizer.max_iterations=8", "--set", "solver.engine=newton",
+                 "--set", "output.pictures=false"]) in (0, 1)
+    return run
+
+
+def test_deto_fracture_writes_the_curve_summary_pictures_and_dumps(small_run, capsys):
+    out = small_run / "broken"
+    assert main(["fracture", str(small_run), "--critical-strain", "0.02", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("design_load", "first_break_load", "peak_load", "broken_at_peak", "rates", "rate_check",
+                "critical_strain", "linear_first_break_load"):
+        assert key in summary, key
+    assert summary["design_load"] == pytest.approx(1.0)  # the quick case's 1 kN
+    assert summary["first_break_load"] <= summary["peak_load"]
+    check = summary["rate_check"]
+    assert check["rates"][1] == pytest.approx(check["rates"][0] / 2) and check["holds"] is True
+    rows = (out / "curve.csv").read_text().splitlines()
+    assert rows[0] == "time,displacement,force,bonds_broken,bonds_intact" and len(rows) > 20
+    for name in ("curve.png", "cracked.png", "atoms.dump", "bonds.dump", "broken.dump", "curve_half_rate.csv"):
+        assert (out / name).stat().st_size > 0, name
+    atoms = (out / "atoms.dump").read_text()
+    assert "ITEM: ATOMS id type x y z vx vy bonds damage" in atoms
+    broken = (out / "broken.dump").read_text()
+    assert "ITEM: ENTRIES index step atom1 atom2 x y z" in broken
+    assert sum(int(block.split("\n", 1)[1].split()[0]) for block in broken.split("ITEM: NUMBER OF ENTRIES")[1:]) \
+        == summary["bonds_broken"]
+    assert "rate check holds" in capsys.readouterr().out
+
+
+def test_fracture_without_a_critical_strain_says_the_option_is_required(small_run, capsys):
+    assert main(["fracture", str(small_run)]) == 2
+    assert "--critical-strain is required" in capsys.readouterr().err
+
+
+def test_fracture_refuses_a_nonlinear_law(small_run, tmp_path, capsys):
+    run = tmp_path / "tanh_run"
+    run.mkdir()
+    case = tomllib.loads((small_run / "case.toml").read_text())
+    case.setdefault("material", {}).update(law="tanh", a=20.0)
+    (run / "case.toml").write_text(tomli_w.dumps(case))
+    (run / "final_01.dump").write_text((small_run / "final_01.dump").read_text())
+    assert main(["fracture", str(run), "--critical-strain", "0.01"]) == 2
+    err = capsys.readouterr().err
+    assert "material.law = 'tanh'" in err and "harmonic law alone" in err
