@@ -125,7 +125,9 @@ def check_law(model: Model) -> None:
 
 def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
     """The solid part of design ``chi`` under ``model``'s supports and load (or imposed
-    displacement) as a BPM network, and what was left out (``{"floating_particles": n}``)."""
+    displacement) as a BPM network, and what was left out: solid particles that reach no
+    support and no load (``floating_particles``), supported and loaded particles the design
+    leaves void (``void_supported_particles``, ``void_loaded_particles``)."""
     lattice = model.lattice
     if lattice.mirrors is not None or lattice.bond_weights is not None:
         raise FractureError("a half model's network: fracture runs on the whole structure")
@@ -149,10 +151,13 @@ def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
         # dead load); along a slant every free component follows the direction
         held[loaded[axis_aligned]] |= direction[axis_aligned] != 0
         held[loaded[~axis_aligned]] = True
-    used = held.any(axis=1)
-    if (bad := np.flatnonzero(used & ~solid)).size:
-        raise FractureError(f"{len(bad)} supported or loaded particles are void in the 0-1 design (chi < "
-                            f"{SOLID_THRESHOLD}), e.g. particle {bad[0] + 1}: the design does not reach its supports")
+    # supported or loaded particles the design left void are simply not there (a support's edge
+    # wider than the design's foot); a load none of whose particles is solid cannot be ramped
+    driven_particles = (pattern != 0).any(axis=1)
+    if not (driven_particles & solid).any():
+        raise FractureError(f"every loaded particle ({int(driven_particles.sum())}) is void in the 0-1 design "
+                            f"(chi < {SOLID_THRESHOLD}): the design does not reach its load")
+    used = held.any(axis=1) & solid
     solid_bond = solid[lattice.bonds].all(axis=1)
     bonds = lattice.bonds[solid_bond]
     keep = solid & _reaches(bonds, lattice.n_particles, used)
@@ -168,7 +173,9 @@ def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
     net = Network(positions=lattice.positions[keep], bonds=index[bonds[kept_bonds]], stiffness=k,
                   diameter=lattice.diameter, mass=model.mass, held=held[keep], pattern=pattern[keep],
                   types=types[keep], particles=np.flatnonzero(keep))
-    return net, {"floating_particles": int((solid & ~keep).sum())}
+    return net, {"floating_particles": int((solid & ~keep).sum()),
+                 "void_supported_particles": int((model.fixed.any(axis=1) & ~driven_particles & ~solid).sum()),
+                 "void_loaded_particles": int((driven_particles & ~solid).sum())}
 
 
 def _reaches(bonds: np.ndarray, n: int, seeds: np.ndarray) -> np.ndarray:
