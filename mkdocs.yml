@@ -70,6 +70,7 @@ nav:
       - Stopping and continuing runs: guides/stopping-and-continuing.md
       - Load cases and passive regions: guides/load-cases-and-passive-regions.md
       - Displacement control and curves: guides/displacement-control.md
+      - Fracture of a design (BPM): guides/fracture.md
       - Three dimensions: guides/three-dimensions.md
       - Design domains and symmetry: guides/domains-and-symmetry.md
       - Bond laws: guides/bond-laws.md
