@@ -191,13 +191,13 @@ def test_load_cases_cross_evaluation():
             (own_b, together_on_together)])
 
 
-# --- bond-laws.md: the threshold tables, benchmarks/results/law_note/ -----------------------------
+# --- bond-laws.md: the threshold tables, benchmarks/results/linearity/ -----------------------------
 
 BOND_LAWS = GUIDES / "bond-laws.md"
 
 
-def _law_note(path: str) -> dict[tuple[str, float], dict[str, str]]:
-    with open(RESULTS / "law_note" / path, newline="") as f:
+def _linearity(path: str) -> dict[tuple[str, float], dict[str, str]]:
+    with open(RESULTS / "linearity" / path, newline="") as f:
         return {(row["size"], row["law"], float(row["a"])): row for row in csv.DictReader(f)}
 
 
@@ -210,7 +210,7 @@ def _table_rows(path: Path, first_cell: str, cells: int) -> list[list[str]]:
 
 def test_bond_laws_quick_beam_table():
     _find(r"The beam of `cases/quick\.toml`, 1190 particles \(60 x 20\) and 295 \(30 x 10\):", BOND_LAWS)
-    note = _law_note("law_note.csv")
+    note = _linearity("linearity.csv")
     rows = _table_rows(BOND_LAWS, r"tanh|exp-tension-soft|exp-compression-soft|sinh|morse", 10)
     assert len(rows) == 18, rows
     pairs = []
@@ -225,7 +225,7 @@ def test_bond_laws_quick_beam_table():
 
 
 def test_bond_laws_base_case_and_cantilever_table():
-    base, cantilever = _law_note("base_case/law_note.csv"), _law_note("cantilever_displacement/law_note.csv")
+    base, cantilever = _linearity("base_case/linearity.csv"), _linearity("cantilever_displacement/linearity.csv")
     particles, harmonic, cantilever_particles, cantilever_harmonic = _find(
         r"The base case \(135 x 45, (\d+) particles; harmonic: (\d+) design iterations\) and the "
         r"displacement-controlled cantilever \(`cases/cantilever_displacement\.toml`, (\d+) particles; "

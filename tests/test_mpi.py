@@ -146,11 +146,11 @@ def test_two_ranks_run_a_mechanism_by_mma_as_one(tmp_path):
 
 SLOW_RANK0 = """
 import sys, time
-from deto_lammps.optim import law_note
+from deto_lammps.optim import linearity
 def slow_note(note):  # rank 0 alone speaks after the run, here for 3 s
     time.sleep(3)
     return "rank 0 spoke to the end"
-law_note.note_line = slow_note
+linearity.note_line = slow_note
 from deto_lammps.cli.dispatch import entry
 sys.exit(entry())
 """

@@ -269,7 +269,7 @@ def _report_result(result, case, out, rank0: bool) -> int:
     print(f"deto: {case.name} {status} after {result.iterations} iterations, {c_text}, "
           f"V = {result.chi.mean():.4f}, {result.wall_seconds:.1f} s; results in {out}",
           file=sys.stderr if not result.converged else sys.stdout)
-    from deto_lammps.optim.law_note import note_line
+    from deto_lammps.optim.linearity import note_line
 
     if note := note_line(result.law_note):
         print(note, file=sys.stderr)

@@ -59,7 +59,7 @@ def save_checkpoint(directory: Path, iteration: int, next_chi: np.ndarray, posit
     to warm-start from (``positions``: ``(L, N, dim)`` mm, one per load case), the history so
     far (rows, or their JSON from ``HistoryJson``), the seconds the run has taken, per load
     case the engine's ``solver_state`` (arrays stored as ``solver_L_NAME``), and the largest
-    bond elongations so far (``optim.law_note.ElongationTracker.state``), and the update rule's
+    bond elongations so far (``optim.linearity.ElongationTracker.state``), and the update rule's
     state (``optim.design.Updater.state``: arrays named updater_* and mma_*).
 
     ``final``: when the design iterations are over (converged, or at their cap), the last

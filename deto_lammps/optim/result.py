@@ -57,7 +57,7 @@ class Result:
     """For an objective other than compliance, the 0-1 design's objective over the continuous
     design's (``kept``) and, below ``optim.zero_one.KEPT_AT_LEAST``, what to change (``warning``)."""
     law_note: dict | None = None
-    """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.law_note``)."""
+    """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.linearity``)."""
     error_estimates: dict | None = None
     """summary.json's estimated relative errors of the reported figures (``optim.run.error_estimates``)."""
     engine_seconds: dict | None = None

@@ -1,5 +1,5 @@
-"""The law note (issue 24): how far a nonlinear law's bonds were from harmonic over a run, and
-whether harmonic would have given the same answer."""
+"""The linearity check of a nonlinear law's run (summary.json's ``law_note``): how far its bonds
+were from harmonic over the run, and whether harmonic would have given the same answer."""
 
 import json
 
@@ -9,7 +9,7 @@ from conftest import beam_case, beam_toml
 
 from deto_lammps.cli import main
 from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw
-from deto_lammps.optim.law_note import FIRE_STEP_COST, THRESHOLD, cost_ratio, deviation
+from deto_lammps.optim.linearity import FIRE_STEP_COST, THRESHOLD, cost_ratio, deviation
 from deto_lammps.optim.run import optimize
 from deto_lammps.setup.problem import build_problem
 

@@ -1,19 +1,19 @@
-"""Where a nonlinear bond law gives the harmonic answer: the threshold of the run's law note.
+"""Where a nonlinear bond law gives the harmonic answer: the threshold of the run's linearity check.
 
-    python benchmarks/law_note.py                    # quick.toml's beam at 30 x 10 and 60 x 20, ~2 min
-    python benchmarks/law_note.py --sizes 135x45 --laws exp-tension-soft morse --a 1 2 5   # base case, ~12 min
-    python benchmarks/law_note.py --case cases/cantilever_displacement.toml --sizes case --a 0.3 1 3
+    python benchmarks/linearity.py                    # quick.toml's beam at 30 x 10 and 60 x 20, ~2 min
+    python benchmarks/linearity.py --sizes 135x45 --laws exp-tension-soft morse --a 1 2 5   # base case, ~12 min
+    python benchmarks/linearity.py --case cases/cantilever_displacement.toml --sizes case --a 0.3 1 3
 
 Every run is on the exact Newton engine (deterministic: a difference is the law's, not a
 minimiser's noise). For each lattice: the harmonic run, then every nonlinear law at each --a
-(1/mm). Per run, from its ``law_note`` (``optim.law_note``): the largest a|r - r0| over the solid
+(1/mm). Per run, from its ``law_note`` (``optim.linearity``): the largest a|r - r0| over the solid
 bonds (x_solid) and over all bonds (x_all, the note's) and the law's tension deviation at each; the optimum
 c against the harmonic run's (|dc|/c); the particles where the 0-1 designs differ (d01); the
 seconds in equilibria over harmonic's (time, as noisy as the machine). Also one Newton step's cost
 over harmonic's (state, tangent, factorisation, solve). A run that fails (a limit load) prints
 why. The last lines, per deviation: the smallest at which |dc|/c exceeded --tol or a 0-1 design
 differed by more than 1 %, and the worst |dc|/c and d01 at deviations within
-``law_note.THRESHOLD``. Writes law_note.csv to --out.
+``linearity.THRESHOLD``. Writes linearity.csv to --out.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from deto_lammps.mechanics.laws import LAW_NAMES, BondLaw  # noqa: E402
-from deto_lammps.optim.law_note import THRESHOLD, deviation  # noqa: E402
+from deto_lammps.optim.linearity import THRESHOLD, deviation  # noqa: E402
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.setup.case import load_case  # noqa: E402
 from deto_lammps.setup.problem import resolve_model  # noqa: E402
@@ -82,7 +82,7 @@ def main():
     p.add_argument("--a", nargs="+", type=float, default=[0.3, 1, 2, 5, 10, 20, 50])
     p.add_argument("--laws", nargs="+", default=NONLINEAR, choices=NONLINEAR)
     p.add_argument("--tol", type=float, default=1e-3, help="the agreement in c the threshold is for")
-    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "law_note")
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "linearity")
     args = p.parse_args()
     rows = []
     for size in args.sizes:
@@ -124,11 +124,11 @@ def main():
               f"{max((r['d01'] for r in within), default=0)} particles")
     if rows:
         args.out.mkdir(parents=True, exist_ok=True)
-        with open(args.out / "law_note.csv", "w", newline="") as fh:
+        with open(args.out / "linearity.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
-        print(f"wrote {args.out / 'law_note.csv'}")
+        print(f"wrote {args.out / 'linearity.csv'}")
 
 
 if __name__ == "__main__":
