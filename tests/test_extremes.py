@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import beam_case
 
-from deto_lammps.mechanics.lattice import signed_areas
+from deto_lammps.mechanics.lattice import signed_measures
 from deto_lammps.optim.loop import inverted_solid_triangles
 from deto_lammps.optim.run import optimize
 from deto_lammps.optim.zero_one import fraction_differing
@@ -111,7 +111,7 @@ def test_inverted_triangles_are_detected():
     flipped = lat.positions.copy()
     i, j, k = lat.triangles[0]
     flipped[k] = flipped[i] + flipped[j] - flipped[k]  # mirror k through the side i-j
-    assert signed_areas(flipped, lat.triangles[:1])[0] < 0
+    assert signed_measures(flipped, lat.triangles[:1])[0] < 0
     assert 0 in inverted_solid_triangles(lat, chi, flipped)
     chi[k] = 1e-3  # a flipped void triangle is no error: void particles may fold freely
     assert 0 not in inverted_solid_triangles(lat, chi, flipped)
@@ -123,7 +123,7 @@ def test_triangles_follow_euler():
     for nelx, nely in ((3, 2), (7, 4), (30, 11)):
         lat = hexagonal_lattice(nelx, nely)
         assert len(lat.triangles) == lat.n_bonds - lat.n_particles + 1  # V - E + F = 1
-        assert np.all(signed_areas(lat.positions, lat.triangles) > 0)
+        assert np.all(signed_measures(lat.positions, lat.triangles) > 0)
 
 
 def test_case_defaults_need_only_supports_and_loads():

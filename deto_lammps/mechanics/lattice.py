@@ -230,11 +230,6 @@ def signed_measures(positions: np.ndarray, simplices: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", b, np.cross(c, d)) / 6.0
 
 
-def signed_areas(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Signed areas (mm^2) of triangles ``(T, 3)``; negative once a triangle has turned inside out."""
-    return signed_measures(positions, triangles)
-
-
 def _bonds_of(positions: np.ndarray, diameter: float) -> np.ndarray:
     # Nearest neighbours sit at exactly D; the next ones at sqrt(2) D (fcc) or sqrt(3) D (hex).
     bonds = cKDTree(positions).query_pairs(1.01 * diameter, output_type="ndarray")

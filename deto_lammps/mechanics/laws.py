@@ -182,12 +182,6 @@ class BondLaw:
         """T_ij = k_ij g'(delta_ij) per bond, kN, tension positive."""
         return stiffness * self.dg(delta)
 
-    def peak_force(self, stiffness: float | np.ndarray, tension: bool = True) -> float | np.ndarray:
-        """Largest force (kN) a bond of small-strain stiffness k carries in tension (or
-        compression); inf for a law that never saturates that way."""
-        peak = self.shape.peak_tension if tension else self.shape.peak_compression
-        return stiffness * peak / self.a
-
     @property
     def strength(self) -> str:
         """The largest force one bond carries, in words ('' when the law never saturates)."""

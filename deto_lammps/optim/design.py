@@ -106,10 +106,6 @@ class Updater:
         self.beta, self.beta_since = beta, 0 if changed else self.beta_since + 1
         return changed
 
-    @property
-    def at_final_beta(self) -> bool:
-        return self.continuation is None or self.beta >= self.continuation.beta_max
-
     def state(self) -> dict[str, np.ndarray]:
         out = {"updater_beta": np.array([self.beta, self.beta_since], dtype=float)}
         if self.scale is not None:

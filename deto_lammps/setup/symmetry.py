@@ -58,10 +58,6 @@ class Symmetry:
         """Per-particle scalars (chi, ...) of the half onto the whole."""
         return values[self.representative]
 
-    def unfold_vectors(self, vectors: np.ndarray) -> np.ndarray:
-        """Per-particle vectors (displacements, forces) of the half onto the whole, reflected."""
-        return vectors[self.representative] * self.flips
-
     def unfold_positions(self, positions: np.ndarray) -> np.ndarray:
         """Positions of the half (``(N_half, dim)`` mm) onto the whole: its images in the planes."""
         x = positions[self.representative].copy()

@@ -190,16 +190,6 @@ def switch_text(model, switches: list[tuple[float, float, float]]) -> str:
                      f"(a {what}: Newton converged on an equilibrium {move:.3g} mm away)" for lo, hi, move in switches)
 
 
-def limit_load_bracket(engine, model, bond_stiffness: np.ndarray, steps: int = 10) -> tuple[float, float] | None:
-    """Load fractions bracketing the limit load of a design, by following its load from rest;
-    None when the full load is reached."""
-    try:
-        follow_load(engine, model, bond_stiffness, steps)
-    except LimitLoadError as err:
-        return err.reached, err.failed
-    return None
-
-
 def total_load(model) -> float:
     """Magnitude of the resultant dead load, kN."""
     return float(np.linalg.norm(model.force.sum(axis=0)))
