@@ -159,11 +159,11 @@ def test_continue_with_a_higher_cap_continues_a_capped_run(tmp_path, case, refer
 def test_a_summary_older_than_the_checkpoint_is_no_end(tmp_path, case):
     """A resume cut off (SIGKILL) after it passed the iteration its folder's summary.json reports
     leaves that summary behind: the folder is resumable, not finished, for --continue and sweeps."""
-    from deto_lammps.apps.sweeps import point_state
+    from deto_lammps.io.rundir import folder_state
 
     first, longer = tmp_path / "first", tmp_path / "longer"
     assert main(["run", case, "--out", str(first), "--quiet", "--set", "optimizer.max_iterations=4"]) == 1
     assert main(["run", case, "--out", str(longer), "--quiet", "--set", "optimizer.max_iterations=6"]) == 1
-    assert point_state(first)[0] == "finished"
+    assert folder_state(first)[0] == "finished"
     (first / "checkpoint.npz").write_bytes((longer / "checkpoint.npz").read_bytes())  # as a cut-off resume leaves it
-    assert point_state(first)[0] == "resumable"
+    assert folder_state(first)[0] == "resumable"

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from deto_lammps.io.files import replacing
+from deto_lammps.io.rundir import folder_state
 from deto_lammps.setup.case import CaseError, load_case
 
 CLUSTER_KINDS = ("local", "slurm", "pbs")
@@ -156,36 +157,6 @@ def _die_with_parent() -> None:
         pass
 
 
-def point_state(out_dir: Path, max_iterations: int | None = None) -> tuple[str, dict[str, Any] | None]:
-    """'finished' (with its summary), 'running' (another live process holds the folder),
-    'resumable' (interrupted, or cut off with a checkpoint) or 'new'. A summary is the run's
-    end only while the checkpoint is not past it (a resume that was cut off leaves the summary
-    of the end it continued from), and an end at the iteration cap is no end for a case whose
-    ``max_iterations`` raises it."""
-    from deto_lammps.io.checkpoints import checkpoint_iteration
-    from deto_lammps.io.locks import holder
-
-    summary_file = out_dir / "summary.json"
-    try:
-        summary = json.loads(summary_file.read_text()) if summary_file.exists() else None
-    except (OSError, ValueError):
-        summary = None
-    summary = summary if isinstance(summary, dict) else None
-    if out_dir.exists() and holder(out_dir) is not None:
-        return "running", summary
-    resumable = (out_dir / "checkpoint.npz").exists() and (out_dir / "case.toml").exists()
-    ended = summary is not None and summary.get("status") != "interrupted"
-    if ended and resumable:
-        done = summary.get("iterations")
-        past = checkpoint_iteration(out_dir)
-        raised = (summary.get("status") == "max_iterations" and max_iterations is not None
-                  and isinstance(done, int) and max_iterations > done)
-        ended = not raised and not (past is not None and isinstance(done, int) and past > done)
-    if ended:
-        return "finished", summary
-    return ("resumable" if resumable else "new"), summary
-
-
 def run_point(case_path: str, set_args: list[str], out: str) -> dict[str, Any]:
     """Run one case into ``out`` in a fresh ``deto run`` process (its own LAMMPS; a crash of
     one case cannot take the others down); return its summary. A finished case is not rerun, an
@@ -194,7 +165,7 @@ def run_point(case_path: str, set_args: list[str], out: str) -> dict[str, Any]:
 
     out_dir = Path(out)
     summary_file = out_dir / "summary.json"
-    state, summary = point_state(out_dir)
+    state, summary = folder_state(out_dir)
     if state == "finished":
         return summary
     if state == "running":
@@ -293,7 +264,7 @@ def run_sweep(sweep: Sweep, out: str | Path, progress: Callable[[str], None] | N
     summaries: dict[str, dict[str, Any]] = {}
     todo = []
     for p in sweep.points:
-        state, summary = point_state(out / p.name)
+        state, summary = folder_state(out / p.name)
         if state == "finished":
             summaries[p.name] = summary
         else:

@@ -83,12 +83,12 @@ def print_progress(row: dict) -> None:
 def _continue(args) -> int | None:
     """``deto run CASE --out DIR --continue``: turn the arguments into a resume when DIR holds a
     run that was cut off; return an exit status when there is nothing to run."""
-    from deto_lammps.apps.sweeps import point_state
+    from deto_lammps.io.rundir import folder_state
     from deto_lammps.io.locks import UNKNOWN, holder, in_use
 
     case = read_case(args.case, args.overrides)
     out = output_folder(args, case)
-    state, summary = point_state(out, case.optimizer.max_iterations)
+    state, summary = folder_state(out, case.optimizer.max_iterations)
     if state == "running":
         raise CommandError(in_use(out, holder(out) or UNKNOWN))
     if state == "finished":
@@ -129,11 +129,11 @@ def _report_finished(out: Path, summary: dict, verb: str) -> int:
 
 def _finished_summary(folder: Path, case) -> dict | None:
     """summary.json of the run in ``folder`` when a resume with ``case`` has nothing to do: the
-    run converged, or ended at a cap that ``case`` does not raise (``apps.sweeps.point_state``);
+    run converged, or ended at a cap that ``case`` does not raise (``io.rundir.folder_state``);
     None otherwise (a failed run is tried again; the resume reads and checks the checkpoint)."""
-    from deto_lammps.apps.sweeps import point_state
+    from deto_lammps.io.rundir import folder_state
 
-    state, summary = point_state(folder, case.optimizer.max_iterations)
+    state, summary = folder_state(folder, case.optimizer.max_iterations)
     if state == "finished" and summary.get("status") in ("converged", "max_iterations"):
         return summary
     return None

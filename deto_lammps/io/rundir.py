@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from deto_lammps.io.checkpoints import CHECKPOINT, HistoryJson, save_checkpoint
+from deto_lammps.io.checkpoints import CHECKPOINT, HistoryJson, checkpoint_iteration, save_checkpoint
 from deto_lammps.io.dumps import atom_types as types_of
 from deto_lammps.io.dumps import write_dump
 from deto_lammps.io.files import atomic_write
@@ -89,6 +89,33 @@ def _reason(err: OSError, directory: Path) -> str:
         if blocking is not None:
             return f"{blocking} is a file"
     return err.strerror or str(err)
+
+
+def folder_state(out_dir: Path, max_iterations: int | None = None) -> tuple[str, dict[str, Any] | None]:
+    """What the run folder ``out_dir`` holds: 'finished' (with its summary), 'running' (another
+    live process holds the folder), 'resumable' (interrupted, or cut off with a checkpoint) or
+    'new'. A summary is the run's end only while the checkpoint is not past it (a resume that was
+    cut off leaves the summary of the end it continued from), and an end at the iteration cap is
+    no end for a case whose ``max_iterations`` raises it."""
+    summary_file = out_dir / "summary.json"
+    try:
+        summary = json.loads(summary_file.read_text()) if summary_file.exists() else None
+    except (OSError, ValueError):
+        summary = None
+    summary = summary if isinstance(summary, dict) else None
+    if out_dir.exists() and holder(out_dir) is not None:
+        return "running", summary
+    resumable = (out_dir / "checkpoint.npz").exists() and (out_dir / "case.toml").exists()
+    ended = summary is not None and summary.get("status") != "interrupted"
+    if ended and resumable:
+        done = summary.get("iterations")
+        past = checkpoint_iteration(out_dir)
+        raised = (summary.get("status") == "max_iterations" and max_iterations is not None
+                  and isinstance(done, int) and max_iterations > done)
+        ended = not raised and not (past is not None and isinstance(done, int) and past > done)
+    if ended:
+        return "finished", summary
+    return ("resumable" if resumable else "new"), summary
 
 
 class RunOutput:
