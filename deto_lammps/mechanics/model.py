@@ -44,7 +44,7 @@ class Model:
     reaction_scale: float | None = None
     """Largest support reaction on one particle of the uniform design (linear estimate), kN: the
     force scale of tolerances under pure displacement control (``setup.problem`` sets it, by a
-    linear solve: ``solvers.exact.reaction_scale``)."""
+    linear solve: ``setup.problem.reaction_scale``)."""
     force_scale: float | None = None
     """The force scale of tolerances when given (a half model takes its whole's), kN."""
     springs: np.ndarray | None = None

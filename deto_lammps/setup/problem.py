@@ -17,13 +17,15 @@ import numpy as np
 
 from deto_lammps.io.dumps import atom_types
 from deto_lammps.mechanics.lattice import Lattice, make_lattice
+from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.model import Model
+from deto_lammps.mechanics.reactions import nodal_forces
 from deto_lammps.runtime.progress import phase
 from deto_lammps.setup.case import Case, CaseError
 from deto_lammps.setup.model import build_model, check_rigid_modes, load_key
 from deto_lammps.setup.selectors import select_particles
 from deto_lammps.setup.symmetry import Symmetry, half_model, halve
-from deto_lammps.solvers.exact import reaction_scale
+from deto_lammps.solvers.exact import LinearEngine
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,21 @@ class Problem:
         chi = np.where(self.passive_solid, 1.0, self.chi_min)
         chi[self.design] = self.design_volume_fraction()
         return chi
+
+
+def reaction_scale(model: Model, chi: float) -> float:
+    """The largest per-particle support reaction of the uniform design ``chi`` under the model's
+    imposed displacements, small-displacement harmonic estimate, kN: the force scale of the
+    tolerances of a displacement-controlled case. Raises ``CaseError`` when the imposed
+    displacements load no bond."""
+    k = model.bond_stiffness(np.full(model.lattice.n_particles, chi))
+    linear = dataclasses.replace(model, law=BondLaw())
+    eq = LinearEngine(linear).solve(k)
+    scale = float(np.abs(nodal_forces(linear, k, eq)[model.fixed]).max())
+    if not scale > 0:
+        raise CaseError("supports: the imposed displacements load no bond (a rigid-body motion?): impose a "
+                        "displacement that deforms the structure")
+    return scale
 
 
 def with_force_scale(model: Model, f: float) -> Model:

@@ -13,17 +13,12 @@ engines work in the lattice's dimension (2 or 3 degrees of freedom per particle)
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import scipy.sparse as sp
 
-from deto_lammps.errors import CaseError
-from deto_lammps.mechanics.laws import BondLaw
 from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.network import displacement_differences
 from deto_lammps.mechanics.potential import OutOfRange, Potential
-from deto_lammps.mechanics.reactions import nodal_forces
 from deto_lammps.runtime.interrupts import NoStops
 from deto_lammps.solvers.assembly import StiffnessAssembler, free_dofs, solve_spd
 from deto_lammps.solvers.engine import Engine, Equilibrium, EquilibriumError, exact_adjoint
@@ -209,17 +204,3 @@ class NewtonEngine(Engine):
         notes, self.route_notes = self.route_notes, []
         return notes
 
-
-def reaction_scale(model: Model, chi: float) -> float:
-    """The largest per-particle support reaction of the uniform design ``chi`` under the model's
-    imposed displacements, small-displacement harmonic estimate, kN: the force scale of the
-    tolerances of a displacement-controlled case. Raises ``CaseError`` when the imposed
-    displacements load no bond."""
-    k = model.bond_stiffness(np.full(model.lattice.n_particles, chi))
-    linear = dataclasses.replace(model, law=BondLaw())
-    eq = LinearEngine(linear).solve(k)
-    scale = float(np.abs(nodal_forces(linear, k, eq)[model.fixed]).max())
-    if not scale > 0:
-        raise CaseError("supports: the imposed displacements load no bond (a rigid-body motion?): impose a "
-                        "displacement that deforms the structure")
-    return scale
