@@ -24,7 +24,9 @@ from deto_lammps.io.history import read_history  # noqa: E402
 from deto_lammps.mechanics.model import SOLID_THRESHOLD  # noqa: E402
 
 
-def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):
+def _value_disks(ax, x, y, values, diameter, cmap, vmin, vmax) -> EllipseCollection:
+    """Disks at their true diameter (mm) coloured by ``values`` on ``cmap`` from ``vmin`` to
+    ``vmax``, the axes fitted to them one diameter beyond, equal aspect."""
     coll = EllipseCollection(
         np.full(len(x), diameter), np.full(len(x), diameter), np.zeros(len(x)),
         units="xy", offsets=np.column_stack([x, y]), offset_transform=ax.transData,
@@ -37,6 +39,12 @@ def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):
     ax.set_xlim(x.min() - pad, x.max() + pad)
     ax.set_ylim(y.min() - pad, y.max() + pad)
     ax.set_aspect("equal")
+    return coll
+
+
+def _disks(ax, x, y, values, diameter, cmap, vmin, vmax, label):
+    """``_value_disks`` with the axes in mm and a colour bar titled ``label``."""
+    coll = _value_disks(ax, x, y, values, diameter, cmap, vmin, vmax)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.figure.colorbar(coll, ax=ax, label=label, shrink=0.8)
@@ -379,15 +387,7 @@ def plot_sweep(sweep, rows: list[dict], out: str | Path) -> list[Path]:
             import json
 
             diameter = json.loads(summary.read_text())["resolved_case"]["geometry"]["D"]
-            coll = EllipseCollection(
-                np.full(len(d["x"]), diameter), np.full(len(d["x"]), diameter), np.zeros(len(d["x"])), units="xy",
-                offsets=np.column_stack([d["x"], d["y"]]), offset_transform=ax.transData, cmap="Greys", linewidths=0)
-            coll.set_array(d["chi"])
-            coll.set_clim(0, 1)
-            ax.add_collection(coll)
-            ax.set_xlim(d["x"].min() - diameter, d["x"].max() + diameter)
-            ax.set_ylim(d["y"].min() - diameter, d["y"].max() + diameter)
-            ax.set_aspect("equal")
+            _value_disks(ax, d["x"], d["y"], d["chi"], diameter, "Greys", 0.0, 1.0)
             ax.set_title(", ".join(f"{k.split('.')[-1]} = {r[k]}" for k in keys if k in r)
                          + f":  c = {r['c']:.4g} J", fontsize=10)
             ax.tick_params(labelsize=7)
