@@ -17,8 +17,8 @@ import numpy as np
 
 ROWS_PER_WRITE = 65_536
 """Rows ``write_rows`` formats at a time. The whole table formatted at once (np.savetxt into one
-string) held ~60 MB of row strings at 201,420 particles, and glibc kept 20-30 MB of the pages
-after each dump: on rank 0 alone, whose peak was the run's. A chunk at a time keeps none."""
+string) would hold every row's string, and glibc keeps some of those pages after each dump, on
+rank 0 alone, whose peak is the run's (docs/performance.md). A chunk at a time keeps none."""
 
 
 @contextmanager

@@ -158,9 +158,9 @@ class Lattice:
         bonds), counter-clockwise in the undeformed lattice."""
         if self.dim != 2:
             raise ValueError("triangles: a 2D lattice's; a 3D lattice has simplices (tetrahedra)")
-        # every side a bond: the 3-cliques of the bond graph, the same triangles as the Delaunay
-        # triangulation this was before without its sliver test, 8x faster (0.27 s against 2.3 s at
-        # 201,420 particles) and without qhull's memory, which was a 2-rank run's peak
+        # every side a bond: the 3-cliques of the bond graph, the triangles of a Delaunay
+        # triangulation without its slivers, far faster and without qhull's memory
+        # (docs/performance.md)
         tri = _cliques(self.bonds[: self.n_regular_bonds], self.n_particles, 3)
         area = signed_measures(self.positions, tri)
         tri[area < 0] = tri[area < 0][:, [0, 2, 1]]

@@ -219,8 +219,8 @@ def _solve_subproblem(p0, q0, p, q, b, low, upp, alpha, beta, count, total):
                     break
                 step /= 2
             else:
-                # no step lowers the residual: a round-off floor above 0.9 eps (measured on the
-                # inverter: 200 x 50 residuals per eps, seconds per MMA step); take what there is
+                # no step lowers the residual: a round-off floor above 0.9 eps, where halving on
+                # would cost many residuals per eps for nothing; take what there is
                 res_n, res_m, norm = residuals(v, w, eps)
                 break
             v, w, norm = v_try, w_try, norm_try

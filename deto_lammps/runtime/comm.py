@@ -57,7 +57,7 @@ def _bundles_mpi() -> bool:
 def _mpi4py_leaves_mpi_to_us() -> None:
     """mpi4py by default ends MPI at the interpreter's exit. A rank that exits on an error of its
     own then waits in MPI_Finalize for ranks that are stuck in a LAMMPS collective, and the job
-    hangs where mpiexec used to end it (seen: a 2-rank test ran into its 600 s timeout). MPI is
+    hangs instead of being ended by mpiexec. MPI is
     ended by ``solvers.lammps.runtime.finalize_mpi`` alone, where every rank arrives; only the
     main thread calls MPI."""
     try:

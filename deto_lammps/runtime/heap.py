@@ -7,10 +7,8 @@ def release_free_heap() -> None:
     """Hand the free pages of the C heap back to the system (glibc's ``malloc_trim(0)``): called
     before a factorisation, the largest allocation of a run. glibc keeps memory that numpy has
     freed (the setup's transients, the last iteration's arrays) resident, and the factors would
-    then be allocated above it. Measured at 201,420 particles (3 design iterations and the 0-1
-    evaluation, python benchmarks/ranks.py): the peak fell from 1.97-1.99 to 1.92 GB on one rank,
-    for about 2 ms a call; on two ranks, which free less before their parts' factorisations, it
-    stayed at 1.18 GB. Does nothing where the C library has no malloc_trim."""
+    then be allocated above it: a lower one-rank peak for a few ms a call (docs/performance.md).
+    Does nothing where the C library has no malloc_trim."""
     trim = _malloc_trim()
     if trim is not None:
         trim(0)

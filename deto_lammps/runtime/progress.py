@@ -19,8 +19,8 @@ tolerance, and an estimate of the time left from the recent decay of log |f|. Re
 changes nothing in the minimisation.
 
 Both report from one watcher thread, which runs while the main thread is in LAMMPS (ctypes
-releases the GIL) or in SuperLU (scipy's ``splu`` releases it too: measured, the watcher prints
-on time during a 16 s factorisation).
+releases the GIL) or in SuperLU (scipy's ``splu`` releases it too, so the watcher reports on
+time during a long factorisation).
 """
 
 from __future__ import annotations

@@ -1,10 +1,9 @@
 """The node's cores shared out between the MPI ranks on it, before numpy loads its BLAS.
 
 numpy's OpenBLAS starts one thread per core in every process, and SuperLU's dense kernels run
-through it: ``mpiexec -n 2`` on a 2-core node then runs 4 threads on 2 cores. Measured at 201,420
-particles on 2 ranks (the predictor's tangent shared out by the Schwarz solver since replaced by PETSc): design iterations
-of 27.5, 25.4 and 17.5 s with the default threads, 18.1, 16.6 and 11.3 s with one thread a rank
-(docs/performance.md). A run on one rank keeps every core for its BLAS.
+through it: ``mpiexec -n 2`` on a 2-core node would run 4 threads on 2 cores, and a design
+iteration would take half as long again (docs/performance.md). A run on one rank keeps every
+core for its BLAS.
 """
 
 from __future__ import annotations

@@ -261,7 +261,7 @@ class Case(Section):
                 problems.append("objective.kind = 'volume' needs at least one [[constraints]] of kind = 'compliance' "
                                 "(otherwise the least volume is no structure)")
         if method == "mma" and self.optimizer.filter == "sensitivity" and any(c.kind == "compliance" for c in constraints):
-            # measured: a min-volume beam follows the filtered dc to volume 0.001 and c 1e10 x its limit
+            # a min-volume beam follows the filtered dc to a near-empty design (docs/guides/objectives.md)
             problems.append("a compliance constraint with optimizer.method = 'mma' needs optimizer.filter = 'density': "
                             "Eq. 20's filtered sensitivities are not the gradient of c, and MMA follows them to a "
                             "design that breaks the constraint")

@@ -26,8 +26,8 @@ ACCURACY_FTOL = {"fast": 1e-3, "balanced": 3e-4, "accurate": 1e-5}
 ACCURACY_TARGET = {"fast": 1e-2, "balanced": 1e-3, "accurate": 1e-4}
 
 # solver.load_steps = 'auto' for the nonlinear laws: from rest at the full load at once, Newton
-# and FIRE can land on an equilibrium off the loading path (measured on a 10 x 5 beam, a = 100:
-# c 41 % off at a load just above the limit load of the path); in increments the path is kept
+# and FIRE can land on an equilibrium off the loading path (docs/developer/design-notes.md,
+# *Smaller measurements behind the code*); in increments the path is kept
 # and the limit load bracketed (solvers/path.py).
 NONLINEAR_LOAD_STEPS = 10
 # and under displacement control at least enough steps that each moves the displaced particles by no

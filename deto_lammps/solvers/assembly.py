@@ -38,14 +38,14 @@ class StiffnessAssembler:
         """The free components whose rows ``matrix`` assembles (sorted); None: all."""
         self.active: np.ndarray | None = None
         """The bonds with an entry in those rows (sorted); None: every bond."""
-        with phase(f"the sparse pattern of the stiffness on {len(free):,} unknowns"):  # ~8 s at 1e6 particles
+        with phase(f"the sparse pattern of the stiffness on {len(free):,} unknowns"):
             self._build(model, free)
 
     def _build(self, model: Model, free: np.ndarray) -> None:
         """The CSC pattern from the particle pairs (bonded pairs and each bonded particle with
         itself: ~7 N in 2D), then each entry's slot, ASSEMBLY_CHUNK bonds at a time. The slots are
         those a sort of every entry's (column, row) key would give (sorted rows in each column), at
-        a fraction of its memory: that sort held about 13 GB at 4e6 particles."""
+        a fraction of its memory (docs/performance.md)."""
         lattice = model.lattice
         bonds = lattice.bonds.astype(np.int64)
         dim, n_particles = lattice.dim, lattice.n_particles
@@ -61,7 +61,7 @@ class StiffnessAssembler:
         bonded = np.flatnonzero(np.bincount(bonds.ravel(), minlength=n_particles))
         keys = np.sort(np.concatenate([bonds[:, 1] * n_particles + bonds[:, 0], bonds[:, 0] * n_particles + bonds[:, 1],
                                        bonded * n_particles + bonded]))
-        keys = keys[np.concatenate(([True], keys[1:] != keys[:-1]))]  # np.unique's hash path took 7 s at 1e6
+        keys = keys[np.concatenate(([True], keys[1:] != keys[:-1]))]  # sorted: faster than np.unique
         pair_q, pair_p = keys // n_particles, keys % n_particles
         weight = n_free[pair_p]  # the rows that p holds in each of q's columns
         before_pair = np.cumsum(weight) - weight
@@ -196,7 +196,7 @@ class StiffnessAssembler:
         keep = self.keep.reshape(len(blocks), -1)
         data = np.zeros(len(self.indices))
         # ASSEMBLY_CHUNK bonds at a time, so that no array of all the entries is ever built (two
-        # of them were most of a 2-rank run's transient peak); np.add.at adds every entry into its
+        # of them would be most of a run's transient peak); np.add.at adds every entry into its
         # slot in the same order as one bincount over them all would, so the bits are the same
         start = 0
         for lo in range(0, len(blocks), ASSEMBLY_CHUNK):
@@ -214,12 +214,9 @@ class StiffnessAssembler:
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self._shape())
 
 
-# Seconds of one ``factorize`` of a lattice's stiffness with n unknowns, t0 (n / n0)^b. Measured
-# here (2 cores shared with another job, scipy 1.17, 2026-12-17) on the uniform start's tangent:
-# hex 2D 0.21 s at 19,917 unknowns, 2.3 s at 100,617, 16.0 s at 402,837 (201,420 particles); FCC
-# 3D 1.46 s at 13,680, 7.8 s at 30,030, 19.1 s at 48,060. The pattern, not the values, sets the
-# cost (no pivoting), so every design's tangent costs the same. 10 s is passed at ~2.9e5 unknowns
-# in 2D (~1.4e5 particles), ~3.5e4 in 3D (~1.2e4 spheres); 2e6 unknowns (1e6 particles) ~150 s.
+# Seconds of one ``factorize`` of a lattice's stiffness with n unknowns, t0 (n / n0)^b, fitted to
+# factorisations of the uniform start's tangent (docs/performance.md, *Progress at scale*). The
+# pattern, not the values, sets the cost (no pivoting), so every design's tangent costs the same.
 FACTORISATION_COST = {2: (16.0, 402837, 1.4), 3: (19.1, 48060, 2.0)}  # dim: (t0 s, n0, b)
 
 

@@ -26,15 +26,16 @@ from deto_lammps.solvers import tangent  # by module: the tests replace its pets
 from deto_lammps.solvers.assembly import factorisation_seconds
 
 BASE_BYTES = 150e6
-"""Python, numpy, scipy and a LAMMPS instance before any model (measured: 120-160 MB)."""
+"""Python, numpy, scipy and a LAMMPS instance before any model (docs/performance.md)."""
 PER_PARTICLE = {
-    # (engine, dim, what it holds): (bytes per particle at N_ref, N_ref, growth exponent)
-    ("lammps", 2, "lu"): (10.95e3, 1_000_000, 0.092),   # 40k: 0.476 GB, 201k: 2.11 GB, 1e6: 11.1 GB
-    ("lammps", 2, "fire"): (1.6e3, 1_000_000, 0.0),     # 1e5: 0.281 GB, 4e5: 0.741 GB, 1e6: 1.58 GB
-    ("lammps", 3, "lu"): (106e3, 30_000, 0.68),         # 10k: 0.664 GB, 30k: 3.34 GB
-    ("lammps", 3, "fire"): (8.0e3, 100_000, 0.0),       # 30k: 0.372 GB, 99k: 0.954 GB, 207k: 1.79 GB
-    ("newton", 2, "lu"): (11.7e3, 100_000, 0.16),       # 40k: 0.553 GB, 100k: 1.32 GB
-    ("newton", 3, "lu"): (106e3, 30_000, 0.68),         # 10k: 0.621 GB; as the predictor's LU
+    # (engine, dim, what it holds): (bytes per particle at N_ref, N_ref, growth exponent), fitted
+    # to the peaks of docs/performance.md, *Peak memory of a run*
+    ("lammps", 2, "lu"): (10.95e3, 1_000_000, 0.092),
+    ("lammps", 2, "fire"): (1.6e3, 1_000_000, 0.0),
+    ("lammps", 3, "lu"): (106e3, 30_000, 0.68),
+    ("lammps", 3, "fire"): (8.0e3, 100_000, 0.0),
+    ("newton", 2, "lu"): (11.7e3, 100_000, 0.16),
+    ("newton", 3, "lu"): (106e3, 30_000, 0.68),         # as the predictor's LU
 }
 """Peak resident bytes per particle of a run above BASE_BYTES, by engine, dimension and what it
 holds to solve with the tangent: ``lu`` a sparse LU (the Newton engine always; LAMMPS with
@@ -43,29 +44,25 @@ FIRE alone), ``fire`` nothing. As ``b (N / N_ref) ** e``, fitted through one-ite
 (``python benchmarks/memory.py``): the LU's fill grows faster than N, steeply in 3D."""
 AMG_BYTES = {2: 2.6e3, 3: 4.0e3}
 """Bytes per particle of the predictor's multigrid hierarchy, the tangent's assembly and CG's
-vectors, above FIRE alone (2D measured, one design iteration: 0.991 GB at 199,838 particles, 4.06 GB
-at 998,376; 3D measured, three design iterations: 1.584 GB at 112,723 spheres, where the figure
-assumed before, 20e3, estimated 3.62 GB)."""
+vectors, above FIRE alone: fitted to whole runs in 2D and 3D (docs/performance.md, *Peak memory
+of a run* and *Three dimensions*)."""
 FIRE_REPLICATED_BYTES = {2: 1.6e3, 3: 1.2e3}
 """Of FIRE's figure (``PER_PARTICLE``), the bytes per particle every rank holds whatever the
-ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D measured with FIRE alone:
-1.79 GB on one rank and 1.07 GB per rank on two at 206,955 spheres (docs/performance.md, *Three
-dimensions*); 2D taken as all replicated (not measured)."""
+ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D fitted to FIRE alone on
+one and two ranks (docs/performance.md, *Three dimensions*); 2D taken as all replicated (not
+measured)."""
 PETSC_REPLICATED_BYTES = {2: 1.45e3, 3: 11e3}
 """Bytes per particle of the whole model that ``petsc`` and ``mumps`` hold on every rank above
 FIRE alone: the assembly pattern, the bond geometry and blocks of the Newton step, its whole
-vectors and the near null space (each rank assembles only its rows of the tangent). 2D fitted:
-0.994 GB per rank at 201,420 particles on 2 ranks (python benchmarks/ranks.py: 3 design
-iterations and the 0-1 evaluation), 0.392 GB on one rank at 50,310 (``--several petsc``). 3D
-(kept from the scaled estimate, which bounds what was measured): 2.086 GB per rank at 112,723
-spheres on 2 ranks and 1.945 GB on one (3 design iterations without the 0-1 evaluation): in 3D
-the share that does not fall with the ranks is larger than this model's split of it (what a
-rank-local loop would remove)."""
+vectors and the near null space (each rank assembles only its rows of the tangent). 2D fitted to
+whole runs on one and two ranks (``python benchmarks/ranks.py``, docs/performance.md, *The
+tangent solvers side by side*). 3D a scaled estimate that bounds the measured runs: there the share that does not fall
+with the ranks is larger than this split of it (what a rank-local loop would remove)."""
 PETSC_BYTES = {2: 1.8e3, 3: 4.0e3}
 """Bytes per particle that PETSc holds for ``petsc`` (the tangent's rows, GAMG's hierarchy, CG's
-vectors), divided among the ranks. 2D measured on our tangents at 402,837 unknowns (201,420
-particles): 0.31-0.37 GB per rank on 1 and on 2 ranks, the larger figure here; 3D taken as
-``AMG_BYTES``'s (not measured)."""
+vectors), divided among the ranks: 2D the larger of the one- and two-rank figures of
+docs/performance.md (*The tangent solvers side by side*); 3D taken as ``AMG_BYTES``'s (not
+measured)."""
 HOLDS = ("lu", "amg", "petsc", "mumps", "fire")
 MARGIN = 1.1
 """The estimate is the fit times this, so that it bounds the measurements it was fitted to."""
@@ -298,17 +295,16 @@ PETSC_FROM_SECONDS = 2.0
 """On several ranks ``auto`` prefers PETSc once one LU of the whole tangent would take this long
 (``assembly.factorisation_seconds``: about 6e4 particles in 2D, 7e3 spheres in 3D); below it the
 LU on every rank costs little and its step is exact, also on an indefinite tangent, where CG
-falls back on the tangent's positive semi-definite part. The threshold the Schwarz solver that
-PETSc replaced was measured to pay from (0.94 of one rank's time and 0.72 of its memory per
-rank on 2 ranks at 59,850 particles)."""
+falls back on the tangent's positive semi-definite part. From this size on, sharing the tangent
+out pays in time and memory per rank (docs/performance.md, *Several ranks*)."""
 
 
 def predictor_preference(size: ModelSize | None, ranks: int) -> list[str]:
     """``solver.predictor_solver = "auto"``'s order. Where petsc4py is installed: on several ranks
     PETSc first once an LU of the whole costs PETSC_FROM_SECONDS (its solve's memory and work
     divide among the ranks; the LU on every rank does not), else the LU first, then PETSc; on one
-    rank the LU, then PETSc (GAMG set up and solved in 1.7-2.8 s where pyamg took 17-29 s at
-    119,550 unknowns, benchmarks/tangent_solvers.py); then pyamg. Without it the LU, then pyamg."""
+    rank the LU, then PETSc (GAMG sets up and solves far faster than pyamg:
+    benchmarks/tangent_solvers.py, docs/performance.md); then pyamg. Without it the LU, then pyamg."""
     if not tangent.petsc_installed():
         return ["lu", "amg"]
     costly = size is not None and factorisation_seconds(size.dim * size.n_particles, size.dim) >= PETSC_FROM_SECONDS

@@ -18,13 +18,13 @@ rows of the tangent, and CG preconditioned by GAMG solves the whole.
 
 Near equilibrium (every later design iteration) the engine takes one *chord step* instead:
 the same Newton step on a tangent factorised up to CHORD_REFRESH design iterations earlier,
-two triangular solves instead of a factorisation. On the base case it leaves FIRE about 4 steps
-per iteration instead of 67, and since FIRE then stops far below its tolerance the designs
-follow the exact optimisation (752 iterations, as the Newton engine, instead of 1,091). A chord
+two triangular solves instead of a factorisation. It leaves FIRE a few steps per iteration, and
+since FIRE then stops far below its tolerance the designs follow the exact optimisation (as many
+iterations as the Newton engine's: docs/performance.md). A chord
 step is taken only where it lowers both the force residual and the total potential and moves no
 particle further than CHORD_MAX_MOVE x D: a tangent factorised for another design can point far
-off where the stiffness has changed by orders of magnitude since (a step of 11.6 mm was measured
-without the bound, into another equilibrium with c 14 % lower). A refused step is tried once
+off where the stiffness has changed by orders of magnitude since (without the bound, a step can
+jump into another equilibrium: docs/performance.md). A refused step is tried once
 more on a fresh factorisation (on its axial part where the tangent's step is refused too). Both
 kinds of step are ``solvers.newton``'s, on the model's ``mechanics.potential.Potential``. The factorisation a run relies on is part of its checkpoint
 (``chord_state``), so a resumed run takes the same steps. Lengths mm, forces kN, stiffness kN/mm.
@@ -141,8 +141,8 @@ class NewtonPredictor:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target``
         (kN); None when no step lowers the total potential."""
         if self.solver in ITERATIVE:
-            # the chord's hierarchy would be held beside the new one (twice the memory: at
-            # 201,420 particles the multigrid run's peak); the chord step after these Newton steps
+            # the chord's hierarchy would be held beside the new one (twice the memory, the
+            # multigrid run's peak); the chord step after these Newton steps
             # takes their factors instead (``correct``)
             self.chord.drop()
         solver = self.tangent_solver

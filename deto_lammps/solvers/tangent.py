@@ -45,9 +45,8 @@ run on P ranks (whose GAMG aggregates differ from one rank's) takes the LU's New
 within 1e-9 and its c history follows a 1-rank run's."""
 PETSC_CHORD_TOLERANCE = 1e-8
 """A chord step's: its tangent is of an earlier design, an approximation already (accepted only
-where it lowers the residual and the potential; FIRE settles the rest). The one-level Schwarz
-solver it replaces measured, at 59,850 particles on 2 ranks, 25 design iterations: c equal to one
-rank's to 10 digits at 1e-8, 46.2 s against 61.0 s at 1e-10."""
+where it lowers the residual and the potential; FIRE settles the rest): c as one rank's to 10
+digits, in less time than at the Newton step's tolerance (docs/performance.md)."""
 PETSC_MAX_ITERATIONS = 300
 """Past this a solve returns its last iterate (the predictor refuses a step that does not lower
 the potential)."""
@@ -131,8 +130,9 @@ def multigrid_hierarchy(matrix: sp.csr_matrix, near_null: np.ndarray):
 
     with phase(f"multigrid setup on {matrix.shape[0]:,} unknowns"):
         # every connection strong (strength=None: the matrix itself, as "symmetric" with
-        # theta 0 keeps every entry too): the same aggregates and 18 iterations at 201,420
-        # particles, without the scaled copy, so 30 % faster and 25 % less memory to set up
+        # theta 0 keeps every entry too): the same aggregates and iterations without the scaled
+        # copy, so faster and in less memory to set up (docs/developer/design-notes.md, *Smaller
+        # measurements behind the code*)
         return pyamg.smoothed_aggregation_solver(matrix, B=near_null, symmetry="symmetric", strength=None,
                                                  max_coarse=500)
 
@@ -299,7 +299,7 @@ class PetscSolve:
             # petsc4py does not destroy a parallel object when Python drops it (destroying is
             # collective, and the ranks drop theirs at different moments): it keeps it for a
             # collective clean-up, here, where every rank arrives. Without it every dropped
-            # hierarchy stayed: +0.3 GB per rank and design iteration at 201,420 particles
+            # hierarchy would stay (docs/developer/design-notes.md)
             PETSc.garbage_cleanup(comm)
         self.matrix = self._distributed(matrix, layout, PETSc, comm)
         del matrix
@@ -308,8 +308,8 @@ class PetscSolve:
         ksp.setOperators(self.matrix)
         self._source = None if reuse is None else reuse.source
         """``reuse``'s source, or None for this solve's own hierarchy (not ``self``: a reference
-        cycle kept every hierarchy alive until Python's cyclic collector ran, which at 201,420
-        particles on 2 ranks let several pile up)."""
+        cycle would keep every hierarchy alive until Python's cyclic collector ran, and on
+        several ranks let several pile up)."""
         pc = ksp.getPC()
         if direct:
             ksp.setType("preonly")

@@ -43,8 +43,8 @@ PREDICT_TARGET = 3.0  # the predictor stops within this many force tolerances; F
 
 def stiffest(model: Model, k_max: float) -> float:
     """The k_max of ``session.fire_timestep`` (kN/mm) with the model's springs to ground: the stiffest
-    bond's k_max plus the stiffest spring. The limit 0.5 sqrt(m / k_max) was measured against
-    the stiffest bond, so it stands for the largest eigenvalue of the lattice's M^-1 K, some
+    bond's k_max plus the stiffest spring. The limit 0.5 sqrt(m / k_max) holds with the
+    stiffest bond's k_max, so it stands for the largest eigenvalue of the lattice's M^-1 K, some
     c k_max / m with c >= 1 (a bond to a held particle alone gives c = 1). A spring adds s to
     one diagonal entry of K, which raises that eigenvalue by at most s (Weyl), to at most
     (c k_max + s) / m <= c (k_max + s) / m: the sum is safe whatever the lattice, where the max

@@ -233,7 +233,7 @@ def boundary_conditions(model: Model) -> str:
        they were placed (the lattice, or the imposed displacement of displacement control);
     3. ``load_*`` ``addforce`` (loads, redefined at each load step): the dead load on *free*
        components only (``load_groups``). Were a held component loaded here, the addforce after
-       the setforce would hand it its load back and the support would let go (issue 26);
+       the setforce would hand it its load back and the support would let go;
     4. ``plane`` ``enforce2d`` (2D): zero the z force;
     5. ``deto_halt`` and ``deto_stop`` ``halt`` (runaway and stop checks): no forces.
 

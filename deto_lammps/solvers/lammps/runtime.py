@@ -40,8 +40,8 @@ def finalize_mpi() -> None:
     agreed end), after the last LAMMPS instance is closed; no LAMMPS can start afterwards.
 
     Without it, MPICH's mpiexec kills the ranks still running as soon as one rank exits with a
-    non-zero status (1 for a run that did not converge, 128 + N for a signal): rank 0, still
-    writing its outputs, was killed by the rank that had nothing left to write."""
+    non-zero status (1 for a run that did not converge, 128 + N for a signal), so rank 0 could
+    be killed while still writing its outputs by a rank that had nothing left to write."""
     if _library is None or world().Get_size() < 2 or not hasattr(_library, "lammps_mpi_finalize"):
         return
     petsc = sys.modules.get("petsc4py.PETSc")

@@ -227,8 +227,8 @@ class LammpsSession:
         return self.comm.Get_rank() == 0
 
     def _write_data_file(self) -> None:
-        """The data file on rank 0 (N copies on N ranks: 39 s and ~1 GB of text each at 4e6
-        particles); read_data checks on every rank that its file is readable, so the other ranks
+        """The data file on rank 0 (not N copies on N ranks: each would cost the whole file's time
+        and text, docs/performance.md); read_data checks on every rank that its file is readable, so the other ranks
         leave an empty one at their own path."""
         lattice, path = self.model.lattice, self.workdir / "model.data"
         if self._writes_files:
