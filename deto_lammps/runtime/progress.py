@@ -2,7 +2,7 @@
 
 A run at 1e5-1e6 particles spends minutes in single calls that print nothing of their own: the
 set-up (the lattice, the LAMMPS data file, ``read_data``, the plugin's compile), the predictor's
-sparse factorisations (about 16 s at 4e5 unknowns here, 2.5 minutes at 2e6) and the
+sparse factorisations (minutes at 2e6 unknowns: docs/performance.md) and the
 minimisation. ``phase(label)`` around such a call prints ``deto: LABEL in progress, N s`` every
 ``PROGRESS_EVERY`` seconds once it has run ``PROGRESS_AFTER`` seconds, and ``deto: LABEL took N s``
 at its end if it ran that long; a phase whose cost is known beforehand (``estimate``, e.g. from

@@ -26,14 +26,9 @@ from deto_lammps.solvers.newton import LOAD_FLOOR, STALL_LIMIT, Chord, NewtonRul
 from deto_lammps.solvers.path import solve_on_path
 
 # The largest solid-bond strain up to which Newton in one go from rest is taken to land on the
-# loading path; beyond it the load is followed from rest in increments as well. Measured
-# (Newton from rest against the load followed in 40 increments, 40 states: FCC cantilevers 12 x 4
-# x 4 at f = 0.3, 0.1-1 kN, and 8 x 4 x 3 at f = 0.5, 0.5-5 kN; 2D beams 12 x 5, 20 x 6 and
-# 30 x 10 uniform and random; tanh, exp-tension-soft and morse at a = 10): the two first differ
-# at 16.3 % (the 12 x 4 x 4 cantilever at 0.14 kN, 0.25 mm apart; at 1 kN 42.8 % from rest
-# against 51.6 % on the path, 4.30 mm apart), and agree in every case up to 14.5 %, several up to
-# 27-31 %. A tangent check would not tell: both equilibria at 1 kN are stable (smallest
-# eigenvalue of the free tangent 1.2e-3 kN/mm either way).
+# loading path; beyond it the load is followed from rest in increments as well. It lies below the
+# smallest strain at which the two were seen to differ (docs/developer/design-notes.md, *Smaller
+# measurements behind the code*). A tangent check would not tell: both equilibria are stable.
 PATH_CHECK_STRAIN = 0.10
 
 # A chord step on the last factorised tangent (of an earlier state or design) is kept while it
