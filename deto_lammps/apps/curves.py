@@ -42,6 +42,7 @@ from deto_lammps.mechanics.model import Model
 from deto_lammps.mechanics.reactions import reaction_work_rate
 from deto_lammps.optim import accuracy
 from deto_lammps.optim.objective import complementary_energy
+from deto_lammps.optim.goals import response_of
 from deto_lammps.solvers.exact import LinearEngine
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, PathEnded, load_path, total_load
 
@@ -376,12 +377,8 @@ def curve_of(source: Path, design: str = "final", overrides: list[str] | None = 
     to = ref if to is None else float(to)
     if out is None:
         out = (source / ("curve" if design == "final" else "curve_01")) if run else Path(f"{case.name}_curve")
-    output = None
-    if case.objective.kind == "displacement":  # a mechanism: its output displacement along the curve
-        from deto_lammps.optim.goals import goals_of
-
-        response = goals_of(case, problem).objective
-        output = (response.particles, response.axis)
+    # a mechanism: its output displacement along the curve
+    output = response_of(case.objective, problem, problem.names, "objective").output
     engine = make_engine(case, model)
     try:
         curve = trace(engine, model, chi, to, steps, progress, output)

@@ -267,7 +267,7 @@ def _report_result(result, case, out, rank0: bool) -> int:
     if broken:
         c_text += "; NOT met: " + ", ".join(broken)
     print(f"deto: {case.name} {status} after {result.iterations} iterations, {c_text}, "
-          f"V = {result.chi.mean():.4f}, {result.wall_seconds:.1f} s; results in {out}",
+          f"V = {result.volume_fraction:.4f}, {result.wall_seconds:.1f} s; results in {out}",
           file=sys.stderr if not result.converged else sys.stdout)
     from deto_lammps.optim.law_note import note_line
 

@@ -152,12 +152,7 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
         reaction_values.append(now)
 
     def response_error(response) -> float:
-        if response.kind == "volume":
-            return 0.0
-        if response.kind == "compliance":
-            return dc if response.load_case is None else dc_cases[response.load_case]
-        e = steps[response.load_case][1]
-        return float(e[response.particles, response.axis].mean())
+        return response.first_order_error(problem, steps, dc, dc_cases)
 
     return Errors(dc, dc_cases, response_error(goals.objective), [response_error(c) for c in goals.constraints],
                   reactions, values | {"reactions": reaction_values}, list(steps), indefinite)

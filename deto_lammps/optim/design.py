@@ -21,11 +21,6 @@ from deto_lammps.optim.projection import BetaContinuation, project, project_deri
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
 
-# OC's least drive for a response whose sensitivities change sign (the classic mechanism OC's
-# max(1e-10, -dc)); compliance keeps max(0, -dc), the paper's.
-MECHANISM_FLOOR = 1e-10
-
-
 class DesignMap:
     """x (the design variables) -> chi (the particles'), and sensitivities back."""
 
@@ -82,12 +77,15 @@ class Updater:
     mma: MMAState = field(default_factory=MMAState)
 
     def step(self, problem: Problem, design_map: DesignMap, x: np.ndarray, objective: float, d_objective: np.ndarray,
-             constraints: np.ndarray, d_constraints: np.ndarray) -> np.ndarray:
+             constraints: np.ndarray, d_constraints: np.ndarray, limits=()) -> np.ndarray:
         """The next design variables. ``objective`` and ``d_objective`` (d/dx) are of the quantity
-        minimised; ``constraints`` are g_i = value_i / limit_i - 1 <= 0 with ``d_constraints`` (m, N)."""
+        minimised; ``constraints`` are g_i = value_i / limit_i - 1 <= 0 with ``d_constraints`` (m, N).
+        ``limits``: the constraints' limits (OC's one volume constraint meets its own; none given:
+        the problem's volume fraction)."""
         if self.method == "oc":
             physical = None if design_map.identity else (lambda v: design_map.chi(v, self.beta))
-            return oc_step(problem, x, d_objective, self.move, self.damping, self.floor, physical)
+            return oc_step(problem, x, d_objective, self.move, self.damping, self.floor, physical,
+                           limits[0] if len(limits) else None)
         design = problem.design
         if self.scale is None:
             self.scale = max(abs(objective), TINY)
@@ -124,8 +122,9 @@ class Updater:
         self.mma = MMAState.from_arrays(data)
 
 
-def updater_of(case: Case, objective_kind: str) -> Updater:
+def updater_of(case: Case, objective) -> Updater:
+    """The case's update rule for its objective (a ``Response``: its ``oc_floor``)."""
     opt = case.optimizer
     continuation = BetaContinuation(opt.beta, opt.beta_max, opt.beta_every) if opt.projection else None
-    return Updater(opt.method, opt.move, opt.damping, MECHANISM_FLOOR if objective_kind == "displacement" else 0.0,
+    return Updater(opt.method, opt.move, opt.damping, objective.oc_floor,
                    continuation, beta=opt.beta)

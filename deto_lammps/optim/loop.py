@@ -79,13 +79,13 @@ def optimisation_of(case, problem: Problem, warned: set[str] | None = None, comm
     ``warned``: the run's printed warnings, for the engines of the perturbed adjoint (``make_engine``)."""
     goals = goals_of(case, problem)
     adjoints = None
-    if case.solver.engine == "lammps" and case.solver.adjoint == "perturbed" and goals.objective.kind == "displacement":
+    if case.solver.engine == "lammps" and case.solver.adjoint == "perturbed" and goals.objective.solves_adjoint:
         from deto_lammps.optim.adjoint import PerturbedAdjoint
         from deto_lammps.solvers import make_engine
 
         engines = functools.partial(make_engine, warned=warned, comm=comm)
         adjoints = [PerturbedAdjoint(case, model, engines) for model in problem.models]
-    return Optimisation(goals, DesignMap(case, problem), updater_of(case, goals.objective.kind), adjoints)
+    return Optimisation(goals, DesignMap(case, problem), updater_of(case, goals.objective), adjoints)
 
 
 class LoadCaseError(EquilibriumError):
@@ -153,7 +153,7 @@ def design_iteration(problem: Problem, engines: list[Engine], optimisation: Opti
     # Eq. 13 (compliance) or the adjoint (a displacement), filtered by Eq. 20 or by the chain rule
     adjoints = optimisation.adjoints or engines
     dc = design.backward(x, updater.beta, goals.sense * goals.objective.gradient(problem, adjoints, evaluation),
-                         filtered=goals.objective.kind != "volume")
+                         filtered=goals.objective.filtered)
     values = [c.value(problem, evaluation) for c in goals.constraints]
     several = len(problem.names) > 1
     for name, model, eq, c in zip(problem.names, problem.models, evaluation.equilibria, evaluation.c_cases):
@@ -165,9 +165,9 @@ def design_iteration(problem: Problem, engines: list[Engine], optimisation: Opti
     else:
         g = np.array([v / limit - 1.0 for v, limit in zip(values, goals.limits)])
         dg = np.array([design.backward(x, updater.beta, c.gradient(problem, adjoints, evaluation),
-                                       filtered=c.kind != "volume") / limit
+                                       filtered=c.filtered) / limit
                        for c, limit in zip(goals.constraints, goals.limits)])
-    x_next = updater.step(problem, design, x, goals.sense * objective, dc, g, dg)
+    x_next = updater.step(problem, design, x, goals.sense * objective, dc, g, dg, goals.limits)
     return DesignStep(evaluation, dc, x_next, float(np.abs(x_next - x).max()), objective, tuple(values))
 
 

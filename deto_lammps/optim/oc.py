@@ -94,11 +94,12 @@ def period_two_cycle(c: list[float], change: list[float], move: float, window: i
 
 
 def oc_step(problem, chi: np.ndarray, dc: np.ndarray, move: float, damping: float, floor: float = 0.0,
-            physical=None) -> np.ndarray:
+            physical=None, volume_fraction: float | None = None) -> np.ndarray:
     """The OC step (Eq. 5) on a problem's design particles (``Problem.design``); the passive ones
     keep their value, and the design ones share the volume the passive ones leave.
     ``physical(x)``: the particles' chi of design variables x when they differ (density filter),
-    whose volume then meets the target."""
+    whose volume then meets the target. ``volume_fraction``: the volume constraint's limit (the
+    loop's ``Goals.limits``; by default the problem's)."""
     design = problem.design
     out = chi.copy()
     weights = None if problem.symmetry is None else problem.multiplicity[design]
@@ -110,6 +111,6 @@ def oc_step(problem, chi: np.ndarray, dc: np.ndarray, move: float, damping: floa
             trial[design] = x_design
             return float(physical(trial)[design].sum())
 
-    out[design] = oc_update(chi[design], dc[design], problem.design_volume_fraction(), problem.chi_min, move, damping,
+    out[design] = oc_update(chi[design], dc[design], problem.design_volume_fraction(volume_fraction), problem.chi_min, move, damping,
                             weights, floor, volume_of)
     return out

@@ -12,7 +12,7 @@ from deto_lammps import __version__
 from deto_lammps.mechanics.model import Model
 from deto_lammps.runtime.interrupts import RunInterrupted
 from deto_lammps.setup.case import Case
-from deto_lammps.setup.problem import Problem
+from deto_lammps.setup.problem import Problem, volume_fraction_of
 
 
 @dataclass(kw_only=True)
@@ -65,6 +65,11 @@ class Result:
     LAMMPS), ``predict`` (the Newton predictor), ``bond_coeff`` (sending the stiffness), ``gather``
     (positions back) and ``other`` (the rest of the equilibria); the loop's own work is the rest of
     ``wall_seconds``. A resumed run counts since its resume."""
+
+    @property
+    def volume_fraction(self) -> float:
+        """The final design's volume fraction (of the whole structure: ``chi`` is the whole's)."""
+        return volume_fraction_of(self.chi)
 
     @property
     def status(self) -> str:
@@ -128,10 +133,10 @@ class Result:
             "zero_one": self.zero_one_kept,
             "strain_energy": last.get("strain_energy"),
             "external_work": last.get("external_work"),
-            "volume_fraction": float(self.chi.mean()),
+            "volume_fraction": self.volume_fraction,
             "volume_fraction_01": None if self.chi_01 is None else float(np.mean(self.chi_01 == 1.0)),
             "volume_fraction_design": (None if self.problem is None
-                                       else float(self.chi[self.problem.design].mean())),
+                                       else volume_fraction_of(self.chi[self.problem.design])),
             "n_passive_solid": 0 if self.problem is None else int(self.problem.passive_solid.sum()),
             "n_passive_void": 0 if self.problem is None else int(self.problem.passive_void.sum()),
             "load_cases": self._load_case_summary(),

@@ -230,14 +230,13 @@ class Run:
         problem, ev = self.problem, step.evaluation
         weights, x0 = problem.weights, problem.lattice.positions
         eqs = ev.equilibria
-        mult = problem.multiplicity
         row = {
             "iteration": iteration,
             "c": ev.c,
             "strain_energy": problem.factor * float(sum(w * energy.sum() for w, energy in zip(weights, ev.energies))),
             "external_work": problem.factor * float(sum(w * external_work(m.force, eq.positions - x0)
                                                         for w, m, eq in zip(weights, problem.models, eqs))),
-            "volume_fraction": float(ev.chi.mean()) if problem.symmetry is None else float(np.dot(mult, ev.chi) / mult.sum()),
+            "volume_fraction": problem.volume_of(ev.chi),
             "max_change": step.change,
             "minimizer_iterations": int(sum(eq.iterations for eq in eqs)),
             "residual": max(eq.residual for eq in eqs),
@@ -496,8 +495,7 @@ class Run:
         """The 0-1 design (``Problem.zero_one``), its c per load case and its dumps."""
         problem = self.problem
         if self.case.objective.kind == "volume":  # as many solid particles as the design holds
-            m = problem.multiplicity
-            problem = dataclasses.replace(problem, volume_fraction=float(np.dot(m, chi) / m.sum()))
+            problem = dataclasses.replace(problem, volume_fraction=problem.volume_of(chi))
         chi_01 = zero_one_of(problem, chi)
         out = {"chi_01": chi_01}
         try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from deto_lammps.mechanics.model import SOLID_THRESHOLD
-from deto_lammps.optim.goals import UNITS
+from deto_lammps.optim.goals import RESPONSES
 
 
 def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float,
@@ -57,7 +57,7 @@ def zero_one_kept(case, objective: float | None, objective_01: float | None) -> 
     other sign gives a negative kept. None for a compliance objective (thresholding a stiff design
     keeps it stiff; c_01 says how stiff) and where either value is missing (no 0-1 evaluation, or
     it failed: ``error_01`` says why) or is 0."""
-    if case.objective.kind == "compliance" or objective is None or objective_01 is None:
+    if RESPONSES[case.objective.kind].thresholding_keeps or objective is None or objective_01 is None:
         return None
     if not (np.isfinite(objective) and np.isfinite(objective_01)) or objective == 0 or objective_01 == 0:
         return None
@@ -72,7 +72,8 @@ def zero_one_kept(case, objective: float | None, objective_01: float | None) -> 
     else:
         change = (f"raise optimizer.beta_max (now {opt.beta_max:g}; cases/gripper.toml needs 256) so that the "
                   "projected design ends black and white")
-    unit = "" if UNITS[case.objective.kind] == "1" else f" {UNITS[case.objective.kind]}"
+    unit = RESPONSES[case.objective.kind].unit
+    unit = "" if unit == "1" else f" {unit}"
     warning = (f"the 0-1 design keeps {kept:.2f} of the continuous design's {case.objective.kind} "
                f"({objective_01:.4g} against {objective:.4g}{unit}; less than {KEPT_AT_LEAST:g}): the grey particles "
                f"that carry its function (a mechanism's hinges) are cut by thresholding; {change} "

@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
-from deto_lammps.setup.goals import Constraint, Objective
+from deto_lammps.setup.goals import DEFAULT_OBJECTIVE, Constraint, Objective
 from deto_lammps.setup.sections import (
     IMPOSED_STEP,
     NONLINEAR_LOAD_STEPS,
@@ -280,14 +280,22 @@ class Case(Section):
             problems += [f"springs[{i}].{k}: {msg}" for k, msg in spring.dimension_problems(self.geometry.dim)]
             if "xyz".index(spring.direction) >= self.geometry.dim:
                 problems.append(f"springs[{i}].direction = 'z': the hex lattice is 2D; use 'x' or 'y'")
-        scene = (self.springs or obj.kind != "compliance" or self.constraints is not None
-                 or self.optimizer.filter != "sensitivity" or method != "oc")
-        if self.geometry.symmetry and scene:
+        if self.geometry.symmetry and (self.springs or not self.papers_problem):
             problems.append("geometry.symmetry takes today's problem only (compliance, one volume constraint, OC, "
                             "the sensitivity filter, no springs); model the whole structure for this one")
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    @property
+    def papers_problem(self) -> bool:
+        """Whether the case poses the paper's problem: compliance under the default volume
+        constraint (no [[constraints]]) by OC with the sensitivity filter. Any other is posed
+        (``optim.goals.is_posed``): its history has the objective's and constraints' columns,
+        and a half model (geometry.symmetry) is refused for it."""
+        opt = self.optimizer
+        return (self.objective.kind == DEFAULT_OBJECTIVE and self.constraints is None and opt.method == "oc"
+                and opt.filter == "sensitivity")
 
     @property
     def constraint_list(self) -> list[Constraint]:

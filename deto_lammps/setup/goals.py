@@ -14,8 +14,12 @@ from pydantic import Field, model_validator
 from deto_lammps.setup.conditions import SELECTOR_KEYS, Selector
 from deto_lammps.setup.sections import Box, Circle, Name, Point, Section, Sphere
 
+# The kinds a case may name; each has its module in optim.responses (registered under the same
+# name; tests/test_responses.py checks the two agree).
 OBJECTIVE_KINDS = ("compliance", "displacement", "volume")
 CONSTRAINT_KINDS = ("volume", "compliance")
+DEFAULT_OBJECTIVE = "compliance"
+"""The paper's objective, without an [objective] section."""
 
 
 class Objective(Section):
@@ -27,7 +31,7 @@ class Objective(Section):
               "the mean displacement of the selected particles along direction, mm (a compliant mechanism's "
               "output: give select/at/box/circle/sphere, direction and goal); 'volume': the volume fraction, "
               "under [[constraints]] of kind 'compliance' (needs optimizer.method = 'mma')"),
-    ] = "compliance"
+    ] = DEFAULT_OBJECTIVE
     goal: Annotated[Literal["minimize", "maximize"],
                     Field(description="displacement only: 'minimize' (e.g. an inverter's output, negative) or "
                           "'maximize'; compliance and volume are minimised")] = "minimize"

@@ -26,6 +26,15 @@ from deto_lammps.setup.symmetry import Symmetry, half_model, halve
 from deto_lammps.solvers.exact import reaction_scale
 
 
+def volume_fraction_of(chi: np.ndarray, multiplicity: np.ndarray | None = None) -> float:
+    """The volume fraction of a design: sum_i m_i chi_i / sum_i m_i, m_i the particles of the
+    whole each particle stands for (None: all 1, the mean chi). Every reported and constrained
+    volume fraction is this one."""
+    if multiplicity is None:
+        return float(np.mean(chi))
+    return float(np.dot(multiplicity, chi) / multiplicity.sum())
+
+
 @dataclass(frozen=True)
 class Problem:
     models: tuple[Model, ...]
@@ -85,11 +94,17 @@ class Problem:
         """Atom types for the data file and dumps (io.dumps.FREE, SUPPORTED, LOADED), loaded in any load case."""
         return atom_types(self.models[0].fixed, *(m.force for m in self.models))
 
-    def design_volume_fraction(self) -> float:
+    def volume_of(self, chi: np.ndarray) -> float:
+        """The volume fraction of design ``chi`` over the whole structure (``volume_fraction_of``)."""
+        return volume_fraction_of(chi, None if self.symmetry is None else self.multiplicity)
+
+    def design_volume_fraction(self, volume_fraction: float | None = None) -> float:
         """The mean chi the design particles must hold so that sum chi = f N (over the whole
-        structure: a half model's particles count with their multiplicity)."""
+        structure: a half model's particles count with their multiplicity); f: ``volume_fraction``
+        (the volume constraint's limit), by default the problem's."""
+        f = self.volume_fraction if volume_fraction is None else volume_fraction
         m = self.multiplicity
-        return float((self.volume_fraction * m.sum() - np.dot(m[~self.design], self.passive_chi)) / m[self.design].sum())
+        return float((f * m.sum() - np.dot(m[~self.design], self.passive_chi)) / m[self.design].sum())
 
     def initial_chi(self) -> np.ndarray:
         """The uniform start: passive particles at their value, the design ones at the mean that

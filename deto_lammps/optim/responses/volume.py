@@ -1,0 +1,31 @@
+"""The volume fraction sum_i m_i chi_i / sum_i m_i (m_i: the particles of the whole a particle
+stands for; ``Problem.volume_of``) and its gradient, which Eq. 20's filter leaves alone."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from deto_lammps.optim.responses import Response, register
+
+
+@register("volume")
+@dataclass(frozen=True)
+class Volume(Response):
+    unit = "1"
+    filtered = False
+
+    def value(self, problem, evaluation) -> float:
+        return problem.volume_of(evaluation.chi)
+
+    def gradient(self, problem, engines, evaluation) -> np.ndarray:
+        chi = evaluation.chi
+        m = problem.multiplicity
+        return m / m.sum() if problem.symmetry is not None else np.full(len(chi), 1.0 / len(chi))
+
+    def limit_of(self, case, spec) -> float:
+        return case.volume_fraction  # optimizer.f unless the constraint gives its own limit
+
+    def first_order_error(self, problem, steps, dc: float, dc_cases) -> float:
+        return 0.0  # the design's, not an equilibrium's
