@@ -91,6 +91,7 @@ nav:
   - Performance: performance.md
   - Developer notes:
       - Architecture: developer/architecture.md
+      - Adding a response: developer/adding-a-response.md
       - Driving LAMMPS from Python: developer/lammps.md
       - Design notes: developer/design-notes.md
       - Documentation: developer/documentation.md
