@@ -74,17 +74,17 @@ def child(folder: Path, argv: list[str]) -> int:
         return done
 
     accuracy.refine = timed_refine
-    finish = run.Run.finish
+    optimize = run.optimize
 
-    def finish_and_keep(self):
-        result = finish(self)
+    def optimize_and_keep(*args, **kwargs):
+        result = optimize(*args, **kwargs)
         designs = {"chi": result.chi}
         if result.chi_01 is not None:
             designs["chi_01"] = result.chi_01
         np.savez(folder / "bench_designs.npz", **designs)
         return result
 
-    run.Run.finish = finish_and_keep
+    run.optimize = optimize_and_keep  # cli.run imports it from optim.run when it runs
     status = main(argv)
     (folder / "bench_timings.json").write_text(json.dumps(timings))
     return status

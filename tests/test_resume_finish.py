@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import beam_toml
 
+import deto_lammps.optim.observers.zero_one as zero_one_step
 import deto_lammps.optim.run as run_module
 from deto_lammps.cli import main
 from deto_lammps.io.checkpoints import load_checkpoint
@@ -107,14 +108,14 @@ def test_a_failed_design_iteration_leaves_a_checkpoint_of_the_one_before(tmp_pat
 def test_a_stop_during_the_0_1_evaluation_is_a_stop_that_a_resume_finishes(tmp_path, case, reference, capsys,
                                                                             monkeypatch, signals):
     out = tmp_path / "run"
-    real = run_module.evaluate_all
+    real = zero_one_step.evaluate_all
 
     def stopped(problem, engines, chi):  # the stop arrives as the 0-1 evaluation starts
         for signum in signals:
             engines[0].stops.request(signum)
         return real(problem, engines, chi)
 
-    monkeypatch.setattr(run_module, "evaluate_all", stopped)
+    monkeypatch.setattr(zero_one_step, "evaluate_all", stopped)
     args = ["--quiet", "--set", "optimizer.max_iterations=12", "--set", "output.pictures=true"]
     assert main(["run", case, "--out", str(out), *args]) == 128 + signals[0]
     err = capsys.readouterr().err
@@ -124,7 +125,7 @@ def test_a_stop_during_the_0_1_evaluation_is_a_stop_that_a_resume_finishes(tmp_p
     assert summary(out)["status"] == "interrupted" and summary(out)["error_01"] is None
     assert load_checkpoint(out)["iteration"] == 12
 
-    monkeypatch.setattr(run_module, "evaluate_all", real)
+    monkeypatch.setattr(zero_one_step, "evaluate_all", real)
     assert main(["run", "--resume", str(out), "--quiet"]) == 1
     same_run(out, reference)
     assert (out / "design_01.png").exists()

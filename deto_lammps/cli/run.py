@@ -285,7 +285,7 @@ def _report_result(result, case, out, rank0: bool) -> int:
 def _unwritten(err: OSError, out: Path, args) -> str:
     """What an OSError while writing the run's output means and what to do: resume where a
     checkpoint exists, redraw where only the pictures are missing, start again otherwise."""
-    from deto_lammps.optim.run import PicturesUnwritten
+    from deto_lammps.optim.observers.pictures import PicturesUnwritten
 
     what = err.filename or (f"the pictures in {out}" if isinstance(err, PicturesUnwritten) else f"a file in {out}")
     why = err.strerror or str(err) or type(err).__name__

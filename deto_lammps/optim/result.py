@@ -59,7 +59,8 @@ class Result:
     law_note: dict | None = None
     """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.law_note``)."""
     error_estimates: dict | None = None
-    """summary.json's estimated relative errors of the reported figures (``optim.run.error_estimates``)."""
+    """summary.json's estimated relative errors of the reported figures
+    (``optim.observers.settling.error_estimates``)."""
     engine_seconds: dict | None = None
     """LAMMPS engines: seconds of the run (rank 0's, summed over load cases) in ``minimize`` (inside
     LAMMPS), ``predict`` (the Newton predictor), ``bond_coeff`` (sending the stiffness), ``gather``
