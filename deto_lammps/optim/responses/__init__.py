@@ -73,6 +73,9 @@ class Response:
     thresholding_keeps: ClassVar[bool] = False
     """Whether a 0-1 design keeps this objective by construction (compliance: a thresholded stiff
     design stays stiff), so that ``optim.zero_one.zero_one_kept`` need not judge it."""
+    is_volume: ClassVar[bool] = False
+    """Whether it is the design's volume itself: a 0-1 design of a run that minimises it keeps as
+    many solid particles as the design holds, there being no volume limit to threshold to."""
 
     load_case: int | None
 

@@ -15,6 +15,7 @@ from deto_lammps.optim.responses import Response, register
 class Volume(Response):
     unit = "1"
     filtered = False
+    is_volume = True
 
     def value(self, problem, evaluation) -> float:
         return problem.volume_of(evaluation.chi)
