@@ -7,8 +7,8 @@
     x_next = updater.step(problem, design, x, ...)         optimality criteria (Eq. 5) or MMA
     change = max |x_next - x|                              converged when <= optimizer.tol
 
-Everything around it (the run folder, checkpoints, signals, MPI agreement, pictures) is
-``optim.run``'s. Units: c and bond energies in J, chi dimensionless.
+Everything around it is ``optim.run``'s loop (stops, MPI agreement) and its observers'
+(``optim.observers``: history, checkpoints, dumps, the 0-1 design, pictures). Units: c and bond energies in J, chi dimensionless.
 """
 
 from __future__ import annotations

@@ -79,8 +79,9 @@ def period_two_cycle(c: list[float], change: list[float], move: float, window: i
     iteration and comes back within 1 % of its value two iterations before, while the update
     stays at the move limit (max |dchi| >= move / 2), so that the stop rule is never met.
 
-    Measured (docs/developer/design-notes.md, *OC damping and period-2 cycles*): with p = 2 and damping 0.5 cantilevers, displacement-controlled and
-    multi-load cases fall into such a cycle; damping 0.3 converges them, to a lower c. A damped
+    With p = 2 and damping 0.5, cantilevers, displacement-controlled and multi-load cases fall
+    into such a cycle; damping 0.3 converges them, to a lower c (docs/developer/design-notes.md,
+    *OC damping and period-2 cycles*). A damped
     oscillation whose steps shrink (max |dchi| falling towards tol) is not a cycle.
     """
     if len(c) <= window or len(change) < window:

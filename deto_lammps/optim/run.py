@@ -96,7 +96,7 @@ def optimize(
             observers = [EngineWarnings(), Cycles(), history.History(settling), settling, Dumps(),
                          history.RowListeners(progress, callback), checkpoints.Checkpoints(), ZeroOne(settling),
                          Pictures()]
-            with phase("the run folder"):  # model.data: ~20 s at 1e6 particles
+            with phase("the run folder"):  # model.data: the longest part of the set-up at scale
                 run.output = output = open_output(out, case, problem, engines, overwrite, state, comm)
         _iterate(run, observers, settling, state)
         return _finish(run, observers, settling)
