@@ -308,6 +308,63 @@ def _ids(indices: np.ndarray) -> str:
     return " ".join(str(int(i) + 1) for i in indices)
 
 
+def _ramp_commands(net: Network, critical_strain: float, rate: float, data: Path, unique_k: np.ndarray,
+                   dt: float, gamma_viscous: float, chunk: int, every: int, dumps: Path | None) -> list[str]:
+    """The LAMMPS input of one ramp: the BPM network read from ``data``, its bond types'
+    stiffness ``unique_k`` (kN/mm), the moved and free groups, damping, the force conjugate to the
+    ramp averaged over ``chunk`` steps, and the dumps every ``every`` steps into ``dumps``."""
+    k_max = float(net.stiffness.max())
+    dim = net.dim
+    skin = 0.3 * net.diameter
+    lines = [
+        "units lj", f"dimension {dim}", f"boundary s s {'p' if dim == 2 else 's'}", "atom_style bond",
+        "atom_modify map array", "newton on off", "comm_modify vel yes",
+        "special_bonds lj 0 1 1 coul 1 1 1", f"read_data {data}",
+        # the bond's force is k (r - r0): the run's harmonic bond exactly (smooth no, normalize no)
+        f"bond_style bpm/spring smooth no normalize no store/local deto_broken {every} time id1 id2 x y z",
+    ]
+    for t, k in enumerate(unique_k.tolist(), start=1):
+        gamma = BOND_DAMPING * math.sqrt(2 * k * net.mass)
+        lines.append(f"bond_coeff {t} {k!r} {critical_strain!r} {gamma!r}")
+    lines += [
+        "pair_style bpm/spring",
+        f"pair_coeff * * {k_max!r} {net.diameter!r} {BOND_DAMPING * math.sqrt(2 * k_max * net.mass)!r}",
+        f"neighbor {skin!r} bin", "neigh_modify every 1 delay 0 check yes",
+        f"timestep {dt!r}",
+    ]
+    moved = []
+    for g, (members, velocity) in enumerate(_move_groups(net, rate)):
+        lines.append(f"group deto_move{g} id {_ids(members)}")
+        moved.append((g, members))
+    if moved:
+        lines.append("group deto_moved union " + " ".join(f"deto_move{g}" for g, _ in moved))
+        lines.append("group deto_free subtract all deto_moved")
+    else:
+        lines.append("group deto_free union all")
+    lines.append("fix deto_nve deto_free nve")
+    for g, (members, velocity) in enumerate(_move_groups(net, rate)):
+        lines.append(f"fix deto_move{g} deto_move{g} move linear {velocity}")
+    if gamma_viscous > 0:
+        lines.append(f"fix deto_viscous all viscous {gamma_viscous!r}")
+    if dim == 2:
+        lines.append("fix deto_2d all enforce2d")
+    # the force conjugate to the ramp: -sum over the driven groups of f . p
+    terms = []
+    driven_groups = [(g, m) for g, m in moved if (net.pattern[m] != 0).any()]
+    for g, members in driven_groups:
+        lines.append(f"compute deto_f{g} deto_move{g} reduce sum fx fy fz")
+        p = net.pattern[members[0]]
+        terms += [f"({-float(p[c])!r})*c_deto_f{g}[{c + 1}]" for c in range(dim) if p[c] != 0]
+    lines += [f"variable deto_force equal {'+'.join(terms)}",
+              f"fix deto_force_avg all ave/time 1 {chunk} {chunk} v_deto_force",
+              "compute deto_nbond all nbond/atom",
+              "compute deto_nbond_sum all reduce sum c_deto_nbond",
+              "thermo_style custom step c_deto_nbond_sum v_deto_force", f"thermo {chunk}"]
+    if dumps is not None:
+        lines += _dump_commands(dumps, every, dim)
+    return lines
+
+
 def ramp(net: Network, critical_strain: float, rate: float, cap: float, estimate: dict, workdir: Path,
          dumps: Path | None = None, comm=None, progress=None) -> Ramp:
     """One damped displacement ramp of ``net`` at ``rate`` mm/us up to ``cap`` mm (or failure),
@@ -336,80 +393,13 @@ def ramp(net: Network, critical_strain: float, rate: float, cap: float, estimate
     n_bonds = len(net.bonds)
     lmp = new_lammps(log=workdir / "lammps.log", comm=comm)
     try:
-        dim = net.dim
-        skin = 0.3 * net.diameter
-        lines = [
-            "units lj", f"dimension {dim}", f"boundary s s {'p' if dim == 2 else 's'}", "atom_style bond",
-            "atom_modify map array", "newton on off", "comm_modify vel yes",
-            "special_bonds lj 0 1 1 coul 1 1 1", f"read_data {data}",
-            # the bond's force is k (r - r0): the run's harmonic bond exactly (smooth no, normalize no)
-            f"bond_style bpm/spring smooth no normalize no store/local deto_broken {every} time id1 id2 x y z",
-        ]
-        for t, k in enumerate(unique_k.tolist(), start=1):
-            gamma = BOND_DAMPING * math.sqrt(2 * k * net.mass)
-            lines.append(f"bond_coeff {t} {k!r} {critical_strain!r} {gamma!r}")
-        lines += [
-            "pair_style bpm/spring",
-            f"pair_coeff * * {k_max!r} {net.diameter!r} {BOND_DAMPING * math.sqrt(2 * k_max * net.mass)!r}",
-            f"neighbor {skin!r} bin", "neigh_modify every 1 delay 0 check yes",
-            f"timestep {dt!r}",
-        ]
-        moved = []
-        for g, (members, velocity) in enumerate(_move_groups(net, rate)):
-            lines.append(f"group deto_move{g} id {_ids(members)}")
-            moved.append((g, members))
-        if moved:
-            lines.append("group deto_moved union " + " ".join(f"deto_move{g}" for g, _ in moved))
-            lines.append("group deto_free subtract all deto_moved")
-        else:
-            lines.append("group deto_free union all")
-        lines.append("fix deto_nve deto_free nve")
-        for g, (members, velocity) in enumerate(_move_groups(net, rate)):
-            lines.append(f"fix deto_move{g} deto_move{g} move linear {velocity}")
-        if gamma_viscous > 0:
-            lines.append(f"fix deto_viscous all viscous {gamma_viscous!r}")
-        if dim == 2:
-            lines.append("fix deto_2d all enforce2d")
-        # the force conjugate to the ramp: -sum over the driven groups of f . p
-        terms = []
-        driven_groups = [(g, m) for g, m in moved if (net.pattern[m] != 0).any()]
-        for g, members in driven_groups:
-            lines.append(f"compute deto_f{g} deto_move{g} reduce sum fx fy fz")
-            p = net.pattern[members[0]]
-            terms += [f"({-float(p[c])!r})*c_deto_f{g}[{c + 1}]" for c in range(dim) if p[c] != 0]
-        lines += [f"variable deto_force equal {'+'.join(terms)}",
-                  f"fix deto_force_avg all ave/time 1 {chunk} {chunk} v_deto_force",
-                  "compute deto_nbond all nbond/atom",
-                  "compute deto_nbond_sum all reduce sum c_deto_nbond",
-                  "thermo_style custom step c_deto_nbond_sum v_deto_force", f"thermo {chunk}"]
-        if dumps is not None:
-            lines += _dump_commands(dumps, every, dim)
+        lines = _ramp_commands(net, critical_strain, rate, data, unique_k, dt, gamma_viscous, chunk, every, dumps)
         lmp.commands_string("\n".join(lines))
         result = Ramp(rate=rate, timestep=dt)
         result.rows.append({"time": 0.0, "displacement": 0.0, "force": 0.0, "bonds_broken": 0,
                             "bonds_intact": n_bonds})
-        lmp.command(f"run {chunk}")
-        steps = chunk
-        peak = 0.0
-        while True:
-            intact = int(round(lmp.extract_compute("deto_nbond_sum", 0, 0))) // 2
-            force = float(lmp.extract_fix("deto_force_avg", 0, 0))
-            row = {"time": steps * dt, "displacement": rate * steps * dt, "force": force,
-                   "bonds_broken": n_bonds - intact, "bonds_intact": intact}
-            result.rows.append(row)
-            if progress:
-                progress(row)
-            peak = max(peak, force)
-            if row["bonds_broken"] > 0 and force < STOP_FRACTION * peak:
-                result.ended = f"the force fell below {STOP_FRACTION:g} of its peak"
-                break
-            if steps >= max_steps:
-                result.ended = f"the displacement cap {cap:.4g} mm"
-                break
-            lmp.command(f"run {chunk} pre no post no")
-            steps += chunk
-        result.steps = steps
-        x = np.ctypeslib.as_array(lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)[:, :dim].copy()
+        result.steps = _advance(lmp, result, n_bonds, chunk, max_steps, cap, progress)
+        x = np.ctypeslib.as_array(lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)[:, :net.dim].copy()
         result.final_positions = x
         count, data = lmp.gather_bonds()
         bonds = np.ctypeslib.as_array(data)[: 3 * count].reshape(-1, 3)
@@ -417,6 +407,32 @@ def ramp(net: Network, critical_strain: float, rate: float, cap: float, estimate
         return result
     finally:
         lmp.close()
+
+
+def _advance(lmp, result: Ramp, n_bonds: int, chunk: int, max_steps: int, cap: float, progress) -> int:
+    """Run the ramp ``chunk`` steps at a time, a curve row after each, until the force falls
+    below STOP_FRACTION of its peak after a break or ``max_steps``; the steps run."""
+    dt, rate = result.timestep, result.rate
+    lmp.command(f"run {chunk}")
+    steps = chunk
+    peak = 0.0
+    while True:
+        intact = int(round(lmp.extract_compute("deto_nbond_sum", 0, 0))) // 2
+        force = float(lmp.extract_fix("deto_force_avg", 0, 0))
+        row = {"time": steps * dt, "displacement": rate * steps * dt, "force": force,
+               "bonds_broken": n_bonds - intact, "bonds_intact": intact}
+        result.rows.append(row)
+        if progress:
+            progress(row)
+        peak = max(peak, force)
+        if row["bonds_broken"] > 0 and force < STOP_FRACTION * peak:
+            result.ended = f"the force fell below {STOP_FRACTION:g} of its peak"
+            return steps
+        if steps >= max_steps:
+            result.ended = f"the displacement cap {cap:.4g} mm"
+            return steps
+        lmp.command(f"run {chunk} pre no post no")
+        steps += chunk
 
 
 def _dump_commands(folder: Path, every: int, dim: int) -> list[str]:
@@ -503,19 +519,14 @@ def plot_cracked(net: Network, r: Ramp, png: Path, title: str) -> Path:
     return png
 
 
-def fracture_of(source: Path, critical_strain: float | None = None, rate: float | None = None,
-                out: Path | None = None, load_case: str | None = None, check_rate: bool = True,
-                max_displacement: float | None = None, comm=None, progress=None) -> tuple[dict, Path]:
-    """``deto fracture RUN``: break the run's 0-1 design (module docstring). Returns summary.json's
-    content and the folder written (``out``, default RUN/fracture)."""
+def _run_design(source: Path, load_case: str | None):
+    """The case of the run in folder ``source``, its load-case names, the index of ``load_case``
+    (None: the first), that load case's model and the run's 0-1 design (``final_01.dump``'s chi)."""
     from deto_lammps.io.dumps import read_dump
-    from deto_lammps.runtime.comm import world
     from deto_lammps.setup.case import CaseError
     from deto_lammps.setup.case import load_case as read_case
     from deto_lammps.setup.model import build_model
 
-    comm = comm if comm is not None else world()
-    source = Path(source)
     case_file = source / "case.toml"
     if not source.is_dir() or not case_file.exists():
         raise FractureError(f"{source} holds no run (case.toml is missing): give a run's output folder")
@@ -531,6 +542,22 @@ def fracture_of(source: Path, critical_strain: float | None = None, rate: float 
         model = build_model(case, None, index, check_rigid=False)
     except CaseError as err:
         raise FractureError(str(err)) from None
+    chi = read_dump(dump)[1]["chi"]
+    if len(chi) != model.lattice.n_particles:
+        raise FractureError(f"{dump} has {len(chi)} particles, the case {model.lattice.n_particles}")
+    return case, names, index, model, chi
+
+
+def fracture_of(source: Path, critical_strain: float | None = None, rate: float | None = None,
+                out: Path | None = None, load_case: str | None = None, check_rate: bool = True,
+                max_displacement: float | None = None, comm=None, progress=None) -> tuple[dict, Path]:
+    """``deto fracture RUN``: break the run's 0-1 design (module docstring). Returns summary.json's
+    content and the folder written (``out``, default RUN/fracture)."""
+    from deto_lammps.runtime.comm import world
+
+    comm = comm if comm is not None else world()
+    source = Path(source)
+    case, names, index, model, chi = _run_design(source, load_case)
     check_law(model)
     if critical_strain is None:
         critical_strain = critical_strain_of(case)
@@ -542,9 +569,6 @@ def fracture_of(source: Path, critical_strain: float | None = None, rate: float 
         raise FractureError(f"--critical-strain {critical_strain:g}: a bond strain between 0 and 1 (e.g. 0.01)")
     if rate is not None and not (np.isfinite(rate) and rate > 0):
         raise FractureError(f"--rate {rate:g}: a positive ramp speed in mm/us")
-    chi = read_dump(dump)[1]["chi"]
-    if len(chi) != model.lattice.n_particles:
-        raise FractureError(f"{dump} has {len(chi)} particles, the case {model.lattice.n_particles}")
     net, left_out = network_of_design(model, chi)
     estimate = linear_estimate(net, critical_strain)
     if not (np.isfinite(estimate["first_break_displacement"]) and np.isfinite(estimate["lowest_omega"])):
