@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import deto_lammps.solvers.assembly as assembly
 from deto_lammps.setup.case import load_case
@@ -97,8 +98,9 @@ def test_the_pattern_from_particle_pairs_is_the_entry_sort_s(name, monkeypatch):
 
 @pytest.mark.parametrize("name", [*CASES, "cantilever3d.toml"])
 def test_a_restricted_pattern_assembles_the_same_bits_in_the_rows_it_keeps(name, monkeypatch):
-    """What one MPI rank holds of the distributed tangent (``restrict``): some rows of the whole
-    tangent, every column, bit for bit, from the blocks of the bonds that reach them alone."""
+    """What one MPI rank holds of the distributed tangent (``StiffnessAssembler(model, free, rows)``):
+    some rows of the whole tangent, every column, bit for bit, from the blocks of the bonds that
+    reach them alone."""
     from pathlib import Path
 
     model, free, blocks, whole = _random_blocks(load_case(Path(__file__).parents[1] / "cases" / name), 5)
@@ -107,9 +109,8 @@ def test_a_restricted_pattern_assembles_the_same_bits_in_the_rows_it_keeps(name,
     # a band of particles (the first third by x) and a scattered set, each its own restriction
     x = model.lattice.positions[free // dim, 0]
     for columns in (np.flatnonzero(x < np.quantile(x, 0.34)), np.sort(rng.choice(len(free), len(free) // 3, False))):
-        monkeypatch.setattr(assembly, "ASSEMBLY_CHUNK", 7)  # the in-place compaction across chunks
-        part = StiffnessAssembler(model, free)
-        part.restrict(columns)
+        monkeypatch.setattr(assembly, "ASSEMBLY_CHUNK", 7)  # the slots across chunks
+        part = StiffnessAssembler(model, free, columns)
         assert 0 < len(part.active) < model.lattice.n_bonds
         reached = np.zeros(len(free), dtype=bool)
         reached[columns] = True
@@ -132,3 +133,71 @@ def test_a_restricted_pattern_assembles_the_same_bits_in_the_rows_it_keeps(name,
         np.testing.assert_allclose(mine.data, rows.data, rtol=0, atol=1e-14 * abs(whole).max())
         with pytest.raises(ValueError, match="bond blocks for a pattern of"):
             part.matrix(blocks)
+
+
+@pytest.mark.parametrize("name", ["inverter.toml", "simply_supported_half.toml", "cantilever3d.toml"])
+def test_two_ranks_rows_built_apart_make_the_whole_tangent_s_rows(name):
+    """The rows of two ranks (``RowLayout``'s bisection: a particle's components together), each
+    pattern built from its rows alone: together the whole tangent's rows, pattern and bits (springs
+    in 2D, mirror bonds, 3D), and each built in about its share of the whole's memory: no array of
+    the whole pattern on the way (building the whole and cutting it peaked above the whole's)."""
+    import tracemalloc
+    from pathlib import Path
+
+    from deto_lammps.solvers.tangent import RowLayout
+
+    class Ranks:  # what RowLayout asks of an mpi4py communicator
+        def __init__(self, rank):
+            self.rank = rank
+
+        def Get_size(self):
+            return 2
+
+        def Get_rank(self):
+            return self.rank
+
+    model, free, blocks, whole = _random_blocks(load_case(Path(__file__).parents[1] / "cases" / name), 7)
+    dim = model.lattice.dim
+    tracemalloc.start()
+    StiffnessAssembler(model, free)
+    whole_peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    particle = free // dim
+    stacked = []
+    for rank in (0, 1):
+        layout = RowLayout(model.lattice.positions[particle], particle, Ranks(rank), component=free % dim, dim=dim)
+        tracemalloc.start()
+        part = StiffnessAssembler(model, free, layout.rows)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < 0.7 * whole_peak
+        assert part.rows is layout.rows or np.array_equal(part.rows, layout.rows)
+        mine = part.matrix(part.bonds(blocks))
+        expected = whole[:, layout.rows].T.tocsr()  # the whole's columns: its rows, bit for bit
+        expected.sort_indices()
+        np.testing.assert_array_equal(mine.indptr, expected.indptr)
+        np.testing.assert_array_equal(mine.indices, expected.indices)
+        np.testing.assert_array_equal(mine.data, expected.data)
+        pattern = part.pattern()
+        assert pattern.format == "csr" and pattern.shape == expected.shape
+        np.testing.assert_array_equal(pattern.indices, expected.indices)
+        stacked.append((layout.rows, mine))
+    order = np.concatenate([rows for rows, _ in stacked])
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(free)))  # the ranks' rows divide the whole
+    rows = whole.tocsr()[order]
+    rows.sort_indices()
+    together = sp.vstack([mine for _, mine in stacked]).tocsr()
+    together.sort_indices()
+    np.testing.assert_array_equal(together.indices, rows.indices)
+    np.testing.assert_allclose(together.data, rows.data, rtol=0, atol=1e-14 * abs(whole).max())
+
+
+def test_rows_must_be_sorted_free_components():
+    from pathlib import Path
+
+    model = build_problem(load_case(Path(__file__).parents[1] / "cases" / "inverter.toml")).models[0]
+    free = free_dofs(model)
+    for rows in ([3, 2], [1, 1], [-1, 4], [0, len(free)]):
+        with pytest.raises(ValueError, match="sorted distinct indices"):
+            StiffnessAssembler(model, free, np.array(rows))
+    assert StiffnessAssembler(model, free, np.arange(len(free))).rows is None  # every row: the whole, CSC

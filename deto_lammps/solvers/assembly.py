@@ -29,23 +29,35 @@ def free_dofs(model: Model) -> np.ndarray:
 
 class StiffnessAssembler:
     """Sparse pattern of the reduced (free-dof) bond stiffness, built once; values per call.
-    ``restrict(rows)`` keeps only some rows: what one MPI rank holds of the distributed tangent."""
+    With ``rows``, the pattern of those rows alone: what one MPI rank holds of the distributed
+    tangent, built from the bonds that reach them, never the whole."""
 
-    def __init__(self, model: Model, free: np.ndarray):
+    def __init__(self, model: Model, free: np.ndarray, rows: np.ndarray | None = None):
         from deto_lammps.runtime.progress import phase
 
-        self.rows: np.ndarray | None = None
+        if rows is not None:
+            rows = np.asarray(rows, dtype=np.int64)
+            if len(rows) and (rows[0] < 0 or rows[-1] >= len(free) or np.any(np.diff(rows) <= 0)):
+                raise ValueError(f"rows: expected sorted distinct indices of the {len(free):,} free components")
+            if len(rows) == len(free):  # sorted, distinct, in range: every row
+                rows = None
+        self.rows: np.ndarray | None = rows
         """The free components whose rows ``matrix`` assembles (sorted); None: all."""
         self.active: np.ndarray | None = None
         """The bonds with an entry in those rows (sorted); None: every bond."""
-        with phase(f"the sparse pattern of the stiffness on {len(free):,} unknowns"):  # ~8 s at 1e6 particles
+        held = "" if rows is None else f"{len(rows):,} rows of "
+        with phase(f"the sparse pattern of the stiffness on {held}{len(free):,} unknowns"):  # ~8 s at 1e6 particles
             self._build(model, free)
 
     def _build(self, model: Model, free: np.ndarray) -> None:
-        """The CSC pattern from the particle pairs (bonded pairs and each bonded particle with
-        itself: ~7 N in 2D), then each entry's slot, ASSEMBLY_CHUNK bonds at a time. The slots are
-        those a sort of every entry's (column, row) key would give (sorted rows in each column), at
-        a fraction of its memory: that sort held about 13 GB at 4e6 particles."""
+        """The pattern from the particle pairs (bonded pairs and each bonded particle with itself:
+        ~7 N in 2D), then each entry's slot, ASSEMBLY_CHUNK bonds at a time. The whole's is CSC;
+        the tangent is symmetric, so the rows ``rows`` are its columns ``rows``, built as they
+        are (read as CSR) from the pairs whose column particle holds one of them and the bonds
+        ``active`` that reach those particles alone: every entry in the place and with the bits
+        the whole's column would give it. The slots are those a sort of every entry's (column,
+        row) key would give (sorted rows in each column), at a fraction of its memory: that sort
+        held about 13 GB at 4e6 particles."""
         lattice = model.lattice
         bonds = lattice.bonds.astype(np.int64)
         dim, n_particles = lattice.dim, lattice.n_particles
@@ -57,10 +69,25 @@ class StiffnessAssembler:
         before = np.cumsum(is_free, axis=1) - is_free  # the free components of p before c
         reduced = np.full(dim * n_particles, -1, dtype=np.int64)
         reduced[free] = np.arange(len(free))
-        # the pairs (row particle p, column particle q), sorted by q then p
+        # the pattern's columns (the rows of the block): each held component's place among them
+        columns = free if self.rows is None else free[self.rows]
+        if self.rows is None:
+            column_of, is_held = reduced, is_free
+        else:
+            column_of = np.full(dim * n_particles, -1, dtype=np.int64)
+            column_of[columns] = np.arange(len(columns))
+            is_held = (column_of >= 0).reshape(n_particles, dim)
+            holds = is_held.any(axis=1)
+            self.active = np.flatnonzero(holds[bonds].any(axis=1))
+            bonds = bonds[self.active]
+        n_held = is_held.sum(axis=1)
+        # the pairs (row particle p, column particle q) whose q holds a column, sorted by q then p
         bonded = np.flatnonzero(np.bincount(bonds.ravel(), minlength=n_particles))
-        keys = np.sort(np.concatenate([bonds[:, 1] * n_particles + bonds[:, 0], bonds[:, 0] * n_particles + bonds[:, 1],
-                                       bonded * n_particles + bonded]))
+        keys = [bonds[:, 1] * n_particles + bonds[:, 0], bonds[:, 0] * n_particles + bonds[:, 1],
+                bonded * n_particles + bonded]
+        if self.rows is not None:
+            keys = [key[holds[key // n_particles]] for key in keys]
+        keys = np.sort(np.concatenate(keys))
         keys = keys[np.concatenate(([True], keys[1:] != keys[:-1]))]  # np.unique's hash path took 7 s at 1e6
         pair_q, pair_p = keys // n_particles, keys % n_particles
         weight = n_free[pair_p]  # the rows that p holds in each of q's columns
@@ -70,34 +97,40 @@ class StiffnessAssembler:
         column_length = np.bincount(pair_q, weight, n_particles).astype(np.int64)
         column_start = np.zeros(n_particles, dtype=np.int64)  # where q's rows start in row_of_pairs
         column_start[pair_q[::-1]] = before_pair[first][::-1]
-        lengths = column_length[free // dim]
-        indptr = np.zeros(self.n + 1, dtype=np.int64)
+        lengths = column_length[columns // dim]
+        indptr = np.zeros(len(columns) + 1, dtype=np.int64)
         np.cumsum(lengths, out=indptr[1:])
         row_of_pairs = reduced.reshape(n_particles, dim)[pair_p][is_free[pair_p]]
         del before_pair, first, weight, pair_q, pair_p
         nnz = int(indptr[-1])
-        index = np.repeat(column_start[free // dim] - indptr[:-1], lengths) + np.arange(nnz)
+        index = np.repeat(column_start[columns // dim] - indptr[:-1], lengths) + np.arange(nnz)
         self.indices = row_of_pairs[index].astype(np.int32)
         del index, row_of_pairs
         if nnz >= 2**31:
             raise ValueError(f"the tangent has {nnz:,} entries: more than 32-bit indices hold")
         self.indptr = indptr.astype(np.int32)
-        # every entry's slot, entry order (bond, end a, component c, end b, component d)
-        kept = (n_free[bonds[:, 0]] + n_free[bonds[:, 1]]) ** 2
+        # every entry's slot, entry order (bond, end a, component c, end b, component d), kept
+        # where the row (p, c) is free and the column (q, d) held
+        kept = (n_free[bonds[:, 0]] + n_free[bonds[:, 1]]) * (n_held[bonds[:, 0]] + n_held[bonds[:, 1]])
         self.keep = np.empty((len(bonds), (2 * dim) ** 2), dtype=bool)
         self.slot = np.empty(int(kept.sum()), dtype=np.int32)
         mirrors = lattice.mirrors
-        signs = mirrors.sign_matrix(len(bonds), dim) if mirrors is not None and len(mirrors.rows) else None
+        signs = mirrors.sign_matrix(lattice.n_bonds, dim) if mirrors is not None and len(mirrors.rows) else None
+        if signs is not None and self.active is not None:
+            signs = signs[self.active]
         self.signs = None if signs is None else np.empty(len(self.slot))
         c = np.arange(dim)
+        last = max(len(keys) - 1, 0)
         at = 0
         for lo in range(0, len(bonds), ASSEMBLY_CHUNK):
             ends = bonds[lo:lo + ASSEMBLY_CHUNK]
             p = ends[:, :, None, None, None]  # the row's particle, by end a
             q = ends[:, None, None, :, None]  # the column's particle, by end b
-            pair = np.searchsorted(keys, ends[:, None, :] * n_particles + ends[:, :, None])  # [a, b]
-            keep = is_free[p, c[:, None, None]] & is_free[q, c]
-            slot = (indptr[reduced[dim * q + c]] + offset[pair][:, :, None, :, None] + before[p, c[:, None, None]])[keep]
+            # [a, b]; a pair whose q holds no column is not among the keys, nor kept
+            pair = np.minimum(np.searchsorted(keys, ends[:, None, :] * n_particles + ends[:, :, None]), last)
+            keep = is_free[p, c[:, None, None]] & is_held[q, c]
+            slot = (indptr[column_of[dim * q + c]] + offset[pair][:, :, None, :, None]
+                    + before[p, c[:, None, None]])[keep]
             self.keep[lo:lo + len(ends)] = keep.reshape(len(ends), -1)
             self.slot[at:at + len(slot)] = slot
             if signs is not None:  # a mirror bond's second end is R x_i: [[B, -B R], [-R B, R B R]]
@@ -109,12 +142,14 @@ class StiffnessAssembler:
         self.spring_slots = self.spring_values = None
         if model.springs is not None:
             on = np.flatnonzero(model.springs.ravel()[free] > 0)
+            if self.rows is not None:
+                on = on[column_of[free[on]] >= 0]
             particle, component = free[on] // dim, free[on] % dim
             pair = np.searchsorted(keys, particle * n_particles + particle)
-            if np.any(pair >= len(keys)) or not np.array_equal(keys[np.minimum(pair, len(keys) - 1)],
+            if np.any(pair >= len(keys)) or not np.array_equal(keys[np.minimum(pair, last)],
                                                                particle * n_particles + particle):
                 raise ValueError("a spring acts on a particle without bonds")
-            self.spring_slots = indptr[on] + offset[pair] + before[particle, component]
+            self.spring_slots = indptr[column_of[free[on]]] + offset[pair] + before[particle, component]
             self.spring_values = model.springs.ravel()[free][on]
 
     def pattern(self) -> sp.csc_matrix:
@@ -125,60 +160,6 @@ class StiffnessAssembler:
 
     def _shape(self) -> tuple[int, int]:
         return (self.n, self.n) if self.rows is None else (len(self.rows), self.n)
-
-    def restrict(self, rows: np.ndarray) -> None:
-        """From now on assemble only the rows ``rows`` (sorted indices of free components) of the
-        tangent, every column: what one MPI rank holds of the distributed tangent (PETSc's rows,
-        ``solvers.tangent.RowLayout``). ``matrix`` then returns that ``(len(rows), n)`` block as
-        CSR, from the blocks of the bonds ``active`` alone. The tangent is symmetric, so its rows
-        ``rows`` are the pattern's columns ``rows`` (CSC), kept as they are: every entry has the
-        bits of the whole's entry across the diagonal (the same up to round-off: a mirror bond's
-        four blocks add into a particle bonded to its own image in another order). Run once per pattern; the pattern held shrinks in
-        proportion."""
-        if self.rows is not None:
-            raise RuntimeError("the stiffness pattern is restricted already")
-        rows = np.asarray(rows, dtype=np.int64)
-        if len(rows) == self.n and np.array_equal(rows, np.arange(self.n)):
-            return
-        held = np.zeros(self.n, dtype=bool)
-        held[rows] = True
-        indptr = self.indptr.astype(np.int64)
-        kept = np.repeat(held, np.diff(indptr))  # every entry of the whole: in a held column?
-        before = np.zeros(len(kept) + 1, dtype=np.int64)
-        np.cumsum(kept, out=before[1:])
-        new_of_old = (before[1:] - 1).astype(np.int32)  # an entry's place in the block, where kept
-        new_indptr = np.zeros(len(rows) + 1, dtype=np.int64)
-        new_indptr[1:] = before[indptr[rows + 1]] - before[indptr[rows]]
-        np.cumsum(new_indptr, out=new_indptr)
-        del before
-        keep, slot = self.keep, self.slot
-        active = np.zeros(len(keep), dtype=bool)
-        at = out = 0
-        for lo in range(0, len(keep), ASSEMBLY_CHUNK):  # the slots in place, a chunk of bonds at a time
-            chunk = keep[lo:lo + ASSEMBLY_CHUNK]
-            count = int(chunk.sum())
-            old = slot[at:at + count]
-            inside = kept[old]
-            flat = chunk.reshape(-1)
-            flat[np.flatnonzero(flat)[~inside]] = False
-            active[lo:lo + len(chunk)] = chunk.any(axis=1)
-            new = new_of_old[old[inside]]
-            slot[out:out + len(new)] = new
-            if self.signs is not None:
-                self.signs[out:out + len(new)] = self.signs[at:at + count][inside]
-            at, out = at + count, out + len(new)
-        self.active = np.flatnonzero(active)
-        self.keep = keep[self.active]
-        self.slot = slot[:out].copy()
-        if self.signs is not None:
-            self.signs = self.signs[:out].copy()
-        self.indices = self.indices[kept]
-        if self.spring_slots is not None:
-            inside = kept[self.spring_slots]
-            self.spring_slots = new_of_old[self.spring_slots[inside]]
-            self.spring_values = self.spring_values[inside]
-        self.indptr = new_indptr.astype(np.int32)
-        self.rows = rows
 
     def bonds(self, values: np.ndarray) -> np.ndarray:
         """The entries of a per-bond array ``values`` (M, ...) that ``matrix`` takes: those of the

@@ -115,7 +115,10 @@ class NewtonPredictor:
         self.comm = comm if comm is not None else world()
         """The ranks that share the tangent under petsc and mumps (``runtime.comm``)."""
         self.free = free_dofs(model)
-        self.assembler = StiffnessAssembler(model, self.free)
+        self._layout = None  # petsc, mumps: the ranks' rows
+        shared = solver in DISTRIBUTED and self.layout().size > 1
+        # on several ranks each assembles its rows of the tangent alone, from a pattern of those rows
+        self.assembler = StiffnessAssembler(model, self.free, self.layout().rows if shared else None)
         self.potential = Potential(model, self.free, self.assembler)
         self.tangent_solver = PredictorSolver(self)
         self.chord_rules = dict(chord_contraction=1.0, chord_refresh=chord_refresh,
@@ -125,10 +128,7 @@ class NewtonPredictor:
         self.chord_steps = 0
         self.chord = Chord()  # the tangent that chord steps solve with
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
-        self._layout = None  # petsc, mumps: the ranks' rows
         self._near_null = None  # petsc: the near null space of every fresh GAMG hierarchy
-        if solver in DISTRIBUTED and self.layout().size > 1:
-            self.assembler.restrict(self.layout().rows)  # each rank assembles its rows of the tangent alone
 
     def _run(self, x, k, load, rules, chord=None):
         try:

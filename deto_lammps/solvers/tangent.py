@@ -18,7 +18,7 @@ semi-definite part. The solvers, chosen by ``solver.predictor_solver``:
   built with MUMPS (``has_mumps``; the PyPI build without Fortran has not).
 
 Every rank calls ``factor`` with the whole tangent (scipy, kN/mm), or under ``petsc`` and
-``mumps`` on several ranks with its rows ``RowLayout.rows`` alone (``StiffnessAssembler.restrict``),
+``mumps`` on several ranks with its rows ``RowLayout.rows`` alone (``StiffnessAssembler(model, free, rows)``),
 and ``solve`` with the whole right-hand side (kN), and gets the whole solution (mm) back, the
 same bits on every rank; PETSc holds only its rank's rows. Stiffness kN/mm, forces kN, displacements mm.
 """
