@@ -80,9 +80,14 @@ class Chord:
     """Whether it is the whole tangent (else its positive semi-definite part)."""
     age: int = 0
     """Steps taken on it."""
+    on_drop: object | None = None
+    """Called after ``drop`` (the predictor's PETSc: destroy the dropped hierarchy before the next
+    tangent is assembled beside it)."""
 
     def drop(self) -> None:
         self.factors, self.basis, self.age = None, None, 0
+        if self.on_drop is not None:
+            self.on_drop()
 
 
 @dataclass

@@ -32,6 +32,8 @@ kinds of step are ``solvers.newton``'s, on the model's ``mechanics.potential.Pot
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from deto_lammps.mechanics.model import Model
@@ -93,7 +95,9 @@ class _PredictorFactors:
             du = self.inner.solve(b)
         self.matrix = None
         if self.owner.keep:
-            self.owner.reuse = self.inner
+            # the hierarchy's owner, not this step's solve (a PetscSolve that reuses one applies
+            # its source's): the next step's matrix is then not held beside this one's and the first's
+            self.owner.reuse = getattr(self.inner, "source", self.inner)
         return du
 
 
@@ -126,7 +130,8 @@ class NewtonPredictor:
         self.solves = 0
         self.factorizations = 0
         self.chord_steps = 0
-        self.chord = Chord()  # the tangent that chord steps solve with
+        # the tangent that chord steps solve with; on several ranks PETSc destroys it where it is dropped
+        self.chord = Chord(on_drop=partial(PetscSolve.release, self.layout()) if shared else None)
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
         self._near_null = None  # petsc: the near null space of every fresh GAMG hierarchy
 
@@ -167,6 +172,7 @@ class NewtonPredictor:
                                                      **self.chord_rules), self.chord)
         finally:
             self.tangent_solver.reuse = None  # the factors of this equilibrium's Newton steps are no longer needed
+        self._release()
         if done is None:
             return None
         self.factorizations += done.factorizations
@@ -211,6 +217,14 @@ class NewtonPredictor:
         if self.solver == "amg":
             return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
         return LuFactors(matrix)
+
+    def _release(self) -> None:
+        """petsc, mumps on several ranks: destroy the hierarchies just dropped now, not when the
+        next solve is set up, after the next tangent's assembly (collective: every rank calls
+        ``predict`` and ``correct`` together). At 112,723 spheres on 2 ranks the chord's hierarchy
+        was still held while the next design's first tangent was assembled: the run's peak."""
+        if self.solver in DISTRIBUTED and self.layout().size > 1:
+            PetscSolve.release(self.layout())
 
     def layout(self) -> RowLayout:
         """petsc, mumps: the rows of the tangent each MPI rank holds in PETSc, built once."""

@@ -295,12 +295,7 @@ class PetscSolve:
         PETSc = self.PETSc = load_petsc(layout.comm)
         self.layout, self.direct = layout, direct
         comm = PETSc.Comm(layout.comm) if layout.size > 1 else PETSc.COMM_SELF
-        if layout.size > 1:
-            # petsc4py does not destroy a parallel object when Python drops it (destroying is
-            # collective, and the ranks drop theirs at different moments): it keeps it for a
-            # collective clean-up, here, where every rank arrives. Without it every dropped
-            # hierarchy stayed: +0.3 GB per rank and design iteration at 201,420 particles
-            PETSc.garbage_cleanup(comm)
+        self.release(layout)
         self.matrix = self._distributed(matrix, layout, PETSc, comm)
         del matrix
         self.ksp = ksp = PETSc.KSP().create(comm)
@@ -339,6 +334,19 @@ class PetscSolve:
         self.iterations: list[int] = []
         self.converged: list[bool] = []
         """Per solve: whether it reached its tolerance within PETSC_MAX_ITERATIONS."""
+
+    @staticmethod
+    def release(layout: RowLayout) -> None:
+        """Destroy the PETSc objects of the solves Python has dropped (collective on several ranks).
+
+        petsc4py does not destroy a parallel object when Python drops it (destroying is
+        collective, and the ranks drop theirs at different moments): it keeps it for a collective
+        clean-up, which every new solve runs and the predictor runs where it drops a hierarchy,
+        before it assembles the next tangent. Without it every dropped hierarchy stayed: +0.3 GB
+        per rank and design iteration at 201,420 particles."""
+        if layout.size > 1:
+            PETSc = load_petsc(layout.comm)
+            PETSc.garbage_cleanup(PETSc.Comm(layout.comm))
 
     @property
     def source(self) -> PetscSolve:
