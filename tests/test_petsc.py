@@ -207,7 +207,11 @@ ZERO_ONE_SCRIPT = textwrap.dedent("""
     x, exact = solve.solve(rhs), spla.spsolve(matrix.tocsc(), rhs)
     error = x - exact
     relative = np.sqrt(error @ (matrix @ error)) / np.sqrt(exact @ (matrix @ exact))
-    rows = comm.gather(f"{{mine.shape[0]}} {{matrix.shape[0]}} {{relative}} {{solve.converged[0]}} {{solve.iterations[0]}}")
+    expected = matrix[:, shared.layout().rows].T.tocsr()  # the whole's columns: its rows, bit for bit
+    expected.sort_indices()
+    bits = all(np.array_equal(getattr(mine, a), getattr(expected, a)) for a in ("indptr", "indices", "data"))
+    rows = comm.gather(f"{{mine.shape[0]}} {{matrix.shape[0]}} {{relative}} {{solve.converged[0]}} {{solve.iterations[0]}} "
+                       f"{{bits and mine.format == 'csr' and len(shared.assembler.keep) < 0.7 * model.lattice.n_bonds}}")
     if comm.Get_rank() == 0:
         print("\\n".join(rows))
 """)
@@ -216,13 +220,15 @@ ZERO_ONE_SCRIPT = textwrap.dedent("""
 @needs_mpiexec
 def test_two_ranks_solve_a_0_1_design_s_tangent_from_their_own_rows(tmp_path):
     """The 0-1 design (solid bands, void 1e-3: bonds 1e-18 as stiff between void particles) on 2
-    ranks, each assembling only its rows: PETSc's solve is the LU's of the whole in the energy norm."""
+    ranks, each assembling only its rows (the whole tangent's, bit for bit, from the bonds that
+    reach them): PETSc's solve is the LU's of the whole in the energy norm."""
     needs_petsc()
     rows = on_two_ranks(tmp_path, "zero_one", ZERO_ONE_SCRIPT)
     assert len(rows) == 2 and sum(int(r[0]) for r in rows) == int(rows[0][1])  # the rows divide
-    for local, n, relative, converged, iterations in rows:
+    for local, n, relative, converged, iterations, own_rows in rows:
         assert 0.3 * int(n) < int(local) < 0.7 * int(n)
         assert float(relative) <= 1e-8 and converged == "True" and 1 < int(iterations) < 200
+        assert own_rows == "True"  # the whole tangent's rows, bit for bit, from a pattern of those rows alone
 
 
 @needs_mpiexec

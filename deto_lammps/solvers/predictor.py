@@ -96,8 +96,13 @@ class _PredictorFactors:
         self.matrix = None
         if self.owner.keep:
             # the hierarchy's owner, not this step's solve (a PetscSolve that reuses one applies
-            # its source's): the next step's matrix is then not held beside this one's and the first's
-            self.owner.reuse = getattr(self.inner, "source", self.inner)
+            # its source's): the next step's tangent is then not assembled beside this one's
+            source = getattr(self.inner, "source", self.inner)
+            self.owner.reuse = source
+            if source is not self.inner and isinstance(source, PetscSolve):  # a Newton step's solve: used once
+                self.inner.destroy()  # collective: every rank takes the same steps
+                self.inner = None
+                PetscSolve.release(source.layout)
         return du
 
 

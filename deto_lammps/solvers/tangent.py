@@ -345,8 +345,11 @@ class PetscSolve:
         before it assembles the next tangent. Without it every dropped hierarchy stayed: +0.3 GB
         per rank and design iteration at 201,420 particles."""
         if layout.size > 1:
+            from deto_lammps.runtime.heap import release_free_heap
+
             PETSc = load_petsc(layout.comm)
             PETSc.garbage_cleanup(PETSc.Comm(layout.comm))
+            release_free_heap()  # so that the next tangent and hierarchy do not land above what was freed
 
     @property
     def source(self) -> PetscSolve:
