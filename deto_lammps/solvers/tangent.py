@@ -18,7 +18,7 @@ semi-definite part. The solvers, chosen by ``solver.predictor_solver``:
   built with MUMPS (``has_mumps``; the PyPI build without Fortran has not).
 
 Every rank calls ``factor`` with the whole tangent (scipy, kN/mm), or under ``petsc`` and
-``mumps`` on several ranks with its rows ``RowLayout.rows`` alone (``StiffnessAssembler.restrict``),
+``mumps`` on several ranks with its rows ``RowLayout.rows`` alone (``StiffnessAssembler(model, free, rows)``),
 and ``solve`` with the whole right-hand side (kN), and gets the whole solution (mm) back, the
 same bits on every rank; PETSc holds only its rank's rows. Stiffness kN/mm, forces kN, displacements mm.
 """
@@ -295,12 +295,7 @@ class PetscSolve:
         PETSc = self.PETSc = load_petsc(layout.comm)
         self.layout, self.direct = layout, direct
         comm = PETSc.Comm(layout.comm) if layout.size > 1 else PETSc.COMM_SELF
-        if layout.size > 1:
-            # petsc4py does not destroy a parallel object when Python drops it (destroying is
-            # collective, and the ranks drop theirs at different moments): it keeps it for a
-            # collective clean-up, here, where every rank arrives. Without it every dropped
-            # hierarchy would stay (docs/developer/design-notes.md)
-            PETSc.garbage_cleanup(comm)
+        self.release(layout)
         self.matrix = self._distributed(matrix, layout, PETSc, comm)
         del matrix
         self.ksp = ksp = PETSc.KSP().create(comm)
@@ -340,6 +335,22 @@ class PetscSolve:
         self.converged: list[bool] = []
         """Per solve: whether it reached its tolerance within PETSC_MAX_ITERATIONS."""
 
+    @staticmethod
+    def release(layout: RowLayout) -> None:
+        """Destroy the PETSc objects of the solves Python has dropped (collective on several ranks).
+
+        petsc4py does not destroy a parallel object when Python drops it (destroying is
+        collective, and the ranks drop theirs at different moments): it keeps it for a collective
+        clean-up, which every new solve runs and the predictor runs where it drops a hierarchy,
+        before it assembles the next tangent. Without it every dropped hierarchy would stay
+        (docs/developer/design-notes.md)."""
+        if layout.size > 1:
+            from deto_lammps.runtime.heap import release_free_heap
+
+            PETSc = load_petsc(layout.comm)
+            PETSc.garbage_cleanup(PETSc.Comm(layout.comm))
+            release_free_heap()  # so that the next tangent and hierarchy do not land above what was freed
+
     @property
     def source(self) -> PetscSolve:
         """The solve whose GAMG hierarchy preconditions this one: itself, or ``reuse``'s source."""
@@ -350,8 +361,7 @@ class PetscSolve:
         """This rank's rows of ``matrix`` (the whole tangent, or its rows ``layout.rows`` alone) in
         PETSc's numbering, as an MPIAIJ (SeqAIJ) matrix; blocked (``layout.block``), with the
         held components' identity rows scaled by the largest entry (a diagonal one: the tangent
-        is positive definite, or nearly). Allocates little beside the entries PETSc copies: at
-        1e5 spheres an entry array is 0.1 GB."""
+        is positive definite, or nearly). Allocates little beside the entries PETSc copies."""
         int_type = PETSc.IntType
         if layout.size > 1 and matrix.shape[0] == layout.n:
             matrix = sp.csr_matrix(matrix)[layout.rows]
