@@ -80,7 +80,6 @@ class StiffnessAssembler:
             holds = is_held.any(axis=1)
             self.active = np.flatnonzero(holds[bonds].any(axis=1))
             bonds = bonds[self.active]
-        n_held = is_held.sum(axis=1)
         # the pairs (row particle p, column particle q) whose q holds a column, sorted by q then p
         bonded = np.flatnonzero(np.bincount(bonds.ravel(), minlength=n_particles))
         keys = [bonds[:, 1] * n_particles + bonds[:, 0], bonds[:, 0] * n_particles + bonds[:, 1],
@@ -109,6 +108,15 @@ class StiffnessAssembler:
         if nnz >= 2**31:
             raise ValueError(f"the tangent has {nnz:,} entries: more than 32-bit indices hold")
         self.indptr = indptr.astype(np.int32)
+        self._slots(lattice, bonds, keys, indptr, offset, column_of, is_free, is_held, before)
+        self._springs(model, free, keys, indptr, offset, column_of, before)
+
+    def _slots(self, lattice, bonds: np.ndarray, keys: np.ndarray, indptr: np.ndarray, offset: np.ndarray,
+               column_of: np.ndarray, is_free: np.ndarray, is_held: np.ndarray, before: np.ndarray) -> None:
+        """Every entry's slot in the pattern (``keep``, ``slot``; ``signs`` of a half model's
+        mirror bonds), ASSEMBLY_CHUNK of ``bonds`` at a time."""
+        dim, n_particles = lattice.dim, lattice.n_particles
+        n_free, n_held = is_free.sum(axis=1), is_held.sum(axis=1)
         # every entry's slot, entry order (bond, end a, component c, end b, component d), kept
         # where the row (p, c) is free and the column (q, d) held
         kept = (n_free[bonds[:, 0]] + n_free[bonds[:, 1]]) * (n_held[bonds[:, 0]] + n_held[bonds[:, 1]])
@@ -138,7 +146,12 @@ class StiffnessAssembler:
                 self.signs[at:at + len(slot)] = (part[:, :, None] * part[:, None, :]).reshape(len(ends), -1)[
                     self.keep[lo:lo + len(ends)]]
             at += len(slot)
-        # springs to ground add to the diagonal of the components they act on
+
+    def _springs(self, model: Model, free: np.ndarray, keys: np.ndarray, indptr: np.ndarray, offset: np.ndarray,
+                 column_of: np.ndarray, before: np.ndarray) -> None:
+        """The slots and values of the model's springs to ground (on the diagonal)."""
+        dim, n_particles = model.lattice.dim, model.lattice.n_particles
+        last = max(len(keys) - 1, 0)
         self.spring_slots = self.spring_values = None
         if model.springs is not None:
             on = np.flatnonzero(model.springs.ravel()[free] > 0)
