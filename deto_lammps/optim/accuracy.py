@@ -156,6 +156,8 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
             return 0.0
         if response.kind == "compliance":
             return dc if response.load_case is None else dc_cases[response.load_case]
+        if hasattr(response, "first_order_error"):
+            return response.first_order_error(problem, evaluation, steps[response.load_case][1])
         e = steps[response.load_case][1]
         return float(e[response.particles, response.axis].mean())
 

@@ -1,5 +1,5 @@
 """The responses an optimisation minimises or limits: compliance, an output displacement and
-the volume, each with its value and its sensitivity per particle (d/dchi of the particles'
+the volume (and, through ``optim.responses``, the bond strain), each with its value and its sensitivity per particle (d/dchi of the particles'
 stiffness variables). Built from the case's ``[objective]`` and ``[[constraints]]``.
 
 Units: compliance in J, displacement in mm, volume as a fraction of the whole structure.
@@ -13,11 +13,12 @@ import numpy as np
 
 from deto_lammps.optim.adjoint import adjoint_sensitivity, output_load
 from deto_lammps.optim.objective import sensitivity
+from deto_lammps.optim.responses import response_of
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
 from deto_lammps.setup.selectors import select_particles
 
-UNITS = {"compliance": "J", "displacement": "mm", "volume": "1"}
+UNITS = {"compliance": "J", "displacement": "mm", "volume": "1", "strain": "1"}
 # A constraint holds when its value is within this relative margin of its limit: OC meets the
 # volume to round-off, MMA approaches an active constraint from either side by ~1e-5.
 HOLDS_TOLERANCE = 1e-4
@@ -73,10 +74,12 @@ class Goals:
     constraints: tuple[Response, ...]
     limits: tuple[float, ...]
 
-    def summary(self, case: Case, objective: float | None, constraints, objective_01: float | None = None):
+    def summary(self, case: Case, objective: float | None, constraints, objective_01: float | None = None,
+                problem: Problem | None = None, evaluation=None):
         """summary.json's ``objective`` (kind, goal, unit, value: the last evaluated design's, and
         value_01: its 0-1 design's) and ``constraints`` (kind, load_case, value, limit, unit,
-        holds: value <= limit (1 + HOLDS_TOLERANCE))."""
+        holds: value <= limit (1 + HOLDS_TOLERANCE); a registered response's own figures from its
+        ``report`` on ``evaluation``, the design evaluated last)."""
         def number(v):
             return None if v is None or not np.isfinite(v) else float(v)
 
@@ -92,6 +95,8 @@ class Goals:
             out_constraints.append({"kind": c.kind, "load_case": spec.load_case, "value": v, "limit": limit,
                                     "unit": UNITS[c.kind],
                                     "holds": None if v is None else bool(v <= limit * (1 + HOLDS_TOLERANCE))})
+            if hasattr(c, "report"):
+                out_constraints[-1] |= c.report(problem, evaluation, v, limit)
         return out_objective, out_constraints
 
     def objective_load_case_name(self, case: Case) -> str:
@@ -113,7 +118,8 @@ def goals_of(case: Case, problem: Problem) -> Goals:
     obj = case.objective
     objective = response(obj.kind, obj.load_case, obj.selector if obj.kind == "displacement" else None, obj.axis,
                          "objective")
-    constraints = tuple(response(c.kind, c.load_case) for c in case.constraint_list)
+    constraints = tuple(response_of(c, problem, names, f"constraints[{i}]") if c.kind == "strain"
+                        else response(c.kind, c.load_case) for i, c in enumerate(case.constraint_list))
     limits = tuple(case.volume_fraction if c.kind == "volume" else float(c.limit) for c in case.constraint_list)
     return Goals(objective, obj.sense, constraints, limits)
 

@@ -443,9 +443,11 @@ class Run:
             c = history[-1]["c"] if history else float("nan")
         extra: dict = {}
         estimates = None
+        final = self.last.evaluation if self.last is not None else None  # what the summary's constraints report
         if not self.interrupted and self.last is not None and self.error is None:
             ev, objective, constraints, estimates = self._accurate(self.last.evaluation)
             eqs, c, c_cases = list(ev.equilibria), ev.c, list(ev.c_cases)
+            final = ev
         if not self.interrupted:  # a stopped run's folder stays resumable: no final dump, 0-1 design or pictures
             solid_bond = (chi[lattice.bonds] >= SOLID_THRESHOLD).all(axis=1)
             if self.last is not None and solid_bond.any():
@@ -461,7 +463,7 @@ class Run:
         chi, eqs = self._whole(chi, eqs)
         objective_01 = extra.pop("objective_01", None)
         summary_objective, summary_constraints = self.optimisation.goals.summary(
-            self.case, objective, constraints, objective_01)
+            self.case, objective, constraints, objective_01, problem, final)
         extra["zero_one_kept"] = zero_one_kept(self.case, objective, objective_01)
         result = Result(case=self.case, model=problem.reported.model, chi=chi, positions=eqs[0].positions, c=c,
                         converged=self.converged, iterations=len(history), wall_seconds=time.perf_counter() - self.start,

@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
-from deto_lammps.setup.goals import Constraint, Objective
+from deto_lammps.setup.goals import STRAIN_RELAXATION, Constraint, Objective
 from deto_lammps.setup.sections import (
     IMPOSED_STEP,
     NONLINEAR_LOAD_STEPS,
@@ -265,7 +265,19 @@ class Case(Section):
             problems.append("a compliance constraint with optimizer.method = 'mma' needs optimizer.filter = 'density': "
                             "Eq. 20's filtered sensitivities are not the gradient of c, and MMA follows them to a "
                             "design that breaks the constraint")
-        if method == "oc" and not (len(constraints) == 1 and volumes and obj.kind != "volume"):
+        strains = [i for i, c in enumerate(constraints) if c.kind == "strain"]
+        if method == "mma" and self.optimizer.filter == "sensitivity" and strains:
+            problems.append(f"a strain constraint (constraints[{strains[0]}]) needs optimizer.filter = 'density': "
+                            "Eq. 20's filtered sensitivities are not the gradient of the strains' aggregate")
+        for i in strains:
+            q = constraints[i].relaxation or STRAIN_RELAXATION
+            if not q < self.material.p:
+                problems.append(f"constraints[{i}].relaxation = {q:g} must be below material.p = {self.material.p:g}: "
+                                "otherwise a strained grey bond escapes the constraint by turning void")
+        if method == "oc" and strains:
+            problems.append(f"constraints[{strains[0]}]: a strain constraint needs optimizer.method = 'mma' (optimality "
+                            "criteria update the design under the volume constraint alone)")
+        elif method == "oc" and not (len(constraints) == 1 and volumes and obj.kind != "volume"):
             problems.append("optimizer.method = 'oc' takes one volume constraint and a compliance or displacement "
                             f"objective (here: objective {obj.kind!r}, constraints "
                             f"{[c.kind for c in constraints]}); set optimizer.method = 'mma'")

@@ -1,6 +1,6 @@
 """The sections of a case file that pose the optimisation problem: what is minimised
 (``[objective]``) and what must hold (``[[constraints]]``). Units: J for compliance, mm for
-displacement, volume as a fraction of the whole structure's particles.
+displacement, volume as a fraction of the whole structure's particles, bond strain dimensionless.
 
 Without either section the problem is the paper's: minimise c subject to sum chi <= f N.
 """
@@ -15,7 +15,11 @@ from deto_lammps.setup.conditions import SELECTOR_KEYS, Selector
 from deto_lammps.setup.sections import Box, Circle, Name, Point, Section, Sphere
 
 OBJECTIVE_KINDS = ("compliance", "displacement", "volume")
-CONSTRAINT_KINDS = ("volume", "compliance")
+CONSTRAINT_KINDS = ("volume", "compliance", "strain")
+STRAIN_P_NORM = 8.0
+"""A strain constraint's default P of its p-norm (``optim.responses.strain``)."""
+STRAIN_RELAXATION = 1.0
+"""A strain constraint's default q of its weight (chi_i chi_j)^q."""
 
 
 class Objective(Section):
@@ -82,21 +86,38 @@ class Constraint(Section):
     kind: Annotated[
         Literal[CONSTRAINT_KINDS],  # type: ignore[valid-type]
         Field(description="'volume': the volume fraction sum chi / N <= limit; 'compliance': c (J) of one load case "
-              "or of their weighted sum <= limit"),
+              "or of their weighted sum <= limit; 'strain': the largest bond strain |r - r0| / r0 between solid "
+              "particles of one load case <= limit, as a relaxed p-norm (needs optimizer.method = 'mma')"),
     ]
     limit: Annotated[float | None, Field(gt=0, allow_inf_nan=False,
                                          description="volume: the largest volume fraction (0 < limit < 1; default "
-                                         "optimizer.f); compliance: the largest c in J (required)")] = None
-    load_case: Annotated[Name | None, Field(description="compliance only: the load case whose c_l it limits "
-                                            "(default: c = sum_l w_l c_l)")] = None
+                                         "optimizer.f); compliance: the largest c in J (required); strain: the "
+                                         "largest bond strain, dimensionless (required, e.g. 0.002)")] = None
+    load_case: Annotated[Name | None, Field(description="compliance: the load case whose c_l it limits (default: "
+                                            "c = sum_l w_l c_l); strain: the load case whose strains it limits "
+                                            "(default: the first)")] = None
+    p_norm: Annotated[float | None, Field(ge=2, le=100, allow_inf_nan=False,
+                                          description="strain only: P of the p-norm (sum_b (w_b |eps_b|)^P)^(1/P) "
+                                          "that aggregates the bonds' strains (2 to 100, default 8; larger reads the "
+                                          "largest strain more closely and is less smooth)")] = None
+    relaxation: Annotated[float | None, Field(gt=0, le=10, allow_inf_nan=False,
+                                              description="strain only: q of the weight w_b = (chi_i chi_j)^q that "
+                                              "makes a void bond's strain vanish (default 1; below material.p)")] = None
 
     @model_validator(mode="after")
     def _limit_fits(self):
+        strain_keys = [k for k in ("p_norm", "relaxation") if getattr(self, k) is not None]
+        if self.kind != "strain" and strain_keys:
+            raise ValueError(f"kind = {self.kind!r} takes no {', '.join(strain_keys)} (those shape a strain "
+                             "constraint's aggregate); remove them or set kind = 'strain'")
         if self.kind == "volume":
             if self.limit is not None and not self.limit < 1:
                 raise ValueError(f"kind = 'volume': limit = {self.limit:g} is a volume fraction, it must be < 1")
             if self.load_case is not None:
                 raise ValueError("kind = 'volume' takes no load_case (the volume is the design's, not a load case's)")
+        elif self.kind == "strain" and self.limit is None:
+            raise ValueError("kind = 'strain' needs its limit, the largest bond strain |r - r0| / r0 (dimensionless, "
+                             "> 0, e.g. 0.002)")
         elif self.limit is None:
             raise ValueError("kind = 'compliance' needs its limit in J (e.g. the c of a design you want to match)")
         return self
