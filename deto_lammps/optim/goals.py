@@ -13,15 +13,12 @@ import numpy as np
 
 from deto_lammps.optim.adjoint import adjoint_sensitivity, output_load
 from deto_lammps.optim.objective import sensitivity
-from deto_lammps.optim.responses import response_of
+from deto_lammps.optim.responses import HOLDS_TOLERANCE, response_of
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
 from deto_lammps.setup.selectors import select_particles
 
 UNITS = {"compliance": "J", "displacement": "mm", "volume": "1", "strain": "1"}
-# A constraint holds when its value is within this relative margin of its limit: OC meets the
-# volume to round-off, MMA approaches an active constraint from either side by ~1e-5.
-HOLDS_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)

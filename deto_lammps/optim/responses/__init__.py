@@ -1,72 +1,12 @@
 """The responses an optimisation minimises or limits, one module per kind, registered by kind.
 
 ``response_of(spec, problem, names, key)`` builds the registered class for ``spec.kind`` (the
-case's ``[objective]`` or one ``[[constraints]]`` entry) by its ``from_spec``.
+case's ``[objective]`` or one ``[[constraints]]`` entry) by its ``from_spec``. The registry and
+the base class live in ``base``; importing this package imports every response module, which
+registers its kind.
 """
 
-from __future__ import annotations
+from deto_lammps.optim.responses import strain  # noqa: F401 - registers "strain"
+from deto_lammps.optim.responses.base import HOLDS_TOLERANCE, RESPONSES, Response, register, response_of
 
-from dataclasses import dataclass
-from typing import ClassVar
-
-import numpy as np
-
-RESPONSES: dict[str, type[Response]] = {}
-"""The response classes by kind, filled by ``@register``."""
-
-
-def register(kind: str):
-    """Class decorator: the class is the response of ``kind``."""
-
-    def add(cls):
-        cls.kind = kind
-        RESPONSES[kind] = cls
-        return cls
-
-    return add
-
-
-def response_of(spec, problem, names, key: str) -> Response:
-    """The registered response of ``spec.kind`` on the problem; ``names`` the load cases' names,
-    ``key`` ('objective', 'constraints[i]') for error messages."""
-    if spec.kind not in RESPONSES:
-        raise ValueError(f"{key}.kind = {spec.kind!r} is not a registered response; registered: "
-                         f"{', '.join(sorted(RESPONSES))}")
-    return RESPONSES[spec.kind].from_spec(spec, problem, names, key)
-
-
-@dataclass(frozen=True)
-class Response:
-    """One response of a design's equilibria: its value, d value / d chi and its summary entry."""
-
-    kind: ClassVar[str] = ""
-    unit: ClassVar[str] = "1"
-    filtered: ClassVar[bool] = True
-    """Whether the Eq. 20 sensitivity filter applies to its sensitivity."""
-
-    load_case: int | None = None
-    """The load case it reads (None: all, weighted)."""
-
-    @classmethod
-    def from_spec(cls, spec, problem, names, key: str) -> Response:
-        raise NotImplementedError
-
-    def value(self, problem, evaluation) -> float:
-        raise NotImplementedError
-
-    def gradient(self, problem, engines, evaluation) -> np.ndarray:
-        """``(N,)`` d value / d chi per particle (per particle of the whole in a half model)."""
-        raise NotImplementedError
-
-    def limit_of(self, case, spec) -> float:
-        return float(spec.limit)
-
-    def report(self, problem, evaluation, value: float, limit: float) -> dict:
-        """summary.json's figures of this constraint beyond kind, load_case, limit and unit."""
-        from deto_lammps.optim.goals import HOLDS_TOLERANCE
-
-        return {"value": value, "holds": None if value is None else bool(value <= limit * (1 + HOLDS_TOLERANCE))}
-
-
-# The response modules register their kinds as they are imported (each imports this one).
-from deto_lammps.optim.responses import strain  # noqa: E402,F401
+__all__ = ["HOLDS_TOLERANCE", "RESPONSES", "Response", "register", "response_of"]

@@ -8,8 +8,9 @@ not Kreisselmeier-Steinhauser, because it is homogeneous of degree one: its valu
 whatever the load, and its overestimate of the largest strain is a factor (at most M^(1/P)),
 where KS's, ln(M) / rho, is a strain whose rho would have to follow the strains' magnitude
 (1e-5 to 1e-1 across loads and laws). The relaxation makes void bonds' strains vanish from it.
-The aggregate is what MMA limits (it over-reads the largest strain, so the limit it meets is
-safe); summary.json reports it with the true largest solid-bond strain (``largest``) and judges
+The aggregate is what MMA limits. It over-reads the largest strain of a 0-1 design, but may
+under-read a grey one, whose solid bonds (chi >= 0.5 at both ends) weigh down to 0.25^q: so
+summary.json reports it with the true largest solid-bond strain (``largest``) and judges
 ``holds`` on the latter.
 
 Sensitivity: dG/dchi = (the weight's part) - lambda . dR/dchi with K_T lambda = dG/du, the
@@ -29,7 +30,7 @@ from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.mechanics.strain import aggregate, bond_strains, largest_strain, strain_load
 from deto_lammps.optim.adjoint import adjoint_sensitivity
-from deto_lammps.optim.responses import Response, register
+from deto_lammps.optim.responses.base import HOLDS_TOLERANCE, Response, register
 from deto_lammps.setup.goals import STRAIN_P_NORM, STRAIN_RELAXATION
 
 # The defaults (setup.goals): P = 8 over-reads the largest strain by M^(1/8) at most (about 2
@@ -92,8 +93,6 @@ class StrainResponse(Response):
     def report(self, problem, evaluation, value, limit: float) -> dict:
         """The aggregate (``value``), the true largest solid-bond strain (``largest``, None without
         an evaluation or a solid bond) and ``holds``, judged on ``largest``."""
-        from deto_lammps.optim.goals import HOLDS_TOLERANCE
-
         largest = None if evaluation is None else self.largest(problem, evaluation)
         return {"value": value, "largest": largest, "p_norm": self.p_norm, "relaxation": self.relaxation,
                 "holds": None if largest is None else bool(largest <= limit * (1 + HOLDS_TOLERANCE))}
