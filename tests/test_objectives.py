@@ -565,7 +565,7 @@ REFUSALS = {
                                ["objective.kind", "'compliance', 'displacement' or 'volume'"]),
     "unknown goal": (lambda d: d["objective"].update(goal="up"), ["objective.goal", "'minimize' or 'maximize'"]),
     "unknown constraint kind": (lambda d: d.update(constraints=[{"kind": "stress", "limit": 1.0}]),
-                                ["constraints[0].kind", "'volume' or 'compliance'"]),
+                                ["constraints[0].kind", "'volume', 'compliance' or 'strain'"]),
     "objective direction z in 2D": (lambda d: d["objective"].update(direction="z"),
                                     ["objective.direction = 'z'", "2D", "'x' or 'y'"]),
     "objective sphere in 2D": (lambda d: (d["objective"].pop("select"), d["objective"].update(sphere=[1, 1, 1, 1])),
