@@ -212,6 +212,7 @@ def test_holds_is_judged_on_the_largest_strain(setup):
 @pytest.mark.parametrize("change,words", [
     ({"optimizer": {"method": "oc", "filter": "sensitivity"}}, "strain constraint needs optimizer.method = 'mma'"),
     ({"optimizer": {"method": "mma", "filter": "sensitivity"}}, "needs optimizer.filter = 'density'"),
+    ({"solver": {"engine": "lammps", "adjoint": "perturbed"}}, "takes solver.adjoint = 'tangent'"),
     ({"constraints": [{"kind": "volume", "limit": 0.5}, {"kind": "strain"}]}, "'strain' needs its limit"),
     ({"constraints": [{"kind": "volume", "limit": 0.5}, {"kind": "strain", "limit": 0.0}]}, "greater than 0"),
     ({"constraints": [{"kind": "volume", "limit": 0.5}, {"kind": "strain", "limit": -0.01}]}, "greater than 0"),

@@ -79,8 +79,7 @@ def optimisation_of(case, problem: Problem, warned: set[str] | None = None, comm
     ``warned``: the run's printed warnings, for the engines of the perturbed adjoint (``make_engine``)."""
     goals = goals_of(case, problem)
     adjoints = None
-    adjoined = goals.objective.kind == "displacement" or any(c.kind == "strain" for c in goals.constraints)
-    if case.solver.engine == "lammps" and case.solver.adjoint == "perturbed" and adjoined:
+    if case.solver.engine == "lammps" and case.solver.adjoint == "perturbed" and goals.objective.kind == "displacement":
         from deto_lammps.optim.adjoint import PerturbedAdjoint
         from deto_lammps.solvers import make_engine
 

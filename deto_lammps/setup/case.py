@@ -274,6 +274,10 @@ class Case(Section):
             if not q < self.material.p:
                 problems.append(f"constraints[{i}].relaxation = {q:g} must be below material.p = {self.material.p:g}: "
                                 "otherwise a strained grey bond escapes the constraint by turning void")
+        if strains and self.solver.engine == "lammps" and self.solver.adjoint == "perturbed":
+            problems.append(f"constraints[{strains[0]}]: a strain constraint takes solver.adjoint = 'tangent': the "
+                            "perturbed adjoint would load every particle of a strained bond with its own force vector, "
+                            "more than LAMMPS's groups hold")
         if method == "oc" and strains:
             problems.append(f"constraints[{strains[0]}]: a strain constraint needs optimizer.method = 'mma' (optimality "
                             "criteria update the design under the volume constraint alone)")
