@@ -11,12 +11,12 @@ import json
 import numpy as np
 import pytest
 from conftest import beam_dict
+from test_objectives import Setup as ObjectiveSetup
 
 from deto_lammps.errors import CaseError
 from deto_lammps.io.history import read_history
 from deto_lammps.mechanics.laws import LAW_NAMES
 from deto_lammps.mechanics.strain import aggregate, largest_strain, relaxed_weights
-from deto_lammps.optim.loop import evaluate_all, optimisation_of
 from deto_lammps.optim.responses import RESPONSES, response_of
 from deto_lammps.optim.responses.strain import StrainResponse
 from deto_lammps.optim.run import optimize
@@ -25,13 +25,12 @@ from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers import make_engine
 
 QUIET = {"pictures": False, "progress": False}
-# Central differences at H: measured over every law and both controls, the largest
+# Central differences at test_objectives.H = 1e-4: measured over every law and both controls, the largest
 # |FD - gradient| / max |gradient| was 4e-7, except morse under force control at its most
 # sensitive particle: 2.6e-6, the truncation error (2.7e-4 at H = 1e-3: it scales as H^2). A
 # smaller H does not help: Newton's warm start from the last equilibrium leaves an error of its
 # tolerance, which a difference at H = 1e-5 already reads as 1e-6. The linear engine: 1e-9. A
 # gradient without the weight's explicit part, or with the adjoint's sign flipped, is off by O(1).
-H = 1e-4
 FD_TOL = {"newton": 5e-6, "linear": 2e-7}
 
 
@@ -48,43 +47,13 @@ def strained_beam(force=-0.3, law="harmonic", control="force", engine="newton", 
     return d
 
 
-class Setup:
-    """A case's problem, engines and its strain constraint, at a random grey design."""
+class Setup(ObjectiveSetup):
+    """A case's problem, engines and its strain constraint (the response differentiated), at a
+    random grey design (``test_objectives.Setup``: value, gradient, fd_error at its H = 1e-4)."""
 
     def __init__(self, data, seed=1):
-        self.case = case_from_dict(data)
-        self.problem = build_problem(self.case)
-        self.engines = [make_engine(self.case, m) for m in self.problem.models]
-        self.response = next(c for c in optimisation_of(self.case, self.problem).goals.constraints
-                             if c.kind == "strain")
-        self.rng = np.random.default_rng(seed)
-        self.chi = self.rng.uniform(0.3, 0.9, self.problem.lattice.n_particles)
-
-    def close(self):
-        for e in self.engines:
-            e.close()
-
-    def evaluate(self, chi):
-        return evaluate_all(self.problem, self.engines, chi)
-
-    def value(self, chi):
-        return self.response.value(self.problem, self.evaluate(chi))
-
-    def gradient(self, chi):
-        return self.response.gradient(self.problem, self.engines, self.evaluate(chi))
-
-    def fd_error(self, n=6):
-        """max over n random particles and the one of largest |gradient| of |central difference -
-        gradient| relative to max |gradient|; and the gradient."""
-        g = self.gradient(self.chi)
-        idx = np.r_[self.rng.choice(len(self.chi), n, replace=False), np.argmax(np.abs(g))]
-        fd = []
-        for i in idx:
-            plus, minus = self.chi.copy(), self.chi.copy()
-            plus[i] += H
-            minus[i] -= H
-            fd.append((self.value(plus) - self.value(minus)) / (2 * H))
-        return float(np.max(np.abs(np.array(fd) - g[idx])) / np.max(np.abs(g))), g
+        super().__init__(data, seed)
+        self.response = next(c for c in self.optimisation.goals.constraints if c.kind == "strain")
 
 
 @pytest.fixture

@@ -1,5 +1,5 @@
 """The responses an optimisation minimises or limits: compliance, an output displacement and
-the volume (and, through ``optim.responses``, the bond strain), each with its value and its sensitivity per particle (d/dchi of the particles'
+the volume, each with its value and its sensitivity per particle (d/dchi of the particles'
 stiffness variables). Built from the case's ``[objective]`` and ``[[constraints]]``.
 
 Units: compliance in J, displacement in mm, volume as a fraction of the whole structure.

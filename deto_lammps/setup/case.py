@@ -279,8 +279,8 @@ class Case(Section):
                             "perturbed adjoint would load every particle of a strained bond with its own force vector, "
                             "more than LAMMPS's groups hold")
         if method == "oc" and strains:
-            problems.append(f"constraints[{strains[0]}]: a strain constraint needs optimizer.method = 'mma' (optimality "
-                            "criteria update the design under the volume constraint alone)")
+            problems.append(f"constraints[{strains[0]}]: a strain constraint needs optimizer.method = 'mma' "
+                            "(optimality criteria update the design under the volume constraint alone)")
         elif method == "oc" and not (len(constraints) == 1 and volumes and obj.kind != "volume"):
             problems.append("optimizer.method = 'oc' takes one volume constraint and a compliance or displacement "
                             f"objective (here: objective {obj.kind!r}, constraints "
