@@ -171,8 +171,8 @@ def test_holds_is_judged_on_the_largest_strain(setup):
     s = setup(uniform_bar(1e-3))
     ev = s.evaluate(np.ones(s.problem.lattice.n_particles))
     value = s.response.value(s.problem, ev)
-    assert value > 1.2e-3
-    assert s.response.report(s.problem, ev, value, 1.1e-3)["holds"] is True
+    assert value > 1.1e-3  # 30 axial bonds at 1e-3: 1e-3 30^(1/24) = 1.152e-3
+    assert s.response.report(s.problem, ev, value, 1.05e-3)["holds"] is True
     assert s.response.report(s.problem, ev, value, 0.99e-3)["holds"] is False
 
 
@@ -218,7 +218,7 @@ def test_the_registry_builds_the_strain_response_and_names_unknown_kinds():
     spec = case.constraint_list[1]
     response = response_of(spec, problem, problem.names, "constraints[1]")
     assert isinstance(response, StrainResponse) and RESPONSES["strain"] is StrainResponse
-    assert (response.load_case, response.p_norm, response.relaxation) == (0, 8.0, 1.0)
+    assert (response.load_case, response.p_norm, response.relaxation) == (0, 24.0, 1.0)
     assert response.limit_of(case, spec) == 0.02
     with pytest.raises(ValueError, match="'bogus' is not a registered response; registered: .*strain"):
         response_of(spec.model_copy(update={"kind": "bogus"}), problem, problem.names, "constraints[1]")

@@ -16,7 +16,7 @@ from deto_lammps.setup.sections import Box, Circle, Name, Point, Section, Sphere
 
 OBJECTIVE_KINDS = ("compliance", "displacement", "volume")
 CONSTRAINT_KINDS = ("volume", "compliance", "strain")
-STRAIN_P_NORM = 8.0
+STRAIN_P_NORM = 24.0
 """A strain constraint's default P of its p-norm (``optim.responses.strain``)."""
 STRAIN_RELAXATION = 1.0
 """A strain constraint's default q of its weight (chi_i chi_j)^q."""
@@ -98,7 +98,7 @@ class Constraint(Section):
                                             "(default: the first)")] = None
     p_norm: Annotated[float | None, Field(ge=2, le=100, allow_inf_nan=False,
                                           description="strain only: P of the p-norm (sum_b (w_b |eps_b|)^P)^(1/P) "
-                                          "that aggregates the bonds' strains (2 to 100, default 8; larger reads the "
+                                          "that aggregates the bonds' strains (2 to 100, default 24; larger reads the "
                                           "largest strain more closely and is less smooth)")] = None
     relaxation: Annotated[float | None, Field(gt=0, le=10, allow_inf_nan=False,
                                               description="strain only: q of the weight w_b = (chi_i chi_j)^q that "

@@ -3,7 +3,7 @@
 load case's equilibrium.
 
 Aggregation: the p-norm of the relaxed strains w_b |eps_b|, w_b = (chi_i chi_j)^q
-(``mechanics.strain``; P = ``p_norm``, default 8; q = ``relaxation``, default 1). The p-norm,
+(``mechanics.strain``; P = ``p_norm``, default 24; q = ``relaxation``, default 1). The p-norm,
 not Kreisselmeier-Steinhauser, because it is homogeneous of degree one: its value is a strain
 whatever the load, and its overestimate of the largest strain is a factor (at most M^(1/P)),
 where KS's, ln(M) / rho, is a strain whose rho would have to follow the strains' magnitude
@@ -33,9 +33,10 @@ from deto_lammps.optim.adjoint import adjoint_sensitivity
 from deto_lammps.optim.responses.base import HOLDS_TOLERANCE, Response, register
 from deto_lammps.setup.goals import STRAIN_P_NORM, STRAIN_RELAXATION
 
-# The defaults (setup.goals): P = 8 over-reads the largest strain by M^(1/8) at most (about 2
-# over a few hundred strained bonds, 1.1 where a few dominate); q = 1 weighs a bond between two
-# particles at chi_min = 1e-3 by 1e-6, and stays below the default material's p = 2.
+# The defaults (setup.goals): P = 24 over-reads the largest strain by n^(1/24) where n bonds
+# share it (1.2 for 100, 1.33 for 1000), as a strength design has them; P = 8 read such an
+# L-bracket's 1.7 x too high and MMA stalled there (docs/guides/objectives.md). q = 1 weighs a
+# bond between two particles at chi_min = 1e-3 by 1e-6, and stays below the default p = 2.
 
 
 @register("strain")
