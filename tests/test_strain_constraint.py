@@ -58,13 +58,9 @@ class Setup(ObjectiveSetup):
 
 @pytest.fixture
 def setup():
-    made = []
-
-    def make(data, seed=1):
-        made.append(Setup(data, seed))
-        return made[-1]
-
-    yield make
+    """Setup(data, seed), each closed at the end of the test."""
+    made: list[Setup] = []
+    yield lambda data, seed=1: made.append(Setup(data, seed)) or made[-1]
     for s in made:
         s.close()
 
