@@ -152,7 +152,7 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
         reaction_values.append(now)
 
     def response_error(response) -> float:
-        return response.first_order_error(problem, steps, dc, dc_cases)
+        return response.first_order_error(problem, evaluation, steps, dc, dc_cases)
 
     return Errors(dc, dc_cases, response_error(goals.objective), [response_error(c) for c in goals.constraints],
                   reactions, values | {"reactions": reaction_values}, list(steps), indefinite)

@@ -15,7 +15,7 @@ import numpy as np
 
 from deto_lammps.optim.responses import HOLDS_TOLERANCE, RESPONSES, Response, response_of
 # every response module, each registering its kind in RESPONSES on import
-from deto_lammps.optim.responses import compliance, displacement, volume  # noqa: F401
+from deto_lammps.optim.responses import compliance, displacement, strain, volume  # noqa: F401
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
 

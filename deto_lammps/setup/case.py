@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
-from deto_lammps.setup.goals import DEFAULT_OBJECTIVE, Constraint, Objective
+from deto_lammps.setup.goals import DEFAULT_OBJECTIVE, STRAIN_RELAXATION, Constraint, Objective
 from deto_lammps.setup.sections import (
     IMPOSED_STEP,
     NONLINEAR_LOAD_STEPS,
@@ -257,15 +257,31 @@ class Case(Section):
             if volumes:
                 problems.append("constraints: a volume constraint with objective.kind = 'volume' (the volume is "
                                 "what is minimised); limit the compliance instead")
-            if not any(c.kind == "compliance" for c in constraints):
+            if not any(c.kind in ("compliance", "strain") for c in constraints):
                 problems.append("objective.kind = 'volume' needs at least one [[constraints]] of kind = 'compliance' "
-                                "(otherwise the least volume is no structure)")
+                                "or 'strain' (otherwise the least volume is no structure)")
         if method == "mma" and self.optimizer.filter == "sensitivity" and any(c.kind == "compliance" for c in constraints):
             # a min-volume beam follows the filtered dc to a near-empty design (docs/guides/objectives.md)
             problems.append("a compliance constraint with optimizer.method = 'mma' needs optimizer.filter = 'density': "
                             "Eq. 20's filtered sensitivities are not the gradient of c, and MMA follows them to a "
                             "design that breaks the constraint")
-        if method == "oc" and not (len(constraints) == 1 and volumes and obj.kind != "volume"):
+        strains = [i for i, c in enumerate(constraints) if c.kind == "strain"]
+        if method == "mma" and self.optimizer.filter == "sensitivity" and strains:
+            problems.append(f"a strain constraint (constraints[{strains[0]}]) needs optimizer.filter = 'density': "
+                            "Eq. 20's filtered sensitivities are not the gradient of the strains' aggregate")
+        for i in strains:
+            q = constraints[i].relaxation or STRAIN_RELAXATION
+            if not q < self.material.p:
+                problems.append(f"constraints[{i}].relaxation = {q:g} must be below material.p = {self.material.p:g}: "
+                                "otherwise a strained grey bond escapes the constraint by turning void")
+        if strains and self.solver.engine == "lammps" and self.solver.adjoint == "perturbed":
+            problems.append(f"constraints[{strains[0]}]: a strain constraint takes solver.adjoint = 'tangent': the "
+                            "perturbed adjoint would load every particle of a strained bond with its own force vector, "
+                            "more than LAMMPS's groups hold")
+        if method == "oc" and strains:
+            problems.append(f"constraints[{strains[0]}]: a strain constraint needs optimizer.method = 'mma' "
+                            "(optimality criteria update the design under the volume constraint alone)")
+        elif method == "oc" and not (len(constraints) == 1 and volumes and obj.kind != "volume"):
             problems.append("optimizer.method = 'oc' takes one volume constraint and a compliance or displacement "
                             f"objective (here: objective {obj.kind!r}, constraints "
                             f"{[c.kind for c in constraints]}); set optimizer.method = 'mma'")

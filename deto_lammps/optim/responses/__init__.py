@@ -108,9 +108,9 @@ class Response:
         (``apps.curves``); None for a response that is no output displacement."""
         return None
 
-    def first_order_error(self, problem, steps, dc: float, dc_cases) -> float:
-        """Its first-order error from the Newton steps ``steps`` (``optim.accuracy.steps_of``:
-        per load case (residual, step)) and c's (``dc``, ``dc_cases``), in its unit; NaN where
-        it has no estimate."""
+    def first_order_error(self, problem, evaluation, steps, dc: float, dc_cases) -> float:
+        """Its first-order error at ``evaluation`` from the Newton steps ``steps``
+        (``optim.accuracy.steps_of``: per load case (residual, step)) and c's (``dc``,
+        ``dc_cases``), in its unit; NaN where it has no estimate."""
         return float("nan")
 

@@ -30,5 +30,5 @@ class Compliance(Response):
             dc = dc / problem.lattice.particle_weights  # a half model's: per particle of the whole
         return dc
 
-    def first_order_error(self, problem, steps, dc: float, dc_cases) -> float:
+    def first_order_error(self, problem, evaluation, steps, dc: float, dc_cases) -> float:
         return dc if self.load_case is None else dc_cases[self.load_case]

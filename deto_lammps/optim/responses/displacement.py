@@ -48,7 +48,7 @@ class Displacement(Response):
     def objective_report(self, case) -> dict:
         return {"direction": case.objective.direction, "load_case": case.load_case_list[self.load_case].name}
 
-    def first_order_error(self, problem, steps, dc: float, dc_cases) -> float:
+    def first_order_error(self, problem, evaluation, steps, dc: float, dc_cases) -> float:
         return float(steps[self.load_case][1][self.particles, self.axis].mean())
 
     @property

@@ -28,5 +28,5 @@ class Volume(Response):
     def limit_of(self, case, spec) -> float:
         return case.volume_fraction  # optimizer.f unless the constraint gives its own limit
 
-    def first_order_error(self, problem, steps, dc: float, dc_cases) -> float:
+    def first_order_error(self, problem, evaluation, steps, dc: float, dc_cases) -> float:
         return 0.0  # the design's, not an equilibrium's
