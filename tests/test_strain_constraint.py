@@ -25,9 +25,10 @@ from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers import make_engine
 
 QUIET = {"pictures": False, "progress": False}
-# Central differences at test_objectives.H = 1e-4: measured over every law and both controls, the largest
-# |FD - gradient| / max |gradient| was 4e-7, except morse under force control at its most
-# sensitive particle: 2.6e-6, the truncation error (2.7e-4 at H = 1e-3: it scales as H^2). A
+# Central differences at test_objectives.H = 1e-4: measured over every law and both controls, the
+# largest |FD - gradient| / max |gradient| was 5.7e-7 at the default P = 24; at P = 8, 4e-7 but for
+# morse under force control at its most sensitive particle: 2.6e-6, the truncation error (2.7e-4
+# at H = 1e-3: it scales as H^2). A
 # smaller H does not help: Newton's warm start from the last equilibrium leaves an error of its
 # tolerance, which a difference at H = 1e-5 already reads as 1e-6. The linear engine: 1e-9. A
 # gradient without the weight's explicit part, or with the adjoint's sign flipped, is off by O(1).
