@@ -667,3 +667,17 @@ def test_posed_case_history_columns(tmp_path):
     assert summary["constraints"][1]["value"] == pytest.approx(h["c"][-1], rel=1e-9)
     assert summary["constraints"][1]["holds"] is True and summary["constraints"][2]["holds"] is False  # c ~ 1e-5 J
     assert result.objective == obj
+
+
+@pytest.mark.parametrize("optimizer", [{}, {"f": 0.45}])
+def test_a_case_with_its_own_volume_limit_reads_back_from_its_case_file(optimizer):
+    """The run folder's case.toml (``Case.to_dict``) is what --resume and --continue read: a volume
+    constraint with its own limit and the default optimizer.f written beside it would refuse
+    itself (the two set the volume fraction)."""
+    data = beam_dict(12, 6)
+    data["optimizer"] = {**data.get("optimizer", {}), **optimizer, "method": "mma"}
+    data["constraints"] = [{"kind": "volume", "limit": 0.45}]
+    case = case_from_dict(data)
+    again = case_from_dict(case.to_dict())
+    assert again.volume_fraction == case.volume_fraction == 0.45
+    assert again.to_dict() == case.to_dict()

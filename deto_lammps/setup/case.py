@@ -335,6 +335,9 @@ class Case(Section):
         data = self.model_dump(mode="json", exclude_none=True)
         if self.geometry.dim == 3:
             data["material"].pop("tz", None)
+        if "f" not in self.optimizer.model_fields_set and any(
+                c.kind == "volume" and c.limit is not None for c in self.constraint_list):
+            data["optimizer"].pop("f", None)  # the constraint's limit is the volume fraction: one of the two
         return data
 
     @property
