@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from deto_lammps.optim.responses import HOLDS_TOLERANCE, RESPONSES, Response, response_of
-# every response module, each registering its kind in RESPONSES on import
-from deto_lammps.optim.responses import compliance, displacement, strain, volume  # noqa: F401
+from deto_lammps.optim.responses import HOLDS_TOLERANCE, RESPONSES, Response, load_all, response_of
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
+
+load_all()  # every response module, each registering its kind in RESPONSES
 
 __all__ = ["HOLDS_TOLERANCE", "RESPONSES", "UNITS", "Goals", "Response", "goals_of", "history_columns", "is_posed",
            "response_of"]

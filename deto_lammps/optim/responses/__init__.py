@@ -1,13 +1,13 @@
 """The responses an optimisation minimises or limits, one module per kind, each a block with its
 value and its sensitivity per particle (d/dchi of the particles' stiffness variables), as
 pyMOTO's modules are. ``@register("kind")`` enters a class in ``RESPONSES`` when its module is
-imported (``optim.goals`` imports every one: this package's ``__init__`` cannot, its modules
-import it); ``response_of`` builds the one a case's ``[objective]`` or ``[[constraints]]`` entry
-names.
+imported; ``load_all`` imports every module of this package (``optim.goals`` calls it: this
+package's ``__init__`` cannot import them as it loads, its modules import it); ``response_of``
+builds the one a case's ``[objective]`` or ``[[constraints]]`` entry names.
 
-Adding a response: its module here (a ``Response`` subclass under ``@register``) and its line in
-``optim.goals``'s import of them, its kind in the case schema (``setup.goals``) and a
-finite-difference test of its gradient (docs/developer/adding-a-response.md).
+Adding a response: its module here (a ``Response`` subclass under ``@register``), its kind in the
+case schema (``setup.goals``) and a finite-difference test of its gradient; nothing lists the
+modules (docs/developer/adding-a-response.md).
 """
 
 from __future__ import annotations
@@ -35,6 +35,17 @@ def register(kind: str):
         RESPONSES[kind] = cls
         return cls
     return enter
+
+
+def load_all() -> dict[str, type[Response]]:
+    """Import every response module of this package, each registering its kind: ``RESPONSES``
+    then holds them all."""
+    import importlib
+    import pkgutil
+
+    for info in pkgutil.iter_modules(__path__):
+        importlib.import_module(f"{__name__}.{info.name}")
+    return RESPONSES
 
 
 def response_of(spec, problem, names, key: str) -> Response:
