@@ -36,7 +36,7 @@ def main(args, parser) -> int:
     from deto_lammps.solvers.memory import plan, predictor_choice, size_of_lattice
     from deto_lammps.setup.problem import build_problem
 
-    from deto_lammps.setup.scene import describe_selections, format_selections, selection_entry
+    from deto_lammps.setup.scene import describe_selections, folding_lines, format_selections, plane_entries
 
     if args.picture is not None:
         picture_format(args.picture)
@@ -62,15 +62,9 @@ def main(args, parser) -> int:
     if case.geometry.domain:
         shape += f", cut to geometry.domain ({len(case.geometry.domain)} shapes)"
     print(f"# {lat.n_particles} particles, {lat.n_bonds} bonds ({shape}){extra}", file=sys.stderr)
-    if problem.symmetry is not None:
-        half = problem.lattice
-        print(f"# modelled: {half.n_particles} particles, {half.n_bonds} bonds ({half.n_regular_bonds} between two "
-              f"particles, {half.n_bonds - half.n_regular_bonds} to their own mirror image), 1/{problem.factor} of the "
-              "whole; every report is of the whole", file=sys.stderr)
-        for i, (axis, c) in enumerate(problem.symmetry.planes):
-            on_plane = problem.symmetry.in_whole[abs(half.positions[:, axis] - c) <= 1e-9 * half.diameter]
-            entries.append(selection_entry(f"symmetry[{i}]", "symmetry", f"{'xyz'[axis]} = {c:.10g}, held along "
-                                           f"{'xyz'[axis]}", lat, on_plane, axis=axis, plane=c))
+    for line in folding_lines(problem):
+        print(line, file=sys.stderr)
+    entries += plane_entries(problem)
     print(f"# memory: {memory.estimate.describe()}", file=sys.stderr)
     if memory.changed:
         print(f"# memory: a run would go so: {memory.note()}", file=sys.stderr)

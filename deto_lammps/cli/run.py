@@ -203,16 +203,15 @@ def main(args, parser, held_signals=()) -> int:
     from deto_lammps.runtime.terminal import iteration_progress
     from deto_lammps.solvers.lammps.plugin import PluginBuildError
     from deto_lammps.solvers.lammps.runtime import finalize_mpi
+    from deto_lammps.setup.scene import folding_note
 
     out = output_folder(args, case)
     rank0 = comm.Get_rank() == 0
     quiet = args.quiet or not case.output.progress or not rank0
     if not quiet:
         lat = problem.reported.lattice
-        modelled = "" if problem.symmetry is None else (
-            f" (modelled: {problem.lattice.n_particles}, 1/{problem.factor} by symmetry)")
-        print(f"deto: {case.name}: {lat.n_particles} particles{modelled}, {lat.n_bonds} bonds ({lat.kind} {lat.dim}D), "
-              f"engine {case.solver.engine}, output {out}", flush=True)
+        print(f"deto: {case.name}: {lat.n_particles} particles{folding_note(problem)}, {lat.n_bonds} bonds "
+              f"({lat.kind} {lat.dim}D), engine {case.solver.engine}, output {out}", flush=True)
     if memory.changed and rank0:
         print(f"deto: note: {memory.note()}", file=sys.stderr, flush=True)
     if memory.estimate.tight and rank0:

@@ -141,7 +141,7 @@ def errors_of(problem, goals, evaluation, steps, n_supports: int, values: dict) 
     """The first-order errors of an evaluation's figures from its ``steps`` (``steps_of``);
     ``values``: the reported figures (c, c_cases, objective, constraints)."""
     chi = evaluation.chi
-    dc_cases = [problem.factor * -0.5 * float(np.sum(r * e)) for r, e in steps]
+    dc_cases = [problem.reported_figure(-0.5 * float(np.sum(r * e))) for r, e in steps]
     indefinite = any(float(np.sum(r * e)) < -INDEFINITE * float(np.linalg.norm(r) * np.linalg.norm(e)) for r, e in steps)
     dc = float(np.dot(problem.weights, dc_cases))
     reactions, reaction_values = [], []

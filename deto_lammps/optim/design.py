@@ -34,7 +34,8 @@ class DesignMap:
         if self.kind == "density":
             self.density = DensityFilter(problem.lattice, case.filter_radius)
         else:
-            self.sensitivity_filter = SensitivityFilter(problem.lattice, case.filter_radius, problem.symmetry)
+            self.sensitivity_filter = SensitivityFilter(problem.whole_lattice, case.filter_radius,
+                                                        problem.fold_operator)
 
     @property
     def identity(self) -> bool:

@@ -27,21 +27,13 @@ def filter_weights(lattice: Lattice, rmin: float | None) -> sp.csr_matrix:
     return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
 
 
-def folded_weights(symmetry, rmin: float | None) -> sp.csr_matrix:
-    """A half model's Eq. 20 weights: each particle's neighbours in the whole structure, every
-    one counted at the half-model particle it is an image of (``setup.symmetry``)."""
-    whole = filter_weights(symmetry.whole, rmin)
-    n = len(symmetry.in_whole)
-    fold = sp.csr_matrix((np.ones(len(symmetry.representative)), (np.arange(len(symmetry.representative)),
-                          symmetry.representative)), shape=(len(symmetry.representative), n))
-    return (whole[symmetry.in_whole] @ fold).tocsr()
-
-
 class SensitivityFilter:
     """Eq. 20: filtered dc_i = sum_k W_ik chi_k dc_k / (chi_i sum_k W_ik)."""
 
-    def __init__(self, lattice: Lattice, rmin: float | None, symmetry=None):
-        self.weights = filter_weights(lattice, rmin) if symmetry is None else folded_weights(symmetry, rmin)
+    def __init__(self, lattice: Lattice, rmin: float | None, fold=None):
+        """``fold``: the weights on ``lattice`` onto the model's particles (``Problem.fold_operator``)."""
+        weights = filter_weights(lattice, rmin)
+        self.weights = weights if fold is None else fold(weights)
         self.row_sum = np.asarray(self.weights.sum(axis=1)).ravel()
 
     def __call__(self, chi: np.ndarray, dc: np.ndarray) -> np.ndarray:

@@ -116,7 +116,7 @@ def evaluation_from(problem: Problem, chi: np.ndarray, equilibria, seconds: floa
     """The Evaluation of design ``chi`` at given equilibria (one per load case), as ``evaluate_all``'s."""
     cases = [figures_of(m, m.bond_stiffness(chi), eq) for m, eq in zip(problem.models, equilibria)]
     eqs, energies, c_cases = (tuple(part) for part in zip(*cases))
-    c_cases = tuple(problem.factor * c for c in c_cases)
+    c_cases = tuple(problem.reported_figure(c) for c in c_cases)
     return Evaluation(chi, eqs, energies, c_cases, float(np.dot(problem.weights, c_cases)), seconds)
 
 
@@ -133,7 +133,7 @@ def evaluate_all(problem: Problem, engines: list[Engine], chi: np.ndarray) -> Ev
                 raise
             raise LoadCaseError(f"load case {name!r}: {err}") from None
     eqs, energies, c_cases = (tuple(part) for part in zip(*cases))
-    c_cases = tuple(problem.factor * c for c in c_cases)  # a half model's c is the whole's over 2^P
+    c_cases = tuple(problem.reported_figure(c) for c in c_cases)
     return Evaluation(chi, eqs, energies, c_cases, float(np.dot(problem.weights, c_cases)),
                       time.perf_counter() - start)
 

@@ -19,7 +19,8 @@ def oc_update(
 ) -> np.ndarray:
     """chi_new = chi (-dc / lambda)^damping, within chi +- move and [chi_min, 1], with lambda
     chosen so that sum chi_new = f N (``weights``: sum w chi_new = f sum w, the particles of
-    the whole a half model's particle stands for; ``dc`` then per particle of the whole).
+    the whole a half model's particle stands for; ``dc`` then per particle of the whole; all 1
+    or None: the plain sum chi_new).
 
     sum chi_new is continuous and non-increasing in lambda, so a bracketing root finder on
     log(lambda) converges; the bracket is exact: at lambda_lo every particle sits at its upper
@@ -31,6 +32,7 @@ def oc_update(
     in every chi_new.
     """
     w = np.ones(len(chi)) if weights is None else np.asarray(weights, dtype=float)
+    plain = weights is None or bool(np.all(w == 1.0))  # sum chi_new: a whole model's bits, not a dot product's
     target = volume_fraction * w.sum()
     lower = np.maximum(chi_min, chi - move)
     upper = np.minimum(1.0, chi + move)
@@ -61,7 +63,7 @@ def oc_update(
         chi_new = candidate(log_lambda)
         if volume_of is not None:
             return float(volume_of(chi_new) - target)
-        return float((chi_new.sum() if weights is None else np.dot(w, chi_new)) - target)
+        return float((chi_new.sum() if plain else np.dot(w, chi_new)) - target)
 
     if excess(lo) <= 0:
         # Particles with zero sensitivity sit on their lower bound and the rest cannot make up
@@ -103,7 +105,7 @@ def oc_step(problem, chi: np.ndarray, dc: np.ndarray, move: float, damping: floa
     loop's ``Goals.limits``; by default the problem's)."""
     design = problem.design
     out = chi.copy()
-    weights = None if problem.symmetry is None else problem.multiplicity[design]
+    weights = problem.volume_weights[design]
     volume_of = None
     if physical is not None:
         trial = chi.copy()

@@ -160,9 +160,9 @@ def _finish(run: RunState, observers: list[Observer], settling: Settling) -> Res
     extra = final.extra
     extra["error_estimates"] = error_estimates(final.estimates, extra.pop("estimates_01", None),
                                                settling.loop_accuracy())
-    if "chi_01" in extra and problem.symmetry is not None:
-        extra["chi_01"] = problem.symmetry.unfold(extra["chi_01"])
-    chi, eqs = run.whole(final.chi, final.eqs)
+    if "chi_01" in extra:
+        extra["chi_01"] = problem.reported_chi(extra["chi_01"])
+    chi, eqs = problem.reported_chi(final.chi), problem.reported_equilibria(final.eqs)
     objective_01 = extra.pop("objective_01", None)
     evaluation = evaluation_from(problem, final.chi, final.eqs) if last is not None else None
     summary_objective, summary_constraints = run.optimisation.goals.summary(

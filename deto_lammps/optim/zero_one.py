@@ -9,22 +9,23 @@ from deto_lammps.optim.goals import RESPONSES
 
 
 def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float,
-                    multiplicity: np.ndarray | None = None) -> np.ndarray:
+                    weights: np.ndarray | None = None) -> np.ndarray:
     """The round(f N) particles of largest chi become solid (chi = 1), the rest void (chi_min).
 
     Void keeps chi_min rather than 0 so every engine still sees a connected network (its bonds
     carry chi_min^2p k0, negligible). Ties are broken by particle index, deterministically.
-    ``multiplicity``: a half model's particles of the whole per particle; solid are then those
-    of largest chi while they hold at most round(f N) particles of the whole (a mirror pair
-    is solid or void together, so the whole may hold one particle fewer than round(f N)).
+    ``weights``: the particles of the whole each particle stands for (``Problem.volume_weights``;
+    None: 1 each); solid are then those of largest chi while they hold at most round(f N)
+    particles of the whole (a half model's mirror pair is solid or void together, so the whole
+    may hold one particle fewer than round(f N); all 1, exactly the round(f N) of largest chi).
     """
     order = np.lexsort((np.arange(len(chi)), -chi))
     out = np.full(len(chi), chi_min)
-    if multiplicity is None:
+    if weights is None:
         out[order[:int(round(volume_fraction * len(chi)))]] = 1.0
         return out
-    n_solid = int(round(volume_fraction * multiplicity.sum()))
-    out[order[np.cumsum(multiplicity[order]) <= n_solid]] = 1.0
+    n_solid = int(round(volume_fraction * weights.sum()))
+    out[order[np.cumsum(weights[order]) <= n_solid]] = 1.0
     return out
 
 
@@ -37,8 +38,7 @@ def zero_one_of(problem, chi: np.ndarray) -> np.ndarray:
     """A problem's 0-1 design with round(f N) solid particles, the passive solid among them and
     the passive void not."""
     ranked = np.where(problem.passive_solid, 2.0, np.where(problem.passive_void, -1.0, chi))
-    out = zero_one_design(ranked, problem.volume_fraction, problem.chi_min,
-                          None if problem.symmetry is None else problem.multiplicity)
+    out = zero_one_design(ranked, problem.volume_fraction, problem.chi_min, problem.volume_weights)
     out[problem.passive_solid], out[problem.passive_void] = 1.0, problem.chi_min
     return out
 

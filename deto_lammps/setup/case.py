@@ -303,6 +303,26 @@ class Case(Section):
             raise ValueError("; ".join(problems))
         return self
 
+    # What a half model (geometry.symmetry) takes, in one place. setup.symmetry folds the whole
+    # onto the half (weights on particles and bonds, mirror bonds) and setup.problem.Problem
+    # folds and unfolds the rest (multiplicities, c times 2^P, the filter's folded weights, the
+    # reports of the whole), which covers the paper's problem: c and its sensitivity, the
+    # sensitivity filter, OC under the volume constraint, the 0-1 design. The other responses
+    # (a displacement objective's particles on a plane, the strain constraint's mirror bonds),
+    # MMA, the density filter (its chain rule through folded weights) and springs (their
+    # stiffness on a plane) have no folded form, so ``_problem_fits`` refuses them. On LAMMPS
+    # the mirror bonds are ``fix addforce`` commands that apply the harmonic force alone
+    # (``solvers.lammps.inputs.mirror_commands``): ``check_symmetry_engine``. The Newton engine
+    # applies any law to them.
+
+    def check_symmetry_engine(self) -> None:
+        """Raise ``CaseError`` for a half model on ``solver.engine = 'lammps'`` with a law other
+        than the harmonic one (checked as the problem is built, ``build_problem``)."""
+        if self.geometry.symmetry and self.solver.engine == "lammps" and self.material.law != "harmonic":
+            raise CaseError(f"geometry.symmetry on solver.engine = 'lammps' takes the harmonic law (the bonds across "
+                            f"a plane are fixes there); material.law = {self.material.law!r} needs solver.engine = "
+                            "'newton'")
+
     @property
     def papers_problem(self) -> bool:
         """Whether the case poses the paper's problem: compliance under the default volume

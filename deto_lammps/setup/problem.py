@@ -24,7 +24,7 @@ from deto_lammps.runtime.progress import phase
 from deto_lammps.setup.case import Case, CaseError
 from deto_lammps.setup.model import build_model, check_rigid_modes, load_key
 from deto_lammps.setup.selectors import select_particles
-from deto_lammps.setup.symmetry import Symmetry, half_model, halve
+from deto_lammps.setup.symmetry import Symmetry, half_model, halve, unfold_equilibrium
 from deto_lammps.solvers.exact import LinearEngine
 
 
@@ -61,8 +61,9 @@ class Problem:
         return 1 if self.symmetry is None else self.symmetry.factor
 
     @property
-    def multiplicity(self) -> np.ndarray:
-        """``(N,)`` particles of the whole each particle stands for (all 1 without symmetry)."""
+    def volume_weights(self) -> np.ndarray:
+        """``(N,)`` the particles of the whole each particle stands for, the weights of every
+        volume (constraint, 0-1 design): a half model's multiplicities, all 1 for a whole model."""
         if self.symmetry is None:
             return np.ones(self.lattice.n_particles, dtype=np.int64)
         return self.symmetry.multiplicity
@@ -71,6 +72,32 @@ class Problem:
     def reported(self) -> Problem:
         """The problem whose structure a run reports: the whole."""
         return self if self.whole is None else self.whole
+
+    @property
+    def whole_lattice(self) -> Lattice:
+        """The whole structure's lattice (this model's own for a whole model)."""
+        return self.lattice if self.symmetry is None else self.symmetry.whole
+
+    def fold_operator(self, matrix):
+        """A ``(N_whole, N_whole)`` operator on the whole's per-particle values as this model's
+        ``(N, N)`` (``Symmetry.fold_operator``); the matrix itself for a whole model."""
+        return matrix if self.symmetry is None else self.symmetry.fold_operator(matrix)
+
+    def reported_figure(self, value: float) -> float:
+        """An extensive figure of this model (c, an energy, a work: J) as the whole structure's:
+        a half model's is the whole's over 2^P (``factor``)."""
+        return self.factor * value
+
+    def reported_chi(self, chi: np.ndarray) -> np.ndarray:
+        """Per-particle values (chi, ...) as the whole structure's: a half model's unfolded onto
+        the whole, a whole model's as they are."""
+        return chi if self.symmetry is None else self.symmetry.unfold(chi)
+
+    def reported_equilibria(self, eqs) -> list:
+        """Equilibria as the whole structure's (``setup.symmetry.unfold_equilibrium``)."""
+        if self.symmetry is None:
+            return list(eqs)
+        return [unfold_equilibrium(self.symmetry, eq) for eq in eqs]
 
     @property
     def lattice(self) -> Lattice:
@@ -98,14 +125,14 @@ class Problem:
 
     def volume_of(self, chi: np.ndarray) -> float:
         """The volume fraction of design ``chi`` over the whole structure (``volume_fraction_of``)."""
-        return volume_fraction_of(chi, None if self.symmetry is None else self.multiplicity)
+        return volume_fraction_of(chi, None if self.symmetry is None else self.volume_weights)
 
     def design_volume_fraction(self, volume_fraction: float | None = None) -> float:
         """The mean chi the design particles must hold so that sum chi = f N (over the whole
         structure: a half model's particles count with their multiplicity); f: ``volume_fraction``
         (the volume constraint's limit), by default the problem's."""
         f = self.volume_fraction if volume_fraction is None else volume_fraction
-        m = self.multiplicity
+        m = self.volume_weights
         return float((f * m.sum() - np.dot(m[~self.design], self.passive_chi)) / m[self.design].sum())
 
     def initial_chi(self) -> np.ndarray:
@@ -189,6 +216,7 @@ def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
         with phase("building the lattice"):
             lattice = make_lattice(case.geometry)
     planes = case.geometry.planes
+    case.check_symmetry_engine()
     with phase(f"supports, loads and passive regions on {lattice.n_particles:,} particles"):
         whole = _whole_problem(case, lattice, check_rigid=not planes)
     if not planes:

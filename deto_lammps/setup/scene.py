@@ -173,3 +173,34 @@ def format_selection(entry: dict[str, Any], axes: str = "xyz") -> str:
 def format_selections(entries: list[dict[str, Any]], axes: str = "xyz") -> list[str]:
     """The lines of ``deto check``'s report, one per entry (``format_selection``)."""
     return [format_selection(e, axes) for e in entries]
+
+
+def folding_lines(problem: Problem) -> list[str]:
+    """``deto check``'s lines on the part of the whole a half model models (none for a whole model)."""
+    if problem.symmetry is None:
+        return []
+    half = problem.lattice
+    return [f"# modelled: {half.n_particles} particles, {half.n_bonds} bonds ({half.n_regular_bonds} between two "
+            f"particles, {half.n_bonds - half.n_regular_bonds} to their own mirror image), 1/{problem.factor} of the "
+            "whole; every report is of the whole"]
+
+
+def plane_entries(problem: Problem) -> list[dict[str, Any]]:
+    """One entry of kind 'symmetry' per plane of a half model, on the whole's lattice: the
+    particles on the plane, held along its normal (``axis``, ``plane`` mm); none for a whole model."""
+    if problem.symmetry is None:
+        return []
+    half, whole = problem.lattice, problem.reported.lattice
+    entries = []
+    for i, (axis, c) in enumerate(problem.symmetry.planes):
+        on_plane = problem.symmetry.in_whole[abs(half.positions[:, axis] - c) <= 1e-9 * half.diameter]
+        entries.append(selection_entry(f"symmetry[{i}]", "symmetry", f"{'xyz'[axis]} = {c:.10g}, held along "
+                                       f"{'xyz'[axis]}", whole, on_plane, axis=axis, plane=c))
+    return entries
+
+
+def folding_note(problem: Problem) -> str:
+    """The run's first line's note on a half model, ' (modelled: N, 1/2 by symmetry)' ('' for a whole model)."""
+    if problem.symmetry is None:
+        return ""
+    return f" (modelled: {problem.lattice.n_particles}, 1/{problem.factor} by symmetry)"

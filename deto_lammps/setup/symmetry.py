@@ -17,7 +17,9 @@ Then c and every per-particle sensitivity of the half are the whole's over 2^P (
 w_i times the whole's per particle respectively, so the loop divides sensitivities by the weights,
 weighs the volume constraint with the multiplicities (how many particles of the whole each
 particle stands for) and reports c times 2^P. Everything a user opens (dumps, pictures,
-reactions, summary) is of the whole, unfolded by ``Symmetry``.
+reactions, summary) is of the whole, unfolded by ``Symmetry``. ``setup.problem.Problem`` is the
+one face of all this to the rest of the package (``volume_weights``, ``reported_figure``,
+``fold_operator``, ``reported_chi``, ``reported_equilibria``; each the identity for a whole model).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.lattice import Lattice
@@ -57,6 +60,15 @@ class Symmetry:
     def unfold(self, values: np.ndarray) -> np.ndarray:
         """Per-particle scalars (chi, ...) of the half onto the whole."""
         return values[self.representative]
+
+    def fold_operator(self, matrix):
+        """A ``(N_whole, N_whole)`` sparse operator on the whole's per-particle values (Eq. 20's
+        weights) as the half's ``(N_half, N_half)``: its rows of the half's particles, each column
+        counted at the half-model particle it is an image of."""
+        n_whole = len(self.representative)
+        fold = sp.csr_matrix((np.ones(n_whole), (np.arange(n_whole), self.representative)),
+                             shape=(n_whole, len(self.in_whole)))
+        return (matrix[self.in_whole] @ fold).tocsr()
 
     def unfold_positions(self, positions: np.ndarray) -> np.ndarray:
         """Positions of the half (``(N_half, dim)`` mm) onto the whole: its images in the planes."""

@@ -44,8 +44,8 @@ def dump(run: RunState, name: str, iteration: int, chi: np.ndarray, eqs, load_ca
     """One dump of the whole structure: on the deformed positions of ``load_case`` (default the
     first), with the displacements of every load case as ux_NAME, uy_NAME when there are several."""
     with phase(f"writing {name}"):
+        chi, eqs = run.problem.reported_chi(chi), run.problem.reported_equilibria(eqs)
         problem = run.problem.reported
-        chi, eqs = run.whole(chi, eqs)
         l = load_case or 0
         model = problem.models[l]
         extra = {}

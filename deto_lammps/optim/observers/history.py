@@ -43,9 +43,10 @@ class History(Observer):
         row = {
             "iteration": iteration,
             "c": ev.c,
-            "strain_energy": problem.factor * float(sum(w * energy.sum() for w, energy in zip(weights, ev.energies))),
-            "external_work": problem.factor * float(sum(w * external_work(m.force, eq.positions - x0)
-                                                        for w, m, eq in zip(weights, problem.models, eqs))),
+            "strain_energy": problem.reported_figure(float(sum(w * energy.sum()
+                                                               for w, energy in zip(weights, ev.energies)))),
+            "external_work": problem.reported_figure(float(sum(w * external_work(m.force, eq.positions - x0)
+                                                               for w, m, eq in zip(weights, problem.models, eqs)))),
             "volume_fraction": problem.volume_of(ev.chi),
             "max_change": step.change,
             "minimizer_iterations": int(sum(eq.iterations for eq in eqs)),
@@ -61,7 +62,8 @@ class History(Observer):
                 row["grey_fraction"] = grey_fraction(ev.chi, problem.chi_min)
         if run.several:
             row.update({f"c_{n}": c_l for n, c_l in zip(problem.names, ev.c_cases)})
-        row.update(reaction_columns(problem.reported, *run.whole(ev.chi, eqs), len(run.case.supports)))
+        row.update(reaction_columns(problem.reported, problem.reported_chi(ev.chi), problem.reported_equilibria(eqs),
+                                    len(run.case.supports)))
         row.update(self.settling.error_columns(step))
         return row
 

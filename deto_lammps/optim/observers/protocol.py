@@ -26,7 +26,6 @@ from deto_lammps.optim.loop import DesignStep, optimisation_of
 from deto_lammps.runtime.comm import world
 from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
-from deto_lammps.setup.symmetry import unfold_equilibrium
 from deto_lammps.solvers import Engine
 
 
@@ -60,13 +59,6 @@ class RunState:
         self.converged, self.error, self.interrupted, self.cycle_since = False, None, None, None
         self.elongations = ElongationTracker(problem.model.law, problem.lattice.bonds)
         """The largest a|r - r0| of the run's equilibria (``optim.linearity``)."""
-
-    def whole(self, chi: np.ndarray, eqs) -> tuple[np.ndarray, list]:
-        """A design and its equilibria as the whole structure's (a half model's unfolded)."""
-        symmetry = self.problem.symmetry
-        if symmetry is None:
-            return chi, list(eqs)
-        return symmetry.unfold(chi), [unfold_equilibrium(symmetry, eq) for eq in eqs]
 
 
 @dataclass

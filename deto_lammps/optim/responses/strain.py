@@ -16,8 +16,8 @@ summary.json reports it with the true largest solid-bond strain (``largest``) an
 Sensitivity: dG/dchi = (the weight's part) - lambda . dR/dchi with K_T lambda = dG/du, the
 strains' load on the particles' free components (``optim.adjoint.adjoint_sensitivity``, any
 engine's ``adjoint`` and any bond law: the strain is geometric, the law enters through the
-tangent and the tension alone). Half models are refused (their mirror bonds' weights and
-strains would need their own accounting).
+tangent and the tension alone). A half model never gets here: ``setup.case`` refuses
+geometry.symmetry for any problem but the paper's.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from deto_lammps.errors import CaseError
 from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.mechanics.strain import aggregate, bond_strains, largest_strain, strain_load
 from deto_lammps.optim.adjoint import adjoint_sensitivity
@@ -52,9 +51,6 @@ class StrainResponse(Response):
 
     @classmethod
     def from_spec(cls, spec, problem, names, key: str) -> StrainResponse:
-        if problem.symmetry is not None:
-            raise CaseError(f"{key}: kind = 'strain' takes the whole structure, not a half model "
-                            "(geometry.symmetry): model the whole structure")
         l = load_case_of(spec, names)
         l = 0 if l is None else l
         return cls(load_case=l, p_norm=float(spec.p_norm or STRAIN_P_NORM),

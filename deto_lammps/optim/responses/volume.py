@@ -1,5 +1,5 @@
-"""The volume fraction sum_i m_i chi_i / sum_i m_i (m_i: the particles of the whole a particle
-stands for; ``Problem.volume_of``) and its gradient, which Eq. 20's filter leaves alone."""
+"""The volume fraction sum_i w_i chi_i / sum_i w_i (w_i: the particles of the whole a particle
+stands for, ``Problem.volume_weights``; ``Problem.volume_of``) and its gradient, which Eq. 20's filter leaves alone."""
 
 from __future__ import annotations
 
@@ -21,9 +21,8 @@ class Volume(Response):
         return problem.volume_of(evaluation.chi)
 
     def gradient(self, problem, engines, evaluation) -> np.ndarray:
-        chi = evaluation.chi
-        m = problem.multiplicity
-        return m / m.sum() if problem.symmetry is not None else np.full(len(chi), 1.0 / len(chi))
+        w = problem.volume_weights
+        return w / w.sum()
 
     def limit_of(self, case, spec) -> float:
         return case.volume_fraction  # optimizer.f unless the constraint gives its own limit

@@ -190,13 +190,10 @@ def mirror_commands(model: Model) -> str:
     (kN/mm, the engine writes it every design iteration; 0 off the plane's bonds) and a ``fix
     addforce`` of an atom-style variable with its energy. Harmonic law: a bond of length
     r = 2 (a - x) holds E = k/2 (r - r0)^2 and pushes its particle along x with
-    F = -dE/dx = 2 k (r - r0)."""
+    F = -dE/dx = 2 k (r - r0), the only law these fixes apply (``Case.check_symmetry_engine``)."""
     lattice = model.lattice
     if lattice.mirrors is None or not len(lattice.mirrors.rows):
         return ""
-    if not model.law.is_linear:
-        raise CaseError(f"geometry.symmetry on solver.engine = 'lammps' takes the harmonic law (the bonds across a "
-                        f"plane are fixes there); material.law = {model.law.name!r} needs solver.engine = 'newton'")
     lines = []
     ids = np.arange(1, lattice.n_particles + 1)
     for axis in np.unique(lattice.mirrors.axes):
