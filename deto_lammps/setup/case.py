@@ -317,7 +317,8 @@ class Case(Section):
 
     def check_symmetry_engine(self) -> None:
         """Raise ``CaseError`` for a half model on ``solver.engine = 'lammps'`` with a law other
-        than the harmonic one (checked as the problem is built, ``build_problem``)."""
+        than the harmonic one. ``optimize`` checks it before it starts the engines: the problem
+        itself (its potential, the Newton engine, ``deto check``) takes any law."""
         if self.geometry.symmetry and self.solver.engine == "lammps" and self.material.law != "harmonic":
             raise CaseError(f"geometry.symmetry on solver.engine = 'lammps' takes the harmonic law (the bonds across "
                             f"a plane are fixes there); material.law = {self.material.law!r} needs solver.engine = "

@@ -216,7 +216,6 @@ def build_problem(case: Case, lattice: Lattice | None = None) -> Problem:
         with phase("building the lattice"):
             lattice = make_lattice(case.geometry)
     planes = case.geometry.planes
-    case.check_symmetry_engine()
     with phase(f"supports, loads and passive regions on {lattice.n_particles:,} particles"):
         whole = _whole_problem(case, lattice, check_rigid=not planes)
     if not planes:
