@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deto_lammps.numerics import TINY
-from deto_lammps.optim.filters import DensityFilter, SensitivityFilter
+from deto_lammps.optim.filters import DensityFilter, RowDensityFilter, RowSensitivityFilter, SensitivityFilter
 from deto_lammps.optim.mma import MMAState, mma_step
 from deto_lammps.optim.oc import oc_step
 from deto_lammps.optim.projection import BetaContinuation, project, project_derivative
@@ -22,17 +22,23 @@ from deto_lammps.setup.case import Case
 from deto_lammps.setup.problem import Problem
 
 class DesignMap:
-    """x (the design variables) -> chi (the particles'), and sensitivities back."""
+    """x (the design variables) -> chi (the particles'), and sensitivities back. On several
+    ranks of ``comm`` each holds only its rows of the filter (``filters.RowWeights``; a half
+    model's folded weights stay whole), which give every rank the same bits as the whole's."""
 
-    def __init__(self, case: Case, problem: Problem):
+    def __init__(self, case: Case, problem: Problem, comm=None):
         opt = case.optimizer
         self.kind = opt.filter
         self.projection = opt.projection
         self.eta, self.chi_min = opt.eta, opt.chi_min
         self.passive = ~problem.design
         self.passive_chi = problem.passive_chi
+        shared = comm is not None and comm.Get_size() > 1
         if self.kind == "density":
-            self.density = DensityFilter(problem.lattice, case.filter_radius)
+            self.density = (RowDensityFilter(problem.lattice, case.filter_radius, comm) if shared
+                            else DensityFilter(problem.lattice, case.filter_radius))
+        elif shared and problem.symmetry is None:
+            self.sensitivity_filter = RowSensitivityFilter(problem.lattice, case.filter_radius, comm)
         else:
             self.sensitivity_filter = SensitivityFilter(problem.lattice, case.filter_radius, problem.symmetry)
 

@@ -85,7 +85,7 @@ def optimisation_of(case, problem: Problem, warned: set[str] | None = None, comm
 
         engines = functools.partial(make_engine, warned=warned, comm=comm)
         adjoints = [PerturbedAdjoint(case, model, engines) for model in problem.models]
-    return Optimisation(goals, DesignMap(case, problem), updater_of(case, goals.objective), adjoints)
+    return Optimisation(goals, DesignMap(case, problem, comm), updater_of(case, goals.objective), adjoints)
 
 
 class LoadCaseError(EquilibriumError):
