@@ -6,6 +6,12 @@ seconds per design iteration and the c history's agreement (issue 22's measure).
     python benchmarks/ranks.py --several lu                      # 2 ranks with the LU on every rank
     python benchmarks/ranks.py --nelx 300 --nely 200 --iterations 25 --set output.zero_one=false  # chord steps (~3 min)
     python benchmarks/ranks.py --case cases/cantilever3d.toml --nelx 150 --nely 58 --nelz 13 --set output.zero_one=false
+    python benchmarks/ranks.py --weak --case cases/simply_supported.toml --iterations 1 --set solver.predictor=false \
+        --set output.zero_one=false                              # weak scaling: 2N particles on 2 ranks (nelx 792, nely 509)
+
+``--weak``: the model on R ranks has R times the particles of the first (``nelx``, ``nely`` and
+``nelz`` scaled by R^(1/dim), rounded), so that "of 1 rank's" compares the memory per rank of
+weak scaling (at most 1.1 x is the aim with the predictor off).
 
 Each run is ``deto run cases/quick.toml`` (or ``--case``) scaled to nelx x nely (x nelz) (default settings otherwise: the
 0-1 evaluation included, pictures off; on several ranks ``solver.predictor_solver = --several``,
@@ -32,10 +38,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
+def weak_size(args, ranks: int) -> tuple[int, int, int]:
+    """nelx, nely, nelz for ``ranks`` ranks: the first's, or with ``--weak`` scaled so that the
+    particles grow with the ranks (each of the dim lengths by ranks^(1/dim))."""
+    if not args.weak or ranks == args.ranks[0]:
+        return args.nelx, args.nely, args.nelz
+    scale = (ranks / args.ranks[0]) ** (1.0 / (3 if args.nelz else 2))
+    return round(args.nelx * scale), round(args.nely * scale), round(args.nelz * scale) if args.nelz else 0
+
+
 def run(ranks: int, args, out: Path) -> dict:
     folder = out / f"r{ranks}"
-    sets = [f"geometry.nelx={args.nelx}", f"geometry.nely={args.nely}",
-            *([f"geometry.nelz={args.nelz}"] if args.nelz else []),
+    nelx, nely, nelz = weak_size(args, ranks)
+    sets = [f"geometry.nelx={nelx}", f"geometry.nely={nely}",
+            *([f"geometry.nelz={nelz}"] if nelz else []),
             f"optimizer.max_iterations={args.iterations}", "output.pictures=false", *args.set]
     if ranks > 1:
         sets.append(f"solver.predictor_solver={args.several}")
@@ -67,6 +83,7 @@ def main() -> None:
     parser.add_argument("--case", type=Path, default=ROOT / "cases" / "quick.toml")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--weak", action="store_true", help="R ranks run R times the first run's particles")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to deto run")
     parser.add_argument("--several", default="auto", choices=["auto", "petsc", "mumps", "lu", "amg"],
                         help="solver.predictor_solver on several ranks (default: auto)")
@@ -81,7 +98,8 @@ def main() -> None:
     for ranks in args.ranks:  # one after the other: never side by side
         point = [sys.executable, __file__, "--one", str(ranks), "--nelx", str(args.nelx), "--nely", str(args.nely),
                  "--nelz", str(args.nelz), "--case", str(args.case), "--iterations", str(args.iterations),
-                 "--out", str(args.out), "--several", args.several]
+                 "--out", str(args.out), "--several", args.several, "--ranks", *map(str, args.ranks)]
+        point += ["--weak"] if args.weak else []
         point += [a for s in args.set for a in ("--set", s)]
         done = subprocess.run(point, capture_output=True, text=True)
         if done.returncode != 0:

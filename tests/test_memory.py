@@ -206,9 +206,11 @@ def test_multigrid_on_several_ranks_holds_the_whole_hierarchy_on_each():
 
 def test_fire_alone_shares_lammps_s_atoms_out_among_the_ranks():
     """3D FIRE alone at 206,955 spheres: 1.79 GB on one rank, 1.07 GB per rank on two (the
-    scaling benchmark); the estimate bounds both, and 2D, whose split is not measured, stays whole."""
+    scaling benchmark); the estimate bounds both. In 2D, whose split is not measured, only the
+    filter's rows divide among the ranks (each holds its own: ROW_LOCAL_BYTES)."""
     size = memory.ModelSize(206_955, 0, 3)
     one, two = (memory.peak_bytes_per_rank(size, "lammps", "fire", ranks=r) for r in (1, 2))
     assert 1.79e9 <= one <= 1.35 * 1.79e9 and 1.07e9 <= two <= 1.35 * 1.07e9
     flat = memory.ModelSize(201_420, 0, 2)
-    assert memory.peak_bytes_per_rank(flat, "lammps", "fire", ranks=2) == memory.peak_bytes_per_rank(flat, "lammps", "fire")
+    one, two = (memory.peak_bytes_per_rank(flat, "lammps", "fire", ranks=r) for r in (1, 2))
+    assert one - two == pytest.approx(memory.MARGIN * memory.ROW_LOCAL_BYTES[2] * flat.n_particles / 2)

@@ -213,6 +213,7 @@ def main(args, parser, held_signals=()) -> int:
             f" (modelled: {problem.lattice.n_particles}, 1/{problem.factor} by symmetry)")
         print(f"deto: {case.name}: {lat.n_particles} particles{modelled}, {lat.n_bonds} bonds ({lat.kind} {lat.dim}D), "
               f"engine {case.solver.engine}, output {out}", flush=True)
+    del problem  # optimize builds its own: this one's lattice and model would be a second copy on every rank
     if memory.changed and rank0:
         print(f"deto: note: {memory.note()}", file=sys.stderr, flush=True)
     if memory.estimate.tight and rank0:

@@ -7,8 +7,9 @@ with its particle count, except a sparse LU's, whose fill grows faster (steeply 
 figures in ``PER_PARTICLE`` were fitted to the peaks of one-iteration runs
 (``python benchmarks/memory.py``, docs/performance.md).
 
-Every MPI rank holds the whole model today (positions, bonds, the filter), so most of the peak
-per rank does not fall with the number of ranks, and the ranks of one node together need that many
+Every MPI rank holds the whole model today (positions, bonds, per-bond arrays), so most of the
+peak per rank does not fall with the number of ranks (the filter's rows are the exception:
+``ROW_LOCAL_BYTES``), and the ranks of one node together need that many
 times the peak. The predictor is the exception on several ranks: ``petsc`` and ``mumps``
 (``solvers.tangent``) have PETSc hold each rank's rows of the tangent and their share of the
 hierarchy (factors).
@@ -51,6 +52,10 @@ FIRE_REPLICATED_BYTES = {2: 1.6e3, 3: 1.2e3}
 ranks; LAMMPS's atoms and bonds, the rest, are shared out among them. 3D fitted to FIRE alone on
 one and two ranks (docs/performance.md, *Three dimensions*); 2D taken as all replicated (not
 measured)."""
+ROW_LOCAL_BYTES = {2: 90.0, 3: 240.0}
+"""Of FIRE_REPLICATED_BYTES, the bytes per particle of which each rank holds only its share: the
+filter's rows (``optim.filters.RowWeights``; 7 weights a row in 2D, 19 in 3D at rmin = 1.5 D,
+12 bytes each, and the row pointers), divided among the ranks with LAMMPS's atoms."""
 PETSC_REPLICATED_BYTES = {2: 1.45e3, 3: 11e3}
 """Bytes per particle of the whole model that ``petsc`` and ``mumps`` hold on every rank above
 FIRE alone: the assembly pattern, the bond geometry and blocks of the Newton step, its whole
@@ -137,9 +142,10 @@ def peak_bytes_per_rank(size: ModelSize, engine: str, holds: str = "lu", ranks: 
 
 def _fire_per_rank(dim: int, n: int, ranks: int) -> float:
     """FIRE's bytes per particle (of the whole model) on one of ``ranks`` ranks: the replicated
-    share whole, LAMMPS's share divided among the ranks (FIRE_REPLICATED_BYTES)."""
+    share whole, LAMMPS's share and the filter's rows divided among the ranks (FIRE_REPLICATED_BYTES,
+    ROW_LOCAL_BYTES)."""
     whole = _per_particle("lammps", dim, "fire", n)
-    replicated = min(whole, MARGIN * FIRE_REPLICATED_BYTES[dim])
+    replicated = min(whole, MARGIN * (FIRE_REPLICATED_BYTES[dim] - ROW_LOCAL_BYTES[dim]))
     return replicated + (whole - replicated) / max(ranks, 1)
 
 
