@@ -212,6 +212,7 @@ def main(args, parser, held_signals=()) -> int:
         lat = problem.reported.lattice
         print(f"deto: {case.name}: {lat.n_particles} particles{folding_note(problem)}, {lat.n_bonds} bonds "
               f"({lat.kind} {lat.dim}D), engine {case.solver.engine}, output {out}", flush=True)
+    del problem  # optimize builds its own: this one's lattice and model would be a second copy on every rank
     if memory.changed and rank0:
         print(f"deto: note: {memory.note()}", file=sys.stderr, flush=True)
     if memory.estimate.tight and rank0:
