@@ -2,9 +2,11 @@
 holds its block of W's rows, and the filtered vectors every rank gets are the whole matrix's bit
 for bit (each row sums the same entries in the same order; the Allgatherv only moves them)."""
 
+import importlib.util
+import textwrap
+
 import numpy as np
 import pytest
-import textwrap
 
 from test_petsc import needs_mpiexec, on_two_ranks
 
@@ -59,6 +61,7 @@ SCRIPT = textwrap.dedent("""
 
 
 @needs_mpiexec
+@pytest.mark.skipif(importlib.util.find_spec("mpi4py") is None, reason="several MPI ranks need mpi4py (the mpi extra)")
 def test_two_ranks_each_hold_half_the_rows_and_filter_as_the_whole_bit_for_bit(tmp_path):
     rows = on_two_ranks(tmp_path, "filter_rows", SCRIPT)
     assert sorted({r[0] for r in rows}) == ["0", "1"] and len(rows) == 6
