@@ -160,3 +160,25 @@ def test_a_step_against_the_residual_marks_the_estimates_unbounded():
     assert flipped.indefinite
     assert flipped.relative()["c"] == flipped.relative()["objective"] == accuracy.UNBOUNDED
     assert accuracy.objective_error(flipped) == accuracy.UNBOUNDED
+
+
+def test_without_a_predictor_the_lammps_engine_solves_its_error_step_as_the_predictor_would():
+    """solver.predictor = false: the error step's tangent solver is the one
+    solver.predictor_solver gives the predictor, built on first use: under lu the whole tangent's
+    LU (the adjoint's, the same objects: bit for bit today's), under amg multigrid CG, whose step
+    is the LU's to its tolerance."""
+    from deto_lammps.solvers.engine import Equilibrium
+
+    steps = {}
+    for solver in ("lu", "amg"):
+        case = case_from_dict(inverter(solver={"predictor": False, "predictor_solver": solver}))
+        model = build_problem(case).models[0]
+        k = model.bond_stiffness(np.full(model.lattice.n_particles, 0.5))
+        with make_engine(case, model) as engine:
+            assert engine.predictor is None and getattr(engine, "_exact_tools", "eager") is None
+            tools = engine.exact_tangent()
+            assert engine.exact_tangent() is tools  # built once
+            assert (tools is engine._whole_tangent()) == (solver == "lu")
+            at = model.lattice.positions + 0.01 * np.random.default_rng(5).standard_normal(model.lattice.positions.shape)
+            steps[solver] = engine.error_step(k, Equilibrium(at, np.zeros(model.lattice.n_bonds), 0, 0.0))[1]
+    assert np.abs(steps["amg"] - steps["lu"]).max() <= 1e-6 * np.abs(steps["lu"]).max()

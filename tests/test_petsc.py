@@ -338,3 +338,55 @@ def test_the_row_layout_keeps_a_particle_s_components_together_and_gathers_the_w
     v = np.arange(len(particle), dtype=float)
     layout.comm = SimpleNamespace(Allgatherv=lambda send, recv: recv[0].__setitem__(slice(None), v[layout.order]))
     np.testing.assert_array_equal(layout.gather(None), v)
+
+
+# the LAMMPS engine's error steps and refinements without a predictor
+
+EXACT_SCRIPT = textwrap.dedent("""
+    import sys
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from conftest import beam_case
+    from deto_lammps.setup.problem import resolve_model
+    from deto_lammps.solvers import make_engine
+    from deto_lammps.solvers.engine import Equilibrium, residual_step
+    from deto_lammps.runtime.comm import world
+    comm = world()
+    case = beam_case(60, 20, force=-2.0, solver={{"predictor": False, "predictor_solver": "petsc"}})
+    model = resolve_model(case)
+    k = model.bond_stiffness(np.random.default_rng(3).uniform(0.2, 1.0, model.lattice.n_particles))
+    with make_engine(case, model) as engine:
+        built_lazily = getattr(engine, "_exact_tools", "eager") is None
+        potential, free, solver = engine.exact_tangent()
+        again = engine.exact_tangent()[2] is solver
+        at = model.lattice.positions + 0.02 * np.random.default_rng(4).standard_normal(model.lattice.positions.shape)
+        eq = Equilibrium(at, np.zeros(model.lattice.n_bonds), 0, 0.0)
+        r, e = engine.error_step(k, eq)
+        whole, whole_free, lu = engine._whole_tangent()
+        _, exact = residual_step(whole, whole_free, k, eq, solver=lu)
+        rows = potential.assembler.rows
+        miss = np.abs(e - exact).max() / np.abs(exact).max()
+        every = comm.gather(e)
+        lines = comm.gather(f"{{comm.Get_rank()}} {{built_lazily and again}} {{type(solver).__name__ == 'SolveOnce'}} "
+                            f"{{0 if rows is None else len(rows)}} {{len(free)}} {{miss}}")
+    if comm.Get_rank() == 0:
+        same = all(np.array_equal(every[0], y) for y in every)
+        for line in lines:
+            print(line, same)
+""")
+
+
+@needs_mpiexec
+def test_without_a_predictor_two_ranks_solve_the_error_step_by_petsc_over_their_rows(tmp_path):
+    """solver.predictor = false on 2 ranks: the LAMMPS engine's error step is PETSc's over the
+    ranks' rows (each assembling its rows alone), built on first use, the whole LU's step to
+    PETSc's tolerance, the same bits on every rank."""
+    needs_petsc()
+    rows = sorted(on_two_ranks(tmp_path, "exact", EXACT_SCRIPT))
+    assert [r[0] for r in rows] == ["0", "1"]
+    assert sum(int(r[3]) for r in rows) == int(rows[0][4])  # the rows divide between the ranks
+    for _, lazily, once, mine, n_free, miss, same in rows:
+        assert lazily == "True" and once == "True"
+        assert 0.4 * int(n_free) < int(mine) < 0.6 * int(n_free)
+        assert float(miss) < 1e-8
+        assert same == "True"

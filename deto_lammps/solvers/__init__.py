@@ -25,7 +25,9 @@ def make_engine(case, model, log=None, stops=None, comm=None, warned: set[str] |
     the run's ``interrupts.StopRequests``; ``comm``: the run's communicator (``runtime.comm``,
     default its ``world()``); ``warned``: the warnings the run has printed, one set for all its
     engines (``lammps.session.coefficient_route``). The LAMMPS engine gets the Newton predictor
-    the case asks for (``solver.predictor``, ``solver.predictor_solver``), built here."""
+    the case asks for (``solver.predictor``, ``solver.predictor_solver``), built here; without
+    one, its error steps and refinements solve with the tangent solver the predictor would have
+    had (``LammpsEngine.exact_tangent``)."""
     s = case.solver
     if s.engine == "lammps":
         from deto_lammps.solvers.lammps.engine import LammpsEngine, newton_predictor
@@ -46,6 +48,7 @@ def make_engine(case, model, log=None, stops=None, comm=None, warned: set[str] |
             predictor=newton_predictor(model, solver, comm) if s.predictor else None,
             comm=comm,
             warned=warned,
+            exact_solver=solver,  # the error steps' and refinements' without a predictor
         )
     from deto_lammps.solvers.exact import LinearEngine, NewtonEngine
 

@@ -106,15 +106,16 @@ class _PredictorFactors:
         return du
 
 
-class NewtonPredictor:
-    """``predict(x, k, load)``: positions a few Newton steps from ``x`` (N, dim) towards
-    equilibrium under ``load`` x the dead loads; ``correct``: one chord step. Both run
-    ``solvers.newton`` on the model's ``Potential``, taking each step whole: a Newton step only
-    where it lowers the total potential, a chord step also only where it moves no particle more
-    than ``chord_max_move`` x D and lowers the residual."""
+class TangentTools:
+    """What solves with one model's tangent on its free components by one tangent solver
+    (``solver``: lu, amg, petsc, mumps; ``solvers.tangent``) on the MPI ranks of ``comm``:
+    ``free`` (flat indices), the ``potential`` (under petsc and mumps on several ranks assembling
+    this rank's rows of the tangent alone, from a pattern of those rows), ``factorize`` and
+    ``layout``. The Newton predictor's (``NewtonPredictor``), and the LAMMPS engine's error steps
+    and refinements where it has no predictor (``LammpsEngine.exact_tangent``, through
+    ``SolveOnce``)."""
 
-    def __init__(self, model: Model, solver: str = "lu",
-                 chord_refresh: int = CHORD_REFRESH, chord_max_move: float = CHORD_MAX_MOVE, comm=None):
+    def __init__(self, model: Model, solver: str = "lu", comm=None):
         if solver not in LINEAR_SOLVERS:
             raise ValueError(f"predictor solver {solver!r}: expected one of {', '.join(LINEAR_SOLVERS)}")
         from deto_lammps.runtime.comm import world
@@ -125,10 +126,77 @@ class NewtonPredictor:
         """The ranks that share the tangent under petsc and mumps (``runtime.comm``)."""
         self.free = free_dofs(model)
         self._layout = None  # petsc, mumps: the ranks' rows
-        shared = solver in DISTRIBUTED and self.layout().size > 1
-        # on several ranks each assembles its rows of the tangent alone, from a pattern of those rows
-        self.assembler = StiffnessAssembler(model, self.free, self.layout().rows if shared else None)
+        self.shared = solver in DISTRIBUTED and self.layout().size > 1
+        """Whether each rank holds its rows of the tangent alone (petsc, mumps on several ranks)."""
+        self.assembler = StiffnessAssembler(model, self.free, self.layout().rows if self.shared else None)
         self.potential = Potential(model, self.free, self.assembler)
+        self._near_null = None  # petsc: the near null space of every fresh GAMG hierarchy
+
+    def factorize(self, matrix, reuse=None):
+        """The solve (``solvers.tangent``: ``solve(b, chord)``) with ``matrix``, the whole tangent
+        on the free components: an LU, multigrid-preconditioned CG, or PETSc's CG or MUMPS over
+        the ranks' rows, whose hierarchy ``reuse``'s (an ``AmgSolve``, a ``PetscSolve``)
+        preconditions when given."""
+        if self.solver in DISTRIBUTED:
+            if reuse is None and self._near_null is None:  # the lattice's rigid-body modes, once per model
+                self._near_null = near_null_space(self.model.lattice, self.free)
+            return PetscSolve(matrix, self.layout(), None if reuse is not None else self._near_null, reuse,
+                              direct=self.solver == "mumps")
+        if self.solver == "amg":
+            return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
+        return LuFactors(matrix)
+
+    def layout(self) -> RowLayout:
+        """petsc, mumps: the rows of the tangent each MPI rank holds in PETSc, built once."""
+        if self._layout is None:
+            lattice = self.model.lattice
+            particle = self.free // lattice.dim
+            self._layout = RowLayout(lattice.positions[particle], particle, self.comm, component=self.free % lattice.dim,
+                                     dim=lattice.dim)
+        return self._layout
+
+
+class SolveOnce:
+    """A tangent solver (``factor(K) -> factors``) on ``tools`` (``TangentTools``) whose factors
+    solve once: an error step's, a refinement's Newton step's (``optim.accuracy``). Under petsc
+    and mumps each solve's PETSc objects are destroyed right after it (collective: every rank
+    takes the same solves), not held until the next solve is set up, after the next tangent's
+    assembly."""
+
+    def __init__(self, tools: TangentTools):
+        self.tools = tools
+
+    def factor(self, matrix) -> _Once:
+        return _Once(self.tools.factorize(matrix))
+
+
+class _Once:
+    def __init__(self, inner):
+        self.inner = inner
+
+    def solve(self, b: np.ndarray, chord: bool = False) -> np.ndarray:
+        if self.inner is None:
+            raise RuntimeError("these factors have solved once already (SolveOnce)")
+        try:
+            return self.inner.solve(b, chord)
+        finally:
+            if isinstance(self.inner, PetscSolve):
+                layout = self.inner.layout
+                self.inner.destroy()
+                PetscSolve.release(layout)
+            self.inner = None
+
+
+class NewtonPredictor(TangentTools):
+    """``predict(x, k, load)``: positions a few Newton steps from ``x`` (N, dim) towards
+    equilibrium under ``load`` x the dead loads; ``correct``: one chord step. Both run
+    ``solvers.newton`` on the model's ``Potential`` (``TangentTools``), taking each step whole: a
+    Newton step only where it lowers the total potential, a chord step also only where it moves
+    no particle more than ``chord_max_move`` x D and lowers the residual."""
+
+    def __init__(self, model: Model, solver: str = "lu",
+                 chord_refresh: int = CHORD_REFRESH, chord_max_move: float = CHORD_MAX_MOVE, comm=None):
+        super().__init__(model, solver, comm)
         self.tangent_solver = PredictorSolver(self)
         self.chord_rules = dict(chord_contraction=1.0, chord_refresh=chord_refresh,
                                 max_move=chord_max_move * model.lattice.diameter)
@@ -136,9 +204,8 @@ class NewtonPredictor:
         self.factorizations = 0
         self.chord_steps = 0
         # the tangent that chord steps solve with; on several ranks PETSc destroys it where it is dropped
-        self.chord = Chord(on_drop=partial(PetscSolve.release, self.layout()) if shared else None)
+        self.chord = Chord(on_drop=partial(PetscSolve.release, self.layout()) if self.shared else None)
         self._committed: tuple | None = None  # (basis, age, geometric) after the last equilibrium that completed
-        self._near_null = None  # petsc: the near null space of every fresh GAMG hierarchy
 
     def _run(self, x, k, load, rules, chord=None):
         try:
@@ -209,33 +276,10 @@ class NewtonPredictor:
             self.chord.age = int(state["age"])
         self.commit()
 
-    def factorize(self, matrix, reuse=None):
-        """The solve (``solvers.tangent``: ``solve(b, chord)``) with ``matrix``, the whole tangent
-        on the free components: an LU, multigrid-preconditioned CG, or PETSc's CG or MUMPS over
-        the ranks' rows, whose hierarchy ``reuse``'s (an ``AmgSolve``, a ``PetscSolve``)
-        preconditions when given."""
-        if self.solver in DISTRIBUTED:
-            if reuse is None and self._near_null is None:  # the lattice's rigid-body modes, once per model
-                self._near_null = near_null_space(self.model.lattice, self.free)
-            return PetscSolve(matrix, self.layout(), None if reuse is not None else self._near_null, reuse,
-                              direct=self.solver == "mumps")
-        if self.solver == "amg":
-            return AmgSolve(matrix, self.model.lattice, self.free, None if reuse is None else reuse.hierarchy)
-        return LuFactors(matrix)
-
     def _release(self) -> None:
         """petsc, mumps on several ranks: destroy the hierarchies just dropped now, not when the
         next solve is set up, after the next tangent's assembly (collective: every rank calls
         ``predict`` and ``correct`` together). At 112,723 spheres on 2 ranks the chord's hierarchy
         was still held while the next design's first tangent was assembled: the run's peak."""
-        if self.solver in DISTRIBUTED and self.layout().size > 1:
+        if self.shared:
             PetscSolve.release(self.layout())
-
-    def layout(self) -> RowLayout:
-        """petsc, mumps: the rows of the tangent each MPI rank holds in PETSc, built once."""
-        if self._layout is None:
-            lattice = self.model.lattice
-            particle = self.free // lattice.dim
-            self._layout = RowLayout(lattice.positions[particle], particle, self.comm, component=self.free % lattice.dim,
-                                     dim=lattice.dim)
-        return self._layout

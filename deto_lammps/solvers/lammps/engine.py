@@ -29,6 +29,7 @@ from deto_lammps.solvers.engine import Engine, Equilibrium, EquilibriumError
 from deto_lammps.solvers.lammps.session import FIRE_TMAX, LammpsSession, Minimizer
 from deto_lammps.solvers.newton import LOAD_FLOOR
 from deto_lammps.solvers.path import MAX_SOLID_STRAIN, beyond_strain_limit, solve_on_path
+from deto_lammps.solvers.tangent import DISTRIBUTED
 
 if TYPE_CHECKING:
     from deto_lammps.solvers.predictor import NewtonPredictor
@@ -90,6 +91,7 @@ class LammpsEngine(Engine):
         fire_tmax: float = FIRE_TMAX,
         comm=None,
         warned: set[str] | None = None,
+        exact_solver: str = "lu",
     ):
         """``predictor``: the Newton predictor the solves start from (``make_engine`` builds it
         for a case: ``newton_predictor``), None for FIRE alone, or the name of its tangent solver
@@ -99,13 +101,18 @@ class LammpsEngine(Engine):
         the largest load on a particle. The others go to the session (``lammps.session``):
         ``min_style``, ``max_iterations``, ``dt``, ``dmax``, ``fire_tmax`` (its ``Minimizer``),
         ``workdir``, ``log``, ``coefficients``, ``prefer_plugin``, ``stops``, ``comm`` (the
-        communicator of LAMMPS and the engine's agreements, ``runtime.comm``) and ``warned``."""
+        communicator of LAMMPS and the engine's agreements, ``runtime.comm``) and ``warned``.
+        ``exact_solver``: the tangent solver (lu, amg, petsc, mumps) of the error steps and
+        refinements where there is no predictor (``exact_tangent``; ``make_engine`` passes the
+        one ``solver.predictor_solver`` gives the predictor)."""
         halt = (1 + MAX_SOLID_STRAIN) * model.lattice.diameter if model.law.saturates else None
         self.session = LammpsSession(model, Minimizer(min_style, max_iterations, dt, dmax, fire_tmax), coefficients,
                                      prefer_plugin, halt, stops, comm, workdir, log, warned)
         if isinstance(predictor, str):
             predictor = newton_predictor(model, predictor, self.session.comm)
         self.predictor = predictor
+        self.exact_solver = exact_solver
+        self._exact_tools = None  # exact_tangent's without a predictor, built on first use
         self.model, self.load_steps, self.warm_start, self.chord_steps = model, load_steps, warm_start, chord_steps
         self.force_tol = ftol * model.load_scale
         """The force tolerance of every equilibrium, kN."""
@@ -130,13 +137,27 @@ class LammpsEngine(Engine):
         return self.session.stops
 
     def exact_tangent(self):
-        """The predictor's potential, free components and tangent solver where there is a
-        predictor (so that an error step on several ranks is solved by PETSc over their rows,
-        not by an LU of the whole on every rank); the whole tangent's LU otherwise."""
-        if self.predictor is None:
-            return super().exact_tangent()
-        p = self.predictor
-        return p.potential, p.free, p.tangent_solver
+        """The tangent of the error steps and refinements: the predictor's potential, free
+        components and tangent solver where there is a predictor; else, for a linear law, the
+        same built for ``exact_solver`` (``predictor.TangentTools``, once, on first use), so that
+        on several ranks under petsc or mumps an error step is solved by PETSc over their rows,
+        not by an LU of the whole on every rank. The whole tangent's LU (shared with the adjoint)
+        under lu, for a law that is not linear (no predictor solves its tangent), and on several
+        ranks with a solver that is not distributed (amg: each rank would solve the whole)."""
+        if self.predictor is not None:
+            p = self.predictor
+            return p.potential, p.free, p.tangent_solver
+        if self._exact_tools is None:
+            ranks = self.session.comm.Get_size()
+            if (self.exact_solver == "lu" or not self.model.law.is_linear
+                    or (ranks > 1 and self.exact_solver not in DISTRIBUTED)):
+                self._exact_tools = super().exact_tangent()
+            else:
+                from deto_lammps.solvers.predictor import SolveOnce, TangentTools
+
+                tools = TangentTools(self.model, self.exact_solver, self.session.comm)
+                self._exact_tools = (tools.potential, tools.free, SolveOnce(tools))
+        return self._exact_tools
 
     def held_factors(self):
         """The predictor's chord factorisation (of an earlier design, possibly), or None."""
