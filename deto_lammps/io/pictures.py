@@ -1,4 +1,5 @@
-"""Pictures of a run with matplotlib (Agg, no display needed): design, convergence, stress.
+"""Pictures of a run with matplotlib (Agg, no display needed): design, convergence, stress, bond
+strains.
 
 Axes in mm, equal aspect; disks drawn at their true diameter on the deformed positions. A 3D
 design (a dump with a ``uz`` column) is drawn as its solid part (chi >= 0.5, ``SOLID_THRESHOLD``) seen from three
@@ -17,7 +18,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import EllipseCollection  # noqa: E402
+from matplotlib.collections import EllipseCollection, LineCollection  # noqa: E402
 
 from deto_lammps.io.dumps import read_dump  # noqa: E402
 from deto_lammps.io.history import read_history  # noqa: E402
@@ -169,6 +170,55 @@ def plot_stress(dump: str | Path, png: str | Path, diameter: float = 1.0, title:
     _disks(axes[1], x, y, vm, diameter, "viridis", 0.0, float(np.percentile(vm, 99)) or 1.0, "von Mises stress (MPa)")
     axes[0].set_title(title or f"stress on particles with chi >= {SOLID_THRESHOLD:g}, iteration {step}")
     fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
+def bond_strain_figure(positions: np.ndarray, bonds: np.ndarray, strain: np.ndarray, chi: np.ndarray,
+                       diameter: float = 1.0, limit: float | None = None, vmax: float | None = None,
+                       title: str = ""):
+    """A 2D design's bonds between solid particles (chi >= 0.5) drawn on the deformed
+    ``positions`` (mm, ``(N, 2)``) as lines coloured by |strain| (``(M,)``, dimensionless) from 0
+    to ``vmax`` (default the largest, or ``limit`` if larger), void particles as faint disks. With
+    a ``limit`` its place on the colour bar is marked and the bonds above it drawn thicker."""
+    solid = (chi[bonds] >= SOLID_THRESHOLD).all(axis=1)
+    magnitude = np.abs(strain[solid])
+    largest = float(magnitude.max()) if solid.any() else 0.0
+    top = vmax or max(largest, limit or 0.0) or 1.0
+    x, y = positions[:, 0], positions[:, 1]
+    fig, ax = _figure(x, y)
+    void = chi < SOLID_THRESHOLD
+    _plain_disks(ax, positions[void], diameter, "0.93", zorder=0)
+    over = magnitude > limit if limit is not None else np.zeros(len(magnitude), dtype=bool)
+    lines = LineCollection(positions[bonds[solid]], cmap="inferno_r", zorder=1, linewidths=np.where(over, 2.4, 1.2))
+    lines.set_array(magnitude)
+    lines.set_clim(0.0, top)
+    ax.add_collection(lines)
+    ax.set_xlim(x.min() - diameter, x.max() + diameter)
+    ax.set_ylim(y.min() - diameter, y.max() + diameter)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    bar = fig.colorbar(lines, ax=ax, label="|bond strain| (solid bonds)", shrink=0.8)
+    if limit is not None:
+        bar.ax.axhline(min(limit, top), color="tab:blue", linewidth=2)
+    ax.set_title(title or f"largest solid-bond strain {largest:.4g}" + (f" (limit {limit:.4g})" if limit else ""))
+    fig.tight_layout()
+    return fig
+
+
+def plot_bond_strains(dump: str | Path, bonds: np.ndarray, png: str | Path, diameter: float = 1.0,
+                      limit: float | None = None, vmax: float | None = None, title: str = "") -> Path:
+    """``bond_strain_figure`` of a 2D dump's deformed positions (x, y) and chi, the strains
+    (|r| - r0) / r0 of the lattice's ``bonds`` (``(M, 2)`` particle indices in atom-id order,
+    rest length r0 = ``diameter``, mm)."""
+    _, d = read_dump(dump)
+    if is_3d(d):
+        raise ValueError(f"{dump}: a 3D dump; bond-strain pictures are 2D only")
+    positions = np.column_stack([d["x"], d["y"]])
+    strain = (np.linalg.norm(positions[bonds[:, 1]] - positions[bonds[:, 0]], axis=1) - diameter) / diameter
+    fig = bond_strain_figure(positions, bonds, strain, d["chi"], diameter, limit, vmax, title)
     fig.savefig(png)
     plt.close(fig)
     return Path(png)
