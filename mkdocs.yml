@@ -89,6 +89,7 @@ nav:
       - Three dimensions: validation/three_d.md
       - Bond laws: validation/bond_laws.md
       - Model only what a scene requires: validation/scene_trade.md
+      - "Strength: a strain-constrained L-bracket": validation/strength.md
   - Performance: performance.md
   - Developer notes:
       - Architecture: developer/architecture.md
