@@ -270,8 +270,16 @@ design within the limit either**: at beta 16 only 42 particles stay between 0.05
 but 1,059 are at chi >= 0.5 where the 0-1 design keeps the 1,052 of largest chi (volume 0.4),
 and cutting 7 of them at chi 0.53-0.65 from members two particles wide doubles the largest
 strain. The shipped case is therefore the one of the table above: 0.75 x the stiffness-optimal
-strain at volume 0.4, beta up to 8, whose continuous design meets the limit and whose 0-1
-design does not.
+strain at volume 0.4, beta up to 8.
+
+**Which design MMA ends in is sensitive.** The same case, run on the strain constraint's branch
+before the merges that lead to this commit (its history agrees with this one's to 10 digits
+for the first iterations and parts from it after 20), converged in 210 iterations to c = 0.010061 J with its largest strain 0.000782 but its 0-1 design
+at 0.001172 (1.45 x the limit, in a member of the bottom edge that thresholding thins to one
+particle), and broke first at 0.0786 kN, below the design load (the stiffness-optimal design of
+that branch: 238 iterations, c = 0.009673 J, largest strain 0.001082, first break 0.0764 kN).
+Whether a strength design's 0-1 design keeps the limit is a property of the design, not of the
+case: check it, as here.
 """
 
 
