@@ -321,7 +321,7 @@ def notes(by: dict, limit: float) -> str:
   which moves the loaded particles together where the run loads each with an equal share, so it
   differs from the design load x limit / the 0-1 design's largest strain ({stiff["design_load"] * limit / stiff["zero_one"]["largest"]:.4g}
   and {strong["design_load"] * limit / strong["zero_one"]["largest"]:.4g} kN). Either way a first break at the design load needs
-  the 0-1 design's largest strain at the limit.
+  the 0-1 design's largest strain at or below the limit, with a margin for the load's spread.
 * **The two-rate check** (peaks at the ramp's speed and at half of it within 3 %): {word[checks["strength"]]} for the
   strength design ({100 * strong["rate_check"]["relative_difference"]:.1f} %), {word[checks["stiffness"]]} for the
   stiffness-optimal one ({100 * stiff["rate_check"]["relative_difference"]:.1f} %).
