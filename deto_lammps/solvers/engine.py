@@ -89,9 +89,11 @@ class Engine:
         possibly of an earlier design: e is then approximate) instead of a fresh one; None where it
         holds none, or where no solve succeeds (a singular tangent). ``load``: the multiple of the
         dead loads ``eq`` balances (a point of a load path). Collective under MPI."""
+        factors = self.held_factors() if held else None
+        if held and factors is None:  # nothing to solve with: not a reason to build the exact tangent's tools
+            return None
         potential, free, solver = self.exact_tangent()
-        return residual_step(potential, free, bond_stiffness, eq, self.held_factors() if held else None, held, solver,
-                             load)
+        return residual_step(potential, free, bond_stiffness, eq, factors, held, solver, load)
 
     def exact_tangent(self):
         """``(potential, free, solver)``: the model's ``Potential`` on its free components, those
