@@ -18,7 +18,11 @@ class Volume(Response):
     is_volume = True
 
     def value(self, problem, evaluation) -> float:
-        return problem.volume_of(evaluation.chi)
+        # sum_i m_i chi_i / sum_i m_i as a dot product, as MMA's volume constraint has always been
+        # formed: the mean chi of Problem.volume_of may differ in the last bit, and a projected
+        # mechanism's MMA run follows such a bit to another design
+        m = problem.volume_weights
+        return float(np.dot(m, evaluation.chi) / m.sum())
 
     def gradient(self, problem, engines, evaluation) -> np.ndarray:
         w = problem.volume_weights
