@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from deto_lammps.optim.responses import Response, register
+from deto_lammps.setup.problem import volume_fraction_of
 
 
 @register("volume")
@@ -21,8 +22,7 @@ class Volume(Response):
         # sum_i m_i chi_i / sum_i m_i as a dot product, as MMA's volume constraint has always been
         # formed: the mean chi of Problem.volume_of may differ in the last bit, and a projected
         # mechanism's MMA run follows such a bit to another design
-        m = problem.volume_weights
-        return float(np.dot(m, evaluation.chi) / m.sum())
+        return volume_fraction_of(evaluation.chi, problem.volume_weights)
 
     def gradient(self, problem, engines, evaluation) -> np.ndarray:
         w = problem.volume_weights
