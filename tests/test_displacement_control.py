@@ -179,3 +179,14 @@ def test_no_loads_and_no_displacement_is_refused():
     data = {"geometry": {"nelx": 8, "nely": 5}, "supports": [{"box": [0, 0.6, 0, 20], "fix": "xy"}]}
     with pytest.raises(CaseError, match="nothing loads the structure"):
         case_from_dict(data)
+
+
+def test_a_lattice_with_an_internal_mechanism_under_imposed_displacement_is_refused_not_a_traceback():
+    """Two particles wide, a hexagonal lattice is two triangles joined at one particle: the upper
+    one turns freely about it, so the uniform design's linear stiffness is singular and the
+    reaction scale of the imposed displacement has no estimate (found by tests/test_fuzz_cli.py)."""
+    data = {"geometry": {"nelx": 2, "nely": 4},
+            "supports": [{"select": "bottom-left", "fix": "xy", "displacement": [0.0, 1.0]},
+                         {"select": "bottom-right", "fix": "y"}]}
+    with pytest.raises(CaseError, match="internal mechanism"):
+        resolve_model(case_from_dict(data))

@@ -25,6 +25,7 @@ from deto_lammps.setup.case import Case, CaseError
 from deto_lammps.setup.model import build_model, check_rigid_modes, load_key
 from deto_lammps.setup.selectors import select_particles
 from deto_lammps.setup.symmetry import Symmetry, half_model, halve, unfold_equilibrium
+from deto_lammps.solvers.engine import EquilibriumError
 from deto_lammps.solvers.exact import LinearEngine
 
 
@@ -147,10 +148,16 @@ def reaction_scale(model: Model, chi: float) -> float:
     """The largest per-particle support reaction of the uniform design ``chi`` under the model's
     imposed displacements, small-displacement harmonic estimate, kN: the force scale of the
     tolerances of a displacement-controlled case. Raises ``CaseError`` when the imposed
-    displacements load no bond."""
+    displacements load no bond or the stiffness is singular (an internal mechanism)."""
     k = model.bond_stiffness(np.full(model.lattice.n_particles, chi))
     linear = dataclasses.replace(model, law=BondLaw())
-    eq = LinearEngine(linear).solve(k)
+    try:
+        eq = LinearEngine(linear).solve(k)
+    except EquilibriumError:
+        raise CaseError("supports: the structure has an internal mechanism (a part free to turn about a single "
+                        "particle, as on a lattice two particles wide), so the support reactions of the imposed "
+                        "displacements, the force scale of the tolerances, have no linear estimate; enlarge the "
+                        "lattice (geometry.nelx, nely) or hold the loose part with a support") from None
     scale = float(np.abs(nodal_forces(linear, k, eq)[model.fixed]).max())
     if not scale > 0:
         raise CaseError("supports: the imposed displacements load no bond (a rigid-body motion?): impose a "
