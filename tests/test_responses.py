@@ -19,7 +19,7 @@ from deto_lammps.optim.goals import RESPONSES, goals_of, response_of
 from deto_lammps.optim.loop import design_iteration, evaluate_all, optimisation_of
 from deto_lammps.optim.responses import Response, register
 from deto_lammps.setup.case import case_from_dict
-from deto_lammps.setup.goals import CONSTRAINT_KINDS, OBJECTIVE_KINDS
+from deto_lammps.setup.goals import CONSTRAINT_KINDS, OBJECTIVE_KINDS, RESPONSE_KINDS
 from deto_lammps.setup.problem import build_problem
 from deto_lammps.solvers import make_engine
 
@@ -31,6 +31,16 @@ def test_the_schema_names_the_registered_kinds():
     assert set(OBJECTIVE_KINDS) | set(CONSTRAINT_KINDS) <= set(RESPONSES)
     for kind, cls in RESPONSES.items():
         assert cls.kind == kind and cls.unit
+
+
+def test_the_schema_and_the_registry_agree_on_each_kind():
+    """setup.goals.RESPONSE_KINDS (what case validation reads) against the modules' classes."""
+    for kind, traits in RESPONSE_KINDS.items():
+        cls = RESPONSES[kind]
+        assert cls.is_volume == traits.is_volume, kind
+        assert (cls.output is not Response.output) == traits.reads_output, kind
+        if traits.constraint:  # its sensitivity filtered exactly where the MMA rule asks for the density filter
+            assert cls.filtered == (traits.filtered_sensitivity_of is not None), kind
 
 
 def test_an_unknown_kind_is_refused_by_name():

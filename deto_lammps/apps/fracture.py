@@ -40,6 +40,7 @@ import numpy as np
 
 from deto_lammps.io.files import atomic_write
 from deto_lammps.mechanics.model import SOLID_THRESHOLD, Model
+from deto_lammps.setup.goals import RESPONSE_KINDS
 
 BOND_DAMPING = 0.5
 """The bonds' gamma as a fraction of a bond's critical damping sqrt(2 k m) (two particles of mass m)."""
@@ -105,10 +106,11 @@ class Network:
 
 
 def critical_strain_of(case) -> float | None:
-    """The case's ``[[constraints]] kind = "strain"`` limit, or None where it has none (read
-    defensively: a case format without that kind has none)."""
+    """The limit of the case's constraint on bond strains (``[[constraints]] kind = "strain"``),
+    or None where it has none (read defensively: a case-like object without those has none)."""
     for c in getattr(case, "constraints", None) or []:
-        if getattr(c, "kind", None) == "strain" and getattr(c, "limit", None) is not None:
+        traits = RESPONSE_KINDS.get(getattr(c, "kind", None))
+        if traits is not None and traits.limits_bond_strain and getattr(c, "limit", None) is not None:
             return float(c.limit)
     return None
 
@@ -129,8 +131,9 @@ def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
     support and no load (``floating_particles``), supported and loaded particles the design
     leaves void (``void_supported_particles``, ``void_loaded_particles``)."""
     lattice = model.lattice
-    if lattice.mirrors is not None or lattice.bond_weights is not None:
-        raise FractureError("a half model's network: fracture runs on the whole structure")
+    if lattice.folded:
+        raise FractureError("a folded model's network (a part standing for the whole): fracture runs on the whole "
+                            "structure")
     solid = chi >= SOLID_THRESHOLD
     if model.displacement_controlled:
         prescribed = model.imposed

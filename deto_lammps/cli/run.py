@@ -258,8 +258,11 @@ def _report_result(result, case, out, rank0: bool) -> int:
         return EXIT_OK if result.converged else EXIT_FAILED
     status = "converged" if result.converged else "did NOT converge"
     c_text = f"c = {result.c:.6e} J" if result.iterations else "no design evaluated"
+    from deto_lammps.optim.responses import RESPONSES
+
     objective = result.objective or {}
-    if result.iterations and objective.get("kind") != "compliance" and objective.get("value") is not None:
+    response = RESPONSES.get(objective.get("kind"))  # registered: optimize built it
+    if result.iterations and response is not None and not response.is_c and objective.get("value") is not None:
         unit = "" if objective["unit"] == "1" else f" {objective['unit']}"  # a volume fraction has none
         c_text = f"{objective['kind']} = {objective['value']:.6e}{unit}, " + c_text
     broken = [f"constraints[{i}] ({c['kind']} {c['value']:.6g} > {c['limit']:.6g})"

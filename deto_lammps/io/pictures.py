@@ -286,14 +286,16 @@ def _goals_beside(history_csv: Path) -> dict:
     return {key: data[key] for key in ("objective", "constraints") if data.get(key) is not None}
 
 
+# summary.json of runs before it had labels: the names of its kinds then (a displacement's adds its axis)
+_LABELS_BEFORE = {"compliance": "c", "volume": "volume fraction", "displacement": "output displacement"}
+
+
 def _response_label(response: dict) -> tuple[str, str]:
     """(axis label, unit as printed) of an objective or constraint of summary.json."""
-    kind, unit = response.get("kind"), response.get("unit", "")
-    if kind == "displacement":
-        axis = response.get("direction")
-        name = f"output displacement u_{axis}" if axis else "output displacement"
-    else:
-        name = {"compliance": "c", "volume": "volume fraction"}.get(kind, str(kind))
+    name, unit = response.get("label"), response.get("unit", "")
+    if name is None:
+        kind = response.get("kind")
+        name = _LABELS_BEFORE.get(kind, str(kind)) + (f" u_{response['direction']}" if response.get("direction") else "")
     return (f"{name} ({unit})" if unit and unit != "1" else name), ("" if unit in ("", "1") else f" {unit}")
 
 
@@ -341,7 +343,7 @@ def convergence_figure(history: dict, goals: dict | None = None, title: str = ""
     ax.plot(it, h["objective"], color="C0", label=f"objective ({goal})" if goal else "objective")
     ax.set_ylabel(label)
     ax.legend(fontsize=8, loc="best")
-    if objective.get("kind") == "compliance" and np.all(h["objective"] > 0):
+    if objective.get("log_axis", objective.get("unit") == "J") and np.all(h["objective"] > 0):  # before: c's, in J
         ax.set_yscale("log")
     for i in range(n_constraints):
         cax = axes[1 + i, 0]

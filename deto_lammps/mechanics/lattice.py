@@ -95,6 +95,11 @@ class Lattice:
         return len(self.bonds)
 
     @property
+    def folded(self) -> bool:
+        """Whether it stands for a larger structure: particles or bonds with weights, or mirror bonds."""
+        return self.mirrors is not None or self.bond_weights is not None or self.particle_weights is not None
+
+    @property
     def n_regular_bonds(self) -> int:
         """Bonds between two particles: all but the mirror bonds, which come last."""
         return self.n_bonds - (0 if self.mirrors is None else len(self.mirrors.rows))

@@ -58,13 +58,14 @@ class Goals:
 
         obj = case.objective
         out_objective = {"kind": obj.kind, "goal": obj.goal, "unit": self.objective.unit, "value": number(objective),
-                         "value_01": number(objective_01)} | self.objective.objective_report(case)
+                         "value_01": number(objective_01), "label": self.objective.figure_label,
+                         "log_axis": self.objective.log_axis} | self.objective.objective_report(case)
         names = [lc.name for lc in case.load_case_list]
         out_constraints = []
         for c, limit, value in zip(self.constraints, self.limits, constraints or [None] * len(self.constraints)):
             v = number(value)
             entry = {"kind": c.kind, "load_case": None if c.load_case is None else names[c.load_case], "value": v,
-                     "limit": limit, "unit": c.unit, "holds": None}
+                     "limit": limit, "unit": c.unit, "label": c.figure_label, "holds": None}
             if v is not None:
                 entry |= c.report(problem, evaluation, v, limit)
             out_constraints.append(entry)

@@ -81,7 +81,7 @@ def optimize(
     try:
         with phase("setup"):  # its long parts report inside it ("setup: LAMMPS: reading the data file ...")
             problem = build_problem(case)
-            case.check_symmetry_engine()
+            case.check_engine_fits()
             state = checkpoints.resume_state(out, problem, case) if resume else None
             if state:
                 start -= state["elapsed"]

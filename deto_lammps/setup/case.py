@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
-from deto_lammps.setup.goals import DEFAULT_OBJECTIVE, STRAIN_RELAXATION, Constraint, Objective
+from deto_lammps.setup.goals import RESPONSE_KINDS, STRAIN_RELAXATION, Constraint, Objective
 from deto_lammps.setup.sections import (
     IMPOSED_STEP,
     NONLINEAR_LOAD_STEPS,
@@ -241,50 +241,27 @@ class Case(Section):
         obj, method = self.objective, self.optimizer.method
         constraints = self.constraint_list
         problems = []
-        if obj.kind == "displacement":
+        if obj.traits.reads_output:
             if obj.load_case is not None and obj.load_case not in names:
                 problems.append(f"objective.load_case = {obj.load_case!r}: the load cases are {', '.join(names)}")
             if obj.axis >= self.geometry.dim:
                 problems.append("objective.direction = 'z': the hex lattice is 2D; use 'x' or 'y'")
             problems += [f"objective.{k}: {msg}" for k, msg in obj.selector.dimension_problems(self.geometry.dim)]
-        volumes = [i for i, c in enumerate(constraints) if c.kind == "volume"]
+        volumes = [i for i, c in enumerate(constraints) if c.traits.is_volume]
         for i, c in enumerate(constraints):
             if c.load_case is not None and c.load_case not in names:
                 problems.append(f"constraints[{i}].load_case = {c.load_case!r}: the load cases are {', '.join(names)}")
         if len(volumes) > 1:
             problems.append(f"constraints: {len(volumes)} volume constraints (entries {volumes}); give at most one")
-        if obj.kind == "volume":
+        if obj.traits.is_volume:
             if volumes:
-                problems.append("constraints: a volume constraint with objective.kind = 'volume' (the volume is "
+                problems.append(f"constraints: a volume constraint with objective.kind = {obj.kind!r} (the volume is "
                                 "what is minimised); limit the compliance instead")
-            if not any(c.kind in ("compliance", "strain") for c in constraints):
-                problems.append("objective.kind = 'volume' needs at least one [[constraints]] of kind = 'compliance' "
-                                "or 'strain' (otherwise the least volume is no structure)")
-        if method == "mma" and self.optimizer.filter == "sensitivity" and any(c.kind == "compliance" for c in constraints):
-            # a min-volume beam follows the filtered dc to a near-empty design (docs/guides/objectives.md)
-            problems.append("a compliance constraint with optimizer.method = 'mma' needs optimizer.filter = 'density': "
-                            "Eq. 20's filtered sensitivities are not the gradient of c, and MMA follows them to a "
-                            "design that breaks the constraint")
-        strains = [i for i, c in enumerate(constraints) if c.kind == "strain"]
-        if method == "mma" and self.optimizer.filter == "sensitivity" and strains:
-            problems.append(f"a strain constraint (constraints[{strains[0]}]) needs optimizer.filter = 'density': "
-                            "Eq. 20's filtered sensitivities are not the gradient of the strains' aggregate")
-        for i in strains:
-            q = constraints[i].relaxation or STRAIN_RELAXATION
-            if not q < self.material.p:
-                problems.append(f"constraints[{i}].relaxation = {q:g} must be below material.p = {self.material.p:g}: "
-                                "otherwise a strained grey bond escapes the constraint by turning void")
-        if strains and self.solver.engine == "lammps" and self.solver.adjoint == "perturbed":
-            problems.append(f"constraints[{strains[0]}]: a strain constraint takes solver.adjoint = 'tangent': the "
-                            "perturbed adjoint would load every particle of a strained bond with its own force vector, "
-                            "more than LAMMPS's groups hold")
-        if method == "oc" and strains:
-            problems.append(f"constraints[{strains[0]}]: a strain constraint needs optimizer.method = 'mma' "
-                            "(optimality criteria update the design under the volume constraint alone)")
-        elif method == "oc" and not (len(constraints) == 1 and volumes and obj.kind != "volume"):
-            problems.append("optimizer.method = 'oc' takes one volume constraint and a compliance or displacement "
-                            f"objective (here: objective {obj.kind!r}, constraints "
-                            f"{[c.kind for c in constraints]}); set optimizer.method = 'mma'")
+            if not any(c.traits.bounds_volume for c in constraints):
+                bounding = " or ".join(repr(k) for k, v in RESPONSE_KINDS.items() if v.bounds_volume and v.constraint)
+                problems.append(f"objective.kind = {obj.kind!r} needs at least one [[constraints]] of kind = {bounding} "
+                                "(otherwise the least volume is no structure)")
+        problems += self._constraint_rules(constraints, volumes)
         if volumes and constraints[volumes[0]].limit is not None and "f" in self.optimizer.model_fields_set \
                 and constraints[volumes[0]].limit != self.optimizer.f:
             problems.append(f"constraints[{volumes[0]}].limit = {constraints[volumes[0]].limit:g} and optimizer.f = "
@@ -303,6 +280,35 @@ class Case(Section):
             raise ValueError("; ".join(problems))
         return self
 
+    def _constraint_rules(self, constraints: list[Constraint], volumes: list[int]) -> list[str]:
+        """What the constraints' kinds ask of the optimiser and the engine (``ResponseKind``)."""
+        obj, opt, problems = self.objective, self.optimizer, []
+        for i, c in enumerate(constraints):
+            traits = c.traits
+            if opt.method == "mma" and opt.filter == "sensitivity" and traits.filtered_sensitivity_of:
+                # a min-volume beam follows the filtered dc to a near-empty design (docs/guides/objectives.md)
+                problems.append(f"constraints[{i}]: a {c.kind} constraint with optimizer.method = 'mma' needs "
+                                f"optimizer.filter = 'density': Eq. 20's filtered sensitivities are not the gradient "
+                                f"of {traits.filtered_sensitivity_of}, and MMA follows them to a design that breaks "
+                                "the constraint")
+            if traits.shapes_aggregate and not (q := c.relaxation or STRAIN_RELAXATION) < self.material.p:
+                problems.append(f"constraints[{i}].relaxation = {q:g} must be below material.p = {self.material.p:g}: "
+                                "otherwise a strained grey bond escapes the constraint by turning void")
+            if traits.no_perturbed_adjoint and self.solver.engine == "lammps" and self.solver.adjoint == "perturbed":
+                problems.append(f"constraints[{i}]: a {c.kind} constraint takes solver.adjoint = 'tangent': "
+                                f"{traits.no_perturbed_adjoint}")
+        others = [i for i, c in enumerate(constraints) if not c.traits.is_volume]
+        if opt.method == "oc" and others:
+            problems.append(f"constraints[{others[0]}]: a {constraints[others[0]].kind} constraint needs "
+                            "optimizer.method = 'mma' (optimality criteria update the design under the volume "
+                            "constraint alone)")
+        elif opt.method == "oc" and not (volumes and obj.traits.oc_objective):
+            oc_kinds = " or ".join(k for k, v in RESPONSE_KINDS.items() if v.oc_objective)
+            problems.append(f"optimizer.method = 'oc' takes one volume constraint and a {oc_kinds} objective (here: "
+                            f"objective {obj.kind!r}, constraints {[c.kind for c in constraints]}); set "
+                            "optimizer.method = 'mma'")
+        return problems
+
     # What a half model (geometry.symmetry) takes, in one place. setup.symmetry folds the whole
     # onto the half (weights on particles and bonds, mirror bonds) and setup.problem.Problem
     # folds and unfolds the rest (multiplicities, c times 2^P, the filter's folded weights, the
@@ -312,13 +318,14 @@ class Case(Section):
     # MMA, the density filter (its chain rule through folded weights) and springs (their
     # stiffness on a plane) have no folded form, so ``_problem_fits`` refuses them. On LAMMPS
     # the mirror bonds are ``fix addforce`` commands that apply the harmonic force alone
-    # (``solvers.lammps.inputs.mirror_commands``): ``check_symmetry_engine``. The Newton engine
+    # (``solvers.lammps.inputs.mirror_commands``): ``check_engine_fits``. The Newton engine
     # applies any law to them.
 
-    def check_symmetry_engine(self) -> None:
-        """Raise ``CaseError`` for a half model on ``solver.engine = 'lammps'`` with a law other
-        than the harmonic one. ``optimize`` checks it before it starts the engines: the problem
-        itself (its potential, the Newton engine, ``deto check``) takes any law."""
+    def check_engine_fits(self) -> None:
+        """Raise ``CaseError`` where the case's engine cannot run its model: today a half model on
+        ``solver.engine = 'lammps'`` with a law other than the harmonic one. ``optimize`` checks it
+        before it starts the engines: the problem itself (its potential, the Newton engine,
+        ``deto check``) takes any law."""
         if self.geometry.symmetry and self.solver.engine == "lammps" and self.material.law != "harmonic":
             raise CaseError(f"geometry.symmetry on solver.engine = 'lammps' takes the harmonic law (the bonds across "
                             f"a plane are fixes there); material.law = {self.material.law!r} needs solver.engine = "
@@ -331,14 +338,14 @@ class Case(Section):
         (``optim.goals.is_posed``): its history has the objective's and constraints' columns,
         and a half model (geometry.symmetry) is refused for it."""
         opt = self.optimizer
-        return (self.objective.kind == DEFAULT_OBJECTIVE and self.constraints is None and opt.method == "oc"
+        return (self.objective == Objective() and self.constraints is None and opt.method == "oc"
                 and opt.filter == "sensitivity")
 
     @property
     def constraint_list(self) -> list[Constraint]:
         """The constraints, the default (sum chi <= f N) when none are given."""
         if self.constraints is None:
-            return [Constraint(kind="volume")] if self.objective.kind != "volume" else []
+            return [Constraint(kind="volume")] if not self.objective.traits.is_volume else []
         return list(self.constraints)
 
     @property
@@ -346,7 +353,7 @@ class Case(Section):
         """The volume constraint's limit (optimizer.f unless the constraint gives its own); with
         no volume constraint optimizer.f, the uniform start."""
         for c in self.constraint_list:
-            if c.kind == "volume" and c.limit is not None:
+            if c.traits.is_volume and c.limit is not None:
                 return float(c.limit)
         return float(self.optimizer.f)
 
@@ -357,7 +364,7 @@ class Case(Section):
         if self.geometry.dim == 3:
             data["material"].pop("tz", None)
         if "f" not in self.optimizer.model_fields_set and any(
-                c.kind == "volume" and c.limit is not None for c in self.constraint_list):
+                c.traits.is_volume and c.limit is not None for c in self.constraint_list):
             data["optimizer"].pop("f", None)  # the constraint's limit is the volume fraction: one of the two
         return data
 

@@ -7,6 +7,7 @@ Without either section the problem is the paper's: minimise c subject to sum chi
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
@@ -14,10 +15,71 @@ from pydantic import Field, model_validator
 from deto_lammps.setup.conditions import SELECTOR_KEYS, Selector
 from deto_lammps.setup.sections import Box, Circle, Name, Point, Section, Sphere
 
-# The kinds a case may name; each has its module in optim.responses (registered under the same
-# name; tests/test_responses.py checks the two agree).
-OBJECTIVE_KINDS = ("compliance", "displacement", "volume")
-CONSTRAINT_KINDS = ("volume", "compliance", "strain")
+@dataclass(frozen=True)
+class ResponseKind:
+    """What the case schema knows of one response kind; its value and sensitivity are its module
+    in ``optim.responses``, registered under ``name`` (tests/test_responses.py checks the two
+    agree). The rules between sections (``Case._problem_fits``) read these, not the name.
+
+    ``objective`` / ``constraint``: its description as an ``[objective]`` / ``[[constraints]]``
+    kind (None: it cannot be one); ``limit``: the description of its limit, and ``limit_needed``
+    what the error for a missing one asks for (a constraint's limit is required, the volume's
+    alone defaulting to optimizer.f); ``reads_output``: its entry names output
+    particles, a direction and a goal; ``shapes_aggregate``: it takes ``p_norm`` and
+    ``relaxation``; ``is_volume``: the design's volume fraction itself (no load case; at most
+    one; with OC the one constraint); ``bounds_volume``: a constraint under which minimum volume
+    is a problem; ``filtered_sensitivity_of``: what Eq. 20's filtered sensitivity is not the
+    gradient of (None: its sensitivity is not filtered), so that MMA, which follows it, needs the
+    density filter for it as a constraint; ``oc_objective``: OC minimises it under the volume
+    constraint; ``no_perturbed_adjoint``: why ``solver.adjoint = 'perturbed'`` cannot form its
+    gradient (None: it can); ``limits_bond_strain``: its limit is a bond strain |r - r0| / r0,
+    the critical strain ``deto fracture`` breaks bonds at."""
+
+    name: str
+    objective: str | None = None
+    constraint: str | None = None
+    limit: str | None = None
+    limit_needed: str | None = None
+    reads_output: bool = False
+    shapes_aggregate: bool = False
+    is_volume: bool = False
+    bounds_volume: bool = False
+    filtered_sensitivity_of: str | None = None
+    oc_objective: bool = False
+    no_perturbed_adjoint: str | None = None
+    limits_bond_strain: bool = False
+
+
+RESPONSE_KINDS: dict[str, ResponseKind] = {k.name: k for k in (
+    ResponseKind("compliance",
+                 objective="c = F.u - U of Eq. 9, J (sum_l w_l c_l over load cases)",
+                 constraint="c (J) of one load case or of their weighted sum <= limit",
+                 limit="the largest c in J (required)",
+                 limit_needed="its limit in J (e.g. the c of a design you want to match)",
+                 bounds_volume=True, filtered_sensitivity_of="c", oc_objective=True),
+    ResponseKind("displacement",
+                 objective="the mean displacement of the selected particles along direction, mm (a compliant "
+                           "mechanism's output: give select/at/box/circle/sphere, direction and goal)",
+                 reads_output=True, oc_objective=True),
+    ResponseKind("volume",
+                 objective="the volume fraction, under [[constraints]] of kind 'compliance' (needs "
+                           "optimizer.method = 'mma')",
+                 constraint="the volume fraction sum chi / N <= limit",
+                 limit="the largest volume fraction (0 < limit < 1; default optimizer.f)",
+                 is_volume=True),
+    ResponseKind("strain",
+                 constraint="the largest bond strain |r - r0| / r0 between solid particles of one load case <= "
+                            "limit, as a relaxed p-norm (needs optimizer.method = 'mma')",
+                 limit="the largest bond strain, dimensionless (required, e.g. 0.002)",
+                 limit_needed="its limit, the largest bond strain |r - r0| / r0 (dimensionless, > 0, e.g. 0.002)",
+                 shapes_aggregate=True, bounds_volume=True, filtered_sensitivity_of="the strains' aggregate",
+                 no_perturbed_adjoint="the perturbed adjoint would load every particle of a strained bond with its "
+                                      "own force vector, more than LAMMPS's groups hold",
+                 limits_bond_strain=True),
+)}
+"""Every response kind a case may name, by name."""
+OBJECTIVE_KINDS = tuple(k for k, v in RESPONSE_KINDS.items() if v.objective)
+CONSTRAINT_KINDS = tuple(k for k, v in RESPONSE_KINDS.items() if v.constraint)
 DEFAULT_OBJECTIVE = "compliance"
 """The paper's objective, without an [objective] section."""
 STRAIN_P_NORM = 24.0
@@ -26,15 +88,23 @@ STRAIN_RELAXATION = 1.0
 """A strain constraint's default q of its weight (chi_i chi_j)^q."""
 
 
+def _described(role: str) -> str:
+    """The kinds' descriptions as one of the roles ("objective", "constraint", "limit"), for the
+    schema's field description."""
+    return "; ".join(f"{k!r}: {getattr(v, role)}" if role != "limit" else f"{k}: {v.limit}"
+                     for k, v in RESPONSE_KINDS.items() if getattr(v, role))
+
+
+def _kinds_with(trait: str) -> str:
+    return " or ".join(repr(k) for k, v in RESPONSE_KINDS.items() if getattr(v, trait))
+
+
 class Objective(Section):
     """What the design minimises (or, for a displacement, maximises)."""
 
     kind: Annotated[
         Literal[OBJECTIVE_KINDS],  # type: ignore[valid-type]
-        Field(description="'compliance': c = F.u - U of Eq. 9, J (sum_l w_l c_l over load cases); 'displacement': "
-              "the mean displacement of the selected particles along direction, mm (a compliant mechanism's "
-              "output: give select/at/box/circle/sphere, direction and goal); 'volume': the volume fraction, "
-              "under [[constraints]] of kind 'compliance' (needs optimizer.method = 'mma')"),
+        Field(description=_described("objective")),
     ] = DEFAULT_OBJECTIVE
     goal: Annotated[Literal["minimize", "maximize"],
                     Field(description="displacement only: 'minimize' (e.g. an inverter's output, negative) or "
@@ -53,11 +123,11 @@ class Objective(Section):
     @model_validator(mode="after")
     def _kind_fits(self):
         given = [k for k in SELECTOR_KEYS if getattr(self, k) is not None]
-        if self.kind == "displacement":
+        if self.traits.reads_output:
             if self.direction is None:
-                raise ValueError("kind = 'displacement' needs direction = 'x', 'y' or 'z' (the output component)")
+                raise ValueError(f"kind = {self.kind!r} needs direction = 'x', 'y' or 'z' (the output component)")
             if not given:
-                raise ValueError("kind = 'displacement' needs the output particles: one of select, at, box, circle "
+                raise ValueError(f"kind = {self.kind!r} needs the output particles: one of select, at, box, circle "
                                  "or sphere (e.g. select = 'right-mid')")
             _ = self.selector  # validates the selector
         else:
@@ -66,8 +136,12 @@ class Objective(Section):
                 extra.append("goal")
             if extra:
                 raise ValueError(f"kind = {self.kind!r} takes no {', '.join(extra)} (those describe a displacement "
-                                 "objective); remove them or set kind = 'displacement'")
+                                 f"objective); remove them or set kind = {_kinds_with('reads_output')}")
         return self
+
+    @property
+    def traits(self) -> ResponseKind:
+        return RESPONSE_KINDS[self.kind]
 
     @property
     def selector(self) -> Selector:
@@ -89,14 +163,10 @@ class Constraint(Section):
 
     kind: Annotated[
         Literal[CONSTRAINT_KINDS],  # type: ignore[valid-type]
-        Field(description="'volume': the volume fraction sum chi / N <= limit; 'compliance': c (J) of one load case "
-              "or of their weighted sum <= limit; 'strain': the largest bond strain |r - r0| / r0 between solid "
-              "particles of one load case <= limit, as a relaxed p-norm (needs optimizer.method = 'mma')"),
+        Field(description=_described("constraint")),
     ]
     limit: Annotated[float | None, Field(gt=0, allow_inf_nan=False,
-                                         description="volume: the largest volume fraction (0 < limit < 1; default "
-                                         "optimizer.f); compliance: the largest c in J (required); strain: the "
-                                         "largest bond strain, dimensionless (required, e.g. 0.002)")] = None
+                                         description=_described("limit"))] = None
     load_case: Annotated[Name | None, Field(description="compliance: the load case whose c_l it limits (default: "
                                             "c = sum_l w_l c_l); strain: the load case whose strains it limits "
                                             "(default: the first)")] = None
@@ -110,18 +180,21 @@ class Constraint(Section):
 
     @model_validator(mode="after")
     def _limit_fits(self):
-        strain_keys = [k for k in ("p_norm", "relaxation") if getattr(self, k) is not None]
-        if self.kind != "strain" and strain_keys:
-            raise ValueError(f"kind = {self.kind!r} takes no {', '.join(strain_keys)} (those shape a strain "
-                             "constraint's aggregate); remove them or set kind = 'strain'")
-        if self.kind == "volume":
+        traits = self.traits
+        aggregate_keys = [k for k in ("p_norm", "relaxation") if getattr(self, k) is not None]
+        if not traits.shapes_aggregate and aggregate_keys:
+            raise ValueError(f"kind = {self.kind!r} takes no {', '.join(aggregate_keys)} (those shape a strain "
+                             f"constraint's aggregate); remove them or set kind = {_kinds_with('shapes_aggregate')}")
+        if traits.is_volume:
             if self.limit is not None and not self.limit < 1:
-                raise ValueError(f"kind = 'volume': limit = {self.limit:g} is a volume fraction, it must be < 1")
+                raise ValueError(f"kind = {self.kind!r}: limit = {self.limit:g} is a volume fraction, it must be < 1")
             if self.load_case is not None:
-                raise ValueError("kind = 'volume' takes no load_case (the volume is the design's, not a load case's)")
-        elif self.kind == "strain" and self.limit is None:
-            raise ValueError("kind = 'strain' needs its limit, the largest bond strain |r - r0| / r0 (dimensionless, "
-                             "> 0, e.g. 0.002)")
+                raise ValueError(f"kind = {self.kind!r} takes no load_case (the volume is the design's, not a load "
+                                 "case's)")
         elif self.limit is None:
-            raise ValueError("kind = 'compliance' needs its limit in J (e.g. the c of a design you want to match)")
+            raise ValueError(f"kind = {self.kind!r} needs {traits.limit_needed or 'its limit'}")
         return self
+
+    @property
+    def traits(self) -> ResponseKind:
+        return RESPONSE_KINDS[self.kind]

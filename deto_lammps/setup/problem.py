@@ -298,7 +298,7 @@ def _check_objective(case: Case, lattice: Lattice, fixed: np.ndarray, void: np.n
     holds or a particle of a passive void: the design cannot move either (the first would
     'converge' at once with u_out = 0, the second follows no bond that carries load)."""
     obj = case.objective
-    if obj.kind != "displacement":
+    if not obj.traits.reads_output:
         return
     picked = select_particles(lattice, obj.selector, "objective")
     held = picked[fixed[picked, obj.axis]]

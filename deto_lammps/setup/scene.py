@@ -145,7 +145,7 @@ def describe_selections(case: Case, problem: Problem) -> list[dict[str, Any]]:
         entries.append(selection_entry(key, "spring", f"spring {spring.stiffness:g} kN/mm along {spring.direction}",
                                        lattice, select_particles(lattice, spring, key), direction=spring.direction,
                                        stiffness=spring.stiffness))
-    if case.objective.kind == "displacement":
+    if case.objective.traits.reads_output:
         obj = case.objective
         entries.append(selection_entry("objective", "output", f"{obj.goal} the mean u{obj.direction}", lattice,
                                        select_particles(lattice, obj.selector, "objective"), direction=obj.direction))

@@ -84,6 +84,13 @@ class Response:
     thresholding_keeps: ClassVar[bool] = False
     """Whether a 0-1 design keeps this objective by construction (compliance: a thresholded stiff
     design stays stiff), so that ``optim.zero_one.zero_one_kept`` need not judge it."""
+    label: ClassVar[str] = ""
+    """Its name on a figure's axis (summary.json's ``label``; default: its kind)."""
+    log_axis: ClassVar[bool] = False
+    """Whether a figure plots its history on a log axis (summary.json's ``log_axis``)."""
+    is_c: ClassVar[bool] = False
+    """Whether its value is the compliance c itself, which the history and the closing line report
+    whatever the objective."""
     is_volume: ClassVar[bool] = False
     """Whether it is the design's volume itself: a 0-1 design of a run that minimises it keeps as
     many solid particles as the design holds, there being no volume limit to threshold to."""
@@ -112,6 +119,11 @@ class Response:
     def objective_report(self, case) -> dict:
         """summary.json's objective keys of it beyond kind, goal, unit, value and value_01."""
         return {}
+
+    @property
+    def figure_label(self) -> str:
+        """Its name on a figure's axis."""
+        return self.label or self.kind
 
     @property
     def output(self) -> tuple[np.ndarray, int] | None:

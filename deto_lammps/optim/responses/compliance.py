@@ -15,6 +15,9 @@ from deto_lammps.optim.responses import Response, register
 @dataclass(frozen=True)
 class Compliance(Response):
     unit = "J"
+    label = "c"
+    is_c = True
+    log_axis = True
     thresholding_keeps = True
 
     def value(self, problem, evaluation) -> float:

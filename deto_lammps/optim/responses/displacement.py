@@ -45,6 +45,10 @@ class Displacement(Response):
         adjoint = engines[l].adjoint(k, eq, output_load(model, self.particles, self.axis))
         return adjoint_sensitivity(model, chi, k, eq, adjoint)
 
+    @property
+    def figure_label(self) -> str:
+        return f"output displacement u_{'xyz'[self.axis]}"
+
     def objective_report(self, case) -> dict:
         return {"direction": case.objective.direction, "load_case": case.load_case_list[self.load_case].name}
 

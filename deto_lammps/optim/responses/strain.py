@@ -16,8 +16,7 @@ summary.json reports it with the true largest solid-bond strain (``largest``) an
 Sensitivity: dG/dchi = (the weight's part) - lambda . dR/dchi with K_T lambda = dG/du, the
 strains' load on the particles' free components (``optim.adjoint.adjoint_sensitivity``, any
 engine's ``adjoint`` and any bond law: the strain is geometric, the law enters through the
-tangent and the tension alone). A half model never gets here: ``setup.case`` refuses
-geometry.symmetry for any problem but the paper's.
+tangent and the tension alone).
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ from deto_lammps.setup.problem import volume_fraction_of
 @dataclass(frozen=True)
 class Volume(Response):
     unit = "1"
+    label = "volume fraction"
     filtered = False
     is_volume = True
 

@@ -190,7 +190,7 @@ def mirror_commands(model: Model) -> str:
     (kN/mm, the engine writes it every design iteration; 0 off the plane's bonds) and a ``fix
     addforce`` of an atom-style variable with its energy. Harmonic law: a bond of length
     r = 2 (a - x) holds E = k/2 (r - r0)^2 and pushes its particle along x with
-    F = -dE/dx = 2 k (r - r0), the only law these fixes apply (``Case.check_symmetry_engine``)."""
+    F = -dE/dx = 2 k (r - r0), the only law these fixes apply (``Case.check_engine_fits``)."""
     lattice = model.lattice
     if lattice.mirrors is None or not len(lattice.mirrors.rows):
         return ""
