@@ -109,3 +109,32 @@ def test_fracture_refuses_a_nonlinear_law(small_run, tmp_path, capsys):
     assert main(["fracture", str(run), "--critical-strain", "0.01"]) == 2
     err = capsys.readouterr().err
     assert "material.law = 'tanh'" in err and "harmonic law alone" in err
+
+
+def test_ovito_reads_the_fracture_dumps_with_the_bonds_as_they_break(small_run):
+    """What docs/guides/fracture.md tells a user to do in OVITO, through OVITO's own file readers
+    (the ``ovito`` module: the readers of its application): atoms.dump with its damage column, and
+    bonds.dump by a Load trajectory modifier, atom1 and atom2 mapped to the particle identifiers.
+    The first frame holds every bond of the network, each later frame the bonds intact at its
+    step: the first frame's less those broken.dump records as broken by then."""
+    ovito_io = pytest.importorskip("ovito.io", reason="the ovito module is not installed (pip install ovito)")
+    from ovito.modifiers import LoadTrajectoryModifier
+
+    out = small_run / "for_ovito"
+    assert main(["fracture", str(small_run), "--critical-strain", "0.02", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    pipeline = ovito_io.import_file(str(out / "atoms.dump"))
+    trajectory = LoadTrajectoryModifier()
+    trajectory.source.load(str(out / "bonds.dump"),
+                           columns=[None, "Particle Identifiers.1", "Particle Identifiers.2", "Bond Type", "Length"])
+    pipeline.modifiers.append(trajectory)
+    frames = pipeline.source.num_frames
+    assert frames > 2
+    first, last = pipeline.compute(0), pipeline.compute(frames - 1)
+    step = int(last.attributes["Timestep"])
+    broken = [line.split() for line in (out / "broken.dump").read_text().splitlines()]
+    broken_by_then = sum(1 for row in broken if len(row) == 7 and row[0].isdigit() and int(float(row[1])) <= step)
+    assert first.particles.count == last.particles.count == summary["particles"]
+    assert first.particles.bonds.count == summary["bonds"]
+    assert 0 < broken_by_then and last.particles.bonds.count == first.particles.bonds.count - broken_by_then
+    assert float(np.max(last.particles["damage"])) > 0 == float(np.max(first.particles["damage"]))

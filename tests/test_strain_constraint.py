@@ -84,6 +84,38 @@ def test_sensitivity_matches_finite_differences_on_the_linear_engine(setup):
     assert err <= FD_TOL["linear"], f"relative FD error {err:.2e}"
 
 
+# LAMMPS's own value differenced: FIRE to ftol 1e-10 leaves a relative error of ~1e-9 in the
+# value, which a difference at H turns into noise of ~1e-9 / H, too much at the H = 1e-4 above;
+# at H = 1e-3 the truncation error O(H^2) dominates instead (plain central differences: 1.0e-5
+# harmonic, 8.7e-6 tanh, of max |gradient|), and Richardson's extrapolation of steps H and 2H,
+# (4 D(H) - D(2H)) / 3, leaves 1.2e-7 and 1.3e-7 (measured). A gradient without the weight's
+# explicit part, or with the adjoint's sign flipped, is off by O(1).
+LAMMPS_H = 1e-3
+LAMMPS_FD_TOL = 1e-5
+
+
+@pytest.mark.parametrize("law", ["harmonic", "tanh"])
+def test_sensitivity_matches_finite_differences_on_lammps(setup, law):
+    """FIRE alone (no predictor: the equilibria are LAMMPS's own minima), the strain constraint's
+    sensitivity against central differences of its value, extrapolated."""
+    s = setup(strained_beam(law=law, control="displacement", engine="lammps", ftol=1e-10, predictor=False))
+    chi = s.chi
+    ev = s.evaluate(chi)
+    assert ev.equilibria[0].iterations > 10 and not ev.equilibria[0].small_displacement
+    g = s.response.gradient(s.problem, s.engines, ev)
+
+    def difference(i, h):
+        plus, minus = chi.copy(), chi.copy()
+        plus[i] += h
+        minus[i] -= h
+        return (s.value(plus) - s.value(minus)) / (2 * h)
+
+    idx = np.r_[s.rng.choice(len(chi), 4, replace=False), np.argmax(np.abs(g))]
+    fd = np.array([(4 * difference(i, LAMMPS_H) - difference(i, 2 * LAMMPS_H)) / 3 for i in idx])
+    err = float(np.max(np.abs(fd - g[idx])) / np.max(np.abs(g)))
+    assert err <= LAMMPS_FD_TOL, f"{law}: relative FD error {err:.2e} on LAMMPS"
+
+
 @pytest.mark.parametrize("law", ["harmonic", "morse", "tanh"])
 def test_lammps_sensitivity_agrees_with_newtons(setup, law):
     """FIRE alone (no predictor, which would hand LAMMPS Newton's solution) to ftol 1e-9, against
