@@ -183,3 +183,31 @@ def test_a_lammps_error_on_one_rank_is_a_sentence_not_a_traceback(tmp_path):
     assert "deto: error: LAMMPS stopped on an MPI rank: ERROR on proc" in mpi.stderr
     assert "missing" in mpi.stderr and "output.zero_one = false" in mpi.stderr
     assert len(read_history(tmp_path / "mpi" / "history.csv")["c"]) == 2  # what was written stays whole
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_two_ranks_break_a_design_as_one(tmp_path):
+    """deto fracture on 2 ranks: LAMMPS's BPM ramp domain-decomposed, the same curve and loads as
+    serial, rank 0 alone speaks and writes, its pictures included (before, rank 1's exit ended
+    rank 0 before its pictures)."""
+    run = tmp_path / "run"
+    made = subprocess.run([sys.executable, "-m", "deto_lammps.cli", "run", "cases/quick.toml", "--out", str(run),
+                           "--quiet", "--set", "geometry.nelx=16", "--set", "geometry.nely=6", "--set",
+                           "optimizer.max_iterations=8", "--set", "solver.engine=newton", "--set",
+                           "output.pictures=false"], capture_output=True, text=True)
+    assert made.returncode == 1, made.stderr  # 8 iterations: not converged, by design
+    fracture = [sys.executable, "-m", "deto_lammps.cli", "fracture", str(run), "--critical-strain", "0.02", "--out"]
+    serial = subprocess.run(fracture + [str(tmp_path / "serial")], capture_output=True, text=True)
+    mpi = subprocess.run([str(MPIEXEC), "-n", "2"] + fracture + [str(tmp_path / "mpi")], capture_output=True,
+                         text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=600)
+    assert serial.returncode == mpi.returncode == 0, mpi.stderr
+    assert mpi.stdout.count("deto: fracture of") == 1 and mpi.stdout.count("rate check holds") == 1
+    assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "mpi" / "lammps" / "lammps.log").read_text()
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("mpi", "serial"))
+    for key in ("first_break_load", "peak_load"):
+        assert a[key] == pytest.approx(b[key], rel=1e-9), key
+    assert (a["broken_at_peak"], a["bonds_broken"], a["steps"]) == (b["broken_at_peak"], b["bonds_broken"], b["steps"])
+    ca, cb = (np.loadtxt(tmp_path / d / "curve.csv", delimiter=",", skiprows=1) for d in ("mpi", "serial"))
+    np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-12)
+    for name in ("curve.png", "cracked.png", "atoms.dump", "bonds.dump", "broken.dump"):
+        assert (tmp_path / "mpi" / name).stat().st_size > 0, name

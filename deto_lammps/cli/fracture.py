@@ -38,12 +38,28 @@ def add_parser(sub) -> None:
 
 def main(args, parser) -> int:
     from deto_lammps.apps.fracture import FractureError, fracture_of
+    from deto_lammps.runtime.comm import world
+    from deto_lammps.solvers.lammps.runtime import finalize_mpi
 
+    comm = world()
     try:
         s, folder = fracture_of(args.run, args.critical_strain, args.rate, args.out, args.load_case,
-                                args.check_rate, args.max_displacement)
+                                args.check_rate, args.max_displacement, comm=comm)
     except FractureError as err:
         raise CommandError(str(err)) from None
+    status = _report(args, s, folder) if comm.Get_rank() == 0 else _status(s)
+    finalize_mpi()  # every rank arrives once rank 0 has written its files and pictures: end together
+    return status
+
+
+def _status(s: dict) -> int:
+    """Failed where no bond broke or the two-rate check fails (the same on every rank)."""
+    check = s["rate_check"]
+    return EXIT_FAILED if s["first_break_load"] is None or (check is not None and not check["holds"]) else EXIT_OK
+
+
+def _report(args, s: dict, folder) -> int:
+    """Rank 0's lines on the run, and its exit status (``_status``)."""
     first = s["first_break_load"]
     print(f"deto: fracture of {args.run} at critical strain {s['critical_strain']:g}: design load "
           f"{s['design_load']:.4g} kN, first break at {first:.4g} kN, peak {s['peak_load']:.4g} kN with "
@@ -53,7 +69,6 @@ def main(args, parser) -> int:
     print(f"ended: {s['ended']}); wrote {folder}/curve.csv, summary.json, curve.png, cracked.png, atoms.dump, "
           "bonds.dump, broken.dump")
     check = s["rate_check"]
-    status = EXIT_OK
     if check is not None:
         verdict = "holds" if check["holds"] else "FAILS"
         print(f"deto: rate check {verdict}: peaks {check['peak_loads'][0]:.4g} and {check['peak_loads'][1]:.4g} kN at "
@@ -61,7 +76,4 @@ def main(args, parser) -> int:
               f"{100 * check['relative_difference']:.2f} % (tolerance {100 * check['tolerance']:.0f} %)")
         if not check["holds"]:
             print("deto: the ramp is not quasi-static: lower --rate", file=sys.stderr)
-            status = EXIT_FAILED
-    if first is None:
-        status = EXIT_FAILED
-    return status
+    return _status(s)
