@@ -300,8 +300,8 @@ class Case(Section):
         others = [i for i, c in enumerate(constraints) if not c.traits.is_volume]
         if opt.method == "oc" and others:
             problems.append(f"constraints[{others[0]}]: a {constraints[others[0]].kind} constraint needs "
-                            "optimizer.method = 'mma' (optimality criteria update the design under the volume "
-                            "constraint alone)")
+                            "optimizer.method = 'mma' (optimizer.method = 'oc', optimality criteria, updates the "
+                            "design under the volume constraint alone)")
         elif opt.method == "oc" and not (volumes and obj.traits.oc_objective):
             oc_kinds = " or ".join(k for k, v in RESPONSE_KINDS.items() if v.oc_objective)
             problems.append(f"optimizer.method = 'oc' takes one volume constraint and a {oc_kinds} objective (here: "
