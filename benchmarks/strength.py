@@ -272,14 +272,17 @@ and cutting 7 of them at chi 0.53-0.65 from members two particles wide doubles t
 strain. The shipped case is therefore the one of the table above: 0.75 x the stiffness-optimal
 strain at volume 0.4, beta up to 8.
 
-**Which design MMA ends in is sensitive.** The same case, run on the strain constraint's branch
-before the merges that lead to this commit (its history agrees with this one's to 10 digits
-for the first iterations and parts from it after 20), converged in 210 iterations to c = 0.010061 J with its largest strain 0.000782 but its 0-1 design
-at 0.001172 (1.45 x the limit, in a member of the bottom edge that thresholding thins to one
-particle), and broke first at 0.0786 kN, below the design load (the stiffness-optimal design of
-that branch: 238 iterations, c = 0.009673 J, largest strain 0.001082, first break 0.0764 kN).
-Whether a strength design's 0-1 design keeps the limit is a property of the design, not of the
-case: check it, as here.
+**Which design MMA ends in is sensitive.** The same case at commit `6ab5038`, whose volume
+constraint was formed as the mean chi (a last-bit difference from the dot product this code
+forms), converged in 331 iterations to c = 0.01036 J with its largest strain 0.0007822 (0.97 x)
+and its 0-1 design at 0.0006961 (0.86 x), and broke first at 0.1026 kN, above the design load
+(its stiffness-optimal design: 208 iterations, c = 0.009673 J, largest strain 0.001086, first
+break 0.0760 kN). The run of the strain constraint's own branch before the merges ended as this
+page's does (210 iterations, its 0-1 design at 1.45 x in a member of the bottom edge that
+thresholding thins to one particle). The continuous designs of both keep the limit; which of
+the two 0-1 designs the run ends with follows the last bits of the volume constraint. Whether a
+strength design's 0-1 design keeps the limit is a property of the design, not of the case:
+check it, as here.
 """
 
 
