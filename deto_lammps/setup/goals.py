@@ -78,10 +78,18 @@ RESPONSE_KINDS: dict[str, ResponseKind] = {k.name: k for k in (
                  limits_bond_strain=True),
 )}
 """Every response kind a case may name, by name."""
-OBJECTIVE_KINDS = tuple(k for k, v in RESPONSE_KINDS.items() if v.objective)
-CONSTRAINT_KINDS = tuple(k for k, v in RESPONSE_KINDS.items() if v.constraint)
 DEFAULT_OBJECTIVE = "compliance"
 """The paper's objective, without an [objective] section."""
+
+
+def _kinds(role: str, default) -> tuple[str, ...]:
+    """The kinds that may be ``role``, the default one first, then in ``RESPONSE_KINDS``'s order."""
+    names = [k for k, v in RESPONSE_KINDS.items() if getattr(v, role)]
+    return tuple(sorted(names, key=lambda k: not default(RESPONSE_KINDS[k])))
+
+
+OBJECTIVE_KINDS = _kinds("objective", lambda v: v.name == DEFAULT_OBJECTIVE)
+CONSTRAINT_KINDS = _kinds("constraint", lambda v: v.is_volume)  # the volume: the constraint without [[constraints]]
 STRAIN_P_NORM = 24.0
 """A strain constraint's default P of its p-norm (``optim.responses.strain``)."""
 STRAIN_RELAXATION = 1.0
