@@ -533,7 +533,7 @@ def _scene_panel(ax, lattice, entries: list[dict], axes: tuple[int, int], arrow:
         else:  # a kind this picture does not know yet: its particles, marked
             ax.plot(picked[:, 0], picked[:, 1], ls="none", marker="D", ms=0.8 * marker_pts, mfc="none",
                     mec="black", mew=0.8, zorder=5)
-        if kind == "symmetry" and e.get("axis") in (a, b):  # the plane itself, seen edge-on
+        if "plane" in e and e.get("axis") in (a, b):  # an entry's plane (``plane`` mm on ``axis``), seen edge-on
             line = ax.axvline if e["axis"] == a else ax.axhline
             line(e["plane"], ls="--", lw=1.0, color="black", zorder=4)
     return corners, normal
@@ -578,8 +578,9 @@ def plot_scene(lattice, entries: list[dict], png: str | Path, title: str = "") -
     circle: one; dashed arrow: an imposed displacement), loads as arrows into the centroid of
     their particles, scaled with their kN (one colour per load case, the loaded particles in that
     colour). 3D (fcc): two projections, x-y (along z) and x-z (along y); a force normal to a
-    view is an X there. Entries of other kinds (symmetry planes, springs, ...) mark their particles
-    with open diamonds and get a legend entry of their key and label. Returns ``png``."""
+    view is an X there. Entries of other kinds (planes, springs, ...) mark their particles
+    with open diamonds and get a legend entry of their key and label; an entry with a ``plane``
+    (mm, on its ``axis``) also draws that plane edge-on. Returns ``png``."""
     dim, d = lattice.dim, lattice.diameter
     views = [(0, 1)] if dim == 2 else [(0, 1), (0, 2)]
     spans = np.ptp(lattice.positions, axis=0) + 2 * d
