@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 from validation_page import write_page  # noqa: E402
 
 from deto_lammps.io.dumps import read_dump  # noqa: E402
+from deto_lammps.mechanics.potential import Potential  # noqa: E402
 from deto_lammps.optim.loop import evaluate, evaluate_all
 from deto_lammps.optim.run import optimize  # noqa: E402
 from deto_lammps.optim.zero_one import fraction_differing  # noqa: E402
@@ -134,12 +135,15 @@ class SwappingLammps:
 
     def _switch(self, l: int) -> None:
         e, m = self.engine, self.problem.models[l]
-        self.positions[self.current] = e._positions()
+        self.positions[self.current] = e.session.positions()
         e.session.command("group load_1 clear\n" + load_group_commands(m) + "\n" + load_commands(m))
         e.model, e.force_tol = m, e.force_tol / self.problem.models[self.current].load_scale * m.load_scale
+        e.potential = Potential(m)  # the residual under the load case's own loads
         if e.predictor is not None:  # the predictor's Newton steps are under the load case's own loads
             e.predictor.model = m
+            e.predictor.potential = Potential(m, e.predictor.free, e.predictor.assembler)
         e._place(self.positions[l])
+        e._at = self.positions[l]
         self.current = l
 
     def evaluate(self, chi):
