@@ -200,7 +200,8 @@ def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
     proc = start(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "2"])
     deadline = time.time() + 600  # only against a hang
     while time.time() < deadline:  # wait until a case is well under way
-        rows = [len(read_history(h)["iteration"]) for h in out.glob("*/history.csv") if h.stat().st_size > 200]
+        # a history of the header alone reads as no columns (its header is over 200 bytes)
+        rows = [len(read_history(h).get("iteration", ())) for h in out.glob("*/history.csv")]
         if rows and max(rows) >= 5:
             break
         time.sleep(0.2)
