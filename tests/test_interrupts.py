@@ -192,6 +192,15 @@ def test_signal_to_mpiexec_stops_every_rank(tmp_path, signum):
     assert (summary["status"], summary["iterations"], summary["error"]) == ("max_iterations", 40, None)
 
 
+def _rows_written(history) -> int:
+    """The rows of a history.csv a run is writing: a header alone reads as no columns, and a row
+    caught half written as none yet."""
+    try:
+        return len(read_history(history).get("iteration", ()))
+    except (ValueError, TypeError):
+        return 0
+
+
 @pytest.mark.slow
 def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
     (tmp_path / "base.toml").write_text(CASE)
@@ -200,8 +209,7 @@ def test_interrupted_sweep_continues_with_the_same_command(tmp_path):
     proc = start(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "2"])
     deadline = time.time() + 600  # only against a hang
     while time.time() < deadline:  # wait until a case is well under way
-        # a history of the header alone reads as no columns (its header is over 200 bytes)
-        rows = [len(read_history(h).get("iteration", ())) for h in out.glob("*/history.csv")]
+        rows = [_rows_written(h) for h in out.glob("*/history.csv")]
         if rows and max(rows) >= 5:
             break
         time.sleep(0.2)
