@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from deto_lammps.errors import CaseError
 from deto_lammps.setup.conditions import Load, LoadCase, Passive, Spring, Support
-from deto_lammps.setup.goals import RESPONSE_KINDS, STRAIN_RELAXATION, Constraint, Objective
+from deto_lammps.setup.goals import STRAIN_RELAXATION, Constraint, Objective, kinds_with
 from deto_lammps.setup.sections import (
     IMPOSED_STEP,
     NONLINEAR_LOAD_STEPS,
@@ -258,8 +258,8 @@ class Case(Section):
                 problems.append(f"constraints: a volume constraint with objective.kind = {obj.kind!r} (the volume is "
                                 "what is minimised); limit the compliance instead")
             if not any(c.traits.bounds_volume for c in constraints):
-                bounding = " or ".join(repr(k) for k, v in RESPONSE_KINDS.items() if v.bounds_volume and v.constraint)
-                problems.append(f"objective.kind = {obj.kind!r} needs at least one [[constraints]] of kind = {bounding} "
+                problems.append(f"objective.kind = {obj.kind!r} needs at least one [[constraints]] of kind = "
+                                f"{kinds_with('bounds_volume')} "
                                 "(otherwise the least volume is no structure)")
         problems += self._constraint_rules(constraints, volumes)
         if volumes and constraints[volumes[0]].limit is not None and "f" in self.optimizer.model_fields_set \
@@ -303,8 +303,8 @@ class Case(Section):
                             "optimizer.method = 'mma' (optimizer.method = 'oc', optimality criteria, updates the "
                             "design under the volume constraint alone)")
         elif opt.method == "oc" and not (volumes and obj.traits.oc_objective):
-            oc_kinds = " or ".join(k for k, v in RESPONSE_KINDS.items() if v.oc_objective)
-            problems.append(f"optimizer.method = 'oc' takes one volume constraint and a {oc_kinds} objective (here: "
+            problems.append(f"optimizer.method = 'oc' takes one volume constraint and a "
+                            f"{kinds_with('oc_objective', quoted=False)} objective (here: "
                             f"objective {obj.kind!r}, constraints {[c.kind for c in constraints]}); set "
                             "optimizer.method = 'mma'")
         return problems

@@ -103,11 +103,20 @@ def _described(role: str) -> str:
                      for k, v in RESPONSE_KINDS.items() if getattr(v, role))
 
 
-def _kinds_with(trait: str) -> str:
-    return " or ".join(repr(k) for k, v in RESPONSE_KINDS.items() if getattr(v, trait))
+def kinds_with(trait: str, quoted: bool = True) -> str:
+    """The kinds that have ``trait``, as words for a message: "'compliance' or 'strain'"."""
+    return " or ".join(repr(k) if quoted else k for k, v in RESPONSE_KINDS.items() if getattr(v, trait))
 
 
-class Objective(Section):
+class _Kinded(Section):
+    """A section naming a response kind: its ``ResponseKind`` as ``traits``."""
+
+    @property
+    def traits(self) -> ResponseKind:
+        return RESPONSE_KINDS[self.kind]
+
+
+class Objective(_Kinded):
     """What the design minimises (or, for a displacement, maximises)."""
 
     kind: Annotated[
@@ -144,12 +153,8 @@ class Objective(Section):
                 extra.append("goal")
             if extra:
                 raise ValueError(f"kind = {self.kind!r} takes no {', '.join(extra)} (those describe a displacement "
-                                 f"objective); remove them or set kind = {_kinds_with('reads_output')}")
+                                 f"objective); remove them or set kind = {kinds_with('reads_output')}")
         return self
-
-    @property
-    def traits(self) -> ResponseKind:
-        return RESPONSE_KINDS[self.kind]
 
     @property
     def selector(self) -> Selector:
@@ -166,7 +171,7 @@ class Objective(Section):
         return "xyz".index(self.direction) if self.direction else 0
 
 
-class Constraint(Section):
+class Constraint(_Kinded):
     """One inequality the design must satisfy: value <= limit."""
 
     kind: Annotated[
@@ -192,7 +197,7 @@ class Constraint(Section):
         aggregate_keys = [k for k in ("p_norm", "relaxation") if getattr(self, k) is not None]
         if not traits.shapes_aggregate and aggregate_keys:
             raise ValueError(f"kind = {self.kind!r} takes no {', '.join(aggregate_keys)} (those shape a strain "
-                             f"constraint's aggregate); remove them or set kind = {_kinds_with('shapes_aggregate')}")
+                             f"constraint's aggregate); remove them or set kind = {kinds_with('shapes_aggregate')}")
         if traits.is_volume:
             if self.limit is not None and not self.limit < 1:
                 raise ValueError(f"kind = {self.kind!r}: limit = {self.limit:g} is a volume fraction, it must be < 1")
@@ -202,7 +207,3 @@ class Constraint(Section):
         elif self.limit is None:
             raise ValueError(f"kind = {self.kind!r} needs {traits.limit_needed or 'its limit'}")
         return self
-
-    @property
-    def traits(self) -> ResponseKind:
-        return RESPONSE_KINDS[self.kind]
