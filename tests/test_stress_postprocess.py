@@ -10,7 +10,9 @@ from conftest import beam_case
 from deto_lammps.mechanics.lattice import hexagonal_lattice
 from deto_lammps.mechanics.stress import hydrostatic, stress_volume, von_mises
 from deto_lammps.optim.run import optimize
-from deto_lammps.optim.zero_one import fraction_differing, zero_one_design
+from deto_lammps.io.dumps import read_dump
+from deto_lammps.optim.projection import project
+from deto_lammps.optim.zero_one import fraction_differing, projected_threshold, zero_one_design
 from deto_lammps.setup.problem import resolve_model
 from deto_lammps.solvers.lammps.engine import LammpsEngine
 
@@ -93,6 +95,32 @@ def test_zero_one_design_keeps_the_solid_count(rng):
         assert chi[binary == 1.0].min() >= chi[binary != 1.0].max()
     assert fraction_differing(chi, chi) == 0.0
     assert fraction_differing(np.array([0.9, 0.1]), np.array([0.1, 0.1])) == 0.5
+
+
+@pytest.mark.parametrize("eta", [0.5, 0.3, 0.7])
+def test_a_projected_design_is_thresholded_where_its_filtered_chi_is_eta(rng, eta):
+    """chi >= projected_threshold is chi~ >= eta, at any beta (the projection is monotone)."""
+    filtered = rng.uniform(0, 1, 2001)
+    for beta in (1.0, 8.0, 256.0):
+        chi = project(filtered, beta, eta, 1e-3)
+        assert np.array_equal(chi >= projected_threshold(beta, eta, 1e-3), filtered >= eta)
+    assert projected_threshold(8.0, 0.5, 1e-3) == pytest.approx(1e-3 + (1 - 1e-3) / 2, rel=1e-14)
+
+
+def test_a_projected_run_thresholds_its_design_rather_than_counting(tmp_path):
+    """A projected run's 0-1 design keeps every particle the projection left at chi >= 1/2 and no
+    other, whatever their number: a count of round(f N) would cut some of them here."""
+    case = beam_case(16, 6, optimizer={"method": "mma", "filter": "density", "projection": True, "beta": 2.0,
+                                       "beta_max": 2.0, "max_iterations": 12},
+                     output={"dump_every": 0, "pictures": False}, solver={"engine": "newton"})
+    optimize(case, out=tmp_path / "r")
+    _, final = read_dump(tmp_path / "r" / "final.dump")
+    _, zero_one = read_dump(tmp_path / "r" / "final_01.dump")
+    threshold = projected_threshold(2.0, 0.5, case.optimizer.chi_min)
+    assert np.array_equal(zero_one["chi"] == 1.0, final["chi"] >= threshold)
+    assert np.sum(final["chi"] >= threshold) != round(0.6 * len(final["chi"]))  # where the two rules differ
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["volume_fraction_01"] == pytest.approx(np.mean(final["chi"] >= threshold))
 
 
 def _png_size(path):

@@ -1,4 +1,5 @@
-"""The 0-1 design: grey chi thresholded to solid or void at the target volume fraction."""
+"""The 0-1 design: grey chi thresholded to solid or void, at the target volume fraction or, for
+a projected design, at the projection's threshold."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 
 from deto_lammps.mechanics.model import SOLID_THRESHOLD
 from deto_lammps.optim.goals import RESPONSES
+from deto_lammps.optim.projection import project
 
 
 def zero_one_design(chi: np.ndarray, volume_fraction: float, chi_min: float,
@@ -34,11 +36,24 @@ def fraction_differing(a: np.ndarray, b: np.ndarray, threshold: float = SOLID_TH
     return float(np.mean((a >= threshold) != (b >= threshold)))
 
 
-def zero_one_of(problem, chi: np.ndarray) -> np.ndarray:
-    """A problem's 0-1 design with round(f N) solid particles, the passive solid among them and
-    the passive void not."""
+def projected_threshold(beta: float, eta: float, chi_min: float) -> float:
+    """The physical chi of a projected design at which its filtered chi~ is eta: the design
+    that projection tends to as beta grows is solid where chi~ >= eta, so its 0-1 design is
+    solid where chi >= this (chi_min + (1 - chi_min) / 2 at eta = 0.5, at every beta)."""
+    return float(project(np.array([eta]), beta, eta, chi_min)[0])
+
+
+def zero_one_of(problem, chi: np.ndarray, threshold: float | None = None) -> np.ndarray:
+    """A problem's 0-1 design, the passive solid solid and the passive void void. ``threshold``
+    None: the round(f N) particles of largest chi solid (``zero_one_design``); a number: the
+    particles with chi >= threshold solid, however many (a projected design,
+    ``projected_threshold``: a count would cut the particles of its thin members that stand
+    just above the threshold, or keep some below it)."""
     ranked = np.where(problem.passive_solid, 2.0, np.where(problem.passive_void, -1.0, chi))
-    out = zero_one_design(ranked, problem.volume_fraction, problem.chi_min, problem.volume_weights)
+    if threshold is None:
+        out = zero_one_design(ranked, problem.volume_fraction, problem.chi_min, problem.volume_weights)
+    else:
+        out = np.where(ranked >= threshold, 1.0, problem.chi_min)
     out[problem.passive_solid], out[problem.passive_void] = 1.0, problem.chi_min
     return out
 

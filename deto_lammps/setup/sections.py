@@ -341,6 +341,6 @@ class Output(Section):
     ] = 10
     stress: Annotated[bool, Field(description="add per-particle stress (GPa) to the dumps and a stress map")] = False
     zero_one: Annotated[
-        bool, Field(description="also threshold the final design to 0-1 (round(f N) solid), re-solve and report its c")
+        bool, Field(description="also threshold the final design to 0-1 (round(f N) solid; projected: filtered chi >= eta), re-solve and report its c")
     ] = True
     pictures: Annotated[bool, Field(description="write design.png, convergence.png (and stress.png) at the end")] = True

@@ -14,7 +14,7 @@ from deto_lammps.optim.loop import evaluate_all
 from deto_lammps.optim.observers.dumps import dumps_of_each
 from deto_lammps.optim.observers.protocol import FinalDesign, Observer, RunState
 from deto_lammps.optim.observers.settling import Settling
-from deto_lammps.optim.zero_one import zero_one_of
+from deto_lammps.optim.zero_one import projected_threshold, zero_one_of
 from deto_lammps.runtime import progress as reports
 from deto_lammps.runtime.interrupts import RunInterrupted
 from deto_lammps.runtime.progress import phase
@@ -33,11 +33,13 @@ class ZeroOne(Observer):
             final.extra.update(self.evaluate(run, final.chi))
 
     def evaluate(self, run: RunState, chi: np.ndarray) -> dict:
-        """The 0-1 design (``Problem.zero_one``), its c per load case and its dumps."""
+        """The 0-1 design (``optim.zero_one.zero_one_of``: a projected design thresholded at the
+        projection's threshold, any other with round(f N) solid particles), its c per load case and
+        its dumps."""
         problem = run.problem
         if run.optimisation.goals.objective.is_volume:  # as many solid particles as the design holds
             problem = dataclasses.replace(problem, volume_fraction=problem.volume_of(chi))
-        chi_01 = zero_one_of(problem, chi)
+        chi_01 = zero_one_of(problem, chi, zero_one_threshold(run))
         out = {"chi_01": chi_01}
         try:
             # its reports name it: "deto: 0-1 evaluation: equilibrium in progress: ... about 7631 s left"
@@ -62,6 +64,17 @@ class ZeroOne(Observer):
             dumps_of_each(run, "final_01", len(run.history), chi_01, evaluation.equilibria)
         return out | {"c_01_cases": list(evaluation.c_cases), "c_01": evaluation.c, "objective_01": objective_01,
                       "estimates_01": estimates}
+
+
+def zero_one_threshold(run: RunState) -> float | None:
+    """The physical chi at which a projected run's final design is thresholded (at the beta it
+    was evaluated at: the history's, since beta may double after the last iteration), None for a
+    run without projection."""
+    opt = run.case.optimizer
+    if not opt.projection:
+        return None
+    beta = run.history[-1].get("beta", run.optimisation.updater.beta) if run.history else run.optimisation.updater.beta
+    return projected_threshold(beta, opt.eta, run.problem.chi_min)
 
 
 def announcement(run: RunState) -> str | None:
