@@ -206,13 +206,13 @@ density filter and projection (beta doubling every 25 iterations):
   benchmark asked for half; why the shipped case is at 0.75 x: [What else was tried](#what-else-was-tried).
 
 {provenance()}Each is then broken by `deto fracture RUN --critical-strain {limit:g}`: its 0-1 design as a
-network of bpm/spring bonds that break at the strain limit, under a damped displacement ramp along
-the load, with the half-rate check ([Fracture of a design](../guides/fracture.md)).
+network of bpm/spring bonds that break at the strain limit, its loaded particles each carrying its
+share of the run's load under a damped ramp of the load's displacement, with the half-rate check ([Fracture of a design](../guides/fracture.md)).
 
 The largest strains are the strains of the equilibria the runs wrote, over the bonds between
 particles with chi >= 0.5: `final.dump` for the final design and `final_01.dump` for its 0-1
-design (the run's own 0-1 evaluation, on the Newton engine: the round(0.4 N) particles of largest
-chi solid, the rest at chi_min). `summary.json`'s `max_bond_strain` of the final design
+design (the run's own 0-1 evaluation, on the Newton engine: a projected design is solid where
+its filtered chi is at least eta = 0.5, the rest at chi_min). `summary.json`'s `max_bond_strain` of the final design
 agrees: {_fmt(stiff['summary_largest'])} and {_fmt(strong['summary_largest'])}.
 
 {table(rows, limit)}
@@ -266,10 +266,12 @@ under the half limit met the aggregate at volume 0.48 with a third of the design
 its 0-1 design falls apart (25 x). More projection breaks the run: every doubling of beta
 beyond 8 throws the strain aggregate far above the limit, and MMA answered by removing material
 (this benchmark did not find out why). **Projecting harder did not keep the 0-1
-design within the limit either**: at beta 16 only 42 particles stay between 0.05 and 0.95,
-but 1,059 are at chi >= 0.5 where the 0-1 design keeps the 1,052 of largest chi (volume 0.4),
-and cutting 7 of them at chi 0.53-0.65 from members two particles wide doubles the largest
-strain. The shipped case is therefore the one of the table above: 0.75 x the stiffness-optimal
+design within the limit either** while the 0-1 design kept the round(0.4 N) particles of largest
+chi (the rule before projected designs were thresholded at eta): at beta 16 only 42 particles
+stay between 0.05 and 0.95, but 1,059 are at chi >= 0.5 against the 1,052 that count keeps, and
+cutting 7 of them at chi 0.53-0.65 from members two particles wide doubled the largest strain.
+The same count gave this page's beta-8 design a 0-1 design at 1.45 x the limit; thresholded at
+eta it keeps the limit (the table above). The shipped case is therefore the one of the table above: 0.75 x the stiffness-optimal
 strain at volume 0.4, beta up to 8.
 
 **Which design MMA ends in is sensitive.** The same case at commit `6ab5038`, whose volume
@@ -278,8 +280,8 @@ forms), converged in 331 iterations to c = 0.01036 J with its largest strain 0.0
 and its 0-1 design at 0.0006961 (0.86 x), and broke first at 0.1026 kN, above the design load
 (its stiffness-optimal design: 208 iterations, c = 0.009673 J, largest strain 0.001086, first
 break 0.0760 kN). The run of the strain constraint's own branch before the merges ended as this
-page's does (210 iterations, its 0-1 design at 1.45 x in a member of the bottom edge that
-thresholding thins to one particle). The continuous designs of both keep the limit; which of
+page's does (210 iterations; under the count rule its 0-1 design was at 1.45 x, in a member of
+the bottom edge that the count thinned to one particle). The continuous designs of both keep the limit; which of
 the two 0-1 designs the run ends with follows the last bits of the volume constraint. Whether a
 strength design's 0-1 design keeps the limit is a property of the design, not of the case:
 check it, as here.
@@ -318,13 +320,13 @@ def notes(by: dict, limit: float) -> str:
   {_fmt(strong["first_break"])} kN ({'at or above' if broke["strength"] else 'below'} the design load), the
   stiffness-optimal design's at {_fmt(stiff["first_break"])} kN ({'at or above' if broke["stiffness"] else 'below'}).
   A network of linear springs breaks first where its strain is largest: the linear estimate (the
-  load at which the ramp's linear response reaches the critical strain) is within
+  load at which the linear response to the run's load reaches the critical strain) is within
   {max(abs(r["first_break"] / r["linear_first_break"] - 1) for r in by.values()) * 100:.1f} % of each
-  first break. It reads the strains of the 0-1 design without its void particles under the ramp,
-  which moves the loaded particles together where the run loads each with an equal share, so it
-  differs from the design load x limit / the 0-1 design's largest strain ({stiff["design_load"] * limit / stiff["zero_one"]["largest"]:.4g}
-  and {strong["design_load"] * limit / strong["zero_one"]["largest"]:.4g} kN). Either way a first break at the design load needs
-  the 0-1 design's largest strain at or below the limit, with a margin for the load's spread.
+  first break, and the design load x limit / the 0-1 design's largest strain at the design load
+  gives {stiff["design_load"] * limit / stiff["zero_one"]["largest"]:.4g} and
+  {strong["design_load"] * limit / strong["zero_one"]["largest"]:.4g} kN. The ramp loads each loaded particle
+  with its share of the run's load, as the run did, so a first break at the design load needs the
+  0-1 design's largest strain at or below the limit, and no more.
 * **The two-rate check** (peaks at the ramp's speed and at half of it within 3 %): {word[checks["strength"]]} for the
   strength design ({100 * strong["rate_check"]["relative_difference"]:.1f} %), {word[checks["stiffness"]]} for the
   stiffness-optimal one ({100 * stiff["rate_check"]["relative_difference"]:.1f} %).

@@ -2,6 +2,7 @@
 
 import json
 import tomllib
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,6 +11,7 @@ import tomli_w
 
 from deto_lammps.apps import fracture as F
 from deto_lammps.cli import main
+from deto_lammps.io.dumps import read_dump
 from deto_lammps.mechanics.lattice import hexagonal_lattice
 
 K0, STRAIN = 100.0, 0.01
@@ -138,3 +140,35 @@ def test_ovito_reads_the_fracture_dumps_with_the_bonds_as_they_break(small_run):
     assert first.particles.bonds.count == summary["bonds"]
     assert 0 < broken_by_then and last.particles.bonds.count == first.particles.bonds.count - broken_by_then
     assert float(np.max(last.particles["damage"])) > 0 == float(np.max(first.particles["damage"]))
+
+
+def test_the_ramp_loads_each_particle_with_its_share_of_the_run_s_load(tmp_path):
+    """A load spread over the top edge's middle: the ramp carries it as the run did, each loaded
+    particle its share. With the critical strain set to the largest solid-bond strain of the run's
+    own 0-1 equilibrium at the design load (final_01.dump: the Newton engine, geometrically
+    nonlinear), the first bond breaks at the design load. Gripping the loaded particles together
+    instead moves that load by more than the check's 3 % (the last assertion)."""
+    case = tomllib.loads(Path("cases/quick.toml").read_text())
+    case["geometry"].update(nelx=16, nely=6)
+    case["loads"] = [{"box": [5.0, 11.0, 4.0, 6.0], "force": [0.0, -1.0]}]
+    case["output"] = {"pictures": False, "dump_every": 0}
+    (tmp_path / "spread.toml").write_text(tomli_w.dumps(case))
+    run = tmp_path / "run"
+    assert main(["run", str(tmp_path / "spread.toml"), "--out", str(run), "--quiet", "--set", "solver.engine=newton",
+                 "--set", "optimizer.max_iterations=8"]) in (0, 1)
+    _, _, _, model, chi = F._run_design(run, None)
+    _, d = read_dump(run / "final_01.dump")
+    x, bonds = np.column_stack([d["x"], d["y"]]), model.lattice.bonds
+    strain = np.abs(np.linalg.norm(x[bonds[:, 1]] - x[bonds[:, 0]], axis=1) - model.lattice.diameter) \
+        / model.lattice.diameter
+    largest = float(strain[(d["chi"][bonds] >= 0.5).all(axis=1)].max())
+    summary, _ = F.fracture_of(run, critical_strain=largest, check_rate=False)
+    assert summary["design_load"] == pytest.approx(1.0)
+    assert summary["first_break_load"] == pytest.approx(summary["design_load"], rel=0.03)
+    net = F.network_of_design(model, chi)[0]
+    assert net.loaded.sum() == 7 and np.allclose(net.load[net.loaded], [0.0, -1 / 7])
+    gripped = F.Network(net.positions, net.bonds, net.stiffness, net.diameter, net.mass,
+                        net.held | net.loaded[:, None] & np.array([False, True]),
+                        np.where(net.loaded[:, None], [0.0, -1.0], 0.0), net.types)
+    shares, grip = (F.linear_estimate(n, largest)["first_break_load"] for n in (net, gripped))
+    assert abs(grip / shares - 1) > 0.03, (grip, shares)

@@ -10,10 +10,15 @@ good (in tension and in compression alike). ``pair_style bpm/spring`` pushes unb
 apart below one diameter, so that broken pieces do not pass through each other; it acts on no
 pair of the intact lattice (its nearest unbonded pairs are sqrt(3) D (hex) or sqrt(2) D (fcc) apart).
 
-A fracture run is damped dynamics, not a minimisation (LAMMPS breaks bonds during ``run`` only):
-the loaded particles move at a constant speed (``fix move``) along the run's load direction (or
-the imposed displacement of a displacement-controlled run), the supports hold what they hold in
-the run, and the others move under ``fix nve``. Two dampers keep it quasi-static: the bonds' own
+A fracture run is damped dynamics, not a minimisation (LAMMPS breaks bonds during ``run`` only),
+and it loads the design as the run did. Under force control the loaded particles carry the run's
+loads scaled by one load factor, each its own share (``fix addforce``), and a stiff control spring
+drives that factor so that the load's work-conjugate displacement s = sum F_i . u_i / |sum F|
+grows at a constant speed: displacement control of the load as a whole, so the curve passes its
+peak, without gripping the loaded particles together (which would load each by what holding it
+costs rather than by its share). Under displacement control the supports move at a constant speed
+(``fix move``) along the run's imposed displacements. The supports hold what they hold in the run,
+and the other particles move under ``fix nve``. Two dampers keep it quasi-static: the bonds' own
 damping (gamma, a fraction ``BOND_DAMPING`` of a bond's critical damping, which kills the
 particle-scale ringing) and ``fix viscous`` at ``VISCOUS_DAMPING`` of critical for the structure's
 lowest mode, estimated from the linear response (Rayleigh quotient). The default ramp speed
@@ -21,9 +26,10 @@ reaches the linear estimate of the first break after ``PERIODS_TO_BREAK`` period
 the viscous drag then biases the force by about 2 zeta / (omega t) ~ 1 %, which the two-rate check
 (the chosen speed and half of it, peaks within ``RATE_TOLERANCE``) measures.
 
-The force is the one conjugate to the ramp: -sum f . p over the driven particles, with p the unit
-ramp direction of each (kN), averaged over each output interval; the displacement is the ramp's,
-s = v t (mm). The run stops once the force has fallen below ``STOP_FRACTION`` of its peak after a
+The force is the load's magnitude, the load factor times |sum F| (kN), and the displacement s
+(mm), both averaged over each output interval; under displacement control the force is the one
+conjugate to the ramp, -sum f . p over the driven particles with p the unit ramp direction of
+each, and the displacement the ramp's, v t. The run stops once the force has fallen below ``STOP_FRACTION`` of its peak after a
 break, or at the displacement cap.
 """
 
@@ -63,7 +69,10 @@ FRAMES = 60
 """Dump frames of the chosen rate's run, about, up to the cap."""
 MAX_MOVE_GROUPS = 24
 """Distinct (held, driven) patterns of the supports and loads, each a ``fix move`` group (LAMMPS
-allows 32 groups)."""
+allows 32 groups); as many distinct load vectors, each an ``fix addforce`` group."""
+CONTROL_STIFFNESS = 100.0
+"""The control spring on the load's displacement s: this x the design's own stiffness in s
+(|sum F| / s at the linear response), capped where it would bind the time step."""
 
 CURVE_COLUMNS = ("time", "displacement", "force", "bonds_broken", "bonds_intact")
 
@@ -95,6 +104,9 @@ class Network:
     """``(n,)`` atom types for the dumps: 1 free, 2 supported, 3 loaded (``io.dumps``)."""
     particles: np.ndarray | None = None
     """``(n,)`` each particle's index in the run's lattice (None: a network built directly)."""
+    load: np.ndarray | None = None
+    """``(n, dim)`` the run's load per particle over its magnitude |sum F| (1/1: a load factor of
+    1 kN puts load x 1 kN on each), ramped by the control spring; None: the ramp is ``pattern``'s."""
 
     @property
     def dim(self) -> int:
@@ -103,6 +115,13 @@ class Network:
     @property
     def driven(self) -> np.ndarray:
         return self.held & (self.pattern != 0)
+
+    @property
+    def loaded(self) -> np.ndarray:
+        """``(n,)`` bool: the particles the ramp acts on (loaded, or moved along the ramp)."""
+        if self.load is not None:
+            return (self.load != 0).any(axis=1)
+        return (self.pattern != 0).any(axis=1)
 
 
 def critical_strain_of(case) -> float | None:
@@ -135,28 +154,24 @@ def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
         raise FractureError("a folded model's network (a part standing for the whole): fracture runs on the whole "
                             "structure")
     solid = chi >= SOLID_THRESHOLD
+    held = model.fixed.copy()
+    load = None
     if model.displacement_controlled:
         prescribed = model.imposed
         driven = model.fixed & (prescribed != 0)
         pattern = np.where(driven, prescribed / np.abs(prescribed).max(), 0.0)
-        held = model.fixed.copy()
+        driven_particles = (pattern != 0).any(axis=1)
     else:
-        force = model.applied_force
-        loaded = np.flatnonzero((force != 0).any(axis=1))
-        if len(loaded) == 0:
+        from deto_lammps.solvers.path import total_load
+
+        force = np.where(held, 0.0, model.applied_force)
+        driven_particles = (force != 0).any(axis=1)
+        if not driven_particles.any():
             raise FractureError("the case loads no free component and imposes no displacement: nothing to ramp")
-        direction = force[loaded] / np.linalg.norm(force[loaded], axis=1, keepdims=True)
         pattern = np.zeros_like(force)
-        pattern[loaded] = direction
-        held = model.fixed.copy()
-        axis_aligned = (direction != 0).sum(axis=1) == 1
-        # along an axis the load's component alone is driven (the others stay free, as under the
-        # dead load); along a slant every free component follows the direction
-        held[loaded[axis_aligned]] |= direction[axis_aligned] != 0
-        held[loaded[~axis_aligned]] = True
+        load = force / total_load(model)
     # supported or loaded particles the design left void are simply not there (a support's edge
     # wider than the design's foot); a load none of whose particles is solid cannot be ramped
-    driven_particles = (pattern != 0).any(axis=1)
     if not (driven_particles & solid).any():
         raise FractureError(f"every loaded particle ({int(driven_particles.sum())}) is void in the 0-1 design "
                             f"(chi < {SOLID_THRESHOLD}): the design does not reach its load")
@@ -164,7 +179,7 @@ def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
     solid_bond = solid[lattice.bonds].all(axis=1)
     bonds = lattice.bonds[solid_bond]
     keep = solid & _reaches(bonds, lattice.n_particles, used)
-    if not (pattern[keep] != 0).any():
+    if not driven_particles[keep].any():
         raise FractureError("no loaded particle is connected to the design's solid part")
     index = np.full(lattice.n_particles, -1)
     index[keep] = np.arange(int(keep.sum()))
@@ -172,10 +187,10 @@ def network_of_design(model: Model, chi: np.ndarray) -> tuple[Network, dict]:
     k = model.bond_stiffness(np.where(solid, chi, 0.0))[solid_bond][kept_bonds]
     types = np.ones(lattice.n_particles, dtype=np.int64)
     types[model.fixed.any(axis=1)] = 2
-    types[(pattern != 0).any(axis=1)] = 3
+    types[driven_particles] = 3
     net = Network(positions=lattice.positions[keep], bonds=index[bonds[kept_bonds]], stiffness=k,
                   diameter=lattice.diameter, mass=model.mass, held=held[keep], pattern=pattern[keep],
-                  types=types[keep], particles=np.flatnonzero(keep))
+                  types=types[keep], particles=np.flatnonzero(keep), load=None if load is None else load[keep])
     return net, {"floating_particles": int((solid & ~keep).sum()),
                  "void_supported_particles": int((model.fixed.any(axis=1) & ~driven_particles & ~solid).sum()),
                  "void_loaded_particles": int((driven_particles & ~solid).sum())}
@@ -192,10 +207,11 @@ def _reaches(bonds: np.ndarray, n: int, seeds: np.ndarray) -> np.ndarray:
 
 
 def linear_estimate(net: Network, critical_strain: float) -> dict:
-    """The small-displacement response of the intact network to a unit ramp (1 mm): the force
-    (kN per mm of ramp), the ramp at which the most strained bond reaches ``critical_strain``
-    (mm) and the force there (kN), and the lowest mode's angular frequency (1/us, the Rayleigh
-    quotient of that response)."""
+    """The small-displacement response of the intact network along its ramp: the force per mm of
+    ramp displacement (kN/mm), the ramp displacement at which the most strained bond reaches
+    ``critical_strain`` (mm) and the force there (kN), and the lowest mode's angular frequency
+    (1/us, the Rayleigh quotient of that response). A loaded network (``Network.load``) is
+    solved under a load factor of 1 kN, one moved along ``pattern`` under a 1 mm ramp."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.linalg import spsolve
 
@@ -215,14 +231,21 @@ def linear_estimate(net: Network, critical_strain: float) -> dict:
     held = net.held.ravel()
     u = net.pattern.ravel().astype(float).copy()
     free = ~held
+    load = None if net.load is None else net.load.ravel()
     if free.any():
         Kff = K[free][:, free]
         # a tiny spring to ground on every free component keeps a piece that only the ramp's
         # direction holds (a mechanism transverse to it) from making the solve singular
         Kff = Kff + 1e-10 * float(net.stiffness.max()) * _identity(int(free.sum()))
-        u[free] = spsolve(Kff.tocsc(), -(K[free][:, held] @ u[held]))
-    f = K @ u
-    force = float(np.dot(f[held], u[held]))  # the work of the reactions per unit ramp squared
+        rhs = load[free] if load is not None else -(K[free][:, held] @ u[held])
+        u[free] = spsolve(Kff.tocsc(), rhs)
+    if load is not None:  # under 1 kN: s = load . u mm; per mm of s the force is 1 / s and u scales by 1 / s
+        s = float(np.dot(load, u))
+        u = u / s if s > 0 else u * math.nan
+        force = 1.0 / s if s > 0 else math.nan
+    else:
+        f = K @ u
+        force = float(np.dot(f[held], u[held]))  # the work of the reactions per unit ramp squared
     uv = u.reshape(n, dim)
     strain = np.einsum("ij,ij->i", uv[b] - uv[a], e) / r0
     largest = float(np.abs(strain).max())
@@ -307,15 +330,62 @@ def _move_groups(net: Network, rate: float) -> list[tuple[np.ndarray, str]]:
     return [(np.array(v), " ".join(k + (("0.0",) if net.dim == 2 else ()))) for k, v in keys.items()]
 
 
+def _load_groups(net: Network) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``fix addforce`` groups of a loaded network: (particle indices, their load vector per
+    kN of load factor), one per distinct load vector."""
+    loaded = np.flatnonzero(net.loaded)
+    vectors, which = np.unique(net.load[loaded], axis=0, return_inverse=True)
+    if len(vectors) > MAX_MOVE_GROUPS:
+        raise FractureError(f"the run's loads take {len(vectors)} distinct vectors (at most {MAX_MOVE_GROUPS}): "
+                            "too many fix addforce groups")
+    return [(loaded[np.ravel(which) == g], vectors[g]) for g in range(len(vectors))]
+
+
+def control_stiffness(net: Network, estimate: dict) -> float:
+    """The control spring on the load's displacement s (kN/mm): CONTROL_STIFFNESS x the design's
+    stiffness in s, at most k_max / |load|^2 (the spring adds k |load|^2 to the stiffest mode, so
+    beyond that it would bind the time step)."""
+    return float(min(CONTROL_STIFFNESS * estimate["force_per_mm"],
+                     float(net.stiffness.max()) / float(np.sum(net.load ** 2))))
+
+
+def _load_commands(net: Network, rate: float, stiffness: float) -> list[str]:
+    """The load factor's control (``Network.load``): each load group's ``fix addforce`` of the load
+    factor times its load vector, the factor k (v t - s) from the displacement s of the groups'
+    centres of mass, s and the factor as ``v_deto_disp`` and ``v_deto_force``."""
+    dim = net.dim
+    lines, s_terms = [], []
+    for g, (members, vector) in enumerate(_load_groups(net)):
+        lines.append(f"group deto_load{g} id {_ids(members)}")
+        centre = net.positions[members].mean(axis=0)
+        for c, axis in enumerate("xyz"[:dim]):
+            if vector[c] != 0:
+                s_terms.append(f"({float(len(members) * vector[c])!r})*(xcm(deto_load{g},{axis})-({float(centre[c])!r}))")
+    lines += [f"variable deto_disp equal {'+'.join(s_terms)}",
+              f"variable deto_force equal {stiffness!r}*({rate!r}*time-v_deto_disp)"]
+    for g, (_, vector) in enumerate(_load_groups(net)):
+        parts = []
+        for c in range(3):
+            if c < dim and vector[c] != 0:
+                lines.append(f"variable deto_f{g}_{c} equal v_deto_force*({float(vector[c])!r})")
+                parts.append(f"v_deto_f{g}_{c}")
+            else:
+                parts.append("0.0")
+        lines.append(f"fix deto_load{g} deto_load{g} addforce {' '.join(parts)}")
+    return lines
+
+
 def _ids(indices: np.ndarray) -> str:
     return " ".join(str(int(i) + 1) for i in indices)
 
 
 def _ramp_commands(net: Network, critical_strain: float, rate: float, data: Path, unique_k: np.ndarray,
-                   dt: float, gamma_viscous: float, chunk: int, every: int, dumps: Path | None) -> list[str]:
+                   dt: float, gamma_viscous: float, chunk: int, every: int, dumps: Path | None,
+                   control: float = 0.0) -> list[str]:
     """The LAMMPS input of one ramp: the BPM network read from ``data``, its bond types'
-    stiffness ``unique_k`` (kN/mm), the moved and free groups, damping, the force conjugate to the
-    ramp averaged over ``chunk`` steps, and the dumps every ``every`` steps into ``dumps``."""
+    stiffness ``unique_k`` (kN/mm), the moved and free groups, the load's control spring
+    ``control`` (kN/mm, a loaded network), damping, the force and displacement of the ramp
+    averaged over ``chunk`` steps, and the dumps every ``every`` steps into ``dumps``."""
     k_max = float(net.stiffness.max())
     dim = net.dim
     skin = 0.3 * net.diameter
@@ -347,19 +417,21 @@ def _ramp_commands(net: Network, critical_strain: float, rate: float, data: Path
     lines.append("fix deto_nve deto_free nve")
     for g, (members, velocity) in enumerate(_move_groups(net, rate)):
         lines.append(f"fix deto_move{g} deto_move{g} move linear {velocity}")
+    if net.load is not None:
+        lines += _load_commands(net, rate, control)
     if gamma_viscous > 0:
         lines.append(f"fix deto_viscous all viscous {gamma_viscous!r}")
     if dim == 2:
         lines.append("fix deto_2d all enforce2d")
-    # the force conjugate to the ramp: -sum over the driven groups of f . p
-    terms = []
-    driven_groups = [(g, m) for g, m in moved if (net.pattern[m] != 0).any()]
-    for g, members in driven_groups:
-        lines.append(f"compute deto_f{g} deto_move{g} reduce sum fx fy fz")
-        p = net.pattern[members[0]]
-        terms += [f"({-float(p[c])!r})*c_deto_f{g}[{c + 1}]" for c in range(dim) if p[c] != 0]
-    lines += [f"variable deto_force equal {'+'.join(terms)}",
-              f"fix deto_force_avg all ave/time 1 {chunk} {chunk} v_deto_force",
+    if net.load is None:  # the force conjugate to the ramp: -sum over the driven groups of f . p
+        terms = []
+        driven_groups = [(g, m) for g, m in moved if (net.pattern[m] != 0).any()]
+        for g, members in driven_groups:
+            lines.append(f"compute deto_f{g} deto_move{g} reduce sum fx fy fz")
+            p = net.pattern[members[0]]
+            terms += [f"({-float(p[c])!r})*c_deto_f{g}[{c + 1}]" for c in range(dim) if p[c] != 0]
+        lines += [f"variable deto_force equal {'+'.join(terms)}", f"variable deto_disp equal {rate!r}*time"]
+    lines += [f"fix deto_force_avg all ave/time 1 {chunk} {chunk} v_deto_force v_deto_disp",
               "compute deto_nbond all nbond/atom",
               "compute deto_nbond_sum all reduce sum c_deto_nbond",
               "thermo_style custom step c_deto_nbond_sum v_deto_force", f"thermo {chunk}"]
@@ -396,12 +468,15 @@ def ramp(net: Network, critical_strain: float, rate: float, cap: float, estimate
     n_bonds = len(net.bonds)
     lmp = new_lammps(log=workdir / "lammps.log", comm=comm)
     try:
-        lines = _ramp_commands(net, critical_strain, rate, data, unique_k, dt, gamma_viscous, chunk, every, dumps)
+        control = control_stiffness(net, estimate) if net.load is not None else 0.0
+        lines = _ramp_commands(net, critical_strain, rate, data, unique_k, dt, gamma_viscous, chunk, every, dumps,
+                               control)
         lmp.commands_string("\n".join(lines))
         result = Ramp(rate=rate, timestep=dt)
         result.rows.append({"time": 0.0, "displacement": 0.0, "force": 0.0, "bonds_broken": 0,
                             "bonds_intact": n_bonds})
-        result.steps = _advance(lmp, result, n_bonds, chunk, max_steps, cap, progress)
+        result.steps = _advance(lmp, result, n_bonds, chunk, max_steps, cap, progress, net.load is not None,
+                                every if dumps is not None else None)
         x = np.ctypeslib.as_array(lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)[:, :net.dim].copy()
         result.final_positions = x
         count, data = lmp.gather_bonds()
@@ -412,27 +487,33 @@ def ramp(net: Network, critical_strain: float, rate: float, cap: float, estimate
         lmp.close()
 
 
-def _advance(lmp, result: Ramp, n_bonds: int, chunk: int, max_steps: int, cap: float, progress) -> int:
+def _advance(lmp, result: Ramp, n_bonds: int, chunk: int, max_steps: int, cap: float, progress,
+             averaged_displacement: bool = False, every: int | None = None) -> int:
     """Run the ramp ``chunk`` steps at a time, a curve row after each, until the force falls
-    below STOP_FRACTION of its peak after a break or ``max_steps``; the steps run."""
+    below STOP_FRACTION of its peak after a break or ``max_steps``, and on to the next multiple
+    of ``every`` (the dumps' interval: their last frame and the broken bonds then hold every
+    break the curve counts); the steps run. The row's displacement is the ramp's v t, or with
+    ``averaged_displacement`` the load's displacement averaged over the row (a loaded network's
+    s, which the control spring drives)."""
     dt, rate = result.timestep, result.rate
     lmp.command(f"run {chunk}")
     steps = chunk
     peak = 0.0
     while True:
         intact = int(round(lmp.extract_compute("deto_nbond_sum", 0, 0))) // 2
-        force = float(lmp.extract_fix("deto_force_avg", 0, 0))
-        row = {"time": steps * dt, "displacement": rate * steps * dt, "force": force,
+        force = float(lmp.extract_fix("deto_force_avg", 0, 1, 0))
+        displacement = float(lmp.extract_fix("deto_force_avg", 0, 1, 1)) if averaged_displacement else rate * steps * dt
+        row = {"time": steps * dt, "displacement": displacement, "force": force,
                "bonds_broken": n_bonds - intact, "bonds_intact": intact}
         result.rows.append(row)
         if progress:
             progress(row)
         peak = max(peak, force)
-        if row["bonds_broken"] > 0 and force < STOP_FRACTION * peak:
+        if not result.ended and row["bonds_broken"] > 0 and force < STOP_FRACTION * peak:
             result.ended = f"the force fell below {STOP_FRACTION:g} of its peak"
-            return steps
-        if steps >= max_steps:
+        if not result.ended and steps >= max_steps:
             result.ended = f"the displacement cap {cap:.4g} mm"
+        if result.ended and (every is None or steps % every == 0):
             return steps
         lmp.command(f"run {chunk} pre no post no")
         steps += chunk
