@@ -569,7 +569,7 @@ def plot_curve(ramps: list[Ramp], design_load: float | None, png: Path, title: s
         twin.plot(x, [row["bonds_broken"] for row in r.rows], ":", color=f"C{i}", lw=1)
     if design_load:
         ax.axhline(design_load, color="0.5", lw=0.8, ls="--", label=f"design load {design_load:.4g} kN")
-    ax.set_xlabel("ramp displacement (mm)")
+    ax.set_xlabel("displacement along the load (mm)")
     ax.set_ylabel("force (kN)")
     twin.set_ylabel("bonds broken (dotted)")
     ax.set_title(title, fontsize=10)
