@@ -120,6 +120,24 @@ def design_difference(a: str, b: str) -> tuple[float, float]:
     return float(np.mean((chi_a >= 0.5) != (chi_b >= 0.5))), float(np.abs(chi_a - chi_b).max())
 
 
+def beam3d_iterations(rows: dict) -> str:
+    """What the beam3d half's iteration count says against the whole's ("" where they agree)."""
+    if "beam3d_whole" not in rows or "beam3d_half" not in rows:
+        return ""
+    fewer = rows["beam3d_whole"]["iterations"] - rows["beam3d_half"]["iterations"]
+    if fewer == 0:
+        return ""
+    return (f" (the beam3d half: {abs(fewer)} {'fewer' if fewer > 0 else 'more'}, where the stop rule is met within "
+            "the equilibrium tolerance)")
+
+
+def time_ratio(rows: dict, first: str, second: str) -> str:
+    """The second run's wall time over the first's, or "?" where either is missing."""
+    if first not in rows or second not in rows:
+        return "?"
+    return f"{rows[second]['wall_seconds'] / rows[first]['wall_seconds']:.2f}"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--reuse", action="store_true", help="only rebuild the page from earlier runs")
@@ -154,9 +172,8 @@ def main() -> None:
                          f"{100 * share:.2f} % | {largest:.2g} |")
     lines += ["", "Time and memory ratios are the second run's over the first's. Peak memory includes about 150 MB "
               "of Python, numpy, scipy and LAMMPS that every run holds.", "",
-              "* **Half models.** The half runs the whole's design path: the same iterations (the beam3d half: "
-              "two fewer, where the stop rule is met within the equilibrium tolerance), c of the whole within the "
-              "equilibrium tolerance and the same 0-1 design, in about half the time. Memory falls less than the "
+              "* **Half models.** The half runs the whole's design path: the same iterations" + beam3d_iterations(rows)
+              + ", c of the whole within the equilibrium tolerance and the same 0-1 design, in about half the time. Memory falls less than the "
               "particle count, by the fixed part above. On the exact engines the half is the whole to round-off "
               "(`tests/test_symmetry.py`).",
               "* **The 3D cantilever.** `cases/cantilever3d.toml` is symmetric about its mid-plane z = c as a "
@@ -165,7 +182,7 @@ def main() -> None:
               "pair is therefore `beam3d.toml` about x = mid, with a roller line (fix yz) at each end so that its "
               "supports are symmetric.",
               "* **Cut domain against passive voids.** The cut L integrates 2,630 particles where the box integrates "
-              "4,106, at 0.8 x the time. The designs differ: the passive voids are not holes. They keep bonds of "
+              "4,106, at " + time_ratio(rows, "l_bracket_voids", "l_bracket_cut") + " x the time. The designs differ: the passive voids are not holes. They keep bonds of "
               "stiffness chi_min^2p k0, and they enter the Eq. 20 filter of the particles along the L's inner edges "
               "(they add almost nothing to its numerator, chi_k dc_k with chi_k = chi_min, but their full weight to its "
               "denominator), which dilutes the sensitivities there. The cut domain's design is 1.3 % stiffer for the same material.", "",
