@@ -211,3 +211,33 @@ def test_two_ranks_break_a_design_as_one(tmp_path):
     np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-12)
     for name in ("curve.png", "cracked.png", "atoms.dump", "bonds.dump", "broken.dump"):
         assert (tmp_path / "mpi" / name).stat().st_size > 0, name
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="the lammps[mpi] wheel's mpiexec is not in this environment")
+def test_a_run_stopped_on_two_ranks_resumes_on_one_and_the_other_way(tmp_path):
+    """A run that ends at its iteration cap on 2 ranks, resumed on 1 rank with a larger cap (and
+    one made on 1 rank, resumed on 2), takes the design sequence of an uninterrupted run: the
+    checkpoint holds the design by atom id, whatever the rank count that wrote or reads it."""
+    case = tmp_path / "mpi.toml"
+    case.write_text(CASE)
+    deto = [sys.executable, "-m", "deto_lammps.cli", "run"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    on = {1: [], 2: [str(MPIEXEC), "-n", "2"]}
+
+    def run(ranks: int, args: list[str]):
+        done = subprocess.run(on[ranks] + deto + args + ["--quiet"], capture_output=True, text=True, env=env,
+                              timeout=600)
+        assert done.returncode == 1, done.stderr  # not converged at the cap, by design
+    run(1, [str(case), "--out", str(tmp_path / "whole")])
+    reference = read_history(tmp_path / "whole" / "history.csv")
+    for first, then in ((2, 1), (1, 2)):
+        out = tmp_path / f"from{first}"
+        run(first, [str(case), "--out", str(out), "--set", "optimizer.max_iterations=7"])
+        assert len(read_history(out / "history.csv")["c"]) == 7
+        run(then, ["--resume", str(out), "--set", "optimizer.max_iterations=15"])
+        resumed = read_history(out / "history.csv")
+        assert len(resumed["c"]) == 15
+        np.testing.assert_allclose(resumed["c"], reference["c"], rtol=1e-7)
+        np.testing.assert_allclose(resumed["max_change"], reference["max_change"], rtol=1e-5, atol=1e-9)
+        a, b = (read_dump(d / "final.dump")[1] for d in (out, tmp_path / "whole"))
+        np.testing.assert_allclose(a["chi"], b["chi"], atol=1e-6)
