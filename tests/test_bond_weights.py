@@ -217,7 +217,8 @@ def test_two_ranks_on_weights_match_one_rank_on_memory(tmp_path, rng, law):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
                           env=env, timeout=600, cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
+    # mpiexec reports a rank's bad end on its stdout: both streams, so that a failure says what it was
+    assert done.returncode == 0, (done.returncode, done.stdout[-3000:], done.stderr[-3000:])
     mpi = np.load(tmp_path / "mpi.npz")
     assert int(mpi["ranks"]) == 2
     serial = solve_all(model, chis, "memory")
