@@ -14,8 +14,9 @@ def add_parser(sub) -> None:
         "fracture", help="break a run's 0-1 design in a LAMMPS bonded-particle (BPM) run",
         description="Build the 0-1 design of a finished run as a LAMMPS BPM network (bond_style bpm/spring: the "
         "run's harmonic bonds, F = k (r - r0), each breaking at the critical strain; pair_style bpm/spring contact "
-        "between unbonded particles), hold its supports and move its loaded particles along the load (or the "
-        "imposed displacement) at a slow, damped, constant speed until it fails. Writes RUN/fracture/curve.csv "
+        "between unbonded particles), hold its supports and load each loaded particle with its share of the run's "
+        "load, the load's displacement ramped at a slow, damped, constant speed (under displacement control the "
+        "supports moved along the imposed displacement) until it fails. Writes RUN/fracture/curve.csv "
         "(displacement mm, force kN, bonds_broken), summary.json (design_load, first_break_load, peak_load kN, "
         "broken_at_peak, the rates and the two-rate check), curve.png, cracked.png and the OVITO dumps atoms.dump "
         "(per-atom damage), bonds.dump (intact bonds) and broken.dump (broken bonds). Only the harmonic law maps "
