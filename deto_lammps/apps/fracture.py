@@ -29,8 +29,8 @@ the viscous drag then biases the force by about 2 zeta / (omega t) ~ 1 %, which 
 The force is the load's magnitude, the load factor times |sum F| (kN), and the displacement s
 (mm), both averaged over each output interval; under displacement control the force is the one
 conjugate to the ramp, -sum f . p over the driven particles with p the unit ramp direction of
-each, and the displacement the ramp's, v t. The run stops once the force has fallen below ``STOP_FRACTION`` of its peak after a
-break, or at the displacement cap.
+each, and the displacement the ramp's, v t. The run stops once the force has fallen below
+``STOP_FRACTION`` of its peak after a break, or at the displacement cap.
 """
 
 from __future__ import annotations
@@ -353,9 +353,9 @@ def _load_commands(net: Network, rate: float, stiffness: float) -> list[str]:
     """The load factor's control (``Network.load``): each load group's ``fix addforce`` of the load
     factor times its load vector, the factor k (v t - s) from the displacement s of the groups'
     centres of mass, s and the factor as ``v_deto_disp`` and ``v_deto_force``."""
-    dim = net.dim
+    dim, groups = net.dim, _load_groups(net)
     lines, s_terms = [], []
-    for g, (members, vector) in enumerate(_load_groups(net)):
+    for g, (members, vector) in enumerate(groups):
         lines.append(f"group deto_load{g} id {_ids(members)}")
         centre = net.positions[members].mean(axis=0)
         for c, axis in enumerate("xyz"[:dim]):
@@ -363,7 +363,7 @@ def _load_commands(net: Network, rate: float, stiffness: float) -> list[str]:
                 s_terms.append(f"({float(len(members) * vector[c])!r})*(xcm(deto_load{g},{axis})-({float(centre[c])!r}))")
     lines += [f"variable deto_disp equal {'+'.join(s_terms)}",
               f"variable deto_force equal {stiffness!r}*({rate!r}*time-v_deto_disp)"]
-    for g, (_, vector) in enumerate(_load_groups(net)):
+    for g, (_, vector) in enumerate(groups):
         parts = []
         for c in range(3):
             if c < dim and vector[c] != 0:

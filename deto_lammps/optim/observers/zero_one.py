@@ -36,10 +36,10 @@ class ZeroOne(Observer):
         """The 0-1 design (``optim.zero_one.zero_one_of``: a projected design thresholded at the
         projection's threshold, any other with round(f N) solid particles), its c per load case and
         its dumps."""
-        problem = run.problem
-        if run.optimisation.goals.objective.is_volume:  # as many solid particles as the design holds
+        problem, threshold = run.problem, zero_one_threshold(run)
+        if threshold is None and run.optimisation.goals.objective.is_volume:  # as many solid as the design holds
             problem = dataclasses.replace(problem, volume_fraction=problem.volume_of(chi))
-        chi_01 = zero_one_of(problem, chi, zero_one_threshold(run))
+        chi_01 = zero_one_of(problem, chi, threshold)
         out = {"chi_01": chi_01}
         try:
             # its reports name it: "deto: 0-1 evaluation: equilibrium in progress: ... about 7631 s left"
