@@ -162,3 +162,27 @@ def test_lammps_with_chord_steps_stops_closer_to_the_exact_equilibrium(rng):
     miss = {chord: np.abs(eq.positions - new).max() for chord, eq in runs.items()}
     assert miss[True] < 0.1 * miss[False]
     assert runs[True].iterations < 0.1 * runs[False].iterations
+
+
+def test_newton_steps_finish_a_minimisation_that_fire_left_on_its_cap(rng):
+    """FIRE capped at 20 steps cannot reach a tight tolerance from a nearby design's equilibrium;
+    the engine then takes line-searched Newton steps from where FIRE stopped (``_rescue``) and
+    the equilibrium is the exact one. FIRE alone, with the same cap, fails (the test's control)."""
+    from deto_lammps.solvers import EquilibriumError
+
+    model, chi, old, k, new = _design_pair(rng, spread=0.003)
+    scale = np.abs(new - model.lattice.positions).max()
+    with LammpsEngine(model, ftol=1e-10, chord_steps=False) as warm:  # the previous design's state
+        warm.solve(model.bond_stiffness(chi))
+        start = warm.session.positions()
+    with LammpsEngine(model, ftol=1e-10, max_iterations=20, chord_steps=False) as engine:
+        engine.set_positions(start)
+        rescues = engine.session.rescues
+        eq = engine.equilibrium_from(None, k, 1.0)
+        assert engine.session.rescues == rescues + 1 and engine.predictions == 0
+    assert eq.residual <= 1e-10 * model.load_scale
+    np.testing.assert_allclose(eq.positions, new, rtol=0, atol=1e-7 * scale)
+    with LammpsEngine(model, ftol=1e-10, max_iterations=20, predictor=None) as fire_alone:
+        fire_alone.set_positions(start)
+        with pytest.raises(EquilibriumError, match="stopped after"):
+            fire_alone.equilibrium_from(None, k, 1.0)

@@ -214,9 +214,10 @@ class NewtonPredictor(TangentTools):
             return None
 
     def predict(self, x: np.ndarray, k: np.ndarray, load: float, target: float = 0.0,
-                max_steps: int = PREDICTOR_STEPS) -> np.ndarray | None:
+                max_steps: int = PREDICTOR_STEPS, line_search: bool = False) -> np.ndarray | None:
         """Up to ``max_steps`` Newton steps from ``x``, until the force residual is <= ``target``
-        (kN); None when no step lowers the total potential."""
+        (kN), each taken whole (or with ``line_search``, backtracked until the total potential
+        falls); None when no step lowers the total potential."""
         if self.solver in ITERATIVE:
             # the chord's hierarchy would be held beside the new one (twice the memory, the
             # multigrid run's peak); the chord step after these Newton steps
@@ -225,7 +226,7 @@ class NewtonPredictor(TangentTools):
         solver = self.tangent_solver
         solver.reuse, solver.keep = None, self.solver in ITERATIVE  # the first step factorises afresh
         try:
-            done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=max_steps, line_search=False,
+            done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=max_steps, line_search=line_search,
                                                      chord_contraction=None))
         finally:
             solver.keep = False

@@ -40,6 +40,10 @@ if TYPE_CHECKING:
 # depends only on the start and the design, so a resumed run makes the same ones.
 PREDICT_RESIDUAL = 0.1
 PREDICT_TARGET = 3.0  # the predictor stops within this many force tolerances; FIRE settles the rest
+RESCUE_STEPS = 100
+"""Newton steps at most (line-searched) from where FIRE stopped on its iteration cap: on the
+gripper at ``accurate``, FIRE crawled 600,000 steps along a grey hinge's soft valley at
+|f| = 3e-7 kN, and its equilibrium lay 0.4 mm down that valley, 73 Newton steps away."""
 
 
 def stiffest(model: Model, k_max: float) -> float:
@@ -225,6 +229,24 @@ class LammpsEngine(Engine):
                 self._place(start)
         self.timings["predict"] += time.perf_counter() - t0
 
+    def _rescue(self, bond_stiffness: np.ndarray, load: float) -> bool:
+        """Newton steps with a line search from where FIRE stopped on its cap, to half the force
+        tolerance (so that LAMMPS' own force norm meets it, whatever the rounding), at most
+        ``RESCUE_STEPS``; whether they moved the atoms (False without a predictor, or where no
+        step lowers the potential). Each step lowers the potential, so the state they reach is
+        down the same slope FIRE was on."""
+        if self.predictor is None:
+            return False
+        t0 = time.perf_counter()
+        with phase("predictor: Newton steps after the minimiser's cap"):
+            start = self.predictor.predict(self.session.positions(), bond_stiffness, load, 0.5 * self.force_tol,
+                                           max_steps=RESCUE_STEPS, line_search=True)
+        self.timings["predict"] += time.perf_counter() - t0
+        if start is None:
+            return False
+        self._place(start)
+        return True
+
     def solver_state(self) -> dict | None:
         """What a checkpoint keeps so that a resumed run takes the same steps: the chord
         factorisation's basis (``NewtonPredictor.chord_state``), or None."""
@@ -298,7 +320,8 @@ class LammpsEngine(Engine):
         self._predict(bond_stiffness, load)
         k_max = self._k_max(bond_stiffness)
         t2 = time.perf_counter()
-        residual, iterations = session.minimize(self.force_tol, k_max, functools.partial(self._halted, bond_stiffness))
+        residual, iterations = session.minimize(self.force_tol, k_max, functools.partial(self._halted, bond_stiffness),
+                                                functools.partial(self._rescue, bond_stiffness, load))
         t3 = time.perf_counter()
         positions = session.positions()
         t4 = time.perf_counter()

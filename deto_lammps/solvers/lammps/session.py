@@ -216,6 +216,8 @@ class LammpsSession:
         """Bonds whose stiffness changed and went to LAMMPS, summed over the calls (``send_bond_stiffness``)."""
         self.retries = 0
         """Minimisations continued with a halved time step (``minimize``)."""
+        self.rescues = 0
+        """Minimisations that Newton steps took on from FIRE's iteration cap (``minimize``)."""
         self.progress_options: dict = {}
         """Keyword arguments of progress.MinimizerProgress (after, every, out), e.g. for tests."""
         self._write_data_file()
@@ -384,13 +386,19 @@ class LammpsSession:
             self._timestep = dt
 
     def minimize(self, force_tol: float, k_max: float,
-                 halted: Callable[[np.ndarray, float], bool] | None = None) -> tuple[float, int]:
+                 halted: Callable[[np.ndarray, float], bool] | None = None,
+                 rescue: Callable[[], bool] | None = None) -> tuple[float, int]:
         """Minimise from where the atoms are down to ``force_tol`` (kN), FIRE's time step from the
         stiffest bond ``k_max`` (kN/mm; ``fire_timestep``) unless the minimizer's ``dt`` is given.
         Returns the final force norm (kN) and the minimiser's steps.
 
-        FIRE that stalls on its iteration cap is usually a time step too large for the stiffest
-        bond: it continues from where it stopped with half, then a quarter, of the time step.
+        A minimisation that ends on its iteration cap above the tolerance first gets
+        ``rescue()``, if given: Newton steps from where it stopped (the engine's predictor), which
+        moves the atoms and returns True when they took any; it then settles from there. FIRE
+        crawls along the soft modes of grey hinges (a mechanism's at high projection beta) for
+        hundreds of thousands of steps that a Newton step crosses at once. What still stalls is
+        usually a time step too large for the stiffest bond: it continues from where it stopped
+        with half, then a quarter, of the time step.
         ``halted(positions, fnorm)``: where ``fix halt`` stopped a minimisation above the
         tolerance, whether it goes on without the halt (it raises where the state ran away).
         """
@@ -399,6 +407,9 @@ class LammpsSession:
         self._set_timestep(dt)
         step0 = int(self.lmp.get_thermo("step"))
         residual = self._minimize(force_tol, halted)
+        if residual > force_tol and rescue is not None and rescue():
+            self.rescues += 1
+            residual = self._minimize(force_tol, halted)
         for _ in range(2):
             if residual <= force_tol or not m.halves_its_step:
                 break
