@@ -57,6 +57,12 @@ def test_the_warning_names_the_ratio_and_what_to_change():
                               -0.0142, -0.0022)
     assert "raise optimizer.beta_max (now 32" in projected["warning"]
     assert "optimizer.projection = true" not in projected["warning"]
+    projected_case = case_from_dict(inverter(optimizer={"filter": "density", "projection": True}))
+    below = zero_one_kept(projected_case, -0.0142, -0.0022, beta=16.0)
+    at_max = zero_one_kept(projected_case, -0.0142, -0.0022, beta=32.0)
+    assert "raise optimizer.beta_max (now 32" in below["warning"]
+    assert "raise optimizer.beta_max" not in at_max["warning"]  # it is there already
+    assert "ended at optimizer.beta_max = 32" in at_max["warning"] and "solver.accuracy" in at_max["warning"]
     assert zero_one_kept(case_from_dict(inverter()), -0.0142, -0.0142 * KEPT_AT_LEAST)["warning"] is None
 
 

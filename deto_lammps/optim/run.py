@@ -168,7 +168,8 @@ def _finish(run: RunState, observers: list[Observer], settling: Settling) -> Res
     evaluation = evaluation_from(problem, final.chi, final.eqs) if last is not None else None
     summary_objective, summary_constraints = run.optimisation.goals.summary(
         run.case, final.objective, final.constraints, objective_01, problem=problem, evaluation=evaluation)
-    extra["zero_one_kept"] = zero_one_kept(run.case, final.objective, objective_01)
+    final_beta = rows[-1].get("beta") if rows else None
+    extra["zero_one_kept"] = zero_one_kept(run.case, final.objective, objective_01, final_beta)
     timed = [e.timings for e in run.engines if hasattr(e, "timings")]
     engine_seconds = {name: round(sum(t.get(name, 0.0) for t in timed), 3)
                       for name in ("minimize", "predict", "bond_coeff", "gather", "other")} if timed else None

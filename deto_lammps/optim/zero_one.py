@@ -63,7 +63,7 @@ KEPT_AT_LEAST = 0.8
 does not keep its function (``zero_one_kept``)."""
 
 
-def zero_one_kept(case, objective: float | None, objective_01: float | None) -> dict | None:
+def zero_one_kept(case, objective: float | None, objective_01: float | None, beta: float | None = None) -> dict | None:
     """summary.json's ``zero_one``: ``kept``, the share of the continuous design's objective that
     its 0-1 design keeps, and ``warning``, what to change when it is below KEPT_AT_LEAST (else
     None). Where the goal drives the value away from 0 (a mechanism's output: minimised and
@@ -71,7 +71,9 @@ def zero_one_kept(case, objective: float | None, objective_01: float | None) -> 
     (a deflection made small) value / value_01, so that below 1 is worse either way; a value of the
     other sign gives a negative kept. None for a compliance objective (thresholding a stiff design
     keeps it stiff; c_01 says how stiff) and where either value is missing (no 0-1 evaluation, or
-    it failed: ``error_01`` says why) or is 0."""
+    it failed: ``error_01`` says why) or is 0. ``beta``: the projection's beta the final design
+    was evaluated at, so that the advice for a design that already reached ``optimizer.beta_max``
+    is not to raise it to where it is."""
     if RESPONSES[case.objective.kind].thresholding_keeps or objective is None or objective_01 is None:
         return None
     if not (np.isfinite(objective) and np.isfinite(objective_01)) or objective == 0 or objective_01 == 0:
@@ -84,9 +86,14 @@ def zero_one_kept(case, objective: float | None, objective_01: float | None) -> 
     if not opt.projection:
         change = ("project it to black and white with beta continuation: optimizer.filter = \"density\", "
                   "optimizer.projection = true, optimizer.beta_every = 25 (and optimizer.beta_max = 32 or more)")
-    else:
+    elif beta is None or beta < opt.beta_max:
         change = (f"raise optimizer.beta_max (now {opt.beta_max:g}; cases/gripper.toml needs 256) so that the "
                   "projected design ends black and white")
+    else:  # measured: cases/gripper.toml at beta 256 keeps 0.998 at solver.accuracy = "balanced", 0.03 at "fast"
+        change = (f"the design ended at optimizer.beta_max = {opt.beta_max:g} with those particles still at the "
+                  "projection's threshold, where no 0-1 design keeps them, and the design's path decides that: "
+                  "run it again at a stricter solver.accuracy, or with another optimizer.rmin or a larger "
+                  "optimizer.beta_max")
     unit = RESPONSES[case.objective.kind].unit
     unit = "" if unit == "1" else f" {unit}"
     warning = (f"the 0-1 design keeps {kept:.2f} of the continuous design's {case.objective.kind} "
