@@ -276,8 +276,9 @@ def _report_result(result, case, out, rank0: bool) -> int:
 
     if note := note_line(result.law_note):
         print(note, file=sys.stderr)
-    if warning := (result.zero_one_kept or {}).get("warning"):
-        print(f"deto: warning: {warning}", file=sys.stderr)
+    for entry in (result.zero_one_kept, result.nonlinearity):
+        if warning := (entry or {}).get("warning"):
+            print(f"deto: warning: {warning}", file=sys.stderr)
     if result.error:
         print(f"deto: error: {result.error}", file=sys.stderr)
     return EXIT_OK if result.converged else EXIT_FAILED

@@ -56,6 +56,10 @@ class Result:
     zero_one_kept: dict | None = None
     """For an objective other than compliance, the 0-1 design's objective over the continuous
     design's (``kept``) and, below ``optim.zero_one.KEPT_AT_LEAST``, what to change (``warning``)."""
+    nonlinearity: dict | None = None
+    """Harmonic bonds under dead loads: the final and the 0-1 design's c over their small-displacement
+    c (``c``, ``c_01``) and, where one softens beyond ``optim.observers.nonlinearity.SOFTENING``,
+    what that means (``warning``)."""
     law_note: dict | None = None
     """For a nonlinear law, how far its bonds were from harmonic over the run (``optim.linearity``)."""
     error_estimates: dict | None = None
@@ -132,6 +136,7 @@ class Result:
             "error_01": self.error_01,
             "error_estimates": self.error_estimates,
             "zero_one": self.zero_one_kept,
+            "nonlinearity": self.nonlinearity,
             "strain_energy": last.get("strain_energy"),
             "external_work": last.get("external_work"),
             "volume_fraction": self.volume_fraction,

@@ -5,8 +5,9 @@ agreement over MPI ranks), then repeats ``design_iteration`` until convergence, 
 a failure or a stop request agreed over the ranks, telling its observers (``optim.observers``, the
 moments in ``observers.protocol``) in this order: the engines' warnings, the cycle watch, the
 history row, the settling of the figures, the dumps, the caller's progress and callback, the
-checkpoints, the 0-1 evaluation and the pictures. At the end it builds the ``Result`` and writes
-summary.json. Units: c in J, positions mm, reactions kN, seconds.
+checkpoints, the 0-1 evaluation, the comparison with small displacements and the pictures. At
+the end it builds the ``Result`` and writes summary.json. Units: c in J, positions mm, reactions
+kN, seconds.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from deto_lammps.optim.loop import DesignError, design_iteration, evaluation_fro
 from deto_lammps.optim.observers import checkpoints, history
 from deto_lammps.optim.observers.cycles import Cycles
 from deto_lammps.optim.observers.dumps import Dumps
+from deto_lammps.optim.observers.nonlinearity import Nonlinearity
 from deto_lammps.optim.observers.pictures import Pictures
 from deto_lammps.optim.observers.protocol import FinalDesign, Observer, RunState, notify
 from deto_lammps.optim.observers.relay import EngineWarnings
@@ -96,7 +98,7 @@ def optimize(
             settling = Settling(run)
             observers = [EngineWarnings(), Cycles(), history.History(settling), settling, Dumps(),
                          history.RowListeners(progress, callback), checkpoints.Checkpoints(), ZeroOne(settling),
-                         Pictures()]
+                         Nonlinearity(), Pictures()]
             with phase("the run folder"):  # model.data: the longest part of the set-up at scale
                 run.output = output = open_output(out, case, problem, engines, overwrite, state, comm)
         _iterate(run, observers, settling, state)

@@ -95,6 +95,21 @@ class Engine:
         potential, free, solver = self.exact_tangent()
         return residual_step(potential, free, bond_stiffness, eq, factors, held, solver, load)
 
+    def linear_compliance(self, bond_stiffness: np.ndarray) -> float | None:
+        """c of the design at small displacements, J: K u = F with K the stiffness at rest
+        (springs to ground included), c = F . u / 2; solved as the error step of the unloaded
+        lattice (``error_step``: there r = -F and e = -u), with ``exact_tangent``'s solver. None
+        under displacement control (c is not a load's work there) or where the solve fails.
+        Collective under MPI."""
+        model = self.model
+        if model.displacement_controlled:
+            return None
+        rest = Equilibrium(model.lattice.positions, np.zeros(model.lattice.n_bonds), 0, float("nan"))
+        step = self.error_step(bond_stiffness, rest)
+        if step is None:
+            return None
+        return -0.5 * float(np.sum(model.force * step[1]))
+
     def exact_tangent(self):
         """``(potential, free, solver)``: the model's ``Potential`` on its free components, those
         components (flat indices) and the tangent solver (``factor(K) -> factors``,
