@@ -226,8 +226,9 @@ class NewtonPredictor(TangentTools):
         solver = self.tangent_solver
         solver.reuse, solver.keep = None, self.solver in ITERATIVE  # the first step factorises afresh
         try:
-            done = self._run(x, k, load, NewtonRules(tolerance=target, max_iterations=max_steps, line_search=line_search,
-                                                     chord_contraction=None))
+            rules = NewtonRules(tolerance=target, max_iterations=max_steps, line_search=line_search,
+                                chord_contraction=None)
+            done = self._run(x, k, load, rules)
         finally:
             solver.keep = False
         if done is None:
