@@ -1,6 +1,6 @@
 """The error estimates of a run's reported figures against their exact errors, at each accuracy preset.
 
-    python benchmarks/accuracy.py                                   # every case and preset (~30 min, one core)
+    python benchmarks/accuracy.py                                   # every case and preset (~8 min, one core)
     python benchmarks/accuracy.py --cases quick inverter --presets balanced
     python benchmarks/accuracy.py --reuse                           # the table again from the run folders
 
