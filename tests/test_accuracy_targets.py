@@ -190,6 +190,8 @@ def test_deto_check_says_what_accuracy_each_figure_will_have(tmp_path, capsys, m
     assert "solver.accuracy = 'fast'" in lines[0] and "|f| <= 0.001 x the largest load" in lines[0]
     assert "estimated relative error of the objective (and c) of at most 0.01" in lines[0]
     assert "refined to 1e-05 relative" in lines[1] and "0-1 design" in lines[1]
+    assert "0-1 design's against the same design's at small displacements" in lines[-1]
+    assert "a warning above 1.1 x" in lines[-1]
     # a model too large to factorise once: its final figures carry the estimate only
     monkeypatch.setattr(accuracy, "ONE_OFF_SECONDS", 0.0)
     monkeypatch.setattr(accuracy, "REFINE_SECONDS", 0.0)
@@ -197,3 +199,10 @@ def test_deto_check_says_what_accuracy_each_figure_will_have(tmp_path, capsys, m
     assert "at most 0.001" in lines[0] and "of c of" in lines[0] and "(solver.ftol, over the preset's 0.0003)" in lines[0]
     assert "no Newton rounds" in lines[0]
     assert "estimated only, not refined" in lines[1] and "0-1" not in lines[1]
+    from deto_lammps.optim.observers import nonlinearity
+
+    monkeypatch.setattr(nonlinearity, "BUDGET_SECONDS", 0.0)
+    lines = check_lines(tmp_path, capsys, beam())
+    assert "not compared with the small-displacement c" in lines[-1] and "nonlinearity is null" in lines[-1]
+    nonlinear = check_lines(tmp_path, capsys, beam(material={"law": "tanh", "a": 40.0}))
+    assert not any("small displacements" in line or "small-displacement" in line for line in nonlinear)

@@ -120,6 +120,17 @@ def accuracy_lines(case, problem) -> list[str]:
                      "summary.json's error_estimates")
     lines.append(("reactions and constraints" if posed else "reactions") + " carry their estimates (error_* columns, "
                  "error_estimates) without a target of their own")
+    from deto_lammps.optim.observers.nonlinearity import BUDGET_SECONDS, SOFTENING, compared
+
+    compares = compared(case, problem)
+    designs = "the final design's c" + (" and the 0-1 design's" if case.output.zero_one else "")
+    if compares:
+        lines.append(f"{designs} against the same design's at small displacements (summary.json's nonlinearity): "
+                     f"a warning above {1 + SOFTENING:g} x, where a design softens under its load (buckling) and has "
+                     "several equilibria, of which the figure is one")
+    elif compares is False:
+        lines.append(f"{designs} not compared with the small-displacement c (a factorisation of this model's tangent "
+                     f"is estimated at {seconds:.0f} s, over {BUDGET_SECONDS:g} s): summary.json's nonlinearity is null")
     return lines
 
 

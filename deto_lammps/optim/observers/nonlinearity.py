@@ -40,15 +40,22 @@ class Nonlinearity(Observer):
         final.extra["nonlinearity"] = ratios | {"warning": softening_warning(ratios)}
 
 
+def compared(case, problem) -> bool | None:
+    """Whether a run of ``case`` compares its designs' c with their small-displacement c: None
+    where the comparison means nothing (a law that is not linear, displacement control, the
+    linear engine), else whether the model's factorisation takes at most ``BUDGET_SECONDS``."""
+    if (case.solver.engine == "linear" or not problem.model.law.is_linear
+            or any(m.displacement_controlled for m in problem.models)):
+        return None
+    return accuracy.affordable(problem, BUDGET_SECONDS)
+
+
 def applies(run: RunState, final: FinalDesign) -> bool:
-    """Whether the run has a final design with a linear c to compare with: harmonic bonds, dead
-    loads, an equilibrium that is not itself the small-displacement one (the linear engine), and
-    a model whose factorisation takes at most ``BUDGET_SECONDS``."""
-    problem = run.problem
-    return (not run.interrupted and run.error is None and run.last is not None
-            and problem.model.law.is_linear and not any(m.displacement_controlled for m in problem.models)
-            and not any(eq.small_displacement for eq in final.eqs) and np.isfinite(final.c)
-            and accuracy.affordable(problem, BUDGET_SECONDS))
+    """Whether the run compares (``compared``) and has a final design to compare: not stopped
+    or failed, its equilibria not themselves small-displacement ones, its c finite."""
+    return (bool(compared(run.case, run.problem)) and not run.interrupted and run.error is None
+            and run.last is not None and not any(eq.small_displacement for eq in final.eqs)
+            and np.isfinite(final.c))
 
 
 def c_over_linear(run: RunState, chi: np.ndarray, c: float) -> float | None:
