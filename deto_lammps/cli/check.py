@@ -93,6 +93,7 @@ def accuracy_lines(case, problem) -> list[str]:
     final and 0-1 figures are refined to ``accuracy.ACCURATE`` or carry their estimate only."""
     from deto_lammps.optim import accuracy
     from deto_lammps.optim.goals import is_posed
+    from deto_lammps.optim.observers.nonlinearity import BUDGET_SECONDS, SOFTENING, compared
     from deto_lammps.setup.sections import ACCURACY_FTOL, ACCURACY_TARGET
     from deto_lammps.solvers.assembly import factorisation_seconds
 
@@ -120,8 +121,6 @@ def accuracy_lines(case, problem) -> list[str]:
                      "summary.json's error_estimates")
     lines.append(("reactions and constraints" if posed else "reactions") + " carry their estimates (error_* columns, "
                  "error_estimates) without a target of their own")
-    from deto_lammps.optim.observers.nonlinearity import BUDGET_SECONDS, SOFTENING, compared
-
     compares = compared(case, problem)
     designs = "the final design's c" + (" and the 0-1 design's" if case.output.zero_one else "")
     if compares:

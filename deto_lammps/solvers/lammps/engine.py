@@ -234,7 +234,8 @@ class LammpsEngine(Engine):
         tolerance (so that LAMMPS' own force norm meets it, whatever the rounding), at most
         ``RESCUE_STEPS``; whether they moved the atoms (False without a predictor, or where no
         step lowers the potential). Each step lowers the potential, so the state they reach is
-        down the same slope FIRE was on."""
+        down the slope FIRE was on; like every Newton step, they converge on any stationary point,
+        and nothing here tells a minimum from a saddle (docs/performance.md, the gripper's rows)."""
         if self.predictor is None:
             return False
         t0 = time.perf_counter()
