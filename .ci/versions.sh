@@ -14,7 +14,12 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 MAIN_MPIEXEC=$ROOT/.venv/bin/mpiexec  # MPICH's launcher also starts the older wheels' bundled MPICH
 WHEELS="2022.6.23.4.0 2023.8.2.3.1 2024.8.29.3.0"
-MATRIX=${DETO_MATRIX_DIR:-$(mktemp -d)}
+if [ -n "${DETO_MATRIX_DIR:-}" ]; then
+  MATRIX=$DETO_MATRIX_DIR
+else  # a folder of its own, removed when the matrix ends (one venv per wheel)
+  MATRIX=$(mktemp -d)
+  trap 'rm -rf "$MATRIX"' EXIT
+fi
 export OMP_NUM_THREADS=1
 
 for wheel in $WHEELS; do
